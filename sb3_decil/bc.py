@@ -1,0 +1,27 @@
+"""Behaviour cloning: one MLP regressing the expert action from the observation."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from sb3_decil.nn import SkipSumMLP
+from sb3_decil.policy import ImitationPolicy
+from sb3_decil.training import Batch
+
+
+class BC(ImitationPolicy):
+    """Behaviour cloning, pi(x_t) -> a_t, trained with MSE in normalized units.
+
+    Same network, normalization and optimizer as DeCIL (spec 2.1); all arguments are those of
+    :class:`sb3_decil.policy.ImitationPolicy`.
+    """
+
+    def _build(self) -> None:
+        self.actor = SkipSumMLP(self.obs_dim, self.act_dim, self.hidden_dim, self.n_layers)
+
+    def compute_loss(self, batch: Batch, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        loss = F.mse_loss(self.actor(batch["obs"]), batch["act"])
+        return loss, {"loss": loss}
+
+    def _act(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs)

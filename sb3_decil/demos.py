@@ -1,0 +1,304 @@
+"""Expert demonstrations as transition arrays ``(x_t, a_t, x_{t+1})``."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from sb3_decil.errors import DemosError, SpaceMismatchError
+
+_ARRAY_FIELDS = ("observations", "actions", "next_observations", "episode_index", "rewards")
+
+
+def _as_float_matrix(name: str, value: Any) -> np.ndarray:
+    """Return ``value`` as a finite float32 array of shape (N, dim) or raise :class:`DemosError`."""
+    array = np.asarray(value)
+    if array.dtype == object or not (
+        np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)
+    ):
+        raise DemosError(f"{name} must be a numeric array, got dtype {array.dtype}")
+    if array.ndim == 1:
+        array = array[:, None]
+    if array.ndim != 2:
+        raise DemosError(f"{name} must have shape (N, dim), got shape {array.shape}")
+    array = array.astype(np.float32)
+    if not np.all(np.isfinite(array)):
+        bad = np.argwhere(~np.isfinite(array))[0]
+        raise DemosError(f"{name} contains NaN or inf (first at row {bad[0]}, column {bad[1]})")
+    return array
+
+
+class Demos:
+    """Expert transitions, never crossing an episode boundary.
+
+    Attributes:
+        observations: (N, obs_dim) float32, the states x_t.
+        actions: (N, act_dim) float32, the expert actions a_t.
+        next_observations: (N, obs_dim) float32, the states x_{t+1} reached from x_t.
+        episode_index: (N,) int64, the episode each transition belongs to (0..n_episodes-1).
+        rewards: (N,) float32 or None, the reward of each transition when known.
+    """
+
+    def __init__(
+        self,
+        observations: np.ndarray,
+        actions: np.ndarray,
+        next_observations: np.ndarray,
+        episode_index: np.ndarray,
+        rewards: np.ndarray | None = None,
+    ) -> None:
+        self.observations = _as_float_matrix("observations", observations)
+        self.actions = _as_float_matrix("actions", actions)
+        self.next_observations = _as_float_matrix("next_observations", next_observations)
+        self.episode_index = np.asarray(episode_index, dtype=np.int64).reshape(-1)
+        self.rewards = None if rewards is None else np.asarray(rewards, dtype=np.float32).reshape(-1)
+        n = len(self.observations)
+        if n == 0:
+            raise DemosError("demos are empty: at least one transition is needed")
+        lengths = {
+            "observations": n,
+            "actions": len(self.actions),
+            "next_observations": len(self.next_observations),
+            "episode_index": len(self.episode_index),
+        }
+        if self.rewards is not None:
+            lengths["rewards"] = len(self.rewards)
+        if len(set(lengths.values())) != 1:
+            raise DemosError(f"all arrays need the same number of transitions, got {lengths}")
+        if self.next_observations.shape[1] != self.observations.shape[1]:
+            raise DemosError(
+                f"next_observations have dim {self.next_observations.shape[1]} but "
+                f"observations have dim {self.observations.shape[1]}"
+            )
+        if self.episode_index.min() < 0:
+            raise DemosError("episode_index must be >= 0")
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_arrays(
+        cls,
+        observations: np.ndarray,
+        actions: np.ndarray,
+        next_observations: np.ndarray,
+        episode_index: np.ndarray | None = None,
+        rewards: np.ndarray | None = None,
+    ) -> Demos:
+        """Build from transition arrays; without ``episode_index`` all rows are one episode."""
+        if episode_index is None:
+            episode_index = np.zeros(len(np.asarray(observations)), dtype=np.int64)
+        return cls(observations, actions, next_observations, episode_index, rewards)
+
+    @classmethod
+    def from_episodes(cls, episodes: Iterable[Mapping[str, Any]]) -> Demos:
+        """Build from a list of episodes, each a dict with ``observations`` and ``actions``.
+
+        Two layouts are accepted per episode:
+        - ``len(observations) == len(actions) + 1`` (imitation, Minari): every action has a
+          next state;
+        - ``len(observations) == len(actions)`` (CCIL pickles): the last step has no next
+          state and is dropped.
+        An optional ``rewards`` entry (one per action) is kept.
+        """
+        obs_parts, act_parts, next_parts, index_parts, reward_parts = [], [], [], [], []
+        has_rewards = None
+        for number, episode in enumerate(episodes):
+            if not isinstance(episode, Mapping) or "observations" not in episode or "actions" not in episode:
+                raise DemosError(f"episode {number} must be a dict with 'observations' and 'actions'")
+            obs = _as_float_matrix(f"episode {number} observations", episode["observations"])
+            act = _as_float_matrix(f"episode {number} actions", episode["actions"])
+            if len(obs) == len(act) + 1:
+                n_steps = len(act)
+            elif len(obs) == len(act):
+                n_steps = len(act) - 1
+            else:
+                raise DemosError(
+                    f"episode {number} has {len(obs)} observations and {len(act)} actions; "
+                    "expected len(observations) == len(actions) + 1 or equal lengths"
+                )
+            if n_steps < 1:
+                raise DemosError(f"episode {number} has no complete transition")
+            episode_rewards = episode.get("rewards", episode.get("rews"))
+            if has_rewards is None:
+                has_rewards = episode_rewards is not None
+            elif has_rewards != (episode_rewards is not None):
+                raise DemosError("either every episode or no episode must have rewards")
+            obs_parts.append(obs[:n_steps])
+            act_parts.append(act[:n_steps])
+            next_parts.append(obs[1 : n_steps + 1])
+            index_parts.append(np.full(n_steps, len(index_parts), dtype=np.int64))
+            if episode_rewards is not None:
+                reward_parts.append(np.asarray(episode_rewards, dtype=np.float32).reshape(-1)[:n_steps])
+        if not obs_parts:
+            raise DemosError("demos are empty: no episodes given")
+        dims = {part.shape[1] for part in obs_parts}
+        act_dims = {part.shape[1] for part in act_parts}
+        if len(dims) != 1 or len(act_dims) != 1:
+            raise DemosError(f"episodes disagree on dims: observations {dims}, actions {act_dims}")
+        return cls(
+            np.concatenate(obs_parts),
+            np.concatenate(act_parts),
+            np.concatenate(next_parts),
+            np.concatenate(index_parts),
+            np.concatenate(reward_parts) if reward_parts else None,
+        )
+
+    @classmethod
+    def from_imitation(cls, data: Any) -> Demos:
+        """Build from imitation's ``Trajectory`` sequence or ``Transitions`` (duck typed).
+
+        Trajectories have ``obs`` (T+1, dim) and ``acts`` (T, dim). Transitions have ``obs``,
+        ``acts``, ``next_obs`` and ``dones``; an episode ends after each ``done``.
+        """
+        if hasattr(data, "next_obs") and hasattr(data, "dones"):
+            dones = np.asarray(data.dones, dtype=bool).reshape(-1)
+            episode_index = np.concatenate([[0], np.cumsum(dones[:-1])]).astype(np.int64)
+            return cls(data.obs, data.acts, data.next_obs, episode_index)
+        if isinstance(data, Sequence) and all(hasattr(t, "obs") and hasattr(t, "acts") for t in data):
+            return cls.from_episodes(
+                {"observations": t.obs, "actions": t.acts, "rewards": getattr(t, "rews", None)}
+                if getattr(t, "rews", None) is not None
+                else {"observations": t.obs, "actions": t.acts}
+                for t in data
+            )
+        raise DemosError(
+            "expected imitation Transitions (obs, acts, next_obs, dones) or a sequence of "
+            f"Trajectory objects (obs, acts), got {type(data).__name__}"
+        )
+
+    @classmethod
+    def collect(
+        cls,
+        env: Any,
+        expert: Callable[[np.ndarray], np.ndarray],
+        n_episodes: int,
+        seed: int | None = None,
+    ) -> Demos:
+        """Roll out ``expert`` (obs -> action) in a Gymnasium ``env`` for ``n_episodes``.
+
+        Episode ``i`` is reset with seed ``seed + i``; an expert with a ``seed`` method is
+        seeded with ``seed`` first, so the same seed gives the same demos.
+        """
+        if n_episodes < 1:
+            raise DemosError(f"n_episodes must be >= 1, got {n_episodes}")
+        if seed is not None and hasattr(expert, "seed"):
+            expert.seed(seed)
+        episodes = []
+        for i in range(n_episodes):
+            obs, _ = env.reset(seed=None if seed is None else seed + i)
+            observations, actions, rewards = [obs], [], []
+            done = False
+            while not done:
+                action = np.asarray(expert(obs), dtype=np.float32)
+                obs, reward, terminated, truncated, _ = env.step(action)
+                observations.append(obs)
+                actions.append(action)
+                rewards.append(reward)
+                done = terminated or truncated
+            episodes.append({"observations": observations, "actions": actions, "rewards": rewards})
+        return cls.from_episodes(episodes)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n_episodes(self) -> int:
+        """Number of distinct episodes."""
+        return len(np.unique(self.episode_index))
+
+    @property
+    def obs_dim(self) -> int:
+        return self.observations.shape[1]
+
+    @property
+    def act_dim(self) -> int:
+        return self.actions.shape[1]
+
+    def states(self) -> np.ndarray:
+        """(N + n_episodes, obs_dim) every visited state once: all x_t plus each episode's last x_{t+1}."""
+        last = np.append(self.episode_index[1:] != self.episode_index[:-1], True)
+        return np.concatenate([self.observations, self.next_observations[last]])
+
+    def episode_returns(self) -> np.ndarray:
+        """(n_episodes,) sum of rewards per episode; raises if rewards are unknown."""
+        if self.rewards is None:
+            raise DemosError("these demos carry no rewards")
+        _, inverse = np.unique(self.episode_index, return_inverse=True)
+        return np.bincount(inverse, weights=self.rewards).astype(np.float64)
+
+    def __len__(self) -> int:
+        return len(self.observations)
+
+    def __repr__(self) -> str:
+        return (
+            f"Demos(n_episodes={self.n_episodes}, n_transitions={len(self)}, "
+            f"obs_dim={self.obs_dim}, act_dim={self.act_dim})"
+        )
+
+    # ------------------------------------------------------------------ operations
+    def select_episodes(self, episodes: Sequence[int] | np.ndarray) -> Demos:
+        """Return the demos of the given episode ids, renumbered 0..k-1 in the given order."""
+        episodes = np.asarray(episodes, dtype=np.int64)
+        unknown = np.setdiff1d(episodes, self.episode_index)
+        if len(unknown):
+            raise DemosError(f"unknown episode ids {unknown.tolist()}")
+        rows = np.concatenate([np.flatnonzero(self.episode_index == e) for e in episodes])
+        renumber = {int(e): i for i, e in enumerate(episodes)}
+        new_index = np.array([renumber[int(e)] for e in self.episode_index[rows]], dtype=np.int64)
+        return Demos(
+            self.observations[rows],
+            self.actions[rows],
+            self.next_observations[rows],
+            new_index,
+            None if self.rewards is None else self.rewards[rows],
+        )
+
+    def split(self, val_episodes: int, seed: int | None = None) -> tuple[Demos, Demos]:
+        """Split by episode into (train, validation); validation gets ``val_episodes`` episodes.
+
+        Without a seed the last episodes go to validation; with one they are drawn at random.
+        """
+        ids = np.unique(self.episode_index)
+        if not 1 <= val_episodes < len(ids):
+            raise DemosError(
+                f"val_episodes must be between 1 and {len(ids) - 1} for {len(ids)} episodes, "
+                f"got {val_episodes}"
+            )
+        if seed is not None:
+            ids = np.random.default_rng(seed).permutation(ids)
+        return self.select_episodes(ids[:-val_episodes]), self.select_episodes(ids[-val_episodes:])
+
+    def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
+        """Raise :class:`SpaceMismatchError` if the dims do not match flat Box spaces."""
+        for what, dim, space in (
+            ("observation", self.obs_dim, observation_space),
+            ("action", self.act_dim, action_space),
+        ):
+            expected = int(np.prod(space.shape)) if space.shape else None
+            if expected != dim:
+                raise SpaceMismatchError(
+                    f"demos have {what} dim {dim} but the {what} space is {space} (dim {expected})"
+                )
+
+    # ------------------------------------------------------------------ persistence
+    def save(self, path: str | os.PathLike) -> None:
+        """Write an ``.npz`` file atomically (a crash never leaves a half-written file)."""
+        from sb3_decil.checkpoint import atomic_write
+
+        arrays = {name: getattr(self, name) for name in _ARRAY_FIELDS if getattr(self, name) is not None}
+        atomic_write(path, lambda handle: np.savez(handle, **arrays))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> Demos:
+        """Read a file written by :meth:`save`."""
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                missing = [n for n in _ARRAY_FIELDS[:4] if n not in data.files]
+                if missing:
+                    raise DemosError(f"{path} is not an sb3_decil demos file: missing {missing}")
+                return cls(**{n: data[n] for n in _ARRAY_FIELDS if n in data.files})
+        except (OSError, ValueError, EOFError) as error:
+            if isinstance(error, DemosError):
+                raise
+            raise DemosError(f"could not read demos from {path}: {error}") from error

@@ -1,0 +1,15 @@
+"""Exceptions raised by sb3_decil. All subclass ``ValueError`` so callers can catch broadly."""
+
+from __future__ import annotations
+
+
+class DemosError(ValueError):
+    """Demonstrations are empty, malformed, non-finite or do not match the spaces."""
+
+
+class CheckpointError(ValueError):
+    """A file is not an sb3_decil checkpoint, is corrupt, or has an unsupported format version."""
+
+
+class SpaceMismatchError(ValueError):
+    """Observation/action spaces of a policy, demos or environment do not agree."""

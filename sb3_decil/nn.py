@@ -1,0 +1,85 @@
+"""Building blocks shared by every method: the paper's MLP and the in-policy normalizer."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+NORMALIZATIONS = ("standard", "paper", "none")
+PAPER_EPS = 1e-8
+
+
+class SkipSumMLP(nn.Module):
+    """The DeCIL paper's MLP: ``n_layers`` ReLU layers of equal width, all hidden activations
+    summed, then tanh, then a linear head.
+
+    Shapes: input (B, in_dim) -> output (B, out_dim). The tanh bounds the readout features, so
+    outputs stay bounded for any input magnitude.
+    """
+
+    def __init__(self, in_dim: int, out_dim: int, hidden_dim: int = 256, n_layers: int = 4) -> None:
+        super().__init__()
+        if n_layers < 1 or hidden_dim < 1:
+            raise ValueError(f"need n_layers >= 1 and hidden_dim >= 1, got {n_layers}, {hidden_dim}")
+        widths = [in_dim] + [hidden_dim] * n_layers
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.head = nn.Linear(hidden_dim, out_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        total = 0.0
+        for layer in self.hidden:
+            x = torch.relu(layer(x))
+            total = total + x
+        return self.head(torch.tanh(total))
+
+
+class Normalizer(nn.Module):
+    """Per-dimension affine normalization held as buffers (so it is saved with the policy).
+
+    Modes:
+    - ``"standard"`` (default): ``(x - mean) / max(std, std_floor)``. A dimension that never
+      varies in the demos is divided by ``std_floor`` (raw units), not by ~0, so noise on it
+      is amplified at most ``1 / std_floor`` times.
+    - ``"paper"``: the authors' ``(x - mean) / (std + 1e-8)`` (spec B1). On a dimension that
+      is constant in the demos (MetaWorld's zero-padded object slots), sensor noise of size n
+      reaches the network as n * 1e8: this is what makes BC "collapse" at tiny noise levels.
+    - ``"none"``: identity.
+    """
+
+    def __init__(self, dim: int, mode: str = "standard", std_floor: float = 1e-2) -> None:
+        super().__init__()
+        if mode not in NORMALIZATIONS:
+            raise ValueError(f"normalization must be one of {NORMALIZATIONS}, got {mode!r}")
+        if not std_floor > 0:
+            raise ValueError(f"std_floor must be > 0, got {std_floor}")
+        self.mode = mode
+        self.std_floor = float(std_floor)
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("scale", torch.ones(dim))
+        self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
+
+    def fit(self, data: np.ndarray) -> None:
+        """Set mean and scale from ``data`` of shape (N, dim) (population std, ddof=0)."""
+        data = np.asarray(data, dtype=np.float64)
+        mean, std = data.mean(axis=0), data.std(axis=0)
+        if self.mode == "standard":
+            scale = np.maximum(std, self.std_floor)
+        elif self.mode == "paper":
+            scale = std + PAPER_EPS
+        else:
+            mean, scale = np.zeros_like(mean), np.ones_like(std)
+        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.scale.copy_(torch.as_tensor(scale, dtype=torch.float32))
+        self.fitted.fill_(True)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw units -> normalized units."""
+        return (x - self.mean) / self.scale
+
+    def unnormalize(self, z: torch.Tensor) -> torch.Tensor:
+        """Normalized units -> raw units."""
+        return z * self.scale + self.mean
+
+    def extra_repr(self) -> str:
+        return f"dim={self.mean.numel()}, mode={self.mode!r}, std_floor={self.std_floor}"
