@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policy import ImitationPolicy
 from sb3_decil.training import Batch

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
@@ -32,7 +32,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> 
     """Call ``write(handle)`` on a temp file in the target folder, fsync, then rename it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    # Not tempfile.mkstemp: it creates the file with mode 0600, which os.replace would keep.
+    # Mode 0o666 lets the umask apply, as for a plain open(path, "wb").
+    temp_name = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp"
+    descriptor = os.open(temp_name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
     try:
         with os.fdopen(descriptor, "wb") as handle:
             write(handle)
@@ -116,6 +119,8 @@ def read_checkpoint(path: str | os.PathLike, device: torch.device | str = "cpu")
             if METADATA_KEY not in metadata:
                 raise CheckpointError(f"{path} is a safetensors file but not an sb3_decil checkpoint")
             header = json.loads(metadata[METADATA_KEY])
+            if not isinstance(header, dict):
+                raise CheckpointError(f"{path} has sb3_decil metadata that is not a JSON object")
             tensors = {name: handle.get_tensor(name) for name in handle.keys()}  # noqa: SIM118
     except CheckpointError:
         raise

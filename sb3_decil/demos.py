@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import zipfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
@@ -76,6 +77,14 @@ class Demos:
             )
         if self.episode_index.min() < 0:
             raise DemosError("episode_index must be >= 0")
+        boundaries = np.count_nonzero(np.diff(self.episode_index)) + 1
+        if boundaries != len(np.unique(self.episode_index)):
+            # Interleaved episodes (e.g. collected from a VecEnv): group each episode's rows,
+            # keeping their time order.
+            order = np.argsort(self.episode_index, kind="stable")
+            for name in _ARRAY_FIELDS:
+                if getattr(self, name) is not None:
+                    setattr(self, name, getattr(self, name)[order])
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -156,7 +165,7 @@ class Demos:
         if hasattr(data, "next_obs") and hasattr(data, "dones"):
             dones = np.asarray(data.dones, dtype=bool).reshape(-1)
             episode_index = np.concatenate([[0], np.cumsum(dones[:-1])]).astype(np.int64)
-            return cls(data.obs, data.acts, data.next_obs, episode_index)
+            return cls(data.obs, data.acts, data.next_obs, episode_index, getattr(data, "rews", None))
         if isinstance(data, Sequence) and all(hasattr(t, "obs") and hasattr(t, "acts") for t in data):
             return cls.from_episodes(
                 {"observations": t.obs, "actions": t.acts, "rewards": getattr(t, "rews", None)}
@@ -293,12 +302,15 @@ class Demos:
     def load(cls, path: str | os.PathLike) -> Demos:
         """Read a file written by :meth:`save`."""
         try:
-            with np.load(path, allow_pickle=False) as data:
+            data = np.load(path, allow_pickle=False)
+            if not isinstance(data, np.lib.npyio.NpzFile):
+                raise DemosError(f"{path} is not an sb3_decil demos file: not an .npz archive")
+            with data:
                 missing = [n for n in _ARRAY_FIELDS[:4] if n not in data.files]
                 if missing:
                     raise DemosError(f"{path} is not an sb3_decil demos file: missing {missing}")
                 return cls(**{n: data[n] for n in _ARRAY_FIELDS if n in data.files})
-        except (OSError, ValueError, EOFError) as error:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
             if isinstance(error, DemosError):
                 raise
             raise DemosError(f"could not read demos from {path}: {error}") from error

@@ -23,7 +23,7 @@ class SkipSumMLP(nn.Module):
         if n_layers < 1 or hidden_dim < 1:
             raise ValueError(f"need n_layers >= 1 and hidden_dim >= 1, got {n_layers}, {hidden_dim}")
         widths = [in_dim] + [hidden_dim] * n_layers
-        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
         self.head = nn.Linear(hidden_dim, out_dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -283,7 +283,7 @@ class ImitationPolicy(BasePolicy):
                 **header["kwargs"],
             )
             policy.load_state_dict(tensors, strict=True)
-        except (KeyError, TypeError, RuntimeError) as error:
+        except (KeyError, TypeError, ValueError, RuntimeError) as error:
             raise CheckpointError(f"{path} does not describe a valid {class_name}: {error}") from error
         if env is not None:
             checkpoint.check_spaces_match(

@@ -107,7 +107,7 @@ def train(
                 policy.set_training_mode(True)
             log.append(entry)
             if epoch % max(1, n_epochs // 200) == 0 or epoch + 1 == n_epochs:
-                bar.set_postfix(loss=f"{entry['loss']:.4g}")
+                bar.set_postfix(loss=f"{entry['loss']:.4g}", refresh=False)
             if callback is not None and callback(entry) is False:
                 break
     except KeyboardInterrupt:

@@ -1,0 +1,203 @@
+"""Command line: ``sb3-decil {demo,collect,train,eval}`` (also ``python -m sb3_decil``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from sb3_decil.bc import BC
+from sb3_decil.decil import DeCIL
+from sb3_decil.demos import Demos
+from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.errors import CheckpointError, DemosError, SpaceMismatchError
+from sb3_decil.evaluation import EvalResult, evaluate
+from sb3_decil.experts import IntersectionExpert
+from sb3_decil.policy import POLICY_CLASSES, ImitationPolicy, load_policy
+
+CASES = {"case 1": {}, "case 2": {"human": "self_centered"}}
+EVAL_SEED = 10_000
+"""Evaluation episodes are seeded from here on, disjoint from the demo seeds 0, 1, ..."""
+
+
+def _parse_kwargs(pairs: Sequence[str]) -> dict[str, Any]:
+    """``["noise_std=0.2", "variant=joint"]`` -> kwargs; values are JSON when they parse."""
+    kwargs: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"error: expected key=value, got {pair!r}")
+        try:
+            kwargs[key] = json.loads(value)
+        except json.JSONDecodeError:
+            kwargs[key] = value
+    return kwargs
+
+
+def _policy_class(name: str) -> type[ImitationPolicy]:
+    by_lower = {key.lower(): cls for key, cls in POLICY_CLASSES.items()}
+    if name.lower() not in by_lower:
+        raise SystemExit(f"error: unknown method {name!r}; choose from {sorted(POLICY_CLASSES)}")
+    return by_lower[name.lower()]
+
+
+def results_table(results: dict[str, dict[str, EvalResult]]) -> str:
+    """Markdown table: one row per method, one column per case, mean ± SEM."""
+    cases = list(next(iter(results.values())))
+    lines = ["| method | " + " | ".join(cases) + " |", "|---" * (len(cases) + 1) + "|"]
+    for method, row in results.items():
+        lines.append(f"| {method} | " + " | ".join(f"{row[c].mean:.2f} ± {row[c].sem:.2f}" for c in cases) + " |")
+    return "\n".join(lines)
+
+
+def plot_results(results: dict[str, dict[str, EvalResult]], path: Path) -> bool:
+    """Bar chart of mean return ± SEM per method and case; False if matplotlib is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib is not installed (pip install 'sb3-decil[bench]'): no plot written")
+        return False
+    methods = list(results)
+    cases = list(results[methods[0]])
+    figure, axis = plt.subplots(figsize=(6, 3.5))
+    width = 0.8 / len(methods)
+    for i, method in enumerate(methods):
+        xs = [c + (i - (len(methods) - 1) / 2) * width for c in range(len(cases))]
+        means = [results[method][case].mean for case in cases]
+        sems = [results[method][case].sem for case in cases]
+        axis.bar(xs, means, width, yerr=sems, capsize=3, label=method)
+    axis.set_xticks(range(len(cases)), cases)
+    axis.set_ylabel("return (= -cost), mean ± SEM")
+    axis.set_title("Intersection")
+    axis.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return True
+
+
+def _evaluate_cases(policy: Any, episodes: int, seed: int) -> dict[str, EvalResult]:
+    return {case: evaluate(policy, INTERSECTION_ID, episodes, seed=seed, env_kwargs=kw) for case, kw in CASES.items()}
+
+
+def cmd_demo(args: argparse.Namespace) -> None:
+    start = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    env = gym.make(INTERSECTION_ID)
+    demos = Demos.collect(env, IntersectionExpert(), n_episodes=args.n_demos, seed=args.seed)
+    demos.save(out / "demos.npz")
+    print(f"collected {demos}")
+    results = {"expert": _evaluate_cases(IntersectionExpert(), args.episodes, EVAL_SEED)}
+    for name, cls in (("BC", BC), ("DeCIL", DeCIL)):
+        policy = cls(env.observation_space, env.action_space, seed=args.seed)
+        policy.learn_from_demos(demos, n_epochs=args.n_epochs, progress_bar=not args.no_progress)
+        policy.save(out / f"{name.lower()}.safetensors")
+        results[name] = _evaluate_cases(policy, args.episodes, EVAL_SEED)
+    table = results_table(results)
+    elapsed = time.perf_counter() - start
+    summary = (
+        f"Intersection, {args.n_demos} demos, {args.episodes} evaluation episodes per cell "
+        f"(return = -cost, higher is better; ± is the SEM over episodes)\n\n{table}\n\n"
+        f"wall time: {elapsed:.0f} s\n"
+    )
+    (out / "results.md").write_text(summary)
+    plotted = plot_results(results, out / "results.png")
+    print("\n" + summary)
+    print(f"wrote {out}/: demos.npz, bc.safetensors, decil.safetensors, results.md" + (", results.png" if plotted else ""))
+
+
+def cmd_collect(args: argparse.Namespace) -> None:
+    env = gym.make(args.env, **_parse_kwargs(args.env_kwargs))
+    if args.env != INTERSECTION_ID:
+        raise SystemExit(f"error: collect has a scripted expert only for {INTERSECTION_ID}")
+    demos = Demos.collect(env, IntersectionExpert(), n_episodes=args.n_episodes, seed=args.seed)
+    demos.save(args.out)
+    print(f"wrote {demos} to {args.out}")
+
+
+def cmd_train(args: argparse.Namespace) -> None:
+    demos = Demos.load(args.demos)
+    env = gym.make(args.env, **_parse_kwargs(args.env_kwargs))
+    cls = _policy_class(args.method)
+    policy = cls(env.observation_space, env.action_space, seed=args.seed, **_parse_kwargs(args.kwargs))
+    val_demos = None
+    if args.val_episodes:
+        demos, val_demos = demos.split(val_episodes=args.val_episodes)
+    log = policy.learn_from_demos(
+        demos, n_epochs=args.n_epochs, batch_size=args.batch_size, val_demos=val_demos, progress_bar=not args.no_progress
+    )
+    policy.save(args.out)
+    last = {k: round(v, 6) for k, v in log[-1].items()} if log else {}
+    print(f"trained {cls.__name__} on {demos}; last epoch: {last}; saved to {args.out}")
+
+
+def cmd_eval(args: argparse.Namespace) -> None:
+    policy = load_policy(args.policy, device=args.device)
+    result = evaluate(policy, args.env, args.episodes, seed=args.seed, env_kwargs=_parse_kwargs(args.env_kwargs))
+    print(f"{type(policy).__name__} on {args.env}: return {result}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sb3-decil", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser("demo", help="collect Intersection demos, train BC and DeCIL, evaluate, plot")
+    demo.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
+    demo.add_argument("--n-demos", type=int, default=10)
+    demo.add_argument("--episodes", type=int, default=100, help="evaluation episodes per case")
+    demo.add_argument("--n-epochs", type=int, default=None, help="default: 6000 gradient steps")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--no-progress", action="store_true")
+    demo.set_defaults(func=cmd_demo)
+
+    collect = sub.add_parser("collect", help="collect expert demos into an .npz file")
+    collect.add_argument("out")
+    collect.add_argument("--env", default=INTERSECTION_ID)
+    collect.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
+    collect.add_argument("--n-episodes", type=int, default=10)
+    collect.add_argument("--seed", type=int, default=0)
+    collect.set_defaults(func=cmd_collect)
+
+    train = sub.add_parser("train", help="train a policy on a demos file and save it")
+    train.add_argument("demos", help=".npz written by `collect` or Demos.save")
+    train.add_argument("--method", default="DeCIL", help=f"one of {sorted(POLICY_CLASSES)}")
+    train.add_argument("--out", required=True, help="checkpoint path (.safetensors)")
+    train.add_argument("--env", default=INTERSECTION_ID, help="gives the spaces")
+    train.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
+    train.add_argument("--kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="policy arguments")
+    train.add_argument("--n-epochs", type=int, default=None)
+    train.add_argument("--batch-size", type=int, default=1024)
+    train.add_argument("--val-episodes", type=int, default=0)
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--no-progress", action="store_true")
+    train.set_defaults(func=cmd_train)
+
+    evaluate_cmd = sub.add_parser("eval", help="evaluate a saved policy")
+    evaluate_cmd.add_argument("policy", help="checkpoint path (.safetensors)")
+    evaluate_cmd.add_argument("--env", default=INTERSECTION_ID)
+    evaluate_cmd.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
+    evaluate_cmd.add_argument("--episodes", type=int, default=100)
+    evaluate_cmd.add_argument("--seed", type=int, default=EVAL_SEED)
+    evaluate_cmd.add_argument("--device", default="auto")
+    evaluate_cmd.set_defaults(func=cmd_eval)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except (CheckpointError, DemosError, SpaceMismatchError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,49 @@
+"""Fixtures shared by the test suite: Intersection demos and policies trained once per session."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import gymnasium as gym
+import pytest
+
+import sb3_decil  # noqa: F401  (registers the envs)
+from sb3_decil import BC, DeCIL, Demos, ImitationPolicy
+from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.experts import IntersectionExpert
+
+POLICY_FACTORIES: dict[str, Callable[..., ImitationPolicy]] = {
+    "BC": lambda obs_space, act_space, **kw: BC(obs_space, act_space, **kw),
+    "DeCIL": lambda obs_space, act_space, **kw: DeCIL(obs_space, act_space, **kw),
+    "DeCIL-joint": lambda obs_space, act_space, **kw: DeCIL(obs_space, act_space, variant="joint", **kw),
+}
+"""Every policy the shared harness runs; later methods add themselves here."""
+
+
+@pytest.fixture(scope="session")
+def intersection_env() -> gym.Env:
+    return gym.make(INTERSECTION_ID)
+
+
+@pytest.fixture(scope="session")
+def intersection_demos(intersection_env) -> Demos:
+    """10 expert episodes, seeds 0..9."""
+    return Demos.collect(intersection_env, IntersectionExpert(), n_episodes=10, seed=0)
+
+
+_trained: dict[str, ImitationPolicy] = {}
+
+
+@pytest.fixture(scope="session")
+def trained_policy(intersection_env, intersection_demos) -> Callable[[str], ImitationPolicy]:
+    """``trained_policy(name)``: the named policy with default settings, trained once on the
+    10 demos (seed 0) and cached for the whole session."""
+
+    def get(name: str) -> ImitationPolicy:
+        if name not in _trained:
+            policy = POLICY_FACTORIES[name](intersection_env.observation_space, intersection_env.action_space, seed=0)
+            policy.learn_from_demos(intersection_demos)
+            _trained[name] = policy
+        return _trained[name]
+
+    return get

@@ -1,0 +1,403 @@
+"""Tests of sb3_decil.checkpoint and the policies' save/load: atomicity, no pickle, clear errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from safetensors import safe_open
+from safetensors.torch import save_file
+
+from sb3_decil import (
+    BC,
+    CheckpointError,
+    DeCIL,
+    Demos,
+    SpaceMismatchError,
+    __version__,
+    checkpoint,
+    load_policy,
+)
+from sb3_decil.checkpoint import (
+    FORMAT_VERSION,
+    METADATA_KEY,
+    atomic_write,
+    read_checkpoint,
+    space_from_json,
+    space_to_json,
+)
+
+OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)
+ACT_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+
+def small_demos(seed: int = 0) -> Demos:
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for _ in range(3):
+        obs = np.cumsum(rng.normal(size=(9, 3)), axis=0)
+        obs[:, 2] = 0.25  # a constant dim, as MetaWorld's padded slots
+        episodes.append({"observations": obs, "actions": np.tanh(rng.normal(size=(8, 2)))})
+    return Demos.from_episodes(episodes)
+
+
+def trained_bc(seed: int = 0) -> BC:
+    policy = BC(OBS_SPACE, ACT_SPACE, hidden_dim=16, n_layers=2, seed=seed)
+    policy.learn_from_demos(small_demos(seed), n_epochs=3)
+    return policy
+
+
+def assert_same_state(a: torch.nn.Module, b: torch.nn.Module) -> None:
+    sa, sb = a.state_dict(), b.state_dict()
+    assert sa.keys() == sb.keys()
+    for name in sa:
+        assert torch.equal(sa[name].cpu(), sb[name].cpu()), name
+
+
+def header_of(path) -> dict:
+    with safe_open(str(path), framework="pt") as handle:
+        return json.loads(handle.metadata()[METADATA_KEY])
+
+
+# ---------------------------------------------------------------------- atomic_write
+def test_atomic_write_writes_and_replaces(tmp_path):
+    path = tmp_path / "sub" / "file.bin"  # the folder is created
+    atomic_write(path, lambda handle: handle.write(b"first"))
+    assert path.read_bytes() == b"first"
+    atomic_write(path, lambda handle: handle.write(b"second"))
+    assert path.read_bytes() == b"second"
+    assert os.listdir(path.parent) == ["file.bin"]
+
+
+@pytest.mark.parametrize("exception", [RuntimeError, KeyboardInterrupt])
+def test_atomic_write_failure_keeps_previous_content(tmp_path, exception):
+    path = tmp_path / "file.bin"
+    path.write_bytes(b"previous content")
+
+    def write(handle):
+        handle.write(b"half of the new cont")
+        raise exception("crash while writing")
+
+    with pytest.raises(exception, match="crash while writing"):
+        atomic_write(path, write)
+    assert path.read_bytes() == b"previous content"
+    assert os.listdir(tmp_path) == ["file.bin"]  # no temp file left behind
+
+
+def test_atomic_write_failure_without_previous_file_leaves_nothing(tmp_path):
+    def write(handle):
+        handle.write(b"partial")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        atomic_write(tmp_path / "file.bin", write)
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX permissions")
+def test_atomic_write_file_mode_follows_umask(tmp_path):
+    old_umask = os.umask(0o022)
+    try:
+        atomic_write(tmp_path / "file.bin", lambda handle: handle.write(b"x"))
+        with open(tmp_path / "plain.bin", "wb") as handle:
+            handle.write(b"x")
+    finally:
+        os.umask(old_umask)
+    mode = (tmp_path / "file.bin").stat().st_mode & 0o777
+    assert mode == (tmp_path / "plain.bin").stat().st_mode & 0o777 == 0o644
+
+
+# ---------------------------------------------------------------------- crash during a policy save
+def _fail_serialization(monkeypatch):
+    def boom(*args, **kwargs):
+        raise RuntimeError("simulated crash in safetensors.torch.save")
+
+    monkeypatch.setattr(checkpoint, "save_tensors_to_bytes", boom)
+
+
+def _fail_after_partial_write(monkeypatch):
+    # The new bytes are already in the temp file when fsync "crashes", before the rename.
+    def boom(fd):
+        raise RuntimeError("simulated crash before the rename")
+
+    monkeypatch.setattr(checkpoint.os, "fsync", boom)
+
+
+@pytest.mark.parametrize("crash", [_fail_serialization, _fail_after_partial_write])
+def test_crash_during_second_save_keeps_old_checkpoint(tmp_path, monkeypatch, crash):
+    path = tmp_path / "policy.safetensors"
+    old = BC(OBS_SPACE, ACT_SPACE, hidden_dim=16, n_layers=2, seed=0)
+    old.save(path)
+    old_bytes = path.read_bytes()
+
+    new = trained_bc(seed=1)
+    crash(monkeypatch)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        new.save(path)
+    monkeypatch.undo()
+
+    assert path.read_bytes() == old_bytes
+    assert os.listdir(tmp_path) == ["policy.safetensors"]
+    loaded = load_policy(path, device="cpu")
+    assert isinstance(loaded, BC)
+    assert_same_state(loaded, old)
+    assert not bool(loaded.obs_normalizer.fitted)  # the old, untrained policy, not the new one
+
+
+# ---------------------------------------------------------------------- unreadable files
+@pytest.fixture
+def saved_bc(tmp_path):
+    path = tmp_path / "bc.safetensors"
+    trained_bc().save(path)
+    return path
+
+
+@pytest.mark.parametrize("reader", [read_checkpoint, load_policy, BC.load], ids=["read_checkpoint", "load_policy", "BC.load"])
+def test_missing_file(tmp_path, reader):
+    with pytest.raises(CheckpointError, match="no checkpoint at"):
+        reader(tmp_path / "missing.safetensors")
+
+
+@pytest.mark.parametrize("reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"])
+def test_random_bytes(tmp_path, reader):
+    path = tmp_path / "random.safetensors"
+    path.write_bytes(np.random.default_rng(0).bytes(500))
+    with pytest.raises(CheckpointError, match="not a readable sb3_decil checkpoint"):
+        reader(path)
+
+
+@pytest.mark.parametrize("reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"])
+def test_truncated_checkpoint(tmp_path, saved_bc, reader):
+    raw = saved_bc.read_bytes()
+    path = tmp_path / "truncated.safetensors"
+    path.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CheckpointError, match="corrupt, truncated or another format"):
+        reader(path)
+
+
+def test_torch_pickle_file_is_refused(tmp_path):
+    path = tmp_path / "model.pt"
+    torch.save({"w": torch.zeros(2)}, path)
+    with pytest.raises(CheckpointError, match="not a readable sb3_decil checkpoint"):
+        load_policy(path)
+
+
+@pytest.mark.parametrize("reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"])
+def test_safetensors_without_our_metadata(tmp_path, reader):
+    path = tmp_path / "plain.safetensors"
+    save_file({"weight": torch.ones(2, 2)}, str(path), metadata={"format": "pt"})
+    with pytest.raises(CheckpointError, match="is a safetensors file but not an sb3_decil checkpoint"):
+        reader(path)
+    save_file({"weight": torch.ones(2, 2)}, str(path))  # no metadata at all
+    with pytest.raises(CheckpointError, match="not an sb3_decil checkpoint"):
+        reader(path)
+
+
+def rewrite_header(source, target, **changes) -> None:
+    """Copy a checkpoint with its sb3_decil metadata changed (None deletes a key)."""
+    tensors, header = read_checkpoint(source)
+    for key, value in changes.items():
+        if value is None:
+            header.pop(key)
+        else:
+            header[key] = value
+    save_file(tensors, str(target), metadata={METADATA_KEY: json.dumps(header)})
+
+
+@pytest.mark.parametrize("reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"])
+def test_unsupported_format_version(tmp_path, saved_bc, reader):
+    path = tmp_path / "future.safetensors"
+    rewrite_header(saved_bc, path, format_version=999)
+    with pytest.raises(CheckpointError, match=f"format version 999.*reads version {FORMAT_VERSION}"):
+        reader(path)
+    rewrite_header(saved_bc, path, format_version=None)
+    with pytest.raises(CheckpointError, match="format version None"):
+        reader(path)
+
+
+@pytest.mark.parametrize(
+    ("metadata", "message"),
+    [("{not json", "not a readable sb3_decil checkpoint"), ("[1, 2]", "not a JSON object"), ("3", "not a JSON object")],
+)
+def test_bad_metadata_document(tmp_path, metadata, message):
+    path = tmp_path / "bad.safetensors"
+    save_file({"weight": torch.ones(2)}, str(path), metadata={METADATA_KEY: metadata})
+    with pytest.raises(CheckpointError, match=message):
+        load_policy(path)
+
+
+def test_unknown_class(tmp_path, saved_bc):
+    path = tmp_path / "unknown.safetensors"
+    rewrite_header(saved_bc, path, **{"class": "GAIL"})
+    with pytest.raises(CheckpointError, match="unknown policy class 'GAIL'"):
+        load_policy(path)
+
+
+def test_invalid_kwargs_or_tensors(tmp_path, saved_bc):
+    path = tmp_path / "bad_kwargs.safetensors"
+    rewrite_header(saved_bc, path, kwargs={"hidden_dim": 16, "n_layers": 2, "no_such_argument": 1})
+    with pytest.raises(CheckpointError, match="does not describe a valid BC"):
+        load_policy(path)
+    rewrite_header(saved_bc, path, kwargs={"hidden_dim": 32, "n_layers": 2})  # weights of another shape
+    with pytest.raises(CheckpointError, match="does not describe a valid BC"):
+        load_policy(path)
+    rewrite_header(saved_bc, path, observation_space=None)
+    with pytest.raises(CheckpointError, match="does not describe a valid BC"):
+        load_policy(path)
+
+
+def test_bc_checkpoint_loaded_as_decil(saved_bc):
+    with pytest.raises(CheckpointError, match="holds a BC policy, not a DeCIL.*load_policy"):
+        DeCIL.load(saved_bc)
+
+
+# ---------------------------------------------------------------------- spaces
+class BoxEnv(gymnasium.Env):
+    """A do-nothing env with chosen Box spaces."""
+
+    def __init__(self, obs_dim: int = 3, act_dim: int = 2, act_high: float = 1.0) -> None:
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+        self.action_space = spaces.Box(-act_high, act_high, shape=(act_dim,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(self.observation_space.shape, dtype=np.float32), {}
+
+    def step(self, action):
+        return np.zeros(self.observation_space.shape, dtype=np.float32), 0.0, True, False, {}
+
+
+def test_load_with_matching_env(saved_bc):
+    policy = BC.load(saved_bc, env=BoxEnv(), device="cpu")
+    assert isinstance(policy, BC)
+
+
+@pytest.mark.parametrize(
+    ("env", "message"),
+    [
+        (BoxEnv(obs_dim=5), "policy observation space"),
+        (BoxEnv(act_dim=3), "policy action space"),
+        (BoxEnv(act_high=2.0), "policy action space"),
+    ],
+    ids=["obs_dim", "act_dim", "act_bounds"],
+)
+def test_load_with_env_of_other_spaces(saved_bc, env, message):
+    with pytest.raises(SpaceMismatchError, match=message):
+        load_policy(saved_bc, env=env)
+
+
+@pytest.mark.parametrize(
+    "space",
+    [
+        spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32),
+        spaces.Box(low=np.array([-1.0, -np.inf, 0.0]), high=np.array([np.inf, 2.5, 1e-3]), dtype=np.float64),
+        spaces.Box(-1.0, 1.0, shape=(2, 2), dtype=np.float32),
+    ],
+    ids=["infinite", "mixed_float64", "2d"],
+)
+def test_space_json_round_trip(space):
+    description = space_to_json(space)
+    text = json.dumps(description)  # as stored in the checkpoint metadata
+    restored = space_from_json(json.loads(text))
+    assert isinstance(restored, spaces.Box)
+    assert restored.shape == space.shape
+    assert restored.dtype == space.dtype
+    np.testing.assert_array_equal(restored.low, space.low)
+    np.testing.assert_array_equal(restored.high, space.high)
+    assert checkpoint.spaces_equal(restored, space)
+    # Infinite bounds are stored as floats (JSON Infinity), not clipped to a finite value.
+    np.testing.assert_array_equal(np.isinf(description["low"]), np.isinf(space.low).reshape(-1))
+    np.testing.assert_array_equal(np.isinf(description["high"]), np.isinf(space.high).reshape(-1))
+
+
+def test_space_json_errors():
+    with pytest.raises(SpaceMismatchError, match="only Box spaces"):
+        space_to_json(spaces.Discrete(3))
+    with pytest.raises(CheckpointError, match="unsupported space description 'Discrete'"):
+        space_from_json({"type": "Discrete", "n": 3})
+
+
+def test_spaces_equal_ignores_float_width_only():
+    a = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+    assert checkpoint.spaces_equal(a, spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float64))
+    assert not checkpoint.spaces_equal(a, spaces.Box(-1.0, 2.0, shape=(2,), dtype=np.float32))
+    assert not checkpoint.spaces_equal(a, spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32))
+    assert not checkpoint.spaces_equal(a, spaces.Discrete(2))
+
+
+# ---------------------------------------------------------------------- file format
+def test_checkpoint_is_safetensors_not_pickle(saved_bc):
+    raw = saved_bc.read_bytes()
+    assert not raw.startswith(b"PK")  # not a torch.save zip archive
+    # A safetensors file is fully explained by: 8-byte header length, JSON header, tensor bytes.
+    # (Its first byte is the low byte of the header length, so it may be 0x80 by chance: the
+    # layout check below is what rules a pickle out.)
+    header_len = int.from_bytes(raw[:8], "little")
+    layout = json.loads(raw[8 : 8 + header_len])
+    ends = [entry["data_offsets"][1] for key, entry in layout.items() if key != "__metadata__"]
+    assert 8 + header_len + max(ends) == len(raw)
+    for marker in (b"_rebuild_tensor", b"torch._utils", b"collections\nOrderedDict", b"cnumpy"):
+        assert marker not in raw
+    if raw[:1] == b"\x80":
+        assert header_len % 256 == 0x80
+
+    policy = BC(OBS_SPACE, ACT_SPACE, hidden_dim=16, n_layers=2, seed=0)
+    with safe_open(str(saved_bc), framework="pt") as handle:
+        assert set(handle.keys()) == set(policy.state_dict().keys())
+
+
+def test_metadata_content(saved_bc):
+    header = header_of(saved_bc)
+    assert header["class"] == "BC"
+    assert header["format_version"] == FORMAT_VERSION
+    assert header["package_version"] == __version__
+    kwargs = header["kwargs"]
+    assert kwargs["hidden_dim"] == 16 and kwargs["n_layers"] == 2 and kwargs["seed"] == 0
+    assert kwargs["normalization"] == "standard"
+    assert {"learning_rate", "weight_decay", "std_floor"} <= kwargs.keys()
+    assert "device" not in kwargs and "observation_space" not in kwargs
+    assert space_from_json(header["observation_space"]).shape == (3,)
+    assert checkpoint.spaces_equal(space_from_json(header["action_space"]), ACT_SPACE)
+
+
+def test_decil_kwargs_round_trip(tmp_path):
+    policy = DeCIL(OBS_SPACE, ACT_SPACE, variant="joint", noise_std=0.05, action_loss_weight=0.25,
+                   hidden_dim=16, n_layers=2, normalization="paper", seed=3)
+    path = tmp_path / "decil.safetensors"
+    policy.save(path)
+    header = header_of(path)
+    assert header["class"] == "DeCIL"
+    assert header["kwargs"]["variant"] == "joint" and header["kwargs"]["noise_std"] == 0.05
+    loaded = load_policy(path, device="cpu")
+    assert isinstance(loaded, DeCIL)
+    assert (loaded.variant, loaded.noise_std, loaded.action_loss_weight) == ("joint", 0.05, 0.25)
+    assert loaded.normalization == "paper" and loaded.obs_normalizer.mode == "paper"
+    assert_same_state(loaded, policy)
+
+
+# ---------------------------------------------------------------------- normalizers travel with the policy
+def test_normalizer_buffers_saved_with_policy(tmp_path):
+    policy = trained_bc()
+    assert bool(policy.obs_normalizer.fitted)
+    assert policy.obs_normalizer.scale[2].item() == pytest.approx(policy.std_floor)  # constant dim
+    path = tmp_path / "bc.safetensors"
+    policy.save(path)
+
+    loaded = load_policy(path, device="cpu")
+    for name in ("obs_normalizer", "action_normalizer"):
+        ours, theirs = getattr(policy, name), getattr(loaded, name)
+        assert torch.equal(ours.mean.cpu(), theirs.mean.cpu())
+        assert torch.equal(ours.scale.cpu(), theirs.scale.cpu())
+        assert bool(theirs.fitted)
+    # The fitted statistics are not the defaults (0, 1), so the check above is meaningful.
+    assert not torch.equal(loaded.obs_normalizer.mean.cpu(), torch.zeros(3))
+    assert_same_state(loaded, policy)
+
+    observations = small_demos().observations[:5]
+    np.testing.assert_array_equal(loaded.predict(observations)[0], policy.predict(observations)[0])

@@ -1,0 +1,167 @@
+"""The shared harness: every sb3_decil policy must pass these tests."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_decil import SpaceMismatchError, load_policy
+from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.evaluation import evaluate
+from sb3_decil.experts import IntersectionExpert
+from tests.conftest import POLICY_FACTORIES
+
+NAMES = sorted(POLICY_FACTORIES)
+EVAL_EPISODES = 100
+EVAL_SEED = 10_000
+# Measured on this setup (10 demos, seed 0; 100 case-1 episodes from seed 10000):
+# expert 14.98 +- 0.60, BC 13.73 +- 0.57, DeCIL 14.40 +- 0.60, a zero-action policy ~ -0.5.
+# A policy passes if it is within MARGIN of the expert measured on the same episodes.
+MARGIN = 2.5
+
+
+@pytest.fixture(scope="module")
+def expert_case1():
+    return evaluate(IntersectionExpert(), INTERSECTION_ID, EVAL_EPISODES, seed=EVAL_SEED)
+
+
+def _tiny(name, env, seed=0):
+    return POLICY_FACTORIES[name](env.observation_space, env.action_space, hidden_dim=32, n_layers=2, seed=seed)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_learns_intersection_close_to_expert(name, trained_policy, expert_case1):
+    policy = trained_policy(name)
+    result = evaluate(policy, INTERSECTION_ID, EVAL_EPISODES, seed=EVAL_SEED)
+    zero = evaluate(_ZeroPolicy(), INTERSECTION_ID, 20, seed=EVAL_SEED)
+    assert result.mean > zero.mean + 8.0, (result, zero)
+    assert result.mean >= expert_case1.mean - MARGIN, f"{name} {result} vs expert {expert_case1}"
+
+
+class _ZeroPolicy:
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return np.zeros((len(observation), 2), dtype=np.float32), state
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_predict_single_and_batched(name, trained_policy, intersection_env):
+    policy = trained_policy(name)
+    obs = np.array([-5.0, 2.0, 3.0, -4.0], dtype=np.float32)
+    action, state = policy.predict(obs, deterministic=True)
+    assert action.shape == (2,) and action.dtype == np.float32 and state is None
+    batch = np.stack([obs + i for i in range(7)])
+    actions, _ = policy.predict(batch, deterministic=True)
+    assert actions.shape == (7, 2)
+    np.testing.assert_allclose(actions[0], action, rtol=1e-5, atol=1e-6)  # BLAS may round batches differently
+    assert np.all(np.abs(actions) <= 1.0)
+    float64_action, _ = policy.predict(obs.astype(np.float64).tolist(), deterministic=True)
+    np.testing.assert_array_equal(float64_action, action)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_save_load_gives_bit_identical_actions(name, trained_policy, tmp_path):
+    policy = trained_policy(name)
+    path = tmp_path / f"{name}.safetensors"
+    policy.save(path)
+    observations = np.random.default_rng(0).uniform(-12, 12, size=(256, 4)).astype(np.float32)
+    expected, _ = policy.predict(observations, deterministic=True)
+    for loaded in (type(policy).load(path, device="cpu"), load_policy(path)):
+        assert type(loaded) is type(policy)
+        assert loaded._get_constructor_parameters() == policy._get_constructor_parameters()
+        actual, _ = loaded.predict(observations, deterministic=True)
+        np.testing.assert_array_equal(actual, expected)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_same_seed_gives_identical_weights(name, intersection_env, intersection_demos):
+    def weights(seed):
+        policy = _tiny(name, intersection_env, seed=seed)
+        policy.learn_from_demos(intersection_demos, n_epochs=5, batch_size=64)
+        return policy.state_dict()
+
+    first, second, other = weights(3), weights(3), weights(4)
+    assert all(torch.equal(first[k], second[k]) for k in first)
+    assert any(not torch.equal(first[k], other[k]) for k in first)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_sb3_evaluate_policy_on_dummy_vec_env(name, trained_policy):
+    policy = trained_policy(name)
+    venv = DummyVecEnv([lambda: Monitor(gym.make(INTERSECTION_ID)) for _ in range(4)])
+    venv.seed(0)
+    returns, lengths = evaluate_policy(policy, venv, n_eval_episodes=8, return_episode_rewards=True)
+    assert len(returns) == 8 and set(lengths) == {20}
+    assert np.all(np.isfinite(returns))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_training_log_and_validation(name, intersection_env, intersection_demos):
+    train, val = intersection_demos.split(val_episodes=2)
+    policy = _tiny(name, intersection_env)
+    log = policy.learn_from_demos(train, n_epochs=4, batch_size=64, val_demos=val)
+    assert [entry["epoch"] for entry in log] == [1, 2, 3, 4]
+    assert log[-1]["steps"] == 4 * int(np.ceil(len(train) / 64))
+    assert all(np.isfinite(entry["loss"]) for entry in log)
+    assert "val_loss" in log[-1] and np.isfinite(log[-1]["val_loss"])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_ctrl_c_keeps_the_weights_trained_so_far(name, intersection_env, intersection_demos):
+    policy = _tiny(name, intersection_env)
+
+    def interrupt(entry):
+        if entry["epoch"] == 3:
+            raise KeyboardInterrupt
+
+    with pytest.warns(UserWarning, match="interrupted after 3 of 50 epochs"):
+        log = policy.learn_from_demos(intersection_demos, n_epochs=50, batch_size=64, callback=interrupt)
+    assert len(log) == 3
+    assert not policy.training
+    action, _ = policy.predict(np.zeros(4, dtype=np.float32))
+    assert np.all(np.isfinite(action))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_bad_observations_raise_clear_errors(name, trained_policy):
+    policy = trained_policy(name)
+    with pytest.raises(ValueError, match=r"shape \(4,\) or \(n_envs, 4\), got \(3,\)"):
+        policy.predict(np.zeros(3, dtype=np.float32))
+    with pytest.raises(ValueError, match=r"got \(2, 5\)"):
+        policy.predict(np.zeros((2, 5), dtype=np.float32))
+    with pytest.raises(ValueError, match="real-valued array, got dtype <U"):
+        policy.predict(np.array(["a", "b", "c", "d"]))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        policy.predict(np.array([0.0, np.nan, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        policy.predict(np.array([[0.0, np.inf, 0.0, 0.0]]))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_untrained_policy_refuses_to_predict(name, intersection_env):
+    with pytest.raises(RuntimeError, match="not trained yet"):
+        _tiny(name, intersection_env).predict(np.zeros(4, dtype=np.float32))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_unsupported_spaces_are_refused(name):
+    box = spaces.Box(-1, 1, (3,), np.float32)
+    with pytest.raises(SpaceMismatchError, match="only gymnasium.spaces.Box action spaces.*Discrete"):
+        POLICY_FACTORIES[name](box, spaces.Discrete(3))
+    with pytest.raises(SpaceMismatchError, match="only gymnasium.spaces.Box observation spaces"):
+        POLICY_FACTORIES[name](spaces.Dict({"x": box}), box)
+    with pytest.raises(SpaceMismatchError, match="1-D Box observation"):
+        POLICY_FACTORIES[name](spaces.Box(0, 1, (2, 3), np.float32), box)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_device_auto_uses_cpu_without_gpu(name, intersection_env):
+    policy = _tiny(name, intersection_env)
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    assert policy.device.type == expected
