@@ -27,6 +27,12 @@ except ImportError:  # running from a source checkout without installing the pac
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from sb3_decil.envs import intersection
 
+import gymnasium as gym  # noqa: E402
+
+import sb3_decil  # noqa: E402,F401  (registers the env)
+from sb3_decil import Demos  # noqa: E402
+from sb3_decil.experts import IntersectionExpert  # noqa: E402
+
 rollout_demonstrators = intersection.rollout_demonstrators
 reference_rollout_demonstrators = intersection.reference_rollout_demonstrators
 
@@ -75,6 +81,11 @@ def main() -> None:
         lambda: reference_rollout_demonstrators(x0, y0, np.random.default_rng(1)),
         max(1, args.repeats // 2),
     )
+    env = gym.make("sb3_decil/Intersection-v0")
+    Demos.collect(env, IntersectionExpert(), n_episodes=2, seed=0)  # warm-up
+    t_collect = _best_time(
+        lambda: Demos.collect(env, IntersectionExpert(), n_episodes=args.episodes, seed=0), args.repeats
+    )
     decisions = args.episodes * 20 * 2
     ratio = t_ref / t_vec
     ratio_seq = t_ref / t_seq
@@ -91,6 +102,9 @@ def main() -> None:
         f"| reference per-candidate loop | {t_ref:.4f} | {1e6 * t_ref / decisions:.1f} | 1.0x |",
         f"| vectorized, one decision at a time (B=1) | {t_seq:.4f} | "
         f"{1e6 * t_seq / decisions:.1f} | {ratio_seq:.1f}x |",
+        f"| `Demos.collect(gym.make(...), IntersectionExpert())` (the public API; env "
+        f"overhead included) | {t_collect:.4f} | {1e6 * t_collect / decisions:.1f} | "
+        f"**{t_ref / t_collect:.1f}x** |",
         f"| vectorized, all episodes in parallel (B={args.episodes}) | {t_vec:.4f} | "
         f"{1e6 * t_vec / decisions:.1f} | **{ratio:.1f}x** |",
         "",

@@ -22,6 +22,8 @@ The episode return equals ``-sum_t C_t`` (the paper's table metric), with
 
 from __future__ import annotations
 
+import math
+
 from typing import Any
 
 import gymnasium as gym
@@ -51,10 +53,6 @@ def _rows(a: np.ndarray, n_rows: int, name: str) -> np.ndarray:
         raise ValueError(f"{name} must have shape (2,) or ({n_rows}, 2), got {a.shape}")
     return a
 
-
-def _hypot(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
-    # sqrt(dx^2 + dy^2): several times faster than np.hypot / np.linalg.norm on these sizes.
-    return np.sqrt(dx * dx + dy * dy)
 
 
 def boltzmann_actions(
@@ -88,38 +86,35 @@ def boltzmann_actions(
     """
     x = _as_points(positions, "positions")
     single = x.ndim == 1
-    x = np.atleast_2d(x)
-    if x.ndim != 2:
+    if x.ndim > 2:
         raise ValueError(f"positions must have shape (B, 2) or (2,), got {x.shape}")
-    n_rows = x.shape[0]
-    g = _rows(_as_points(goals, "goals"), n_rows, "goals")
     if n_candidates < 1:
         raise ValueError(f"n_candidates must be >= 1, got {n_candidates}")
+    n_rows = 1 if single else x.shape[0]
 
-    # Candidates (B, N, 2), projected onto the unit disk (u / max(||u||, 1) leaves
-    # candidates inside the disk unchanged). Components are handled separately.
-    u = rng.uniform(-1.0, 1.0, size=(n_rows, n_candidates, 2))
-    ux, uy = u[..., 0], u[..., 1]
-    u /= np.maximum(_hypot(ux, uy), 1.0)[..., None]
-    nx = x[:, 0:1] + ux  # (B, N) next positions
-    ny = x[:, 1:2] + uy
-    cost = _hypot(nx - g[:, 0:1], ny - g[:, 1:2])
-    cost -= _hypot(x[:, 0] - g[:, 0], x[:, 1] - g[:, 1])[:, None]
+    def as_complex(points: Any, name: str) -> np.ndarray:
+        # (2,) or (B, 2) float points -> (1, 1) or (B, 1) complex x1 + i*x2 (broadcasts over N).
+        rows = _rows(_as_points(points, name), n_rows, name)
+        return np.ascontiguousarray(rows).view(np.complex128)
+
+    # Candidates (B, N) as complex numbers ux + i*uy, projected onto the unit disk
+    # (u / max(|u|, 1) leaves candidates inside the disk unchanged).
+    u = rng.uniform(-1.0, 1.0, size=(n_rows, n_candidates, 2)).view(np.complex128)[..., 0]
+    u /= np.maximum(np.abs(u), 1.0)
+    next_positions = u + as_complex(x, "positions")
+    # Terms that do not depend on u (||x - g||, ||x - o||) cancel in the softmax: dropped.
+    logits = np.abs(next_positions - as_complex(goals, "goals"))
     if others is not None and avoid_weight != 0.0:
-        o = _rows(_as_points(others, "others"), n_rows, "others")
-        away = _hypot(x[:, 0] - o[:, 0], x[:, 1] - o[:, 1])[:, None]
-        away = away - _hypot(nx - o[:, 0:1], ny - o[:, 1:2])
-        cost += avoid_weight * away
+        logits -= avoid_weight * np.abs(next_positions - as_complex(others, "others"))
 
     # Numerically stable softmax of -beta * cost, then inverse-CDF sampling per row.
-    logits = cost
     logits *= -beta
     logits -= logits.max(axis=1, keepdims=True)
-    weights = np.exp(logits, out=logits)
-    cdf = np.cumsum(weights, axis=1)
-    threshold = rng.random(n_rows)[:, None] * cdf[:, -1:]
-    idx = np.minimum((cdf <= threshold).sum(axis=1), n_candidates - 1)
-    out = u[np.arange(n_rows), idx]
+    cdf = np.exp(logits, out=logits).cumsum(axis=1)
+    threshold = rng.random((n_rows, 1)) * cdf[:, -1:]
+    idx = (cdf <= threshold).sum(axis=1)
+    np.minimum(idx, n_candidates - 1, out=idx)
+    out = u[np.arange(n_rows), idx].view(np.float64).reshape(n_rows, 2)
     return out[0] if single else out
 
 
@@ -180,6 +175,14 @@ def intersection_step_cost(
     goal_term = np.linalg.norm(nxt - g, axis=-1) - np.linalg.norm(x - g, axis=-1)
     avoid_term = np.linalg.norm(x - y, axis=-1) - np.linalg.norm(nxt - y, axis=-1)
     return goal_term + AVOID_WEIGHT * avoid_term
+
+
+def _scalar_step_cost(x: np.ndarray, u: np.ndarray, y: np.ndarray, goal: np.ndarray) -> float:
+    """:func:`intersection_step_cost` for single (2,) points with Python floats (fast path)."""
+    nx, ny = x[0] + u[0], x[1] + u[1]
+    goal_term = math.hypot(nx - goal[0], ny - goal[1]) - math.hypot(x[0] - goal[0], x[1] - goal[1])
+    avoid_term = math.hypot(x[0] - y[0], x[1] - y[1]) - math.hypot(nx - y[0], ny - y[1])
+    return float(goal_term + AVOID_WEIGHT * avoid_term)
 
 
 def clip_to_unit_norm(u: np.ndarray) -> np.ndarray:
@@ -293,9 +296,11 @@ class IntersectionEnv(gym.Env):
         u = np.asarray(action, dtype=np.float64)
         if u.shape != (2,):
             raise ValueError(f"action must have shape (2,), got {u.shape}")
-        if not np.all(np.isfinite(u)):
+        if not (math.isfinite(u[0]) and math.isfinite(u[1])):
             raise ValueError(f"action must be finite, got {u}")
-        u = clip_to_unit_norm(u)
+        norm = math.hypot(u[0], u[1])
+        if norm > 1.0:
+            u = u / norm
         x, y = self._x, self._y
 
         # Human decision from the pre-update states; the self-centered human ignores the robot.
@@ -308,7 +313,7 @@ class IntersectionEnv(gym.Env):
             beta=self.beta,
             n_candidates=self.n_candidates,
         )[0]
-        cost = float(intersection_step_cost(x, u, y, self.robot_goal))
+        cost = _scalar_step_cost(x, u, y, self.robot_goal)
 
         self._x = x + u
         self._y = y + u_h
