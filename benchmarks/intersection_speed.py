@@ -84,7 +84,8 @@ def main() -> None:
     env = gym.make("sb3_decil/Intersection-v0")
     Demos.collect(env, IntersectionExpert(), n_episodes=2, seed=0)  # warm-up
     t_collect = _best_time(
-        lambda: Demos.collect(env, IntersectionExpert(), n_episodes=args.episodes, seed=0), args.repeats
+        lambda: Demos.collect(env, IntersectionExpert(), n_episodes=args.episodes, seed=0),
+        args.repeats,
     )
     decisions = args.episodes * 20 * 2
     ratio = t_ref / t_vec

@@ -20,7 +20,9 @@ class BC(ImitationPolicy):
     def _build(self) -> None:
         self.actor = SkipSumMLP(self.obs_dim, self.act_dim, self.hidden_dim, self.n_layers)
 
-    def compute_loss(self, batch: Batch, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def compute_loss(
+        self, batch: Batch, generator: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         loss = F.mse_loss(self.actor(batch["obs"]), batch["act"])
         return loss, {"loss": loss}
 

@@ -35,7 +35,9 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> 
     # Not tempfile.mkstemp: it creates the file with mode 0600, which os.replace would keep.
     # Mode 0o666 lets the umask apply, as for a plain open(path, "wb").
     temp_name = path.parent / f".{path.name}.{secrets.token_hex(8)}.tmp"
-    descriptor = os.open(temp_name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    descriptor = os.open(
+        temp_name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666
+    )
     try:
         with os.fdopen(descriptor, "wb") as handle:
             write(handle)
@@ -100,7 +102,9 @@ def check_spaces_match(
 
 
 # ---------------------------------------------------------------------- files
-def write_checkpoint(path: str | os.PathLike, tensors: dict[str, torch.Tensor], header: dict[str, Any]) -> None:
+def write_checkpoint(
+    path: str | os.PathLike, tensors: dict[str, torch.Tensor], header: dict[str, Any]
+) -> None:
     """Atomically write ``tensors`` and ``header`` (JSON-able) to ``path``."""
     header = {"format_version": FORMAT_VERSION, "package_version": __version__, **header}
     contiguous = {name: tensor.detach().cpu().contiguous() for name, tensor in tensors.items()}
@@ -108,7 +112,9 @@ def write_checkpoint(path: str | os.PathLike, tensors: dict[str, torch.Tensor], 
     atomic_write(path, lambda handle: handle.write(payload))
 
 
-def read_checkpoint(path: str | os.PathLike, device: torch.device | str = "cpu") -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+def read_checkpoint(
+    path: str | os.PathLike, device: torch.device | str = "cpu"
+) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """Read ``(tensors, header)``; raise :class:`CheckpointError` for anything not ours."""
     path = Path(path)
     if not path.is_file():
@@ -117,7 +123,9 @@ def read_checkpoint(path: str | os.PathLike, device: torch.device | str = "cpu")
         with safe_open(str(path), framework="pt", device=str(device)) as handle:
             metadata = handle.metadata() or {}
             if METADATA_KEY not in metadata:
-                raise CheckpointError(f"{path} is a safetensors file but not an sb3_decil checkpoint")
+                raise CheckpointError(
+                    f"{path} is a safetensors file but not an sb3_decil checkpoint"
+                )
             header = json.loads(metadata[METADATA_KEY])
             if not isinstance(header, dict):
                 raise CheckpointError(f"{path} has sb3_decil metadata that is not a JSON object")

@@ -52,7 +52,11 @@ def results_table(results: dict[str, dict[str, EvalResult]]) -> str:
     cases = list(next(iter(results.values())))
     lines = ["| method | " + " | ".join(cases) + " |", "|---" * (len(cases) + 1) + "|"]
     for method, row in results.items():
-        lines.append(f"| {method} | " + " | ".join(f"{row[c].mean:.2f} ± {row[c].sem:.2f}" for c in cases) + " |")
+        lines.append(
+            f"| {method} | "
+            + " | ".join(f"{row[c].mean:.2f} ± {row[c].sem:.2f}" for c in cases)
+            + " |"
+        )
     return "\n".join(lines)
 
 
@@ -86,7 +90,10 @@ def plot_results(results: dict[str, dict[str, EvalResult]], path: Path) -> bool:
 
 
 def _evaluate_cases(policy: Any, episodes: int, seed: int) -> dict[str, EvalResult]:
-    return {case: evaluate(policy, INTERSECTION_ID, episodes, seed=seed, env_kwargs=kw) for case, kw in CASES.items()}
+    return {
+        case: evaluate(policy, INTERSECTION_ID, episodes, seed=seed, env_kwargs=kw)
+        for case, kw in CASES.items()
+    }
 
 
 def cmd_demo(args: argparse.Namespace) -> None:
@@ -113,7 +120,10 @@ def cmd_demo(args: argparse.Namespace) -> None:
     (out / "results.md").write_text(summary)
     plotted = plot_results(results, out / "results.png")
     print("\n" + summary)
-    print(f"wrote {out}/: demos.npz, bc.safetensors, decil.safetensors, results.md" + (", results.png" if plotted else ""))
+    print(
+        f"wrote {out}/: demos.npz, bc.safetensors, decil.safetensors, results.md"
+        + (", results.png" if plotted else "")
+    )
 
 
 def cmd_collect(args: argparse.Namespace) -> None:
@@ -129,12 +139,18 @@ def cmd_train(args: argparse.Namespace) -> None:
     demos = Demos.load(args.demos)
     env = gym.make(args.env, **_parse_kwargs(args.env_kwargs))
     cls = _policy_class(args.method)
-    policy = cls(env.observation_space, env.action_space, seed=args.seed, **_parse_kwargs(args.kwargs))
+    policy = cls(
+        env.observation_space, env.action_space, seed=args.seed, **_parse_kwargs(args.kwargs)
+    )
     val_demos = None
     if args.val_episodes:
         demos, val_demos = demos.split(val_episodes=args.val_episodes)
     log = policy.learn_from_demos(
-        demos, n_epochs=args.n_epochs, batch_size=args.batch_size, val_demos=val_demos, progress_bar=not args.no_progress
+        demos,
+        n_epochs=args.n_epochs,
+        batch_size=args.batch_size,
+        val_demos=val_demos,
+        progress_bar=not args.no_progress,
     )
     policy.save(args.out)
     last = {k: round(v, 6) for k, v in log[-1].items()} if log else {}
@@ -143,7 +159,9 @@ def cmd_train(args: argparse.Namespace) -> None:
 
 def cmd_eval(args: argparse.Namespace) -> None:
     policy = load_policy(args.policy, device=args.device)
-    result = evaluate(policy, args.env, args.episodes, seed=args.seed, env_kwargs=_parse_kwargs(args.env_kwargs))
+    result = evaluate(
+        policy, args.env, args.episodes, seed=args.seed, env_kwargs=_parse_kwargs(args.env_kwargs)
+    )
     print(f"{type(policy).__name__} on {args.env}: return {result}")
 
 
@@ -151,7 +169,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-decil", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    demo = sub.add_parser("demo", help="collect Intersection demos, train BC and DeCIL, evaluate, plot")
+    demo = sub.add_parser(
+        "demo", help="collect Intersection demos, train BC and DeCIL, evaluate, plot"
+    )
     demo.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     demo.add_argument("--n-demos", type=int, default=10)
     demo.add_argument("--episodes", type=int, default=100, help="evaluation episodes per case")
@@ -174,7 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", required=True, help="checkpoint path (.safetensors)")
     train.add_argument("--env", default=INTERSECTION_ID, help="gives the spaces")
     train.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
-    train.add_argument("--kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="policy arguments")
+    train.add_argument(
+        "--kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="policy arguments"
+    )
     train.add_argument("--n-epochs", type=int, default=None)
     train.add_argument("--batch-size", type=int, default=1024)
     train.add_argument("--val-episodes", type=int, default=0)

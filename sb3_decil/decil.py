@@ -77,7 +77,10 @@ class DeCIL(ImitationPolicy):
     def _build(self) -> None:
         self.dynamics = SkipSumMLP(self.obs_dim, self._target_dim, self.hidden_dim, self.n_layers)
         self.denoiser = SkipSumMLP(
-            self.obs_dim + self._target_dim, self.act_dim + self.obs_dim, self.hidden_dim, self.n_layers
+            self.obs_dim + self._target_dim,
+            self.act_dim + self.obs_dim,
+            self.hidden_dim,
+            self.n_layers,
         )
         self.register_buffer("target_noise_std", torch.zeros(self._target_dim))
 
@@ -91,7 +94,9 @@ class DeCIL(ImitationPolicy):
         spread = self._target(train_data).std(dim=0, unbiased=False)
         sigma = torch.full_like(spread, self.noise_std)
         if self.variant == "joint":
-            sigma[: self.act_dim] = self.noise_std if self.action_noise_std is None else self.action_noise_std
+            sigma[: self.act_dim] = (
+                self.noise_std if self.action_noise_std is None else self.action_noise_std
+            )
         self.target_noise_std.copy_(sigma * spread)
 
     def _weighted_loss(self, output: torch.Tensor, batch: Batch) -> torch.Tensor:
@@ -101,7 +106,9 @@ class DeCIL(ImitationPolicy):
             output[:, : self.act_dim], batch["act"]
         )
 
-    def compute_loss(self, batch: Batch, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def compute_loss(
+        self, batch: Batch, generator: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         target = self._target(batch)
         predicted = self.dynamics(batch["obs"])
         if self.variant == "joint":
@@ -109,7 +116,9 @@ class DeCIL(ImitationPolicy):
         else:
             dynamics_loss = F.mse_loss(predicted, target)
         noise = torch.randn(target.shape, generator=generator, device=target.device)
-        denoised = self.denoiser(torch.cat([batch["obs"], target + noise * self.target_noise_std], dim=1))
+        denoised = self.denoiser(
+            torch.cat([batch["obs"], target + noise * self.target_noise_std], dim=1)
+        )
         denoiser_loss = self._weighted_loss(denoised, batch)
         loss = dynamics_loss + denoiser_loss
         return loss, {"loss": loss, "dynamics_loss": dynamics_loss, "denoiser_loss": denoiser_loss}
@@ -143,7 +152,9 @@ class DeCIL(ImitationPolicy):
                 if actions is None:
                     a = self.dynamics(x)[:, : self.act_dim]
                 else:
-                    a = self.action_normalizer(torch.as_tensor(np.asarray(actions, np.float32), device=self.device))
+                    a = self.action_normalizer(
+                        torch.as_tensor(np.asarray(actions, np.float32), device=self.device)
+                    )
                 y = torch.cat([a, y], dim=1)
             out = self.denoiser(torch.cat([x, y], dim=1))
             act = self.action_normalizer.unnormalize(out[:, : self.act_dim])

@@ -56,7 +56,9 @@ class Demos:
         self.actions = _as_float_matrix("actions", actions)
         self.next_observations = _as_float_matrix("next_observations", next_observations)
         self.episode_index = np.asarray(episode_index, dtype=np.int64).reshape(-1)
-        self.rewards = None if rewards is None else np.asarray(rewards, dtype=np.float32).reshape(-1)
+        self.rewards = (
+            None if rewards is None else np.asarray(rewards, dtype=np.float32).reshape(-1)
+        )
         n = len(self.observations)
         if n == 0:
             raise DemosError("demos are empty: at least one transition is needed")
@@ -115,8 +117,14 @@ class Demos:
         obs_parts, act_parts, next_parts, index_parts, reward_parts = [], [], [], [], []
         has_rewards = None
         for number, episode in enumerate(episodes):
-            if not isinstance(episode, Mapping) or "observations" not in episode or "actions" not in episode:
-                raise DemosError(f"episode {number} must be a dict with 'observations' and 'actions'")
+            if (
+                not isinstance(episode, Mapping)
+                or "observations" not in episode
+                or "actions" not in episode
+            ):
+                raise DemosError(
+                    f"episode {number} must be a dict with 'observations' and 'actions'"
+                )
             obs = _as_float_matrix(f"episode {number} observations", episode["observations"])
             act = _as_float_matrix(f"episode {number} actions", episode["actions"])
             if len(obs) == len(act) + 1:
@@ -140,7 +148,9 @@ class Demos:
             next_parts.append(obs[1 : n_steps + 1])
             index_parts.append(np.full(n_steps, len(index_parts), dtype=np.int64))
             if episode_rewards is not None:
-                reward_parts.append(np.asarray(episode_rewards, dtype=np.float32).reshape(-1)[:n_steps])
+                reward_parts.append(
+                    np.asarray(episode_rewards, dtype=np.float32).reshape(-1)[:n_steps]
+                )
         if not obs_parts:
             raise DemosError("demos are empty: no episodes given")
         dims = {part.shape[1] for part in obs_parts}
@@ -165,8 +175,12 @@ class Demos:
         if hasattr(data, "next_obs") and hasattr(data, "dones"):
             dones = np.asarray(data.dones, dtype=bool).reshape(-1)
             episode_index = np.concatenate([[0], np.cumsum(dones[:-1])]).astype(np.int64)
-            return cls(data.obs, data.acts, data.next_obs, episode_index, getattr(data, "rews", None))
-        if isinstance(data, Sequence) and all(hasattr(t, "obs") and hasattr(t, "acts") for t in data):
+            return cls(
+                data.obs, data.acts, data.next_obs, episode_index, getattr(data, "rews", None)
+            )
+        if isinstance(data, Sequence) and all(
+            hasattr(t, "obs") and hasattr(t, "acts") for t in data
+        ):
             return cls.from_episodes(
                 {"observations": t.obs, "actions": t.acts, "rewards": getattr(t, "rews", None)}
                 if getattr(t, "rews", None) is not None
@@ -295,7 +309,9 @@ class Demos:
         """Write an ``.npz`` file atomically (a crash never leaves a half-written file)."""
         from sb3_decil.checkpoint import atomic_write
 
-        arrays = {name: getattr(self, name) for name in _ARRAY_FIELDS if getattr(self, name) is not None}
+        arrays = {
+            name: getattr(self, name) for name in _ARRAY_FIELDS if getattr(self, name) is not None
+        }
         atomic_write(path, lambda handle: np.savez(handle, **arrays))
 
     @classmethod

@@ -63,14 +63,23 @@ def evaluate(
     venv = make_vec_env(make_env, min(n_envs, n_episodes))
     try:
         if hasattr(policy, "observation_space") and hasattr(policy, "action_space"):
-            check_spaces_match(policy.observation_space, policy.action_space, venv.observation_space, venv.action_space)
+            check_spaces_match(
+                policy.observation_space,
+                policy.action_space,
+                venv.observation_space,
+                venv.action_space,
+            )
         if hasattr(policy, "seed") and callable(policy.seed):
             policy.seed(seed)
         venv.seed(seed)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)
             returns, _ = evaluate_policy(
-                policy, venv, n_eval_episodes=n_episodes, deterministic=deterministic, return_episode_rewards=True
+                policy,
+                venv,
+                n_eval_episodes=n_episodes,
+                deterministic=deterministic,
+                return_episode_rewards=True,
             )
     finally:
         venv.close()

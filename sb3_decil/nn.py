@@ -21,9 +21,13 @@ class SkipSumMLP(nn.Module):
     def __init__(self, in_dim: int, out_dim: int, hidden_dim: int = 256, n_layers: int = 4) -> None:
         super().__init__()
         if n_layers < 1 or hidden_dim < 1:
-            raise ValueError(f"need n_layers >= 1 and hidden_dim >= 1, got {n_layers}, {hidden_dim}")
+            raise ValueError(
+                f"need n_layers >= 1 and hidden_dim >= 1, got {n_layers}, {hidden_dim}"
+            )
         widths = [in_dim] + [hidden_dim] * n_layers
-        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
+        self.hidden = nn.ModuleList(
+            nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:], strict=True)
+        )
         self.head = nn.Linear(hidden_dim, out_dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

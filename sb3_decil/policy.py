@@ -105,7 +105,9 @@ class ImitationPolicy(BasePolicy):
         """Create the method's networks (weights are initialized under the policy's seed)."""
 
     @abstractmethod
-    def compute_loss(self, batch: Batch, generator: torch.Generator) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def compute_loss(
+        self, batch: Batch, generator: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Loss of a batch of normalized transitions ``obs`` (B, obs_dim), ``act`` (B, act_dim),
         ``next_obs`` (B, obs_dim). Returns the scalar to minimize and named parts to log
         (``"loss"`` included); ``generator`` is the only source of randomness allowed."""
@@ -120,6 +122,7 @@ class ImitationPolicy(BasePolicy):
     # ------------------------------------------------------------------ training
     def _tensors(self, demos: Demos) -> Batch:
         """Normalized transition tensors on the policy's device."""
+
         def to_device(array: np.ndarray) -> torch.Tensor:
             return torch.as_tensor(array, dtype=torch.float32, device=self.device)
 
@@ -166,7 +169,11 @@ class ImitationPolicy(BasePolicy):
         train_data = self._tensors(demos)
         self._prepare(train_data)
         if seed is None:
-            seed = self.seed if self.seed is not None else int(np.random.SeedSequence().entropy % 2**31)
+            seed = (
+                self.seed
+                if self.seed is not None
+                else int(np.random.SeedSequence().entropy % 2**31)
+            )
         return train(
             self,
             train_data,
@@ -216,7 +223,9 @@ class ImitationPolicy(BasePolicy):
         are accepted for SB3 compatibility (these policies are not recurrent).
         """
         if not bool(self.obs_normalizer.fitted):
-            raise RuntimeError(f"{type(self).__name__} is not trained yet: call learn_from_demos first")
+            raise RuntimeError(
+                f"{type(self).__name__} is not trained yet: call learn_from_demos first"
+            )
         batch, batched = self._check_observation(observation)
         self.set_training_mode(False)
         with torch.no_grad():
@@ -234,7 +243,9 @@ class ImitationPolicy(BasePolicy):
             if klass is BasePolicy:
                 break
             for name, parameter in inspect.signature(klass.__init__).parameters.items():
-                if parameter.kind is parameter.KEYWORD_ONLY and name not in self._NOT_SAVED + tuple(names):
+                if parameter.kind is parameter.KEYWORD_ONLY and name not in self._NOT_SAVED + tuple(
+                    names
+                ):
                     names.append(name)
         return {name: getattr(self, name) for name in names}
 
@@ -284,14 +295,21 @@ class ImitationPolicy(BasePolicy):
             )
             policy.load_state_dict(tensors, strict=True)
         except (KeyError, TypeError, ValueError, RuntimeError) as error:
-            raise CheckpointError(f"{path} does not describe a valid {class_name}: {error}") from error
+            raise CheckpointError(
+                f"{path} does not describe a valid {class_name}: {error}"
+            ) from error
         if env is not None:
             checkpoint.check_spaces_match(
-                policy.observation_space, policy.action_space, env.observation_space, env.action_space
+                policy.observation_space,
+                policy.action_space,
+                env.observation_space,
+                env.action_space,
             )
         return policy
 
 
-def load_policy(path: str | os.PathLike, device: torch.device | str = "auto", env: Any | None = None) -> ImitationPolicy:
+def load_policy(
+    path: str | os.PathLike, device: torch.device | str = "auto", env: Any | None = None
+) -> ImitationPolicy:
     """Load any sb3_decil policy; its class is read from the file."""
     return ImitationPolicy.load(path, device=device, env=env)

@@ -34,7 +34,9 @@ def _batches(n: int, batch_size: int, generator: torch.Generator, device: torch.
         yield order[start : start + batch_size]
 
 
-def _mean_losses(policy: ImitationPolicy, data: Batch, generator: torch.Generator, batch_size: int) -> dict[str, float]:
+def _mean_losses(
+    policy: ImitationPolicy, data: Batch, generator: torch.Generator, batch_size: int
+) -> dict[str, float]:
     """Losses of ``policy`` on all of ``data`` (no gradient), averaged over rows."""
     n = next(iter(data.values())).shape[0]
     totals: dict[str, float] = {}
@@ -85,12 +87,16 @@ def train(
     # CPU kernels ~4x; flushing them to zero changes nothing measurable in the result.
     torch.set_flush_denormal(True)
     policy.set_training_mode(True)
-    bar = tqdm(range(n_epochs), desc=f"{type(policy).__name__}", unit="epoch", disable=not progress_bar)
+    bar = tqdm(
+        range(n_epochs), desc=f"{type(policy).__name__}", unit="epoch", disable=not progress_bar
+    )
     try:
         for epoch in bar:
             sums: dict[str, float] = {}
             for rows in _batches(n, batch_size, generator, device):
-                loss, parts = policy.compute_loss({k: v[rows] for k, v in train_data.items()}, generator)
+                loss, parts = policy.compute_loss(
+                    {k: v[rows] for k, v in train_data.items()}, generator
+                )
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()

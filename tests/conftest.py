@@ -15,7 +15,9 @@ from sb3_decil.experts import IntersectionExpert
 POLICY_FACTORIES: dict[str, Callable[..., ImitationPolicy]] = {
     "BC": lambda obs_space, act_space, **kw: BC(obs_space, act_space, **kw),
     "DeCIL": lambda obs_space, act_space, **kw: DeCIL(obs_space, act_space, **kw),
-    "DeCIL-joint": lambda obs_space, act_space, **kw: DeCIL(obs_space, act_space, variant="joint", **kw),
+    "DeCIL-joint": lambda obs_space, act_space, **kw: DeCIL(
+        obs_space, act_space, variant="joint", **kw
+    ),
 }
 """Every policy the shared harness runs; later methods add themselves here."""
 
@@ -41,7 +43,9 @@ def trained_policy(intersection_env, intersection_demos) -> Callable[[str], Imit
 
     def get(name: str) -> ImitationPolicy:
         if name not in _trained:
-            policy = POLICY_FACTORIES[name](intersection_env.observation_space, intersection_env.action_space, seed=0)
+            policy = POLICY_FACTORIES[name](
+                intersection_env.observation_space, intersection_env.action_space, seed=0
+            )
             policy.learn_from_demos(intersection_demos)
             _trained[name] = policy
         return _trained[name]

@@ -158,13 +158,19 @@ def saved_bc(tmp_path):
     return path
 
 
-@pytest.mark.parametrize("reader", [read_checkpoint, load_policy, BC.load], ids=["read_checkpoint", "load_policy", "BC.load"])
+@pytest.mark.parametrize(
+    "reader",
+    [read_checkpoint, load_policy, BC.load],
+    ids=["read_checkpoint", "load_policy", "BC.load"],
+)
 def test_missing_file(tmp_path, reader):
     with pytest.raises(CheckpointError, match="no checkpoint at"):
         reader(tmp_path / "missing.safetensors")
 
 
-@pytest.mark.parametrize("reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"])
+@pytest.mark.parametrize(
+    "reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"]
+)
 def test_random_bytes(tmp_path, reader):
     path = tmp_path / "random.safetensors"
     path.write_bytes(np.random.default_rng(0).bytes(500))
@@ -172,7 +178,9 @@ def test_random_bytes(tmp_path, reader):
         reader(path)
 
 
-@pytest.mark.parametrize("reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"])
+@pytest.mark.parametrize(
+    "reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"]
+)
 def test_truncated_checkpoint(tmp_path, saved_bc, reader):
     raw = saved_bc.read_bytes()
     path = tmp_path / "truncated.safetensors"
@@ -188,11 +196,15 @@ def test_torch_pickle_file_is_refused(tmp_path):
         load_policy(path)
 
 
-@pytest.mark.parametrize("reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"])
+@pytest.mark.parametrize(
+    "reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"]
+)
 def test_safetensors_without_our_metadata(tmp_path, reader):
     path = tmp_path / "plain.safetensors"
     save_file({"weight": torch.ones(2, 2)}, str(path), metadata={"format": "pt"})
-    with pytest.raises(CheckpointError, match="is a safetensors file but not an sb3_decil checkpoint"):
+    with pytest.raises(
+        CheckpointError, match="is a safetensors file but not an sb3_decil checkpoint"
+    ):
         reader(path)
     save_file({"weight": torch.ones(2, 2)}, str(path))  # no metadata at all
     with pytest.raises(CheckpointError, match="not an sb3_decil checkpoint"):
@@ -210,11 +222,15 @@ def rewrite_header(source, target, **changes) -> None:
     save_file(tensors, str(target), metadata={METADATA_KEY: json.dumps(header)})
 
 
-@pytest.mark.parametrize("reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"])
+@pytest.mark.parametrize(
+    "reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"]
+)
 def test_unsupported_format_version(tmp_path, saved_bc, reader):
     path = tmp_path / "future.safetensors"
     rewrite_header(saved_bc, path, format_version=999)
-    with pytest.raises(CheckpointError, match=f"format version 999.*reads version {FORMAT_VERSION}"):
+    with pytest.raises(
+        CheckpointError, match=f"format version 999.*reads version {FORMAT_VERSION}"
+    ):
         reader(path)
     rewrite_header(saved_bc, path, format_version=None)
     with pytest.raises(CheckpointError, match="format version None"):
@@ -223,7 +239,11 @@ def test_unsupported_format_version(tmp_path, saved_bc, reader):
 
 @pytest.mark.parametrize(
     ("metadata", "message"),
-    [("{not json", "not a readable sb3_decil checkpoint"), ("[1, 2]", "not a JSON object"), ("3", "not a JSON object")],
+    [
+        ("{not json", "not a readable sb3_decil checkpoint"),
+        ("[1, 2]", "not a JSON object"),
+        ("3", "not a JSON object"),
+    ],
 )
 def test_bad_metadata_document(tmp_path, metadata, message):
     path = tmp_path / "bad.safetensors"
@@ -244,7 +264,9 @@ def test_invalid_kwargs_or_tensors(tmp_path, saved_bc):
     rewrite_header(saved_bc, path, kwargs={"hidden_dim": 16, "n_layers": 2, "no_such_argument": 1})
     with pytest.raises(CheckpointError, match="does not describe a valid BC"):
         load_policy(path)
-    rewrite_header(saved_bc, path, kwargs={"hidden_dim": 32, "n_layers": 2})  # weights of another shape
+    rewrite_header(
+        saved_bc, path, kwargs={"hidden_dim": 32, "n_layers": 2}
+    )  # weights of another shape
     with pytest.raises(CheckpointError, match="does not describe a valid BC"):
         load_policy(path)
     rewrite_header(saved_bc, path, observation_space=None)
@@ -296,7 +318,9 @@ def test_load_with_env_of_other_spaces(saved_bc, env, message):
     "space",
     [
         spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32),
-        spaces.Box(low=np.array([-1.0, -np.inf, 0.0]), high=np.array([np.inf, 2.5, 1e-3]), dtype=np.float64),
+        spaces.Box(
+            low=np.array([-1.0, -np.inf, 0.0]), high=np.array([np.inf, 2.5, 1e-3]), dtype=np.float64
+        ),
         spaces.Box(-1.0, 1.0, shape=(2, 2), dtype=np.float32),
     ],
     ids=["infinite", "mixed_float64", "2d"],
@@ -367,8 +391,17 @@ def test_metadata_content(saved_bc):
 
 
 def test_decil_kwargs_round_trip(tmp_path):
-    policy = DeCIL(OBS_SPACE, ACT_SPACE, variant="joint", noise_std=0.05, action_loss_weight=0.25,
-                   hidden_dim=16, n_layers=2, normalization="paper", seed=3)
+    policy = DeCIL(
+        OBS_SPACE,
+        ACT_SPACE,
+        variant="joint",
+        noise_std=0.05,
+        action_loss_weight=0.25,
+        hidden_dim=16,
+        n_layers=2,
+        normalization="paper",
+        seed=3,
+    )
     path = tmp_path / "decil.safetensors"
     policy.save(path)
     header = header_of(path)

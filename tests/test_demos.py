@@ -16,11 +16,15 @@ from sb3_decil.experts import IntersectionExpert
 OBS_DIM, ACT_DIM = 3, 2
 
 
-def make_episode(episode: int, n_actions: int, n_obs: int | None = None, rewards: bool = True) -> dict:
+def make_episode(
+    episode: int, n_actions: int, n_obs: int | None = None, rewards: bool = True
+) -> dict:
     """An episode whose every state is unique and tells its origin: obs[t, 0] = 100 * episode + t."""
     n_obs = n_actions + 1 if n_obs is None else n_obs
     t = np.arange(n_obs, dtype=np.float64)
-    obs = np.stack([100.0 * episode + t, np.sin(t + episode), np.full(n_obs, float(episode))], axis=1)
+    obs = np.stack(
+        [100.0 * episode + t, np.sin(t + episode), np.full(n_obs, float(episode))], axis=1
+    )
     act = np.stack([np.cos(np.arange(n_actions) + episode), 0.5 * np.arange(n_actions)], axis=1)
     result = {"observations": obs, "actions": act}
     if rewards:
@@ -53,8 +57,12 @@ def test_from_episodes_obs_one_longer_than_actions():
     np.testing.assert_array_equal(demos.episode_index, [0] * 4 + [1] * 6 + [2] * 3)
     for number, episode in enumerate(episodes):
         rows = demos.episode_index == number
-        np.testing.assert_array_equal(demos.observations[rows], episode["observations"][:-1].astype(np.float32))
-        np.testing.assert_array_equal(demos.next_observations[rows], episode["observations"][1:].astype(np.float32))
+        np.testing.assert_array_equal(
+            demos.observations[rows], episode["observations"][:-1].astype(np.float32)
+        )
+        np.testing.assert_array_equal(
+            demos.next_observations[rows], episode["observations"][1:].astype(np.float32)
+        )
         np.testing.assert_array_equal(demos.actions[rows], episode["actions"].astype(np.float32))
         np.testing.assert_array_equal(demos.rewards[rows], episode["rewards"].astype(np.float32))
     assert_no_boundary_crossing(demos)
@@ -68,11 +76,19 @@ def test_from_episodes_equal_lengths_drops_last_step():
     np.testing.assert_array_equal(demos.episode_index, [0] * 4 + [1] * 3)
     for number, episode in enumerate(episodes):
         rows = demos.episode_index == number
-        np.testing.assert_array_equal(demos.observations[rows], episode["observations"][:-1].astype(np.float32))
-        np.testing.assert_array_equal(demos.next_observations[rows], episode["observations"][1:].astype(np.float32))
+        np.testing.assert_array_equal(
+            demos.observations[rows], episode["observations"][:-1].astype(np.float32)
+        )
+        np.testing.assert_array_equal(
+            demos.next_observations[rows], episode["observations"][1:].astype(np.float32)
+        )
         # The last action has no next state and is dropped, with its reward.
-        np.testing.assert_array_equal(demos.actions[rows], episode["actions"][:-1].astype(np.float32))
-        np.testing.assert_array_equal(demos.rewards[rows], episode["rewards"][:-1].astype(np.float32))
+        np.testing.assert_array_equal(
+            demos.actions[rows], episode["actions"][:-1].astype(np.float32)
+        )
+        np.testing.assert_array_equal(
+            demos.rewards[rows], episode["rewards"][:-1].astype(np.float32)
+        )
     assert_no_boundary_crossing(demos)
 
 
@@ -84,18 +100,25 @@ def test_from_episodes_mixed_layouts():
 
 def test_dtypes_and_shapes():
     episodes = [make_episode(0, 4), make_episode(1, 2)]
-    episodes[1]["observations"] = episodes[1]["observations"].astype(np.int32)  # integers are accepted
+    episodes[1]["observations"] = episodes[1]["observations"].astype(
+        np.int32
+    )  # integers are accepted
     demos = Demos.from_episodes(episodes)
     n = 6
     assert demos.observations.dtype == np.float32 and demos.observations.shape == (n, OBS_DIM)
-    assert demos.next_observations.dtype == np.float32 and demos.next_observations.shape == (n, OBS_DIM)
+    assert demos.next_observations.dtype == np.float32 and demos.next_observations.shape == (
+        n,
+        OBS_DIM,
+    )
     assert demos.actions.dtype == np.float32 and demos.actions.shape == (n, ACT_DIM)
     assert demos.episode_index.dtype == np.int64 and demos.episode_index.shape == (n,)
     assert demos.rewards.dtype == np.float32 and demos.rewards.shape == (n,)
 
 
 def test_one_dimensional_actions_become_a_column():
-    demos = Demos.from_episodes([{"observations": np.arange(4.0)[:, None], "actions": np.arange(3.0)}])
+    demos = Demos.from_episodes(
+        [{"observations": np.arange(4.0)[:, None], "actions": np.arange(3.0)}]
+    )
     assert demos.actions.shape == (3, 1)
     np.testing.assert_array_equal(demos.actions[:, 0], [0.0, 1.0, 2.0])
 
@@ -139,8 +162,11 @@ def test_from_arrays_defaults_to_one_episode():
 def test_from_arrays_with_index_and_rewards():
     rng = np.random.default_rng(1)
     demos = Demos.from_arrays(
-        rng.normal(size=(4, 3)), rng.normal(size=(4, 2)), rng.normal(size=(4, 3)),
-        episode_index=[0, 0, 1, 1], rewards=[1, 2, 3, 4],
+        rng.normal(size=(4, 3)),
+        rng.normal(size=(4, 2)),
+        rng.normal(size=(4, 3)),
+        episode_index=[0, 0, 1, 1],
+        rewards=[1, 2, 3, 4],
     )
     assert demos.n_episodes == 2
     np.testing.assert_array_equal(demos.rewards, np.array([1, 2, 3, 4], dtype=np.float32))
@@ -153,12 +179,23 @@ def test_from_arrays_with_index_and_rewards():
         ({"next_observations": np.zeros((5, 4))}, "next_observations have dim 4"),
         ({"episode_index": [0, 0, -1, 1, 1]}, "episode_index must be >= 0"),
         ({"rewards": np.zeros(3)}, "same number of transitions"),
-        ({"observations": np.zeros((0, 3)), "actions": np.zeros((0, 2)), "next_observations": np.zeros((0, 3))}, "empty"),
+        (
+            {
+                "observations": np.zeros((0, 3)),
+                "actions": np.zeros((0, 2)),
+                "next_observations": np.zeros((0, 3)),
+            },
+            "empty",
+        ),
         ({"observations": np.zeros((5, 3, 1))}, "shape"),
     ],
 )
 def test_from_arrays_errors(kwargs, message):
-    arrays = {"observations": np.zeros((5, 3)), "actions": np.zeros((5, 2)), "next_observations": np.zeros((5, 3))}
+    arrays = {
+        "observations": np.zeros((5, 3)),
+        "actions": np.zeros((5, 2)),
+        "next_observations": np.zeros((5, 3)),
+    }
     arrays.update(kwargs)
     with pytest.raises(DemosError, match=message):
         Demos.from_arrays(**arrays)
@@ -189,7 +226,9 @@ class FakeTransitions:
 
 def test_from_imitation_trajectories_with_rewards():
     episodes = [make_episode(0, 4), make_episode(1, 2)]
-    trajectories = [FakeTrajectory(e["observations"], e["actions"], rews=e["rewards"]) for e in episodes]
+    trajectories = [
+        FakeTrajectory(e["observations"], e["actions"], rews=e["rewards"]) for e in episodes
+    ]
     demos = Demos.from_imitation(trajectories)
     reference = Demos.from_episodes(episodes)
     for name in ("observations", "actions", "next_observations", "episode_index", "rewards"):
@@ -238,7 +277,11 @@ def assert_demos_equal(a: Demos, b: Demos) -> None:
 def test_save_load_round_trip_is_exact(tmp_path, rewards):
     rng = np.random.default_rng(2)
     episodes = [
-        {"observations": rng.normal(size=(n + 1, 3)), "actions": rng.normal(size=(n, 2)), **({"rewards": rng.normal(size=n)} if rewards else {})}
+        {
+            "observations": rng.normal(size=(n + 1, 3)),
+            "actions": rng.normal(size=(n, 2)),
+            **({"rewards": rng.normal(size=n)} if rewards else {}),
+        }
         for n in (3, 5, 2)
     ]
     demos = Demos.from_episodes(episodes)
@@ -297,8 +340,12 @@ def test_load_missing_file(tmp_path):
 
 def test_load_npz_with_object_array(tmp_path):
     path = tmp_path / "pickled.npz"
-    arrays = {"observations": np.array([{"a": 1}], dtype=object), "actions": np.zeros(1),
-              "next_observations": np.zeros(1), "episode_index": np.zeros(1)}
+    arrays = {
+        "observations": np.array([{"a": 1}], dtype=object),
+        "actions": np.zeros(1),
+        "next_observations": np.zeros(1),
+        "episode_index": np.zeros(1),
+    }
     np.savez(path, **arrays)
     with pytest.raises(DemosError, match="could not read demos"):
         Demos.load(path)
@@ -427,7 +474,9 @@ def test_episode_that_is_not_a_dict():
 def test_non_finite_values(field, bad):
     episode = make_episode(0, 4)
     episode[field][2, 1] = bad
-    with pytest.raises(DemosError, match=rf"episode 0 {field} contains NaN or inf \(first at row 2, column 1\)"):
+    with pytest.raises(
+        DemosError, match=rf"episode 0 {field} contains NaN or inf \(first at row 2, column 1\)"
+    ):
         Demos.from_episodes([episode])
 
 
@@ -441,7 +490,11 @@ def test_non_finite_values_in_from_arrays():
 
 @pytest.mark.parametrize(
     "value",
-    [np.array([["a", "b", "c"]] * 4), np.array([[object()] * 3] * 4, dtype=object), np.zeros((4, 3), dtype=complex)],
+    [
+        np.array([["a", "b", "c"]] * 4),
+        np.array([[object()] * 3] * 4, dtype=object),
+        np.zeros((4, 3), dtype=complex),
+    ],
     ids=["str", "object", "complex"],
 )
 def test_non_numeric_dtype(value):
@@ -481,7 +534,9 @@ def test_learn_from_demos_checks_spaces():
     assert not bool(policy.obs_normalizer.fitted)  # nothing was fitted on the bad data
 
     policy = BC(box(OBS_DIM), box(ACT_DIM), hidden_dim=16, n_layers=2, seed=0)
-    bad_val = Demos.from_arrays(np.zeros((3, OBS_DIM)), np.zeros((3, ACT_DIM + 1)), np.zeros((3, OBS_DIM)))
+    bad_val = Demos.from_arrays(
+        np.zeros((3, OBS_DIM)), np.zeros((3, ACT_DIM + 1)), np.zeros((3, OBS_DIM))
+    )
     with pytest.raises(SpaceMismatchError, match="action dim 3"):
         policy.learn_from_demos(demos, n_epochs=1, val_demos=bad_val)
 

@@ -58,7 +58,8 @@ def constant_dim_data(seed: int = 0, noise: float = 1e-3) -> np.ndarray:
     """(500, 3): dim 0 varies (std ~2), dim 1 is 3.0 plus tiny noise, dim 2 is exactly 0.5."""
     rng = np.random.default_rng(seed)
     return np.stack(
-        [2.0 * rng.normal(size=500) + 1.0, 3.0 + noise * rng.normal(size=500), np.full(500, 0.5)], axis=1
+        [2.0 * rng.normal(size=500) + 1.0, 3.0 + noise * rng.normal(size=500), np.full(500, 0.5)],
+        axis=1,
     )
 
 
@@ -125,7 +126,9 @@ def test_paper_mode_amplifies_noise_on_constant_dim():
     # The standard mode bounds the same perturbation.
     standard = Normalizer(3, mode="standard")
     standard.fit(data)
-    assert (standard(noisy) - standard(x))[0, 2].item() == pytest.approx(actual_noise * 100, rel=1e-3)
+    assert (standard(noisy) - standard(x))[0, 2].item() == pytest.approx(
+        actual_noise * 100, rel=1e-3
+    )
 
 
 def test_none_mode_is_identity():
@@ -164,7 +167,9 @@ def test_normalize_unnormalize_round_trip(mode):
     if mode != "none":
         normalized = norm(torch.as_tensor(data, dtype=torch.float32))
         torch.testing.assert_close(normalized.mean(0), torch.zeros(3), rtol=0, atol=1e-4)
-        torch.testing.assert_close(normalized.std(0, unbiased=False), torch.ones(3), rtol=1e-3, atol=0)
+        torch.testing.assert_close(
+            normalized.std(0, unbiased=False), torch.ones(3), rtol=1e-3, atol=0
+        )
 
 
 def test_normalizer_state_dict_round_trip():

@@ -32,7 +32,9 @@ def expert_case1():
 
 
 def _tiny(name, env, seed=0):
-    return POLICY_FACTORIES[name](env.observation_space, env.action_space, hidden_dim=32, n_layers=2, seed=seed)
+    return POLICY_FACTORIES[name](
+        env.observation_space, env.action_space, hidden_dim=32, n_layers=2, seed=seed
+    )
 
 
 @pytest.mark.slow
@@ -59,7 +61,9 @@ def test_predict_single_and_batched(name, trained_policy, intersection_env):
     batch = np.stack([obs + i for i in range(7)])
     actions, _ = policy.predict(batch, deterministic=True)
     assert actions.shape == (7, 2)
-    np.testing.assert_allclose(actions[0], action, rtol=1e-5, atol=1e-6)  # BLAS may round batches differently
+    np.testing.assert_allclose(
+        actions[0], action, rtol=1e-5, atol=1e-6
+    )  # BLAS may round batches differently
     assert np.all(np.abs(actions) <= 1.0)
     float64_action, _ = policy.predict(obs.astype(np.float64).tolist(), deterministic=True)
     np.testing.assert_array_equal(float64_action, action)
@@ -121,7 +125,9 @@ def test_ctrl_c_keeps_the_weights_trained_so_far(name, intersection_env, interse
             raise KeyboardInterrupt
 
     with pytest.warns(UserWarning, match="interrupted after 3 of 50 epochs"):
-        log = policy.learn_from_demos(intersection_demos, n_epochs=50, batch_size=64, callback=interrupt)
+        log = policy.learn_from_demos(
+            intersection_demos, n_epochs=50, batch_size=64, callback=interrupt
+        )
     assert len(log) == 3
     assert not policy.training
     action, _ = policy.predict(np.zeros(4, dtype=np.float32))
@@ -152,7 +158,9 @@ def test_untrained_policy_refuses_to_predict(name, intersection_env):
 @pytest.mark.parametrize("name", NAMES)
 def test_unsupported_spaces_are_refused(name):
     box = spaces.Box(-1, 1, (3,), np.float32)
-    with pytest.raises(SpaceMismatchError, match="only gymnasium.spaces.Box action spaces.*Discrete"):
+    with pytest.raises(
+        SpaceMismatchError, match="only gymnasium.spaces.Box action spaces.*Discrete"
+    ):
         POLICY_FACTORIES[name](box, spaces.Discrete(3))
     with pytest.raises(SpaceMismatchError, match="only gymnasium.spaces.Box observation spaces"):
         POLICY_FACTORIES[name](spaces.Dict({"x": box}), box)

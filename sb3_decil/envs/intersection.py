@@ -23,7 +23,6 @@ The episode return equals ``-sum_t C_t`` (the paper's table metric), with
 from __future__ import annotations
 
 import math
-
 from typing import Any
 
 import gymnasium as gym
@@ -52,7 +51,6 @@ def _rows(a: np.ndarray, n_rows: int, name: str) -> np.ndarray:
     if a.ndim != 2 or a.shape[0] not in (1, n_rows):
         raise ValueError(f"{name} must have shape (2,) or ({n_rows}, 2), got {a.shape}")
     return a
-
 
 
 def boltzmann_actions(
