@@ -39,6 +39,12 @@ class DeCIL(ImitationPolicy):
         noise_std: sigma of the Gaussian added to the next state, in normalized units (times
             each dim's std in normalized units, ~1, and 0 on dims constant in the demos). The
             authors' MetaWorld configs use 0.005, their sensitivity analysis favours ~0.1.
+            Default 0.2: on Intersection (10 demos, 8 train / 2 held out) the denoiser only
+            beats the identity on held-out episodes for sigma >= 0.2 (held-out MSE ratio
+            denoised/noisy: 3.9 at 0.05, 1.6 at 0.1, 0.62 at 0.2, 0.29 at 0.3, 0.12 at 0.5),
+            while the case-1 return stayed within noise (14.2-14.8) over 0.02-1.0.
+        residual: d's state output is the corrupted next state plus a learned correction
+            (the paper's residual view x = y - eps(x, y)); False predicts it directly.
         action_noise_std: sigma for the noisy action of the joint variant (default: noise_std).
         action_loss_weight: w in d's loss ``(1 - w) * MSE_state + w * MSE_action``, each MSE a
             mean over its own dims.
@@ -52,9 +58,10 @@ class DeCIL(ImitationPolicy):
         action_space: spaces.Space,
         *,
         variant: str = "state_only",
-        noise_std: float = 0.1,
+        noise_std: float = 0.2,
         action_noise_std: float | None = None,
         action_loss_weight: float = 0.5,
+        residual: bool = True,
         **kwargs: Any,
     ) -> None:
         if variant not in VARIANTS:
@@ -67,6 +74,7 @@ class DeCIL(ImitationPolicy):
         self.noise_std = noise_std
         self.action_noise_std = action_noise_std
         self.action_loss_weight = action_loss_weight
+        self.residual = residual
         super().__init__(observation_space, action_space, **kwargs)
 
     @property
@@ -116,15 +124,22 @@ class DeCIL(ImitationPolicy):
         else:
             dynamics_loss = F.mse_loss(predicted, target)
         noise = torch.randn(target.shape, generator=generator, device=target.device)
-        denoised = self.denoiser(
-            torch.cat([batch["obs"], target + noise * self.target_noise_std], dim=1)
-        )
+        denoised = self._denoise(batch["obs"], target + noise * self.target_noise_std)
         denoiser_loss = self._weighted_loss(denoised, batch)
         loss = dynamics_loss + denoiser_loss
         return loss, {"loss": loss, "dynamics_loss": dynamics_loss, "denoiser_loss": denoiser_loss}
 
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.denoiser(torch.cat([obs, self.dynamics(obs)], dim=1))[:, : self.act_dim]
+        return self._denoise(obs, self.dynamics(obs))[:, : self.act_dim]
+
+    def _denoise(self, obs: torch.Tensor, corrupted: torch.Tensor) -> torch.Tensor:
+        """d: (B, obs_dim) x_t and (B, target_dim) corrupted y -> (B, act_dim + obs_dim)
+        [a_t, x_{t+1}]; with ``residual`` the state block is the corrupted next state plus
+        d's correction."""
+        out = self.denoiser(torch.cat([obs, corrupted], dim=1))
+        if not self.residual:
+            return out
+        return torch.cat([out[:, : self.act_dim], out[:, self.act_dim :] + corrupted[:, -self.obs_dim :]], dim=1)
 
     def denoise(
         self,
@@ -156,7 +171,7 @@ class DeCIL(ImitationPolicy):
                         torch.as_tensor(np.asarray(actions, np.float32), device=self.device)
                     )
                 y = torch.cat([a, y], dim=1)
-            out = self.denoiser(torch.cat([x, y], dim=1))
+            out = self._denoise(x, y)
             act = self.action_normalizer.unnormalize(out[:, : self.act_dim])
             state = self.obs_normalizer.unnormalize(out[:, self.act_dim :])
         return act.cpu().numpy(), state.cpu().numpy()

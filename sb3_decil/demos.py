@@ -183,8 +183,6 @@ class Demos:
         ):
             return cls.from_episodes(
                 {"observations": t.obs, "actions": t.acts, "rewards": getattr(t, "rews", None)}
-                if getattr(t, "rews", None) is not None
-                else {"observations": t.obs, "actions": t.acts}
                 for t in data
             )
         raise DemosError(

@@ -6,11 +6,16 @@ from collections.abc import Callable
 
 import gymnasium as gym
 import pytest
+import torch
 
 import sb3_decil  # noqa: F401  (registers the envs)
 from sb3_decil import BC, DeCIL, Demos, ImitationPolicy
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.experts import IntersectionExpert
+
+# One intra-op thread: these networks are small, and with 2 OpenMP threads on a 2-core machine
+# any other busy process makes every step spin-wait (measured: 230 ms instead of 11 ms).
+torch.set_num_threads(1)
 
 POLICY_FACTORIES: dict[str, Callable[..., ImitationPolicy]] = {
     "BC": lambda obs_space, act_space, **kw: BC(obs_space, act_space, **kw),

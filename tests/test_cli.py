@@ -1,0 +1,107 @@
+"""The command line: demo, collect, train, eval."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from sb3_decil.cli import main
+
+
+def test_demo_writes_checkpoints_table_and_plot(tmp_path, capsys):
+    out = tmp_path / "demo"
+    args = [
+        "demo",
+        "--out",
+        str(out),
+        "--n-demos",
+        "3",
+        "--episodes",
+        "4",
+        "--n-epochs",
+        "20",
+        "--no-progress",
+    ]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    for row in ("| expert |", "| BC |", "| DeCIL |", "case 1", "case 2", "wall time"):
+        assert row in printed
+    for name in ("demos.npz", "bc.safetensors", "decil.safetensors", "results.md", "results.png"):
+        assert (out / name).stat().st_size > 0, name
+    assert (out / "results.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_collect_train_eval_round_trip(tmp_path, capsys):
+    demos, policy = tmp_path / "demos.npz", tmp_path / "bc.safetensors"
+    assert main(["collect", str(demos), "--n-episodes", "4", "--seed", "1"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                str(demos),
+                "--method",
+                "bc",
+                "--out",
+                str(policy),
+                "--n-epochs",
+                "3",
+                "--kwargs",
+                "hidden_dim=16",
+                "n_layers=2",
+                "--val-episodes",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(["eval", str(policy), "--episodes", "3", "--env-kwargs", "human=self_centered"]) == 0
+    )
+    printed = capsys.readouterr().out
+    assert "trained BC" in printed and "val_loss" in printed
+    assert "BC on sb3_decil/Intersection-v0: return" in printed
+
+
+def test_eval_of_a_file_that_is_not_a_checkpoint_fails_cleanly(tmp_path, capsys):
+    bogus = tmp_path / "bogus.safetensors"
+    bogus.write_bytes(b"not a checkpoint at all")
+    assert main(["eval", str(bogus)]) == 2
+    assert "not a readable sb3_decil checkpoint" in capsys.readouterr().err
+
+
+def test_eval_on_env_with_other_spaces_fails_cleanly(tmp_path, capsys):
+    demos, policy = tmp_path / "demos.npz", tmp_path / "bc.safetensors"
+    main(["collect", str(demos), "--n-episodes", "2"])
+    main(
+        [
+            "train",
+            str(demos),
+            "--method",
+            "BC",
+            "--out",
+            str(policy),
+            "--n-epochs",
+            "1",
+            "--no-progress",
+        ]
+    )
+    assert main(["eval", str(policy), "--env", "Pendulum-v1", "--episodes", "1"]) == 2
+    assert "does not match" in capsys.readouterr().err
+
+
+def test_unknown_method_is_refused(tmp_path):
+    demos = tmp_path / "demos.npz"
+    main(["collect", str(demos), "--n-episodes", "2"])
+    with pytest.raises(SystemExit, match="unknown method 'ppo'"):
+        main(["train", str(demos), "--method", "ppo", "--out", str(tmp_path / "x.safetensors")])
+
+
+def test_python_dash_m_runs_the_cli():
+    result = subprocess.run(
+        [sys.executable, "-m", "sb3_decil", "--help"], capture_output=True, text=True, check=True
+    )
+    for command in ("demo", "collect", "train", "eval"):
+        assert command in result.stdout

@@ -1,0 +1,133 @@
+"""DeCIL-specific behaviour: the denoiser contracts, variants, noise scales, arguments."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_decil import DeCIL
+
+
+@pytest.fixture(scope="module")
+def held_out_decil(intersection_env, intersection_demos):
+    """DeCIL trained on 8 episodes; the other 2 are held out."""
+    train, val = intersection_demos.split(val_episodes=2)
+    policy = DeCIL(intersection_env.observation_space, intersection_env.action_space, seed=0)
+    policy.learn_from_demos(train)
+    return policy, val
+
+
+@pytest.mark.slow
+def test_denoiser_reduces_next_state_error_on_held_out_episodes(held_out_decil):
+    policy, val = held_out_decil
+    rng = np.random.default_rng(0)
+    # The training noise (noise_std in normalized units) converted to raw units.
+    raw_std = policy.target_noise_std.cpu().numpy() * policy.obs_normalizer.scale.cpu().numpy()
+    noisy = val.next_observations + rng.normal(size=val.next_observations.shape) * raw_std
+    _, denoised = policy.denoise(val.observations, noisy.astype(np.float32))
+    mse_noisy = np.mean((noisy - val.next_observations) ** 2)
+    mse_denoised = np.mean((denoised - val.next_observations) ** 2)
+    assert mse_denoised < mse_noisy, (mse_denoised, mse_noisy)
+
+
+@pytest.mark.slow
+def test_residual_denoiser_is_identity_plus_correction(held_out_decil):
+    policy, val = held_out_decil
+    obs = torch.as_tensor(policy.obs_normalizer(torch.as_tensor(val.observations[:5])))
+    corrupted = torch.randn(5, 4)
+    raw = policy.denoiser(torch.cat([obs, corrupted], dim=1))
+    torch.testing.assert_close(policy._denoise(obs, corrupted)[:, 2:], raw[:, 2:] + corrupted)
+    torch.testing.assert_close(policy._denoise(obs, corrupted)[:, :2], raw[:, :2])
+
+
+def test_noise_std_is_sigma_times_normalized_spread(intersection_env, intersection_demos):
+    policy = DeCIL(
+        intersection_env.observation_space, intersection_env.action_space, noise_std=0.2, seed=0
+    )
+    policy.learn_from_demos(intersection_demos, n_epochs=1)
+    normalized = (intersection_demos.next_observations - policy.obs_normalizer.mean.numpy()) / (
+        policy.obs_normalizer.scale.numpy()
+    )
+    np.testing.assert_allclose(
+        policy.target_noise_std.numpy(), 0.2 * normalized.std(axis=0), rtol=1e-4
+    )
+
+
+def test_joint_variant_shapes_and_action_noise(intersection_env, intersection_demos):
+    policy = DeCIL(
+        intersection_env.observation_space,
+        intersection_env.action_space,
+        variant="joint",
+        noise_std=0.1,
+        action_noise_std=0.3,
+        hidden_dim=16,
+        n_layers=2,
+        seed=0,
+    )
+    assert policy.dynamics.head.out_features == 2 + 4
+    assert policy.denoiser.hidden[0].in_features == 4 + 2 + 4
+    assert policy.denoiser.head.out_features == 2 + 4
+    policy.learn_from_demos(intersection_demos, n_epochs=1)
+    noise = policy.target_noise_std.numpy()
+    act_spread = policy.action_normalizer(torch.as_tensor(intersection_demos.actions)).std(
+        0, unbiased=False
+    )
+    np.testing.assert_allclose(noise[:2], 0.3 * act_spread.numpy(), rtol=1e-4)
+    assert policy.predict(np.zeros(4, dtype=np.float32))[0].shape == (2,)
+
+
+def test_state_only_variant_shapes(intersection_env):
+    policy = DeCIL(
+        intersection_env.observation_space, intersection_env.action_space, hidden_dim=16, n_layers=2
+    )
+    assert policy.dynamics.head.out_features == 4
+    assert policy.denoiser.hidden[0].in_features == 4 + 4
+    assert policy.denoiser.head.out_features == 2 + 4
+
+
+def test_zero_noise_gives_zero_noise_scale(intersection_env, intersection_demos):
+    policy = DeCIL(
+        intersection_env.observation_space,
+        intersection_env.action_space,
+        noise_std=0.0,
+        hidden_dim=16,
+        n_layers=2,
+    )
+    policy.learn_from_demos(intersection_demos, n_epochs=1)
+    assert torch.count_nonzero(policy.target_noise_std) == 0
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"variant": "residual"}, "variant must be one of"),
+        ({"noise_std": -0.1}, "must be >= 0"),
+        ({"action_noise_std": -1.0}, "must be >= 0"),
+        ({"action_loss_weight": 1.5}, r"action_loss_weight must be in \[0, 1\]"),
+        ({"normalization": "minmax"}, "normalization must be one of"),
+    ],
+)
+def test_bad_arguments_raise(intersection_env, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        DeCIL(intersection_env.observation_space, intersection_env.action_space, **kwargs)
+
+
+def test_paper_normalization_round_trips(intersection_env, intersection_demos, tmp_path):
+    policy = DeCIL(
+        intersection_env.observation_space,
+        intersection_env.action_space,
+        normalization="paper",
+        variant="joint",
+        hidden_dim=16,
+        n_layers=2,
+        seed=1,
+    )
+    policy.learn_from_demos(intersection_demos, n_epochs=2)
+    std = intersection_demos.states().astype(np.float64).std(axis=0)
+    np.testing.assert_allclose(policy.obs_normalizer.scale.numpy(), (std + 1e-8).astype(np.float32))
+    policy.save(tmp_path / "p.safetensors")
+    loaded = DeCIL.load(tmp_path / "p.safetensors")
+    assert loaded.normalization == "paper" and loaded.variant == "joint"
+    obs = intersection_demos.observations[:32]
+    np.testing.assert_array_equal(loaded.predict(obs)[0], policy.predict(obs)[0])
