@@ -118,10 +118,16 @@ def cmd_demo(args: argparse.Namespace) -> None:
         f"wall time: {elapsed:.0f} s\n"
     )
     (out / "results.md").write_text(summary)
+    rows = ["method,case,mean_return,sem_return,n_episodes"] + [
+        f"{method},{case},{r.mean:.4f},{r.sem:.4f},{len(r.returns)}"
+        for method, cases in results.items()
+        for case, r in cases.items()
+    ]
+    (out / "results.csv").write_text("\n".join(rows) + "\n")
     plotted = plot_results(results, out / "results.png")
     print("\n" + summary)
     print(
-        f"wrote {out}/: demos.npz, bc.safetensors, decil.safetensors, results.md"
+        f"wrote {out}/: demos.npz, bc.safetensors, decil.safetensors, results.md, results.csv"
         + (", results.png" if plotted else "")
     )
 

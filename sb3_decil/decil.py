@@ -139,7 +139,9 @@ class DeCIL(ImitationPolicy):
         out = self.denoiser(torch.cat([obs, corrupted], dim=1))
         if not self.residual:
             return out
-        return torch.cat([out[:, : self.act_dim], out[:, self.act_dim :] + corrupted[:, -self.obs_dim :]], dim=1)
+        return torch.cat(
+            [out[:, : self.act_dim], out[:, self.act_dim :] + corrupted[:, -self.obs_dim :]], dim=1
+        )
 
     def denoise(
         self,

@@ -28,7 +28,14 @@ def test_demo_writes_checkpoints_table_and_plot(tmp_path, capsys):
     printed = capsys.readouterr().out
     for row in ("| expert |", "| BC |", "| DeCIL |", "case 1", "case 2", "wall time"):
         assert row in printed
-    for name in ("demos.npz", "bc.safetensors", "decil.safetensors", "results.md", "results.png"):
+    for name in (
+        "demos.npz",
+        "bc.safetensors",
+        "decil.safetensors",
+        "results.md",
+        "results.csv",
+        "results.png",
+    ):
         assert (out / name).stat().st_size > 0, name
     assert (out / "results.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

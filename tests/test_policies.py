@@ -21,7 +21,8 @@ NAMES = sorted(POLICY_FACTORIES)
 EVAL_EPISODES = 100
 EVAL_SEED = 10_000
 # Measured on this setup (10 demos, seed 0; 100 case-1 episodes from seed 10000):
-# expert 14.98 +- 0.60, BC 13.73 +- 0.57, DeCIL 14.40 +- 0.60, a zero-action policy ~ -0.5.
+# expert 14.98 +- 0.60, BC 13.73 +- 0.57, DeCIL 14.11 +- 0.58, DeCIL-joint 14.69 +- 0.58,
+# a zero-action policy ~ -0.5.
 # A policy passes if it is within MARGIN of the expert measured on the same episodes.
 MARGIN = 2.5
 
