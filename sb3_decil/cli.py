@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,10 +17,11 @@ from sb3_decil.decil import DeCIL
 from sb3_decil.demos import Demos
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.errors import CheckpointError, DemosError, SpaceMismatchError
-from sb3_decil.evaluation import EvalResult, evaluate
+from sb3_decil.evaluation import EvalResult, evaluate, evaluate_under_noise, format_table
 from sb3_decil.experts import IntersectionExpert
 from sb3_decil.policy import POLICY_CLASSES, ImitationPolicy, load_policy
 
+METAWORLD_PREFIX = "metaworld/"
 CASES = {"case 1": {}, "case 2": {"human": "self_centered"}}
 EVAL_SEED = 10_000
 """Evaluation episodes are seeded from here on, disjoint from the demo seeds 0, 1, ..."""
@@ -163,12 +164,32 @@ def cmd_train(args: argparse.Namespace) -> None:
     print(f"trained {cls.__name__} on {demos}; last epoch: {last}; saved to {args.out}")
 
 
+def _env_factory(env_id: str, env_kwargs: dict[str, Any]) -> Callable[[int], gym.Env]:
+    """``make_env(seed)`` for a Gymnasium id, or ``metaworld/<task>`` for a MetaWorld v3 task."""
+    if env_id.startswith(METAWORLD_PREFIX):
+        from sb3_decil.envs.metaworld import make_metaworld_env
+
+        task = env_id[len(METAWORLD_PREFIX) :]
+        return lambda seed: make_metaworld_env(task, seed=seed, **env_kwargs)
+    return lambda seed: gym.make(env_id, **env_kwargs)
+
+
 def cmd_eval(args: argparse.Namespace) -> None:
     policy = load_policy(args.policy, device=args.device)
-    result = evaluate(
-        policy, args.env, args.episodes, seed=args.seed, env_kwargs=_parse_kwargs(args.env_kwargs)
+    make_env = _env_factory(args.env, _parse_kwargs(args.env_kwargs))
+    levels = args.noise_levels or [0.0]
+    rows = evaluate_under_noise(
+        policy,
+        make_env,
+        levels,
+        n_episodes=args.episodes,
+        seed=args.seed,
+        obs_mode=args.noise_mode,
+        act_mode=args.noise_mode,
+        progress_bar=len(levels) > 1,
     )
-    print(f"{type(policy).__name__} on {args.env}: return {result}")
+    print(f"{type(policy).__name__} on {args.env} ({args.noise_mode} noise on observations and actions)")
+    print(format_table(rows))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -212,11 +233,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     evaluate_cmd = sub.add_parser("eval", help="evaluate a saved policy")
     evaluate_cmd.add_argument("policy", help="checkpoint path (.safetensors)")
-    evaluate_cmd.add_argument("--env", default=INTERSECTION_ID)
+    evaluate_cmd.add_argument(
+        "--env", default=INTERSECTION_ID, help="a Gymnasium id, or metaworld/<task> (e.g. metaworld/drawer-close-v3)"
+    )
     evaluate_cmd.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
     evaluate_cmd.add_argument("--episodes", type=int, default=100)
     evaluate_cmd.add_argument("--seed", type=int, default=EVAL_SEED)
     evaluate_cmd.add_argument("--device", default="auto")
+    evaluate_cmd.add_argument(
+        "--noise-levels", type=float, nargs="*", default=None, help="e.g. 0 1e-4 1e-3 (default: 0)"
+    )
+    evaluate_cmd.add_argument("--noise-mode", default="mix", choices=("mix", "gaussian"))
     evaluate_cmd.set_defaults(func=cmd_eval)
     return parser
 

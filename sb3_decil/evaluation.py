@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import warnings
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from tqdm.auto import tqdm
 
 from sb3_decil.checkpoint import check_spaces_match
 
@@ -72,15 +72,153 @@ def evaluate(
         if hasattr(policy, "seed") and callable(policy.seed):
             policy.seed(seed)
         venv.seed(seed)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            returns, _ = evaluate_policy(
-                policy,
-                venv,
-                n_eval_episodes=n_episodes,
-                deterministic=deterministic,
-                return_episode_rewards=True,
-            )
+        returns = run_episodes(policy, venv, n_episodes, deterministic)["returns"]
     finally:
         venv.close()
     return EvalResult(np.asarray(returns, dtype=np.float64))
+
+
+@dataclass(frozen=True)
+class NoiseEvalRow:
+    """Result of one noise level: returns (mean, SEM over episodes) and success rates.
+
+    ``success_any``: fraction of episodes with ``info["success"]`` at any step;
+    ``success_final``: fraction successful at the last step (the paper's definition).
+    """
+
+    level: float
+    mean_return: float
+    sem_return: float
+    success_any: float
+    success_final: float
+    n_episodes: int
+    episodes_per_s: float
+
+
+def _noisy_vec_env(
+    make_env: Callable[[int], gym.Env],
+    level: float,
+    n_envs: int,
+    seed: int,
+    obs_mode: str,
+    act_mode: str,
+    obs_std: np.ndarray | None,
+    act_std: np.ndarray | None,
+    vec_env_cls: type[VecEnv],
+) -> VecEnv:
+    from sb3_decil.wrappers import ActionNoise, ObservationNoise
+
+    def factory(index: int) -> Callable[[], gym.Env]:
+        def build() -> gym.Env:
+            env = ObservationNoise(make_env(seed + index), level, mode=obs_mode, std=obs_std)
+            return Monitor(ActionNoise(env, level, mode=act_mode, std=act_std))
+
+        return build
+
+    return vec_env_cls([factory(i) for i in range(n_envs)])
+
+
+def run_episodes(policy: Any, venv: VecEnv, n_episodes: int, deterministic: bool = True) -> dict[str, np.ndarray]:
+    """Roll out ``policy`` in ``venv`` until ``n_episodes`` episodes are done.
+
+    Sub-env ``i`` contributes ``(n_episodes + i) // n_envs`` episodes (as SB3's
+    ``evaluate_policy``), so no env's short episodes are over-represented. Returns arrays of
+    per-episode ``returns``, ``lengths``, ``success_any`` and ``success_final``.
+    """
+    n_envs = venv.num_envs
+    targets = np.array([(n_episodes + i) // n_envs for i in range(n_envs)])
+    counts = np.zeros(n_envs, dtype=int)
+    running_return = np.zeros(n_envs)
+    running_length = np.zeros(n_envs, dtype=int)
+    running_success = np.zeros(n_envs, dtype=bool)
+    results: dict[str, list] = {"returns": [], "lengths": [], "success_any": [], "success_final": []}
+    observations = venv.reset()
+    while (counts < targets).any():
+        actions, _ = policy.predict(observations, deterministic=deterministic)
+        observations, rewards, dones, infos = venv.step(actions)
+        running_return += rewards
+        running_length += 1
+        for i in range(n_envs):
+            success = bool(infos[i].get("success", False))
+            running_success[i] |= success
+            if dones[i]:
+                if counts[i] < targets[i]:
+                    results["returns"].append(running_return[i])
+                    results["lengths"].append(running_length[i])
+                    results["success_any"].append(running_success[i])
+                    results["success_final"].append(success)
+                    counts[i] += 1
+                running_return[i], running_length[i], running_success[i] = 0.0, 0, False
+    return {key: np.asarray(value) for key, value in results.items()}
+
+
+def evaluate_under_noise(
+    policy: Any,
+    make_env: Callable[[int], gym.Env],
+    levels: Sequence[float],
+    n_episodes: int = 30,
+    seed: int = 0,
+    n_envs: int = 10,
+    obs_mode: str = "mix",
+    act_mode: str = "mix",
+    obs_std: np.ndarray | None = None,
+    act_std: np.ndarray | None = None,
+    deterministic: bool = True,
+    vec_env_cls: type[VecEnv] = DummyVecEnv,
+    progress_bar: bool = False,
+) -> list[NoiseEvalRow]:
+    """Evaluate ``policy`` with observation and action noise of each level in ``levels``.
+
+    ``make_env(seed)`` returns a fresh env; sub-env ``i`` is made with ``seed + i`` (MetaWorld
+    ignores reset seeds) and its noise wrappers are seeded with ``seed + i`` too, so every level
+    sees the same episodes and an evaluation repeats exactly. The same level perturbs
+    observations (``obs_mode``) and actions (``act_mode``), as in the paper; see
+    :mod:`sb3_decil.wrappers` for the modes.
+    """
+    if n_episodes < 1 or n_envs < 1:
+        raise ValueError(f"n_episodes and n_envs must be >= 1, got {n_episodes}, {n_envs}")
+    if len(levels) == 0:
+        raise ValueError("levels is empty")
+    rows = []
+    for level in tqdm(list(levels), desc="noise levels", unit="level", disable=not progress_bar):
+        venv = _noisy_vec_env(
+            make_env, float(level), min(n_envs, n_episodes), seed, obs_mode, act_mode, obs_std, act_std, vec_env_cls
+        )
+        try:
+            if hasattr(policy, "observation_space") and hasattr(policy, "action_space"):
+                check_spaces_match(
+                    policy.observation_space, policy.action_space, venv.observation_space, venv.action_space
+                )
+            venv.seed(seed)
+            start = time.perf_counter()
+            episodes = run_episodes(policy, venv, n_episodes, deterministic)
+            elapsed = time.perf_counter() - start
+        finally:
+            venv.close()
+        result = EvalResult(episodes["returns"].astype(np.float64))
+        rows.append(
+            NoiseEvalRow(
+                level=float(level),
+                mean_return=result.mean,
+                sem_return=result.sem,
+                success_any=float(episodes["success_any"].mean()),
+                success_final=float(episodes["success_final"].mean()),
+                n_episodes=len(result.returns),
+                episodes_per_s=len(result.returns) / elapsed,
+            )
+        )
+    return rows
+
+
+def format_table(rows: Sequence[NoiseEvalRow]) -> str:
+    """Markdown table of :func:`evaluate_under_noise` rows."""
+    lines = [
+        "| noise level | return (mean ± SEM) | success (any step) | success (final step) | episodes | episodes/s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in rows:
+        lines.append(
+            f"| {row.level:g} | {row.mean_return:.2f} ± {row.sem_return:.2f} | {row.success_any:.2f} | "
+            f"{row.success_final:.2f} | {row.n_episodes} | {row.episodes_per_s:.1f} |"
+        )
+    return "\n".join(lines)

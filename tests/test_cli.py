@@ -69,7 +69,21 @@ def test_collect_train_eval_round_trip(tmp_path, capsys):
     )
     printed = capsys.readouterr().out
     assert "trained BC" in printed and "val_loss" in printed
-    assert "BC on sb3_decil/Intersection-v0: return" in printed
+    assert "BC on sb3_decil/Intersection-v0 (mix noise" in printed
+    assert "| 0 | " in printed
+
+
+def test_eval_with_noise_levels_prints_one_row_per_level(tmp_path, capsys):
+    demos, policy = tmp_path / "demos.npz", tmp_path / "bc.safetensors"
+    main(["collect", str(demos), "--n-episodes", "2"])
+    main(["train", str(demos), "--method", "BC", "--out", str(policy), "--n-epochs", "1", "--no-progress"])
+    capsys.readouterr()
+    args = ["eval", str(policy), "--episodes", "2", "--noise-levels", "0", "0.1", "0.5", "--noise-mode", "gaussian"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "gaussian noise" in printed
+    for level in ("| 0 |", "| 0.1 |", "| 0.5 |"):
+        assert level in printed
 
 
 def test_eval_of_a_file_that_is_not_a_checkpoint_fails_cleanly(tmp_path, capsys):

@@ -1,0 +1,242 @@
+"""Evaluation-time sensor and actuator noise as Gymnasium wrappers.
+
+Two wrappers reproduce the DeCIL paper's noise protocol (CCIL ``evaluate_on_environment``):
+
+* :class:`ObservationNoise` perturbs only what the policy sees (the observation returned by
+  ``reset`` and ``step``); the simulator state is untouched, so the noise is not cumulative.
+* :class:`ActionNoise` perturbs the action before it reaches the wrapped env.
+
+Both support two modes (``n`` is ``level``):
+
+* ``"mix"`` (the paper's protocol): ``x <- (1 - n) * x + n * s`` where ``s`` is a sample of the
+  wrapper's Box space drawn like ``gymnasium.spaces.Box.sample``: uniform on dims bounded on both
+  sides, ``N(0, 1)`` on unbounded dims, ``low + Exp(1)`` on dims bounded below only and
+  ``high - Exp(1)`` on dims bounded above only. Requires ``0 <= n <= 1``.
+* ``"gaussian"``: ``x <- x + n * std * N(0, I)`` in the space's raw units, ``std`` a per-dim scale
+  of the space's shape (default ones). Requires ``n >= 0``.
+
+Samples come from the wrapper's own ``np.random.Generator`` (never the space's or the env's), so
+the env's randomness is unchanged. ``reset(seed=s)`` re-creates that generator from ``s`` (mixed
+with a per-class constant, so observation and action streams differ) and passes ``s`` on to the
+wrapped env; ``reset()`` without a seed keeps the stream running. ``level == 0`` is the exact
+identity and draws nothing. Outputs have the space's dtype. Spaces and ``info`` are passed through.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+__all__ = ["NOISE_MODES", "ActionNoise", "ObservationNoise", "sample_box"]
+
+#: The noise modes accepted by :class:`ObservationNoise` and :class:`ActionNoise`.
+NOISE_MODES = ("mix", "gaussian")
+
+
+def sample_box(space: spaces.Box, rng: np.random.Generator) -> np.ndarray:
+    """Draw one sample of a float Box with ``rng``, the way ``Box.sample`` does.
+
+    Returns a float64 array of shape ``space.shape``: uniform on ``[low, high]`` for dims bounded
+    on both sides, ``N(0, 1)`` on unbounded dims, ``low + Exp(1)`` on dims bounded below only and
+    ``high - Exp(1)`` on dims bounded above only. The space's own generator is not used.
+    """
+    low = np.asarray(space.low, dtype=np.float64)
+    high = np.asarray(space.high, dtype=np.float64)
+    below = np.isfinite(low)
+    above = np.isfinite(high)
+    unbounded = ~below & ~above
+    low_only = below & ~above
+    high_only = ~below & above
+    bounded = below & above
+
+    sample = np.empty(space.shape, dtype=np.float64)
+    sample[unbounded] = rng.normal(size=int(unbounded.sum()))
+    sample[low_only] = low[low_only] + rng.exponential(size=int(low_only.sum()))
+    sample[high_only] = high[high_only] - rng.exponential(size=int(high_only.sum()))
+    sample[bounded] = rng.uniform(low=low[bounded], high=high[bounded], size=int(bounded.sum()))
+    return sample
+
+
+class _NoiseWrapper(gym.Wrapper):
+    """Shared machinery of :class:`ObservationNoise` and :class:`ActionNoise`."""
+
+    #: Mixed into the seed so different wrapper classes get different streams for one seed.
+    _SEED_SALT: int = 0
+    #: Which space the wrapper perturbs, for messages: "observation" or "action".
+    _WHAT: str = ""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        level: float,
+        mode: str = "mix",
+        std: np.ndarray | None = None,
+    ) -> None:
+        super().__init__(env)
+        space = self._noise_space()
+        name = type(self).__name__
+        if not isinstance(space, spaces.Box):
+            raise ValueError(
+                f"{name}: only Box spaces are supported, got {self._WHAT} space "
+                f"{type(space).__name__} ({space!r})"
+            )
+        if not np.issubdtype(space.dtype, np.floating):
+            raise ValueError(
+                f"{name}: only Box spaces with a floating-point dtype are supported, got "
+                f"{self._WHAT} space dtype {space.dtype}"
+            )
+        if not isinstance(mode, str) or mode not in NOISE_MODES:
+            raise ValueError(
+                f"{name}: unknown mode {mode!r}; allowed modes are {', '.join(map(repr, NOISE_MODES))}"
+            )
+        try:
+            level_f = float(level)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: level must be a number, got {level!r}") from None
+        if math.isnan(level_f) or math.isinf(level_f):
+            raise ValueError(f"{name}: level must be a finite number, got {level!r}")
+        if level_f < 0.0:
+            raise ValueError(f"{name}: level must be >= 0, got {level!r}")
+        if mode == "mix" and level_f > 1.0:
+            raise ValueError(
+                f"{name}: level must be in [0, 1] for mode 'mix' (a convex mix), got {level!r}"
+            )
+
+        std_arr: np.ndarray | None = None
+        if std is not None:
+            std_arr = np.array(std, dtype=np.float64)
+            if std_arr.shape != space.shape:
+                raise ValueError(
+                    f"{name}: std has shape {std_arr.shape} but the {self._WHAT} space has shape "
+                    f"{space.shape}; they must match"
+                )
+            if not np.all(np.isfinite(std_arr)) or np.any(std_arr < 0):
+                raise ValueError(f"{name}: std must be finite and >= 0 in every dim")
+            std_arr.setflags(write=False)
+
+        self._space: spaces.Box = space
+        self._level = level_f
+        self._mode = mode
+        self._std = std_arr
+        self._rng = np.random.default_rng()
+
+    # -- to be provided by subclasses -------------------------------------------------------------
+    def _noise_space(self) -> gym.Space:
+        raise NotImplementedError
+
+    # -- public read-only attributes --------------------------------------------------------------
+    @property
+    def level(self) -> float:
+        """The noise level ``n`` (a fraction in mix mode, a std multiplier in gaussian mode)."""
+        return self._level
+
+    @property
+    def mode(self) -> str:
+        """``"mix"`` or ``"gaussian"``."""
+        return self._mode
+
+    @property
+    def std(self) -> np.ndarray | None:
+        """Per-dim scale for gaussian mode (shape of the space, raw units), or None for ones."""
+        return self._std
+
+    @property
+    def noise_rng(self) -> np.random.Generator:
+        """The wrapper's own generator (distinct from the env's and the space's)."""
+        return self._rng
+
+    # -- noise --------------------------------------------------------------------------------------
+    def _seed_noise(self, seed: int) -> None:
+        self._rng = np.random.default_rng(np.random.SeedSequence([int(seed), self._SEED_SALT]))
+
+    def perturb(self, x: Any) -> Any:
+        """Return ``x`` with noise applied (shape of the space, its dtype, raw units).
+
+        At ``level == 0`` the very same object is returned and no random number is drawn.
+        """
+        if self._level == 0.0:
+            return x
+        space = self._space
+        arr = np.asarray(x, dtype=np.float64)
+        if arr.shape != space.shape:
+            raise ValueError(
+                f"{type(self).__name__}: {self._WHAT} has shape {arr.shape} but the "
+                f"{self._WHAT} space has shape {space.shape}"
+            )
+        n = self._level
+        if self._mode == "mix":
+            out = (1.0 - n) * arr + n * sample_box(space, self._rng)
+        else:
+            noise = self._rng.standard_normal(size=space.shape)
+            if self._std is not None:
+                noise = self._std * noise
+            out = arr + n * noise
+        return out.astype(space.dtype, copy=False)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            self._seed_noise(seed)
+        return self.env.reset(seed=seed, options=options)
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__}(level={self._level}, mode={self._mode!r}){self.env}>"
+
+
+class ObservationNoise(_NoiseWrapper):
+    """Sensor noise: perturbs the observation returned by ``reset`` and ``step``.
+
+    Only the policy's view changes; the wrapped env's state is untouched, so the next observation
+    is clean again before its own noise. Observations keep the shape and dtype of
+    ``observation_space`` (e.g. float32 stays float32, MetaWorld's float64 stays float64).
+
+    Args:
+        env: the env to wrap; its ``observation_space`` must be a float ``Box``.
+        level: noise level ``n``: in ``[0, 1]`` for ``"mix"``, ``>= 0`` for ``"gaussian"``.
+        mode: ``"mix"`` (``(1 - n) * obs + n * observation_space sample``) or ``"gaussian"``
+            (``obs + n * std * N(0, I)``).
+        std: per-dim scale of shape ``observation_space.shape`` in raw observation units, used in
+            gaussian mode (default ones); ignored in mix mode.
+    """
+
+    _SEED_SALT = 0x6F6273  # "obs"
+    _WHAT = "observation"
+
+    def _noise_space(self) -> gym.Space:
+        return self.env.observation_space
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        return self.perturb(obs), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self.perturb(obs), reward, terminated, truncated, info
+
+
+class ActionNoise(_NoiseWrapper):
+    """Actuator noise: perturbs the action before it is passed to the wrapped env.
+
+    The perturbed action has the shape and dtype of ``action_space``. It is not clipped: a mix of
+    an in-bounds action stays in bounds, gaussian noise may leave them (the env decides).
+
+    Args:
+        env: the env to wrap; its ``action_space`` must be a float ``Box``.
+        level: noise level ``n``: in ``[0, 1]`` for ``"mix"``, ``>= 0`` for ``"gaussian"``.
+        mode: ``"mix"`` (``(1 - n) * action + n * action_space sample``) or ``"gaussian"``
+            (``action + n * std * N(0, I)``).
+        std: per-dim scale of shape ``action_space.shape`` in raw action units, used in gaussian
+            mode (default ones); ignored in mix mode.
+    """
+
+    _SEED_SALT = 0x616374  # "act"
+    _WHAT = "action"
+
+    def _noise_space(self) -> gym.Space:
+        return self.env.action_space
+
+    def step(self, action):
+        return self.env.step(self.perturb(action))

@@ -1,0 +1,117 @@
+"""evaluate / evaluate_under_noise agree with hand-written loops and check their arguments."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.evaluation import evaluate, evaluate_under_noise, format_table, run_episodes
+from sb3_decil.wrappers import ActionNoise, ObservationNoise
+
+
+class TowardsGoal:
+    """Deterministic policy: head for the robot goal (10, 0); works on one obs or a batch."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        obs = np.asarray(observation, dtype=np.float64)
+        direction = np.array([10.0, 0.0]) - obs[..., :2]
+        action = direction / np.maximum(np.linalg.norm(direction, axis=-1, keepdims=True), 1.0)
+        return action.astype(np.float32), state
+
+
+def make_env(seed: int) -> gym.Env:
+    return gym.make(INTERSECTION_ID)
+
+
+def hand_written_returns(level, n_episodes, n_envs, seed, mode="mix"):
+    """One env at a time: sub-env i runs (n_episodes + i) // n_envs episodes, seeded seed + i."""
+    policy, returns = TowardsGoal(), []
+    for i in range(n_envs):
+        env = ActionNoise(ObservationNoise(make_env(seed + i), level, mode=mode), level, mode=mode)
+        obs, _ = env.reset(seed=seed + i)
+        for _ in range((n_episodes + i) // n_envs):
+            total, done = 0.0, False
+            while not done:
+                action, _ = policy.predict(obs)
+                obs, reward, terminated, truncated, _ = env.step(action)
+                total += reward
+                done = terminated or truncated
+            returns.append(total)
+            obs, _ = env.reset()
+    return np.sort(returns)
+
+
+@pytest.mark.parametrize("level", [0.0, 0.05])
+def test_evaluate_under_noise_matches_hand_written_loop(level):
+    rows = evaluate_under_noise(TowardsGoal(), make_env, [level], n_episodes=7, seed=3, n_envs=3)
+    expected = hand_written_returns(level, n_episodes=7, n_envs=3, seed=3)
+    row = rows[0]
+    assert row.level == level and row.n_episodes == 7
+    np.testing.assert_allclose(row.mean_return, expected.mean(), rtol=1e-6)
+    np.testing.assert_allclose(row.sem_return, expected.std(ddof=1) / np.sqrt(7), rtol=1e-6)
+    assert row.success_any == 0.0 and row.success_final == 0.0  # Intersection reports no success
+    assert row.episodes_per_s > 0
+
+
+def test_noise_lowers_the_return_and_repeats_exactly():
+    levels = [0.0, 0.5]
+    first = evaluate_under_noise(TowardsGoal(), make_env, levels, n_episodes=20, seed=0, n_envs=4)
+    second = evaluate_under_noise(TowardsGoal(), make_env, levels, n_episodes=20, seed=0, n_envs=4)
+    assert [r.mean_return for r in first] == [r.mean_return for r in second]
+    assert first[1].mean_return < first[0].mean_return - 1.0
+
+
+def test_gaussian_mode_and_table():
+    rows = evaluate_under_noise(
+        TowardsGoal(), make_env, [0.0, 0.3], n_episodes=4, seed=0, n_envs=2, obs_mode="gaussian", act_mode="gaussian"
+    )
+    expected = hand_written_returns(0.3, n_episodes=4, n_envs=2, seed=0, mode="gaussian")
+    np.testing.assert_allclose(rows[1].mean_return, expected.mean(), rtol=1e-6)
+    table = format_table(rows)
+    assert table.count("\n") == 3 and "| 0.3 |" in table
+
+
+def test_success_flags_are_read_from_info():
+    class SucceedsAtStep3(gym.Wrapper):
+        def reset(self, **kwargs):
+            self.t = 0
+            return self.env.reset(**kwargs)
+
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            self.t += 1
+            return obs, reward, terminated, truncated, {**info, "success": self.t == 3}
+
+    rows = evaluate_under_noise(TowardsGoal(), lambda s: SucceedsAtStep3(make_env(s)), [0.0], n_episodes=4, n_envs=2)
+    assert rows[0].success_any == 1.0 and rows[0].success_final == 0.0
+
+
+def test_run_episodes_distributes_episodes_over_envs():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv([lambda: make_env(0) for _ in range(3)])
+    venv.seed(0)
+    episodes = run_episodes(TowardsGoal(), venv, n_episodes=5)
+    assert len(episodes["returns"]) == 5 and set(episodes["lengths"]) == {20}
+
+
+def test_evaluate_matches_evaluate_under_noise_at_level_zero():
+    plain = evaluate(TowardsGoal(), INTERSECTION_ID, n_episodes=6, seed=5, n_envs=3)
+    noisy = evaluate_under_noise(TowardsGoal(), make_env, [0.0], n_episodes=6, seed=5, n_envs=3)
+    np.testing.assert_allclose(plain.mean, noisy[0].mean_return, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"levels": [-0.1]}, "level"),
+        ({"levels": [0.1], "obs_mode": "uniform"}, "mode"),
+        ({"levels": []}, "levels is empty"),
+        ({"levels": [0.0], "n_episodes": 0}, "n_episodes"),
+    ],
+)
+def test_bad_arguments_raise(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        evaluate_under_noise(TowardsGoal(), make_env, **kwargs)
