@@ -12,7 +12,14 @@ from gymnasium import spaces
 
 from sb3_decil.errors import DemosError, SpaceMismatchError
 
-_ARRAY_FIELDS = ("observations", "actions", "next_observations", "episode_index", "rewards")
+_ARRAY_FIELDS = (
+    "observations",
+    "actions",
+    "next_observations",
+    "episode_index",
+    "rewards",
+    "successes",
+)
 
 
 def _as_float_matrix(name: str, value: Any) -> np.ndarray:
@@ -42,6 +49,8 @@ class Demos:
         next_observations: (N, obs_dim) float32, the states x_{t+1} reached from x_t.
         episode_index: (N,) int64, the episode each transition belongs to (0..n_episodes-1).
         rewards: (N,) float32 or None, the reward of each transition when known.
+        successes: (N,) bool or None, the environment's success flag after each transition
+            (e.g. MetaWorld's ``info["success"]`` for the step x_t -> x_{t+1}) when known.
     """
 
     def __init__(
@@ -51,6 +60,7 @@ class Demos:
         next_observations: np.ndarray,
         episode_index: np.ndarray,
         rewards: np.ndarray | None = None,
+        successes: np.ndarray | None = None,
     ) -> None:
         self.observations = _as_float_matrix("observations", observations)
         self.actions = _as_float_matrix("actions", actions)
@@ -58,6 +68,9 @@ class Demos:
         self.episode_index = np.asarray(episode_index, dtype=np.int64).reshape(-1)
         self.rewards = (
             None if rewards is None else np.asarray(rewards, dtype=np.float32).reshape(-1)
+        )
+        self.successes = (
+            None if successes is None else np.asarray(successes).astype(bool).reshape(-1)
         )
         n = len(self.observations)
         if n == 0:
@@ -70,6 +83,8 @@ class Demos:
         }
         if self.rewards is not None:
             lengths["rewards"] = len(self.rewards)
+        if self.successes is not None:
+            lengths["successes"] = len(self.successes)
         if len(set(lengths.values())) != 1:
             raise DemosError(f"all arrays need the same number of transitions, got {lengths}")
         if self.next_observations.shape[1] != self.observations.shape[1]:
@@ -97,11 +112,12 @@ class Demos:
         next_observations: np.ndarray,
         episode_index: np.ndarray | None = None,
         rewards: np.ndarray | None = None,
+        successes: np.ndarray | None = None,
     ) -> Demos:
         """Build from transition arrays; without ``episode_index`` all rows are one episode."""
         if episode_index is None:
             episode_index = np.zeros(len(np.asarray(observations)), dtype=np.int64)
-        return cls(observations, actions, next_observations, episode_index, rewards)
+        return cls(observations, actions, next_observations, episode_index, rewards, successes)
 
     @classmethod
     def from_episodes(cls, episodes: Iterable[Mapping[str, Any]]) -> Demos:
@@ -112,10 +128,12 @@ class Demos:
           next state;
         - ``len(observations) == len(actions)`` (CCIL pickles): the last step has no next
           state and is dropped.
-        An optional ``rewards`` entry (one per action) is kept.
+        Optional ``rewards`` and ``successes`` entries (one per action) are kept.
         """
         obs_parts, act_parts, next_parts, index_parts, reward_parts = [], [], [], [], []
+        success_parts = []
         has_rewards = None
+        has_successes = None
         for number, episode in enumerate(episodes):
             if (
                 not isinstance(episode, Mapping)
@@ -143,6 +161,11 @@ class Demos:
                 has_rewards = episode_rewards is not None
             elif has_rewards != (episode_rewards is not None):
                 raise DemosError("either every episode or no episode must have rewards")
+            episode_successes = episode.get("successes")
+            if has_successes is None:
+                has_successes = episode_successes is not None
+            elif has_successes != (episode_successes is not None):
+                raise DemosError("either every episode or no episode must have successes")
             obs_parts.append(obs[:n_steps])
             act_parts.append(act[:n_steps])
             next_parts.append(obs[1 : n_steps + 1])
@@ -151,6 +174,13 @@ class Demos:
                 reward_parts.append(
                     np.asarray(episode_rewards, dtype=np.float32).reshape(-1)[:n_steps]
                 )
+            if episode_successes is not None:
+                flags = np.asarray(episode_successes).astype(bool).reshape(-1)
+                if len(flags) < n_steps:
+                    raise DemosError(
+                        f"episode {number} has {len(flags)} successes for {n_steps} transitions"
+                    )
+                success_parts.append(flags[:n_steps])
         if not obs_parts:
             raise DemosError("demos are empty: no episodes given")
         dims = {part.shape[1] for part in obs_parts}
@@ -163,6 +193,7 @@ class Demos:
             np.concatenate(next_parts),
             np.concatenate(index_parts),
             np.concatenate(reward_parts) if reward_parts else None,
+            np.concatenate(success_parts) if success_parts else None,
         )
 
     @classmethod
@@ -273,6 +304,7 @@ class Demos:
             self.next_observations[rows],
             new_index,
             None if self.rewards is None else self.rewards[rows],
+            None if self.successes is None else self.successes[rows],
         )
 
     def split(self, val_episodes: int, seed: int | None = None) -> tuple[Demos, Demos]:

@@ -1,0 +1,331 @@
+"""DeCIL vs BC on MetaWorld under observation + action noise, resumable.
+
+Trains each (task, method, normalization, seed) cell once, evaluates its final weights (no
+checkpoint selection on the test env) at every noise level, and stores the cell as JSON under
+``--out``/cells; a rerun skips finished cells. ``report`` turns the cells into
+``metaworld_noise.md`` + ``.csv`` + one PNG per task.
+
+    python benchmarks/metaworld_noise.py run [--workers 2]      # the full study (hours)
+    python benchmarks/metaworld_noise.py run --quick            # smoke test (< 3 min)
+    python benchmarks/metaworld_noise.py report
+
+Protocol (spec 1.9, 3.2): 10 scripted-expert demos per seed, 8 train / 2 validation by
+episode; paper hyperparameters per task (lr 4e-4, wd 1e-5, batch 1024, 1500 epochs; DeCIL
+sigma 0.005 and w per task, non-residual denoiser); noise ``mode="mix"`` on observations and
+actions with the same level; 30 episodes of 500 steps per cell and level; 3 seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+DEFAULT_OUT = RESULTS / "metaworld_noise"
+TASKS = ("drawer-close-v3", "button-press-topdown-v3", "coffee-pull-v3")
+# spec 1.9: w = action_loss_weight_denoising, sigma = state_noise_multiplier (what the code used)
+PAPER_DECIL = {
+    "drawer-close-v3": {"noise_std": 0.005, "action_loss_weight": 0.057},
+    "button-press-topdown-v3": {"noise_std": 0.005, "action_loss_weight": 0.1},
+    "coffee-pull-v3": {"noise_std": 0.005, "action_loss_weight": 0.635},
+}
+PAPER_LEVELS = (0.0, 1e-4, 5e-4, 1e-3, 2e-3)
+EXTENDED_LEVELS = PAPER_LEVELS + (3e-3, 1e-2, 3e-2, 1e-1, 3e-1)
+GAUSSIAN_FRACTIONS = (0.03, 0.1, 0.3, 1.0)
+SIGMA_SWEEP = (0.005, 0.02, 0.05, 0.1, 0.2, 0.5)
+SIGMA_LEVELS = (0.0, 1e-2, 3e-2, 1e-1)
+# spec 6.3, the paper's MetaWorld tables (v2 tasks), mean return at levels PAPER_LEVELS
+PAPER_TABLE = {
+    "button-press-topdown-v3": {
+        "BC": (3317.14, 2885.76, 1354.32, 1328.66, 1266.32),
+        "DeCIL": (2984.29, 2971.87, 2631.77, 2587.67, 1861.50),
+    },
+    "drawer-close-v3": {
+        "BC": (4252.74, 4198.97, 3922.38, 2123.60, 823.97),
+        "DeCIL": (4378.22, 4405.43, 4385.55, 4327.15, 4001.51),
+    },
+    "coffee-pull-v3": {
+        "BC": (2764.80, 2811.66, 2791.77, 2642.91, 2501.68),
+        "DeCIL": (2150.10, 1818.01, 2624.15, 2213.34, 2365.90),
+    },
+}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One training run and its evaluations."""
+
+    task: str
+    method: str  # "BC" | "DeCIL" (paper hyperparameters) | "DeCIL-sigma" (defaults, swept sigma)
+    normalization: str  # "paper" | "standard"
+    seed: int
+    sigma: float | None = None
+
+    @property
+    def name(self) -> str:
+        sigma = "" if self.sigma is None else f"__sigma{self.sigma:g}"
+        return f"{self.task}__{self.method}__{self.normalization}__s{self.seed}{sigma}"
+
+
+def plan(tasks: tuple[str, ...], seeds: tuple[int, ...], sigma_sweep: bool) -> list[Cell]:
+    """All cells of the study, the main table first."""
+    cells = [
+        Cell(task, method, normalization, seed)
+        for seed in seeds
+        for task in tasks
+        for normalization in ("standard", "paper")
+        for method in ("BC", "DeCIL")
+    ]
+    if sigma_sweep:
+        cells += [Cell(task, "DeCIL-sigma", "standard", seeds[0], sigma) for task in tasks for sigma in SIGMA_SWEEP]
+    return cells
+
+
+def _policy(cell: Cell, observation_space, action_space):
+    from sb3_decil import BC, DeCIL
+
+    common = {"normalization": cell.normalization, "seed": cell.seed, "learning_rate": 4e-4, "weight_decay": 1e-5}
+    if cell.method == "BC":
+        return BC(observation_space, action_space, **common)
+    if cell.method == "DeCIL":
+        return DeCIL(observation_space, action_space, residual=False, **PAPER_DECIL[cell.task], **common)
+    return DeCIL(observation_space, action_space, noise_std=cell.sigma, **common)
+
+
+def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, Any]:
+    """Train and evaluate one cell; write ``out/cells/<name>.json`` atomically."""
+    import torch
+
+    from sb3_decil.checkpoint import atomic_write
+    from sb3_decil.envs.metaworld import collect_metaworld_demos, make_metaworld_env
+    from sb3_decil.evaluation import evaluate_under_noise
+
+    torch.set_num_threads(1)
+    warnings.filterwarnings("ignore")
+    n_demos, n_epochs, n_episodes = (3, 20, 3) if quick else (10, 1500, 30)
+    demos = collect_metaworld_demos(cell.task, n_episodes=n_demos, seed=cell.seed, data_dir=data_dir)
+    train, val = demos.split(val_episodes=1 if quick else 2)
+    env = make_metaworld_env(cell.task, seed=cell.seed)
+    policy = _policy(cell, env.observation_space, env.action_space)
+    env.close()
+    start = time.perf_counter()
+    log = policy.learn_from_demos(train, n_epochs=n_epochs, val_demos=val)
+    train_s = time.perf_counter() - start
+
+    def make_env(seed: int):
+        return make_metaworld_env(cell.task, seed=seed)
+
+    eval_seed = 100_000 + 1_000 * cell.seed
+    sweeps: dict[str, Any] = {}
+    if cell.method == "DeCIL-sigma":
+        sweeps["mix"] = SIGMA_LEVELS
+    elif cell.normalization == "paper":
+        sweeps["mix"] = PAPER_LEVELS
+    else:
+        sweeps["mix"] = EXTENDED_LEVELS
+        sweeps["gaussian"] = GAUSSIAN_FRACTIONS
+    if quick:
+        sweeps = {mode: levels[:2] for mode, levels in sweeps.items()}
+    evaluations = {}
+    for mode, levels in sweeps.items():
+        extra = {}
+        if mode == "gaussian":  # fractions of each dim's demo std
+            extra = {"obs_std": train.observations.std(axis=0), "act_std": train.actions.std(axis=0)}
+        rows = evaluate_under_noise(
+            policy, make_env, levels, n_episodes=n_episodes, seed=eval_seed, obs_mode=mode, act_mode=mode, **extra
+        )
+        evaluations[mode] = [asdict(row) for row in rows]
+    result = {
+        "cell": asdict(cell),
+        "train_seconds": train_s,
+        "n_train_transitions": len(train),
+        "final_log": log[-1],
+        "evaluations": evaluations,
+    }
+    path = out / "cells" / f"{cell.name}.json"
+    atomic_write(path, lambda handle: handle.write(json.dumps(result, indent=1).encode()))
+    return result
+
+
+def _run_cell_job(args: tuple[Cell, Path, bool, Path]) -> str:
+    cell, out, quick, data_dir = args
+    start = time.perf_counter()
+    run_cell(cell, out, quick, data_dir)
+    return f"{cell.name}: {time.perf_counter() - start:.0f} s"
+
+
+def cmd_run(args: argparse.Namespace) -> None:
+    out = Path(args.out)
+    tasks = TASKS[:1] if args.quick else tuple(args.tasks)
+    seeds = (0,) if args.quick else tuple(range(args.seeds))
+    cells = plan(tasks, seeds, sigma_sweep=not args.quick and not args.no_sigma_sweep)
+    todo = [c for c in cells if not (out / "cells" / f"{c.name}.json").exists()]
+    print(f"{len(cells)} cells, {len(cells) - len(todo)} done, {len(todo)} to run", flush=True)
+    jobs = [(cell, out, args.quick, Path(args.data_dir)) for cell in todo]
+    if args.workers > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+            for message in pool.imap_unordered(_run_cell_job, jobs):
+                print(message, flush=True)
+    else:
+        for job in jobs:
+            print(_run_cell_job(job), flush=True)
+    if not args.no_report:
+        write_report(out)
+
+
+# ---------------------------------------------------------------------- report
+def _load_cells(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*.json"))]
+
+
+def _aggregate(cells: list[dict[str, Any]]) -> dict[tuple, dict[str, float]]:
+    """(task, method, normalization, sigma, mode, level) -> mean/std over seeds of the mean return."""
+    groups: dict[tuple, list[dict[str, float]]] = {}
+    for cell in cells:
+        c = cell["cell"]
+        for mode, rows in cell["evaluations"].items():
+            for row in rows:
+                key = (c["task"], c["method"], c["normalization"], c["sigma"], mode, row["level"])
+                groups.setdefault(key, []).append(row)
+    table = {}
+    for key, rows in groups.items():
+        returns = np.array([r["mean_return"] for r in rows])
+        table[key] = {
+            "mean": float(returns.mean()),
+            "std_seeds": float(returns.std()) if len(rows) > 1 else float("nan"),
+            "sem_episodes": float(np.mean([r["sem_return"] for r in rows])),
+            "success_final": float(np.mean([r["success_final"] for r in rows])),
+            "success_any": float(np.mean([r["success_any"] for r in rows])),
+            "n_seeds": len(rows),
+        }
+    return table
+
+
+def _fmt(entry: dict[str, float] | None) -> str:
+    if entry is None:
+        return "–"
+    spread = entry["std_seeds"] if entry["n_seeds"] > 1 else entry["sem_episodes"]
+    return f"{entry['mean']:.0f} ± {spread:.0f} ({entry['success_final']:.2f}; n={entry['n_seeds']})"
+
+
+def write_report(out: Path) -> None:
+    """Write metaworld_noise.md/.csv and a reward-vs-noise PNG per task from the cells in
+    ``out/cells``; into ``benchmarks/results/`` for the default ``out``, else into ``out``."""
+    report_dir = RESULTS if out.resolve() == DEFAULT_OUT.resolve() else out
+    cells = _load_cells(out)
+    if not cells:
+        print("no finished cells yet")
+        return
+    table = _aggregate(cells)
+    tasks = sorted({k[0] for k in table})
+    lines = [
+        "# MetaWorld under observation + action noise",
+        "",
+        "Generated by `python benchmarks/metaworld_noise.py report` from the finished cells in "
+        "`cells/`. Each entry: mean return over seeds ± std over seeds (episode SEM when only one "
+        "seed), then (final-step success rate; number of seeds). Final weights, no checkpoint "
+        "selection. MetaWorld **v3** tasks with our scripted-expert demos, not the paper's v2 "
+        "CCIL pickles.",
+        "",
+    ]
+    csv = ["task,method,normalization,sigma,mode,level,mean_return,std_seeds,sem_episodes,success_final,success_any,n_seeds"]
+    for key, entry in sorted(table.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+        csv.append(",".join(str(x) for x in key) + "," + ",".join(f"{entry[k]:.6g}" for k in ("mean", "std_seeds", "sem_episodes", "success_final", "success_any", "n_seeds")))
+    for task in tasks:
+        lines += [f"## {task}", "", "### mix noise at the paper's levels", ""]
+        lines += ["| method | normalization | " + " | ".join(f"{lv:g}" for lv in PAPER_LEVELS) + " |"]
+        lines += ["|---|---|" + "---|" * len(PAPER_LEVELS)]
+        for method in ("BC", "DeCIL"):
+            for norm in ("paper", "standard"):
+                cells_row = [_fmt(table.get((task, method, norm, None, "mix", lv))) for lv in PAPER_LEVELS]
+                lines.append(f"| {method} | {norm} | " + " | ".join(cells_row) + " |")
+            if task in PAPER_TABLE:
+                lines.append(f"| {method} (paper, v2) | paper | " + " | ".join(f"{v:.0f}" for v in PAPER_TABLE[task][method]) + " |")
+        extended = [lv for lv in EXTENDED_LEVELS if lv not in PAPER_LEVELS]
+        lines += ["", "### mix noise beyond the paper's levels (standard normalization)", ""]
+        lines += ["| method | " + " | ".join(f"{lv:g}" for lv in extended) + " |", "|---|" + "---|" * len(extended)]
+        for method in ("BC", "DeCIL"):
+            lines.append(f"| {method} | " + " | ".join(_fmt(table.get((task, method, "standard", None, "mix", lv))) for lv in extended) + " |")
+        lines += ["", "### gaussian noise, std = fraction × each dim's demo std (standard normalization)", ""]
+        lines += ["| method | " + " | ".join(f"{f:g}" for f in GAUSSIAN_FRACTIONS) + " |", "|---|" + "---|" * len(GAUSSIAN_FRACTIONS)]
+        for method in ("BC", "DeCIL"):
+            lines.append(f"| {method} | " + " | ".join(_fmt(table.get((task, method, "standard", None, "gaussian", f))) for f in GAUSSIAN_FRACTIONS) + " |")
+        sigmas = sorted({k[3] for k in table if k[0] == task and k[1] == "DeCIL-sigma"})
+        if sigmas:
+            lines += ["", "### DeCIL sigma sweep (default settings, standard normalization, seed 0)", ""]
+            lines += ["| sigma | " + " | ".join(f"{lv:g}" for lv in SIGMA_LEVELS) + " |", "|---|" + "---|" * len(SIGMA_LEVELS)]
+            for sigma in sigmas:
+                lines.append(f"| {sigma:g} | " + " | ".join(_fmt(table.get((task, "DeCIL-sigma", "standard", sigma, "mix", lv))) for lv in SIGMA_LEVELS) + " |")
+        lines.append("")
+        _plot(task, table, report_dir / f"metaworld_noise_{task}.png")
+    train_times = {}
+    for cell in cells:
+        train_times.setdefault(cell["cell"]["method"], []).append(cell["train_seconds"])
+    lines += ["## Training time per run (1 CPU thread)", ""]
+    lines += [f"- {m}: {np.mean(t):.0f} s mean over {len(t)} runs" for m, t in sorted(train_times.items())]
+    (report_dir / "metaworld_noise.md").write_text("\n".join(lines) + "\n")
+    (report_dir / "metaworld_noise.csv").write_text("\n".join(csv) + "\n")
+    print(f"wrote {report_dir / 'metaworld_noise.md'} ({len(cells)} cells)")
+
+
+def _plot(task: str, table: dict, path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    figure, axis = plt.subplots(figsize=(6, 3.5))
+    for method in ("BC", "DeCIL"):
+        for norm, style in (("standard", "-"), ("paper", "--")):
+            points = sorted((k[5], v) for k, v in table.items() if k[:5] == (task, method, norm, None, "mix"))
+            if not points:
+                continue
+            xs = [max(p[0], 1e-5) for p in points]
+            ys = [p[1]["mean"] for p in points]
+            err = [0 if np.isnan(p[1]["std_seeds"]) else p[1]["std_seeds"] for p in points]
+            axis.errorbar(xs, ys, yerr=err, linestyle=style, marker="o", capsize=2, label=f"{method} ({norm} norm.)")
+    axis.set_xscale("log")
+    axis.set_xlabel("mix noise level (0 plotted at 1e-5)")
+    axis.set_ylabel("return, mean ± std over seeds")
+    axis.set_title(task)
+    axis.legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run")
+    run.add_argument("--out", default=str(DEFAULT_OUT))
+    run.add_argument("--data-dir", default=str(Path(__file__).resolve().parent / "data"))
+    run.add_argument("--tasks", nargs="*", default=list(TASKS))
+    run.add_argument("--seeds", type=int, default=3)
+    run.add_argument("--workers", type=int, default=1)
+    run.add_argument("--quick", action="store_true", help="1 task, 1 seed, 3 demos, 20 epochs, 3 episodes")
+    run.add_argument("--no-sigma-sweep", action="store_true")
+    run.add_argument("--no-report", action="store_true")
+    run.set_defaults(func=cmd_run)
+    report = sub.add_parser("report")
+    report.add_argument("--out", default=str(DEFAULT_OUT))
+    report.set_defaults(func=lambda a: write_report(Path(a.out)))
+    args = parser.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()

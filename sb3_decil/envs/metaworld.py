@@ -1,0 +1,373 @@
+"""MetaWorld v3 tasks as Gymnasium / SB3 environments, their scripted experts and demos.
+
+MetaWorld is an optional dependency (``pip install 'sb3-decil[metaworld]'``): this module
+imports without it and only imports ``metaworld`` inside the functions that need it.
+
+Facts about MetaWorld v3 (3.1.1) that shape this module:
+
+* ``gymnasium.make("Meta-World/MT1", env_name=task, seed=seed)`` seeds the env once, at
+  construction; ``reset(seed=...)`` is ignored by MetaWorld itself. The wrapper added here
+  honours a reset seed by reseeding the env (see :func:`make_metaworld_env`), but the
+  make-seed stays the primary source of randomness (one env per seed).
+* By default the MT1 env re-draws its task at every reset from a fixed set of 50
+  pre-sampled object/goal configurations. Like CCIL (``_freeze_rand_vec = False``), we instead
+  draw a fresh object/goal configuration from the task's continuous reset distribution at
+  every reset, using the env's own seeded RNG (``seeded_rand_vec = True``) so that it stays
+  reproducible.
+* Observations are 39-d float64 (cast here to float32) and the env's declared
+  ``observation_space`` still has the goal bounds of the goal-hidden variant (``[0, 0]``) even
+  though the goal is observed; the space exposed here uses the fully observable bounds
+  (``sawyer_observation_space``). Observations are never clipped (reset observations are not
+  clipped by MetaWorld either).
+* Actions are 4-d in [-1, 1] (end-effector xyz delta, gripper effort); per-step rewards are
+  in [0, 10]; episodes never terminate and truncate after ``max_path_length`` (500) steps;
+  ``info["success"]`` (0.0 or 1.0) is the success flag of the step.
+"""
+
+from __future__ import annotations
+
+import difflib
+import os
+import re
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from sb3_decil.demos import Demos
+
+__all__ = [
+    "MetaWorldExpert",
+    "collect_metaworld_demos",
+    "demo_cache_path",
+    "make_metaworld_env",
+    "make_metaworld_vec_env",
+    "metaworld_expert",
+    "metaworld_task_names",
+]
+
+OBS_DIM = 39
+ACT_DIM = 4
+MAX_EPISODE_STEPS = 500
+
+_INSTALL_HINT = "MetaWorld is not installed; install it with: pip install 'sb3-decil[metaworld]'"
+
+
+def _import_metaworld() -> Any:
+    """Import and return the ``metaworld`` module (registers ``Meta-World/*`` gymnasium ids)."""
+    try:
+        import metaworld
+    except ImportError as error:  # pragma: no cover - depends on the environment
+        raise ImportError(_INSTALL_HINT) from error
+    return metaworld
+
+
+def metaworld_task_names() -> list[str]:
+    """The 50 MT50 task names of the installed MetaWorld, e.g. ``"drawer-close-v3"``."""
+    _import_metaworld()
+    from metaworld.env_dict import MT50_V3
+
+    return list(MT50_V3)
+
+
+def _check_task(task: str) -> None:
+    """Raise ``ValueError`` naming a few valid tasks if ``task`` is not an MT50 task."""
+    names = metaworld_task_names()
+    if task in names:
+        return
+    close = difflib.get_close_matches(str(task), names, n=3, cutoff=0.5)
+    hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+    raise ValueError(
+        f"unknown MetaWorld task {task!r}.{hint} Valid MT50 tasks include "
+        f"{', '.join(names[:6])}, ... ({len(names)} in all; see metaworld_task_names())."
+    )
+
+
+def _find_wrapper(env: gym.Env, wrapper_cls: type) -> Any:
+    """Return the first wrapper of type ``wrapper_cls`` in ``env``'s chain, or None."""
+    current: Any = env
+    while isinstance(current, gym.Wrapper):
+        if isinstance(current, wrapper_cls):
+            return current
+        current = current.env
+    return None
+
+
+class MetaWorldWrapper(gym.ObservationWrapper):
+    """float32 observations and a freshly drawn object/goal configuration at every reset.
+
+    Observation: (39,) float32 ``[hand xyz (3), gripper (1), object pos+quat padded (14),
+    the same 18 values of the previous frame, goal xyz (3)]``, positions in metres. The
+    observation space has the env's fully observable float64 bounds cast to float32.
+
+    ``reset(seed=s)`` reseeds the MetaWorld env's RNG with ``s`` (MetaWorld alone ignores it);
+    ``reset()`` continues the RNG stream started by the make-seed.
+    """
+
+    def __init__(self, env: gym.Env, seed: int) -> None:
+        super().__init__(env)
+        bounds = env.unwrapped.sawyer_observation_space
+        self.observation_space = spaces.Box(
+            low=bounds.low.astype(np.float32),
+            high=bounds.high.astype(np.float32),
+            dtype=np.float32,
+        )
+        self.observation_space.seed(seed)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        base = self.env.unwrapped
+        if seed is not None:
+            base.seed(int(seed))
+            self.observation_space.seed(int(seed))
+        # Draw a new continuous object/goal configuration from the env's own seeded RNG.
+        base._freeze_rand_vec = False
+        base.seeded_rand_vec = True
+        return super().reset(options=options)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return np.asarray(observation, dtype=np.float32)
+
+
+def make_metaworld_env(task: str, seed: int, max_episode_steps: int = MAX_EPISODE_STEPS) -> gym.Env:
+    """Make the MetaWorld v3 task ``task`` (e.g. ``"drawer-close-v3"``) seeded with ``seed``.
+
+    Args:
+        task: an MT50 task name.
+        seed: the make-seed, in [0, 2**32): it fixes every reset of this env (object and goal
+            positions are re-drawn from the env's seeded RNG at each reset).
+        max_episode_steps: episodes are truncated after this many steps (MetaWorld's 500 by
+            default); they never terminate.
+
+    Returns:
+        A Gymnasium env with observation space ``Box((39,), float32)`` and action space
+        ``Box(-1, 1, (4,), float32)``; ``info["success"]`` is 1.0 on a successful step.
+
+    Raises:
+        ValueError: unknown task or ``max_episode_steps < 1``.
+        ImportError: MetaWorld is not installed.
+    """
+    _check_task(task)
+    if max_episode_steps < 1:
+        raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+    from metaworld.wrappers import RandomTaskSelectWrapper
+
+    env = gym.make("Meta-World/MT1", env_name=task, seed=int(seed), disable_env_checker=True)
+    # Stop MT1's per-reset choice among its 50 fixed tasks (it would freeze the configuration
+    # again); set one task once so that the goal is observable and the task data is loaded.
+    selector = _find_wrapper(env, RandomTaskSelectWrapper)
+    if selector is None:  # pragma: no cover - guards against MetaWorld layout changes
+        raise RuntimeError("unexpected MetaWorld env layout: no RandomTaskSelectWrapper")
+    selector.toggle_sample_tasks_on_reset(False)
+    env.unwrapped.set_task(selector.tasks[0])
+    # MetaWorld raises when stepping past max_path_length: keep it equal to the time limit.
+    env.unwrapped.max_path_length = int(max_episode_steps)
+    time_limit = _find_wrapper(env, gym.wrappers.TimeLimit)
+    if time_limit is not None:
+        time_limit._max_episode_steps = int(max_episode_steps)
+    return MetaWorldWrapper(env, int(seed))
+
+
+def make_metaworld_vec_env(
+    task: str,
+    n_envs: int,
+    seed: int,
+    vec_env_cls: type[VecEnv] = DummyVecEnv,
+) -> VecEnv:
+    """An SB3 VecEnv of ``n_envs`` copies of ``task``; sub-env ``i`` has make-seed ``seed + i``.
+
+    Each sub-env is wrapped in SB3's ``Monitor`` (no log file), so ``info["episode"]`` carries
+    the episode return and length. Distinct make-seeds are needed because MetaWorld ignores
+    reset seeds (an SB3 ``VecEnv.seed`` call would reseed them through our wrapper, though).
+    """
+    _check_task(task)
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+
+    def factory(index: int) -> Callable[[], gym.Env]:
+        return lambda: Monitor(make_metaworld_env(task, seed + index))
+
+    return vec_env_cls([factory(i) for i in range(n_envs)])
+
+
+# ---------------------------------------------------------------------- scripted experts
+def _camel_words(name: str) -> list[str]:
+    return [w.lower() for w in re.findall(r"[A-Z][a-z0-9]*|[a-z0-9]+", name)]
+
+
+def _policy_class(task: str) -> type:
+    """The ``metaworld.policies`` class scripted for ``task``; ``ValueError`` if none."""
+    _import_metaworld()
+    import metaworld.policies as policies
+
+    mapping = getattr(policies, "ENV_POLICY_MAP", {})
+    if task in mapping:
+        return mapping[task]
+    candidates = {
+        name: obj
+        for name, obj in vars(policies).items()
+        if isinstance(obj, type) and name.startswith("Sawyer") and name.endswith("Policy")
+    }
+    words = task.lower().replace("_", "-").split("-")
+    exact = "Sawyer" + "".join(w.capitalize() for w in words) + "Policy"
+    if exact in candidates:
+        return candidates[exact]
+
+    def squash(text: str) -> str:
+        return re.sub(r"[^a-z0-9]", "", text.lower())
+
+    wanted = squash("sawyer" + task + "policy")
+    for name, cls in candidates.items():
+        if squash(name) == wanted:
+            return cls
+    # Irregular names such as "peg-insert-side-v3" -> SawyerPegInsertionSideV3Policy: every
+    # word of the task is a prefix of the matching word of the class name.
+    for name, cls in candidates.items():
+        class_words = _camel_words(name)[1:-1]  # drop "sawyer" and "policy"
+        if len(class_words) == len(words) and all(
+            c.startswith(w) for w, c in zip(words, class_words, strict=True)
+        ):
+            return cls
+    raise ValueError(f"metaworld.policies has no scripted policy for task {task!r}")
+
+
+class MetaWorldExpert:
+    """Callable scripted MetaWorld expert: obs (39,) or (B, 39) -> action (4,) or (B, 4).
+
+    Actions are float32 and clipped to [-1, 1] (the scripted policies may exceed the range).
+    """
+
+    def __init__(self, task: str) -> None:
+        self.task = task
+        self.policy = _policy_class(task)()
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        with warnings.catch_warnings():
+            # Raised by several scripted policies on every step; the action is clipped below.
+            warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
+            action = self.policy.get_action(obs)
+        return np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.ndim == 1:
+            return self._act(obs)
+        if obs.ndim == 2:
+            return np.stack([self._act(row) for row in obs]).astype(np.float32, copy=False)
+        raise ValueError(f"expected obs of shape ({OBS_DIM},) or (B, {OBS_DIM}), got {obs.shape}")
+
+    def __repr__(self) -> str:
+        return f"MetaWorldExpert({self.task!r}, {type(self.policy).__name__})"
+
+
+def metaworld_expert(task: str) -> MetaWorldExpert:
+    """The scripted expert of an MT50 task as a callable obs -> action (see MetaWorldExpert)."""
+    _check_task(task)
+    return MetaWorldExpert(task)
+
+
+# ---------------------------------------------------------------------- demonstrations
+def _attempt_seed(seed: int, attempt: int) -> int:
+    """Make-seed in [0, 2**32) of demo attempt ``attempt`` for base seed ``seed``."""
+    state = np.random.SeedSequence([int(seed) % 2**32, int(attempt)]).generate_state(1)
+    return int(state[0])
+
+
+def demo_cache_path(
+    task: str,
+    n_episodes: int,
+    seed: int,
+    data_dir: str | os.PathLike = "benchmarks/data",
+    only_successful: bool = True,
+) -> Path:
+    """``{data_dir}/metaworld/{task}_n{n_episodes}_seed{seed}.npz`` (``_all`` before ``.npz``
+    when failed episodes are kept too)."""
+    suffix = "" if only_successful else "_all"
+    return Path(data_dir) / "metaworld" / f"{task}_n{n_episodes}_seed{seed}{suffix}.npz"
+
+
+def _rollout(env: gym.Env, expert: Callable[[np.ndarray], np.ndarray]) -> dict[str, np.ndarray]:
+    """One episode: observations (T+1, 39), actions (T, 4), rewards (T,), successes (T,)."""
+    obs, _ = env.reset()
+    observations, actions, rewards, successes = [obs], [], [], []
+    done = False
+    while not done:
+        action = np.asarray(expert(obs), dtype=np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        observations.append(obs)
+        actions.append(action)
+        rewards.append(float(reward))
+        successes.append(bool(info.get("success", False)))
+        done = terminated or truncated
+    return {
+        "observations": np.asarray(observations, dtype=np.float32),
+        "actions": np.asarray(actions, dtype=np.float32),
+        "rewards": np.asarray(rewards, dtype=np.float32),
+        "successes": np.asarray(successes, dtype=bool),
+    }
+
+
+def collect_metaworld_demos(
+    task: str,
+    n_episodes: int,
+    seed: int,
+    data_dir: str | os.PathLike = "benchmarks/data",
+    only_successful: bool = True,
+    cache: bool = True,
+    max_attempts: int | None = None,
+) -> Demos:
+    """Scripted-expert demos of ``task``: ``n_episodes`` full 500-step episodes.
+
+    Attempt ``k`` (0, 1, ...) rolls the expert out once in a fresh env whose make-seed is
+    derived from ``(seed, k)``, so the same arguments always give the same demos. With
+    ``only_successful`` an attempt is kept only if ``info["success"]`` was set at some step.
+
+    With ``cache``, the demos are loaded from :func:`demo_cache_path` when that file exists,
+    and otherwise collected and saved there (atomically).
+
+    Returns:
+        Demos with observations (N, 39) float32, actions (N, 4) float32 in [-1, 1], rewards
+        (N,) in [0, 10] and successes (N,) bool, N = 500 * n_episodes.
+
+    Raises:
+        ValueError: unknown task or ``n_episodes < 1``.
+        RuntimeError: fewer than ``n_episodes`` successful episodes within ``max_attempts``
+            attempts (default ``3 * n_episodes``).
+    """
+    _check_task(task)
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    path = demo_cache_path(task, n_episodes, seed, data_dir, only_successful)
+    if cache and path.exists():
+        return Demos.load(path)
+    attempts = 3 * n_episodes if max_attempts is None else int(max_attempts)
+    expert = metaworld_expert(task)
+    episodes: list[dict[str, np.ndarray]] = []
+    attempt = 0
+    while len(episodes) < n_episodes and attempt < attempts:
+        env = make_metaworld_env(task, _attempt_seed(seed, attempt))
+        try:
+            episode = _rollout(env, expert)
+        finally:
+            env.close()
+        attempt += 1
+        if episode["successes"].any() or not only_successful:
+            episodes.append(episode)
+    if len(episodes) < n_episodes:
+        raise RuntimeError(
+            f"the scripted {task} expert succeeded in only {len(episodes)} of {attempt} "
+            f"episodes (seed {seed}); {n_episodes} successful episodes were requested. "
+            "Pass a larger max_attempts or only_successful=False."
+        )
+    demos = Demos.from_episodes(episodes)
+    if cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        demos.save(path)
+    return demos
