@@ -19,7 +19,7 @@ $(VENV)/.installed-demo: $(PY) $(PACKAGE_FILES)
 	touch $@
 
 $(VENV)/.installed-test: $(PY) $(PACKAGE_FILES)
-	$(PY) -m pip install --quiet -e ".[bench,test]"
+	$(PY) -m pip install --quiet -e ".[bench,test,metaworld]"
 	touch $@
 
 demo: $(VENV)/.installed-demo

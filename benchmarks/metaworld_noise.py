@@ -76,27 +76,43 @@ class Cell:
 
 
 def plan(tasks: tuple[str, ...], seeds: tuple[int, ...], sigma_sweep: bool) -> list[Cell]:
-    """All cells of the study, the main table first."""
-    cells = [
+    """All cells of the study: the first seed of the main table, the sigma sweep, then the
+    other seeds (so a partial run already covers every question once)."""
+    main = [
         Cell(task, method, normalization, seed)
         for seed in seeds
         for task in tasks
         for normalization in ("standard", "paper")
         for method in ("BC", "DeCIL")
     ]
-    if sigma_sweep:
-        cells += [Cell(task, "DeCIL-sigma", "standard", seeds[0], sigma) for task in tasks for sigma in SIGMA_SWEEP]
-    return cells
+    first_seed = [cell for cell in main if cell.seed == seeds[0]]
+    sweep = [
+        Cell(task, "DeCIL-sigma", "standard", seeds[0], sigma)
+        for task in tasks
+        for sigma in SIGMA_SWEEP
+    ]
+    return (
+        first_seed
+        + (sweep if sigma_sweep else [])
+        + [cell for cell in main if cell.seed != seeds[0]]
+    )
 
 
 def _policy(cell: Cell, observation_space, action_space):
     from sb3_decil import BC, DeCIL
 
-    common = {"normalization": cell.normalization, "seed": cell.seed, "learning_rate": 4e-4, "weight_decay": 1e-5}
+    common = {
+        "normalization": cell.normalization,
+        "seed": cell.seed,
+        "learning_rate": 4e-4,
+        "weight_decay": 1e-5,
+    }
     if cell.method == "BC":
         return BC(observation_space, action_space, **common)
     if cell.method == "DeCIL":
-        return DeCIL(observation_space, action_space, residual=False, **PAPER_DECIL[cell.task], **common)
+        return DeCIL(
+            observation_space, action_space, residual=False, **PAPER_DECIL[cell.task], **common
+        )
     return DeCIL(observation_space, action_space, noise_std=cell.sigma, **common)
 
 
@@ -111,7 +127,9 @@ def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, An
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore")
     n_demos, n_epochs, n_episodes = (3, 20, 3) if quick else (10, 1500, 30)
-    demos = collect_metaworld_demos(cell.task, n_episodes=n_demos, seed=cell.seed, data_dir=data_dir)
+    demos = collect_metaworld_demos(
+        cell.task, n_episodes=n_demos, seed=cell.seed, data_dir=data_dir
+    )
     train, val = demos.split(val_episodes=1 if quick else 2)
     env = make_metaworld_env(cell.task, seed=cell.seed)
     policy = _policy(cell, env.observation_space, env.action_space)
@@ -138,9 +156,19 @@ def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, An
     for mode, levels in sweeps.items():
         extra = {}
         if mode == "gaussian":  # fractions of each dim's demo std
-            extra = {"obs_std": train.observations.std(axis=0), "act_std": train.actions.std(axis=0)}
+            extra = {
+                "obs_std": train.observations.std(axis=0),
+                "act_std": train.actions.std(axis=0),
+            }
         rows = evaluate_under_noise(
-            policy, make_env, levels, n_episodes=n_episodes, seed=eval_seed, obs_mode=mode, act_mode=mode, **extra
+            policy,
+            make_env,
+            levels,
+            n_episodes=n_episodes,
+            seed=eval_seed,
+            obs_mode=mode,
+            act_mode=mode,
+            **extra,
         )
         evaluations[mode] = [asdict(row) for row in rows]
     result = {
@@ -215,7 +243,9 @@ def _fmt(entry: dict[str, float] | None) -> str:
     if entry is None:
         return "–"
     spread = entry["std_seeds"] if entry["n_seeds"] > 1 else entry["sem_episodes"]
-    return f"{entry['mean']:.0f} ± {spread:.0f} ({entry['success_final']:.2f}; n={entry['n_seeds']})"
+    return (
+        f"{entry['mean']:.0f} ± {spread:.0f} ({entry['success_final']:.2f}; n={entry['n_seeds']})"
+    )
 
 
 def write_report(out: Path) -> None:
@@ -238,41 +268,104 @@ def write_report(out: Path) -> None:
         "CCIL pickles.",
         "",
     ]
-    csv = ["task,method,normalization,sigma,mode,level,mean_return,std_seeds,sem_episodes,success_final,success_any,n_seeds"]
+    csv = [
+        "task,method,normalization,sigma,mode,level,mean_return,std_seeds,sem_episodes,success_final,success_any,n_seeds"
+    ]
     for key, entry in sorted(table.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
-        csv.append(",".join(str(x) for x in key) + "," + ",".join(f"{entry[k]:.6g}" for k in ("mean", "std_seeds", "sem_episodes", "success_final", "success_any", "n_seeds")))
+        csv.append(
+            ",".join(str(x) for x in key)
+            + ","
+            + ",".join(
+                f"{entry[k]:.6g}"
+                for k in (
+                    "mean",
+                    "std_seeds",
+                    "sem_episodes",
+                    "success_final",
+                    "success_any",
+                    "n_seeds",
+                )
+            )
+        )
     for task in tasks:
         lines += [f"## {task}", "", "### mix noise at the paper's levels", ""]
-        lines += ["| method | normalization | " + " | ".join(f"{lv:g}" for lv in PAPER_LEVELS) + " |"]
+        lines += [
+            "| method | normalization | " + " | ".join(f"{lv:g}" for lv in PAPER_LEVELS) + " |"
+        ]
         lines += ["|---|---|" + "---|" * len(PAPER_LEVELS)]
         for method in ("BC", "DeCIL"):
             for norm in ("paper", "standard"):
-                cells_row = [_fmt(table.get((task, method, norm, None, "mix", lv))) for lv in PAPER_LEVELS]
+                cells_row = [
+                    _fmt(table.get((task, method, norm, None, "mix", lv))) for lv in PAPER_LEVELS
+                ]
                 lines.append(f"| {method} | {norm} | " + " | ".join(cells_row) + " |")
             if task in PAPER_TABLE:
-                lines.append(f"| {method} (paper, v2) | paper | " + " | ".join(f"{v:.0f}" for v in PAPER_TABLE[task][method]) + " |")
+                lines.append(
+                    f"| {method} (paper, v2) | paper | "
+                    + " | ".join(f"{v:.0f}" for v in PAPER_TABLE[task][method])
+                    + " |"
+                )
         extended = [lv for lv in EXTENDED_LEVELS if lv not in PAPER_LEVELS]
         lines += ["", "### mix noise beyond the paper's levels (standard normalization)", ""]
-        lines += ["| method | " + " | ".join(f"{lv:g}" for lv in extended) + " |", "|---|" + "---|" * len(extended)]
+        lines += [
+            "| method | " + " | ".join(f"{lv:g}" for lv in extended) + " |",
+            "|---|" + "---|" * len(extended),
+        ]
         for method in ("BC", "DeCIL"):
-            lines.append(f"| {method} | " + " | ".join(_fmt(table.get((task, method, "standard", None, "mix", lv))) for lv in extended) + " |")
-        lines += ["", "### gaussian noise, std = fraction × each dim's demo std (standard normalization)", ""]
-        lines += ["| method | " + " | ".join(f"{f:g}" for f in GAUSSIAN_FRACTIONS) + " |", "|---|" + "---|" * len(GAUSSIAN_FRACTIONS)]
+            lines.append(
+                f"| {method} | "
+                + " | ".join(
+                    _fmt(table.get((task, method, "standard", None, "mix", lv))) for lv in extended
+                )
+                + " |"
+            )
+        lines += [
+            "",
+            "### gaussian noise, std = fraction × each dim's demo std (standard normalization)",
+            "",
+        ]
+        lines += [
+            "| method | " + " | ".join(f"{f:g}" for f in GAUSSIAN_FRACTIONS) + " |",
+            "|---|" + "---|" * len(GAUSSIAN_FRACTIONS),
+        ]
         for method in ("BC", "DeCIL"):
-            lines.append(f"| {method} | " + " | ".join(_fmt(table.get((task, method, "standard", None, "gaussian", f))) for f in GAUSSIAN_FRACTIONS) + " |")
+            lines.append(
+                f"| {method} | "
+                + " | ".join(
+                    _fmt(table.get((task, method, "standard", None, "gaussian", f)))
+                    for f in GAUSSIAN_FRACTIONS
+                )
+                + " |"
+            )
         sigmas = sorted({k[3] for k in table if k[0] == task and k[1] == "DeCIL-sigma"})
         if sigmas:
-            lines += ["", "### DeCIL sigma sweep (default settings, standard normalization, seed 0)", ""]
-            lines += ["| sigma | " + " | ".join(f"{lv:g}" for lv in SIGMA_LEVELS) + " |", "|---|" + "---|" * len(SIGMA_LEVELS)]
+            lines += [
+                "",
+                "### DeCIL sigma sweep (default settings, standard normalization, seed 0)",
+                "",
+            ]
+            lines += [
+                "| sigma | " + " | ".join(f"{lv:g}" for lv in SIGMA_LEVELS) + " |",
+                "|---|" + "---|" * len(SIGMA_LEVELS),
+            ]
             for sigma in sigmas:
-                lines.append(f"| {sigma:g} | " + " | ".join(_fmt(table.get((task, "DeCIL-sigma", "standard", sigma, "mix", lv))) for lv in SIGMA_LEVELS) + " |")
+                lines.append(
+                    f"| {sigma:g} | "
+                    + " | ".join(
+                        _fmt(table.get((task, "DeCIL-sigma", "standard", sigma, "mix", lv)))
+                        for lv in SIGMA_LEVELS
+                    )
+                    + " |"
+                )
         lines.append("")
         _plot(task, table, report_dir / f"metaworld_noise_{task}.png")
     train_times = {}
     for cell in cells:
         train_times.setdefault(cell["cell"]["method"], []).append(cell["train_seconds"])
     lines += ["## Training time per run (1 CPU thread)", ""]
-    lines += [f"- {m}: {np.mean(t):.0f} s mean over {len(t)} runs" for m, t in sorted(train_times.items())]
+    lines += [
+        f"- {m}: {np.mean(t):.0f} s mean over {len(t)} runs" for m, t in sorted(train_times.items())
+    ]
     (report_dir / "metaworld_noise.md").write_text("\n".join(lines) + "\n")
     (report_dir / "metaworld_noise.csv").write_text("\n".join(csv) + "\n")
     print(f"wrote {report_dir / 'metaworld_noise.md'} ({len(cells)} cells)")
@@ -289,13 +382,23 @@ def _plot(task: str, table: dict, path: Path) -> None:
     figure, axis = plt.subplots(figsize=(6, 3.5))
     for method in ("BC", "DeCIL"):
         for norm, style in (("standard", "-"), ("paper", "--")):
-            points = sorted((k[5], v) for k, v in table.items() if k[:5] == (task, method, norm, None, "mix"))
+            points = sorted(
+                (k[5], v) for k, v in table.items() if k[:5] == (task, method, norm, None, "mix")
+            )
             if not points:
                 continue
             xs = [max(p[0], 1e-5) for p in points]
             ys = [p[1]["mean"] for p in points]
             err = [0 if np.isnan(p[1]["std_seeds"]) else p[1]["std_seeds"] for p in points]
-            axis.errorbar(xs, ys, yerr=err, linestyle=style, marker="o", capsize=2, label=f"{method} ({norm} norm.)")
+            axis.errorbar(
+                xs,
+                ys,
+                yerr=err,
+                linestyle=style,
+                marker="o",
+                capsize=2,
+                label=f"{method} ({norm} norm.)",
+            )
     axis.set_xscale("log")
     axis.set_xlabel("mix noise level (0 plotted at 1e-5)")
     axis.set_ylabel("return, mean ± std over seeds")
@@ -315,7 +418,9 @@ def main() -> None:
     run.add_argument("--tasks", nargs="*", default=list(TASKS))
     run.add_argument("--seeds", type=int, default=3)
     run.add_argument("--workers", type=int, default=1)
-    run.add_argument("--quick", action="store_true", help="1 task, 1 seed, 3 demos, 20 epochs, 3 episodes")
+    run.add_argument(
+        "--quick", action="store_true", help="1 task, 1 seed, 3 demos, 20 epochs, 3 episodes"
+    )
     run.add_argument("--no-sigma-sweep", action="store_true")
     run.add_argument("--no-report", action="store_true")
     run.set_defaults(func=cmd_run)
