@@ -188,7 +188,9 @@ def cmd_eval(args: argparse.Namespace) -> None:
         act_mode=args.noise_mode,
         progress_bar=len(levels) > 1,
     )
-    print(f"{type(policy).__name__} on {args.env} ({args.noise_mode} noise on observations and actions)")
+    print(
+        f"{type(policy).__name__} on {args.env} ({args.noise_mode} noise on observations and actions)"
+    )
     print(format_table(rows))
 
 
@@ -234,7 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate_cmd = sub.add_parser("eval", help="evaluate a saved policy")
     evaluate_cmd.add_argument("policy", help="checkpoint path (.safetensors)")
     evaluate_cmd.add_argument(
-        "--env", default=INTERSECTION_ID, help="a Gymnasium id, or metaworld/<task> (e.g. metaworld/drawer-close-v3)"
+        "--env",
+        default=INTERSECTION_ID,
+        help="a Gymnasium id, or metaworld/<task> (e.g. metaworld/drawer-close-v3)",
     )
     evaluate_cmd.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
     evaluate_cmd.add_argument("--episodes", type=int, default=100)

@@ -118,7 +118,9 @@ def _noisy_vec_env(
     return vec_env_cls([factory(i) for i in range(n_envs)])
 
 
-def run_episodes(policy: Any, venv: VecEnv, n_episodes: int, deterministic: bool = True) -> dict[str, np.ndarray]:
+def run_episodes(
+    policy: Any, venv: VecEnv, n_episodes: int, deterministic: bool = True
+) -> dict[str, np.ndarray]:
     """Roll out ``policy`` in ``venv`` until ``n_episodes`` episodes are done.
 
     Sub-env ``i`` contributes ``(n_episodes + i) // n_envs`` episodes (as SB3's
@@ -131,7 +133,12 @@ def run_episodes(policy: Any, venv: VecEnv, n_episodes: int, deterministic: bool
     running_return = np.zeros(n_envs)
     running_length = np.zeros(n_envs, dtype=int)
     running_success = np.zeros(n_envs, dtype=bool)
-    results: dict[str, list] = {"returns": [], "lengths": [], "success_any": [], "success_final": []}
+    results: dict[str, list] = {
+        "returns": [],
+        "lengths": [],
+        "success_any": [],
+        "success_final": [],
+    }
     observations = venv.reset()
     while (counts < targets).any():
         actions, _ = policy.predict(observations, deterministic=deterministic)
@@ -182,12 +189,23 @@ def evaluate_under_noise(
     rows = []
     for level in tqdm(list(levels), desc="noise levels", unit="level", disable=not progress_bar):
         venv = _noisy_vec_env(
-            make_env, float(level), min(n_envs, n_episodes), seed, obs_mode, act_mode, obs_std, act_std, vec_env_cls
+            make_env,
+            float(level),
+            min(n_envs, n_episodes),
+            seed,
+            obs_mode,
+            act_mode,
+            obs_std,
+            act_std,
+            vec_env_cls,
         )
         try:
             if hasattr(policy, "observation_space") and hasattr(policy, "action_space"):
                 check_spaces_match(
-                    policy.observation_space, policy.action_space, venv.observation_space, venv.action_space
+                    policy.observation_space,
+                    policy.action_space,
+                    venv.observation_space,
+                    venv.action_space,
                 )
             venv.seed(seed)
             start = time.perf_counter()

@@ -73,27 +73,9 @@ def test_collect_train_eval_round_trip(tmp_path, capsys):
     assert "| 0 | " in printed
 
 
-def test_eval_with_noise_levels_prints_one_row_per_level(tmp_path, capsys):
-    demos, policy = tmp_path / "demos.npz", tmp_path / "bc.safetensors"
-    main(["collect", str(demos), "--n-episodes", "2"])
-    main(["train", str(demos), "--method", "BC", "--out", str(policy), "--n-epochs", "1", "--no-progress"])
-    capsys.readouterr()
-    args = ["eval", str(policy), "--episodes", "2", "--noise-levels", "0", "0.1", "0.5", "--noise-mode", "gaussian"]
-    assert main(args) == 0
-    printed = capsys.readouterr().out
-    assert "gaussian noise" in printed
-    for level in ("| 0 |", "| 0.1 |", "| 0.5 |"):
-        assert level in printed
-
-
-def test_eval_of_a_file_that_is_not_a_checkpoint_fails_cleanly(tmp_path, capsys):
-    bogus = tmp_path / "bogus.safetensors"
-    bogus.write_bytes(b"not a checkpoint at all")
-    assert main(["eval", str(bogus)]) == 2
-    assert "not a readable sb3_decil checkpoint" in capsys.readouterr().err
-
-
-def test_eval_on_env_with_other_spaces_fails_cleanly(tmp_path, capsys):
+@pytest.fixture
+def bc_checkpoint(tmp_path):
+    """A BC checkpoint trained for one epoch on 2 collected demos, via the CLI."""
     demos, policy = tmp_path / "demos.npz", tmp_path / "bc.safetensors"
     main(["collect", str(demos), "--n-episodes", "2"])
     main(
@@ -109,6 +91,40 @@ def test_eval_on_env_with_other_spaces_fails_cleanly(tmp_path, capsys):
             "--no-progress",
         ]
     )
+    return policy
+
+
+def test_eval_with_noise_levels_prints_one_row_per_level(bc_checkpoint, capsys):
+    policy = bc_checkpoint
+    capsys.readouterr()
+    args = [
+        "eval",
+        str(policy),
+        "--episodes",
+        "2",
+        "--noise-levels",
+        "0",
+        "0.1",
+        "0.5",
+        "--noise-mode",
+        "gaussian",
+    ]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "gaussian noise" in printed
+    for level in ("| 0 |", "| 0.1 |", "| 0.5 |"):
+        assert level in printed
+
+
+def test_eval_of_a_file_that_is_not_a_checkpoint_fails_cleanly(tmp_path, capsys):
+    bogus = tmp_path / "bogus.safetensors"
+    bogus.write_bytes(b"not a checkpoint at all")
+    assert main(["eval", str(bogus)]) == 2
+    assert "not a readable sb3_decil checkpoint" in capsys.readouterr().err
+
+
+def test_eval_on_env_with_other_spaces_fails_cleanly(bc_checkpoint, capsys):
+    policy = bc_checkpoint
     assert main(["eval", str(policy), "--env", "Pendulum-v1", "--episodes", "1"]) == 2
     assert "does not match" in capsys.readouterr().err
 

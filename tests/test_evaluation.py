@@ -65,7 +65,14 @@ def test_noise_lowers_the_return_and_repeats_exactly():
 
 def test_gaussian_mode_and_table():
     rows = evaluate_under_noise(
-        TowardsGoal(), make_env, [0.0, 0.3], n_episodes=4, seed=0, n_envs=2, obs_mode="gaussian", act_mode="gaussian"
+        TowardsGoal(),
+        make_env,
+        [0.0, 0.3],
+        n_episodes=4,
+        seed=0,
+        n_envs=2,
+        obs_mode="gaussian",
+        act_mode="gaussian",
     )
     expected = hand_written_returns(0.3, n_episodes=4, n_envs=2, seed=0, mode="gaussian")
     np.testing.assert_allclose(rows[1].mean_return, expected.mean(), rtol=1e-6)
@@ -84,7 +91,9 @@ def test_success_flags_are_read_from_info():
             self.t += 1
             return obs, reward, terminated, truncated, {**info, "success": self.t == 3}
 
-    rows = evaluate_under_noise(TowardsGoal(), lambda s: SucceedsAtStep3(make_env(s)), [0.0], n_episodes=4, n_envs=2)
+    rows = evaluate_under_noise(
+        TowardsGoal(), lambda s: SucceedsAtStep3(make_env(s)), [0.0], n_episodes=4, n_envs=2
+    )
     assert rows[0].success_any == 1.0 and rows[0].success_final == 0.0
 
 

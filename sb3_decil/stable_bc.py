@@ -1,0 +1,160 @@
+"""Stable-BC (Mehta et al. 2024): BC plus a penalty on unstable Jacobian eigenvalues (spec 2.5).
+
+Two forms:
+
+- ``dynamics="none"`` (model-free, the authors' Intersection code): with J = d pi(x) / d x,
+  the block of J on the observation dims the action drives (``controlled_dims``) should have
+  eigenvalues with negative real part (the controlled state is pulled back), and the block on
+  the other dims should be small (little coupling)::
+
+      loss = MSE(pi(x), a) + eigen_weight * mean_b sum_i ReLU(Re eig(J_b[:, controlled]))
+                           + coupling_weight * mean_b ||J_b[:, other]||_F
+
+  The authors *sum* the eigen term over the batch, which ties its weight to the batch size;
+  we take the batch mean (so the authors' 10.0 at their batch of 20 is about our 200).
+- ``dynamics="learned"`` (our design; the authors' code has none for MetaWorld): a model
+  f(x, a) of the state increment x_{t+1} - x_t is trained with the policy (MSE on next_obs),
+  and the penalty is ``eigen_weight * mean_b sum_i ReLU(Re eig(d f(x, pi(x)) / d x))`` on the
+  full obs_dim x obs_dim closed loop. f models the increment, the discrete analogue of the
+  quadrotor's x_dot, because the Jacobian of x_{t+1} itself has eigenvalues near 1 for any
+  smooth system and the penalty would fight the data. The penalty's gradient reaches only
+  the policy: f's weights enter it detached, so f cannot satisfy it by distorting the model.
+
+Jacobians are in normalized units, computed batched with ``torch.func.vmap(jacrev(...))`` and
+differentiable w.r.t. the weights; ``torch.linalg.eigvals`` is differentiable too.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from gymnasium import spaces
+from torch.func import functional_call, jacrev, vmap
+
+from sb3_decil.bc import BC
+from sb3_decil.nn import SkipSumMLP
+from sb3_decil.training import Batch
+
+DYNAMICS = ("none", "learned")
+
+
+def batched_jacobian(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """Jacobians of a row-wise map ``fn`` (B, n) -> (B, m) at every row of ``x``: (B, m, n)."""
+    return vmap(jacrev(lambda row: fn(row.unsqueeze(0)).squeeze(0)))(x)
+
+
+def positive_eigen_mass(jacobian: torch.Tensor) -> torch.Tensor:
+    """``sum_i ReLU(Re eig(J_b))`` of square matrices (B, n, n) -> (B,)."""
+    return torch.relu(torch.linalg.eigvals(jacobian).real).sum(dim=-1)
+
+
+class StableBC(BC):
+    """BC whose closed-loop Jacobian is pushed towards stability (module docstring).
+
+    Args:
+        observation_space, action_space: 1-D Box spaces.
+        controlled_dims: observation dims the action drives (model-free form); there must be
+            exactly act_dim of them. On Intersection: ``[0, 1]``, the robot's xy. Default:
+            every dim, which requires act_dim == obs_dim. Not used with ``"learned"``.
+        eigen_weight: weight of the positive-eigenvalue term (the authors' 10.0).
+        coupling_weight: weight of the Frobenius norm on the other dims (the authors' 0.1);
+            model-free form only (the learned form has no "other" dims).
+        dynamics: ``"none"`` (model-free) or ``"learned"`` (module docstring).
+        penalty_rows: evaluate the Jacobian penalty on only the first ``penalty_rows`` rows of
+            each batch (a uniform subsample: training batches are shuffled). Default None: all
+            rows. The learned variant's 39 x 39 Jacobians cost ~130x a BC step on CPU.
+        **kwargs: shared settings of :class:`sb3_decil.policy.ImitationPolicy`.
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        *,
+        controlled_dims: Sequence[int] | None = None,
+        eigen_weight: float = 10.0,
+        coupling_weight: float = 0.1,
+        dynamics: str = "none",
+        penalty_rows: int | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if dynamics not in DYNAMICS:
+            raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
+        if dynamics == "learned" and controlled_dims is not None:
+            raise ValueError(
+                "controlled_dims is for dynamics='none'; dynamics='learned' penalizes the full "
+                "obs_dim x obs_dim closed-loop Jacobian"
+            )
+        if eigen_weight < 0 or coupling_weight < 0:
+            raise ValueError("eigen_weight and coupling_weight must be >= 0")
+        self.controlled_dims = (
+            None if controlled_dims is None else [int(d) for d in controlled_dims]
+        )
+        self.eigen_weight, self.coupling_weight = eigen_weight, coupling_weight
+        if penalty_rows is not None and penalty_rows < 1:
+            raise ValueError(f"penalty_rows must be None or >= 1, got {penalty_rows}")
+        self.dynamics, self.penalty_rows = dynamics, penalty_rows
+        super().__init__(observation_space, action_space, **kwargs)
+
+    def _build(self) -> None:
+        super()._build()
+        if self.dynamics == "learned":
+            self.dynamics_model = SkipSumMLP(
+                self.obs_dim + self.act_dim, self.obs_dim, self.hidden_dim, self.n_layers
+            )
+            return
+        dims = self.controlled_dims
+        if dims is None:
+            if self.act_dim != self.obs_dim:
+                raise ValueError(
+                    f"StableBC needs controlled_dims: the {self.act_dim} observation dims the "
+                    f"{self.act_dim}-d action drives (the eigenvalue term needs a square "
+                    f"block of d action / d obs), e.g. controlled_dims={list(range(self.act_dim))}"
+                    f"; the default (all dims) only works when act_dim == obs_dim "
+                    f"(here {self.act_dim} != {self.obs_dim}). Or use dynamics='learned'."
+                )
+            dims = list(range(self.obs_dim))
+        if len(dims) != self.act_dim or len(set(dims)) != len(dims):
+            raise ValueError(
+                f"controlled_dims must be {self.act_dim} distinct dims (one per action dim), "
+                f"got {dims}"
+            )
+        if not all(0 <= d < self.obs_dim for d in dims):
+            raise ValueError(f"controlled_dims must lie in [0, {self.obs_dim}), got {dims}")
+        self._controlled = dims
+        self._other = [d for d in range(self.obs_dim) if d not in dims]
+
+    def _closed_loop_increment(self, obs: torch.Tensor) -> torch.Tensor:
+        """f(x, pi(x)) with f's weights detached: the penalty trains only the policy."""
+        params = {k: v.detach() for k, v in self.dynamics_model.named_parameters()}
+        return functional_call(self.dynamics_model, params, (torch.cat([obs, self.actor(obs)], 1),))
+
+    def stability_penalty(self, obs: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The penalty terms at normalized observations (B, obs_dim), each a batch mean."""
+        if self.dynamics == "learned":
+            jacobian = batched_jacobian(self._closed_loop_increment, obs)
+            return {"eigen_penalty": positive_eigen_mass(jacobian).mean()}
+        jacobian = batched_jacobian(self.actor, obs)
+        terms = {"eigen_penalty": positive_eigen_mass(jacobian[:, :, self._controlled]).mean()}
+        if self._other:
+            coupling = torch.linalg.matrix_norm(jacobian[:, :, self._other])
+            terms["coupling_penalty"] = coupling.mean()
+        return terms
+
+    def compute_loss(
+        self, batch: Batch, generator: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        obs = batch["obs"]
+        bc_loss = F.mse_loss(self.actor(obs), batch["act"])
+        parts = {"bc_loss": bc_loss, **self.stability_penalty(obs[: self.penalty_rows])}
+        loss = bc_loss + self.eigen_weight * parts["eigen_penalty"]
+        if "coupling_penalty" in parts:
+            loss = loss + self.coupling_weight * parts["coupling_penalty"]
+        if self.dynamics == "learned":
+            predicted = obs + self.dynamics_model(torch.cat([obs, batch["act"]], dim=1))
+            parts["dynamics_loss"] = F.mse_loss(predicted, batch["next_obs"])
+            loss = loss + parts["dynamics_loss"]
+        return loss, {"loss": loss, **parts}

@@ -1,0 +1,159 @@
+"""DiffusionPolicy-specific behaviour: schedule, timestep conditioning, sampling, multimodality."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+
+from sb3_decil import BC, Demos, DiffusionPolicy, load_policy
+from sb3_decil.diffusion import cosine_alpha_bar
+
+
+def _tiny(env, **kwargs):
+    return DiffusionPolicy(
+        env.observation_space, env.action_space, hidden_dim=32, n_layers=2, seed=0, **kwargs
+    )
+
+
+@pytest.fixture(scope="module")
+def tiny_trained(intersection_env, intersection_demos):
+    policy = _tiny(intersection_env)
+    policy.learn_from_demos(intersection_demos, n_epochs=20, batch_size=64)
+    return policy
+
+
+def test_cosine_schedule_reaches_pure_noise():
+    alpha_bar = cosine_alpha_bar(100)
+    assert alpha_bar.shape == (100,)
+    assert alpha_bar[0] > 0.99 and alpha_bar[-1] < 1e-2
+    assert torch.all(alpha_bar[1:] < alpha_bar[:-1])
+
+
+def test_policy_schedule_and_ddim_timesteps(intersection_env):
+    policy = _tiny(intersection_env, n_diffusion_steps=100, n_inference_steps=10)
+    assert float(policy.alpha_bar[-1]) < 1e-2
+    # Sampling starts where the forward process ends (spec B7), then descends to t = 9.
+    assert policy._inference_timesteps == [99, 89, 79, 69, 59, 49, 39, 29, 19, 9]
+    single = _tiny(intersection_env, n_diffusion_steps=20, n_inference_steps=1)
+    assert single._inference_timesteps == [19]
+
+
+def test_timestep_embedding_is_used(intersection_env):
+    policy = _tiny(intersection_env)
+    noisy, obs = torch.randn(8, 2), torch.randn(8, 4)
+    with torch.no_grad():
+        early = policy.predict_noise(noisy, obs, torch.zeros(8, dtype=torch.long))
+        late = policy.predict_noise(noisy, obs, torch.full((8,), 60, dtype=torch.long))
+    assert not torch.allclose(early, late)
+    # ...and the embedding MLP is trained (spec B6: the authors' t_emb never reached the net).
+    batch = {"obs": obs, "act": torch.randn(8, 2), "next_obs": torch.randn(8, 4)}
+    loss, parts = policy.compute_loss(batch, torch.Generator().manual_seed(0))
+    loss.backward()
+    assert set(parts) == {"loss"}
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in policy.time_mlp.parameters())
+
+
+def test_deterministic_predict_is_repeatable_and_survives_save_load(tiny_trained, tmp_path):
+    observations = np.random.default_rng(0).uniform(-10, 10, size=(32, 4)).astype(np.float32)
+    first, _ = tiny_trained.predict(observations, deterministic=True)
+    torch.manual_seed(123)  # the global RNG does not matter
+    second, _ = tiny_trained.predict(observations, deterministic=True)
+    np.testing.assert_array_equal(first, second)
+    path = tmp_path / "diffusion.safetensors"
+    tiny_trained.save(path)
+    loaded = load_policy(path, device="cpu")
+    assert isinstance(loaded, DiffusionPolicy)
+    np.testing.assert_array_equal(loaded.predict(observations, deterministic=True)[0], first)
+
+
+def test_stochastic_predict_varies_and_follows_torch_seed(tiny_trained):
+    observations = np.zeros((64, 4), dtype=np.float32)
+    torch.manual_seed(0)
+    first, _ = tiny_trained.predict(observations, deterministic=False)
+    second, _ = tiny_trained.predict(observations, deterministic=False)
+    assert not np.allclose(first, second)
+    assert np.std(first, axis=0).max() > 0  # different noise per row too
+    torch.manual_seed(0)
+    np.testing.assert_array_equal(tiny_trained.predict(observations, deterministic=False)[0], first)
+
+
+def test_ddim_is_deterministic_given_noise_and_stays_in_clip_range(tiny_trained):
+    obs = torch.randn(16, 4)
+    noise = 3 * torch.randn(16, 2)
+    with torch.no_grad():
+        first, second = tiny_trained.sample(obs, noise), tiny_trained.sample(obs, noise)
+    torch.testing.assert_close(first, second, rtol=0, atol=0)
+    assert torch.all(first >= tiny_trained.sample_low) and torch.all(
+        first <= tiny_trained.sample_high
+    )
+    # The clip range covers the demos' normalized actions, within the action bounds.
+    acts = tiny_trained.action_normalizer(torch.as_tensor([[-1.0, -1.0], [1.0, 1.0]]))
+    assert torch.all(tiny_trained.sample_low >= acts[0]) and torch.all(
+        tiny_trained.sample_high <= acts[1]
+    )
+
+
+def test_diffuse_next_state_trains_and_predicts_actions(intersection_env, intersection_demos):
+    policy = _tiny(intersection_env, diffuse_next_state=True)
+    assert policy.sample_dim == 2 + 4
+    log = policy.learn_from_demos(intersection_demos, n_epochs=3, batch_size=64)
+    assert np.isfinite(log[-1]["loss"])
+    assert policy.sample_low.shape == (6,)
+    with torch.no_grad():
+        assert policy.sample(torch.zeros(5, 4), torch.randn(5, 6)).shape == (5, 6)
+    for deterministic in (True, False):
+        actions, _ = policy.predict(np.zeros((5, 4), np.float32), deterministic=deterministic)
+        assert actions.shape == (5, 2) and np.all(np.isfinite(actions))
+    assert policy._get_constructor_parameters()["diffuse_next_state"] is True
+
+
+def test_recovers_both_modes_of_a_bimodal_expert_where_bc_averages():
+    rng = np.random.default_rng(0)
+    n = 512
+    obs = rng.uniform(-1, 1, (n, 1)).astype(np.float32)
+    act = (rng.choice([-1.0, 1.0], (n, 1)) + 0.05 * rng.standard_normal((n, 1))).astype(np.float32)
+    demos = Demos.from_arrays(obs, act, obs + 0.1 * act)
+    obs_space = spaces.Box(-1, 1, (1,), np.float32)
+    act_space = spaces.Box(-2, 2, (1,), np.float32)
+    settings = dict(hidden_dim=64, n_layers=3, learning_rate=1e-3, seed=0)
+    test_obs = np.linspace(-1, 1, 400, dtype=np.float32)[:, None]
+
+    diffusion = DiffusionPolicy(obs_space, act_space, **settings)
+    diffusion.learn_from_demos(demos, n_epochs=300, batch_size=256)
+    torch.manual_seed(0)
+    sampled = diffusion.predict(test_obs, deterministic=False)[0][:, 0]
+    near_plus, near_minus = np.mean(np.abs(sampled - 1) < 0.3), np.mean(np.abs(sampled + 1) < 0.3)
+    assert near_plus > 0.2 and near_minus > 0.2, (near_plus, near_minus)
+    assert np.mean(np.abs(sampled) < 0.5) < 0.1
+    # The deterministic action is one of the modes, not their average.
+    deterministic = diffusion.predict(test_obs, deterministic=True)[0][:, 0]
+    assert np.mean(np.abs(np.abs(deterministic) - 1) < 0.3) > 0.9
+
+    bc = BC(obs_space, act_space, **settings)
+    bc.learn_from_demos(demos, n_epochs=300, batch_size=256)
+    assert np.mean(np.abs(bc.predict(test_obs, deterministic=True)[0])) < 0.3
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"n_diffusion_steps": 1}, "n_diffusion_steps"),
+        ({"n_inference_steps": 0}, "n_inference_steps"),
+        ({"n_diffusion_steps": 10, "n_inference_steps": 11}, "n_inference_steps"),
+        ({"time_embedding_dim": 1}, "time_embedding_dim"),
+        ({"clip_margin": -0.1}, "clip_margin"),
+    ],
+)
+def test_bad_arguments_raise(intersection_env, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        _tiny(intersection_env, **kwargs)
+
+
+def test_clip_margin_none_disables_clamping(intersection_env, intersection_demos):
+    policy = _tiny(intersection_env, clip_margin=None)
+    policy.learn_from_demos(intersection_demos, n_epochs=2, batch_size=64)
+    assert torch.all(torch.isinf(policy.sample_low)) and torch.all(torch.isinf(policy.sample_high))
+    actions, _ = policy.predict(np.zeros((3, 4), np.float32), deterministic=True)
+    assert np.all(np.isfinite(actions))
