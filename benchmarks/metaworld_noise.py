@@ -46,14 +46,22 @@ SIGMA_LEVELS = (0.0, 1e-2, 3e-2, 1e-1)
 PAPER_TABLE = {
     "button-press-topdown-v3": {
         "BC": (3317.14, 2885.76, 1354.32, 1328.66, 1266.32),
+        "NoisyBC": (3351.12, 2776.01, 1794.61, 1328.66, 1286.66),
+        "StableBC": (3130.40, 2659.39, 1346.83, 1324.38, 1249.40),
+        "DiffusionPolicy": (3368.96, 3132.42, 1475.48, 1249.69, 949.99),
         "DeCIL": (2984.29, 2971.87, 2631.77, 2587.67, 1861.50),
     },
     "drawer-close-v3": {
         "BC": (4252.74, 4198.97, 3922.38, 2123.60, 823.97),
+        "NoisyBC": (4247.52, 4220.98, 3752.87, 2211.37, 1069.17),
+        "StableBC": (4247.52, 4192.03, 3925.91, 2210.85, 926.93),
+        "DiffusionPolicy": (4274.45, 3483.40, 1234.80, 10.57, 241.71),
         "DeCIL": (4378.22, 4405.43, 4385.55, 4327.15, 4001.51),
     },
     "coffee-pull-v3": {
         "BC": (2764.80, 2811.66, 2791.77, 2642.91, 2501.68),
+        "NoisyBC": (3011.88, 2655.03, 2761.44, 2727.19, 2444.51),
+        "StableBC": (2655.21, 2548.58, 2785.44, 2702.67, 2392.49),
         "DeCIL": (2150.10, 1818.01, 2624.15, 2213.34, 2365.90),
     },
 }
@@ -64,7 +72,7 @@ class Cell:
     """One training run and its evaluations."""
 
     task: str
-    method: str  # "BC" | "DeCIL" (paper hyperparameters) | "DeCIL-sigma" (defaults, swept sigma)
+    method: str  # a name in METHODS, or "DeCIL-sigma" (DeCIL defaults with a swept sigma)
     normalization: str  # "paper" | "standard"
     seed: int
     sigma: float | None = None
@@ -75,7 +83,16 @@ class Cell:
         return f"{self.task}__{self.method}__{self.normalization}__s{self.seed}{sigma}"
 
 
-def plan(tasks: tuple[str, ...], seeds: tuple[int, ...], sigma_sweep: bool) -> list[Cell]:
+METHODS = ("BC", "DeCIL", "NoisyBC", "JointBC", "StableBC", "DiffusionPolicy")
+"""DeCIL runs with the paper's per-task settings, the baselines with their package defaults."""
+
+
+def plan(
+    tasks: tuple[str, ...],
+    seeds: tuple[int, ...],
+    sigma_sweep: bool,
+    methods: tuple[str, ...] = ("BC", "DeCIL"),
+) -> list[Cell]:
     """All cells of the study: the first seed of the main table, the sigma sweep, then the
     other seeds (so a partial run already covers every question once)."""
     main = [
@@ -83,7 +100,7 @@ def plan(tasks: tuple[str, ...], seeds: tuple[int, ...], sigma_sweep: bool) -> l
         for seed in seeds
         for task in tasks
         for normalization in ("standard", "paper")
-        for method in ("BC", "DeCIL")
+        for method in methods
     ]
     first_seed = [cell for cell in main if cell.seed == seeds[0]]
     sweep = [
@@ -99,7 +116,7 @@ def plan(tasks: tuple[str, ...], seeds: tuple[int, ...], sigma_sweep: bool) -> l
 
 
 def _policy(cell: Cell, observation_space, action_space):
-    from sb3_decil import BC, DeCIL
+    import sb3_decil
 
     common = {
         "normalization": cell.normalization,
@@ -107,13 +124,17 @@ def _policy(cell: Cell, observation_space, action_space):
         "learning_rate": 4e-4,
         "weight_decay": 1e-5,
     }
-    if cell.method == "BC":
-        return BC(observation_space, action_space, **common)
-    if cell.method == "DeCIL":
-        return DeCIL(
+    if cell.method == "DeCIL":  # the paper's per-task settings, non-residual denoiser
+        return sb3_decil.DeCIL(
             observation_space, action_space, residual=False, **PAPER_DECIL[cell.task], **common
         )
-    return DeCIL(observation_space, action_space, noise_std=cell.sigma, **common)
+    if cell.method == "DeCIL-sigma":
+        return sb3_decil.DeCIL(observation_space, action_space, noise_std=cell.sigma, **common)
+    if cell.method == "StableBC":  # no known dynamics on MetaWorld: our learned closed-loop form
+        return sb3_decil.StableBC(
+            observation_space, action_space, dynamics="learned", penalty_rows=128, **common
+        )
+    return getattr(sb3_decil, cell.method)(observation_space, action_space, **common)
 
 
 def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, Any]:
@@ -194,7 +215,8 @@ def cmd_run(args: argparse.Namespace) -> None:
     out = Path(args.out)
     tasks = TASKS[:1] if args.quick else tuple(args.tasks)
     seeds = (0,) if args.quick else tuple(range(args.seeds))
-    cells = plan(tasks, seeds, sigma_sweep=not args.quick and not args.no_sigma_sweep)
+    sigma_sweep = not args.quick and not args.no_sigma_sweep
+    cells = plan(tasks, seeds, sigma_sweep=sigma_sweep, methods=tuple(args.methods))
     todo = [c for c in cells if not (out / "cells" / f"{c.name}.json").exists()]
     print(f"{len(cells)} cells, {len(cells) - len(todo)} done, {len(todo)} to run", flush=True)
     jobs = [(cell, out, args.quick, Path(args.data_dir)) for cell in todo]
@@ -237,6 +259,12 @@ def _aggregate(cells: list[dict[str, Any]]) -> dict[tuple, dict[str, float]]:
             "n_seeds": len(rows),
         }
     return table
+
+
+def _methods(table: dict, task: str) -> list[str]:
+    """The methods of METHODS that have results for ``task``, in METHODS order."""
+    present = {key[1] for key in table if key[0] == task}
+    return [method for method in METHODS if method in present]
 
 
 def _fmt(entry: dict[str, float] | None) -> str:
@@ -293,13 +321,13 @@ def write_report(out: Path) -> None:
             "| method | normalization | " + " | ".join(f"{lv:g}" for lv in PAPER_LEVELS) + " |"
         ]
         lines += ["|---|---|" + "---|" * len(PAPER_LEVELS)]
-        for method in ("BC", "DeCIL"):
+        for method in _methods(table, task):
             for norm in ("paper", "standard"):
                 cells_row = [
                     _fmt(table.get((task, method, norm, None, "mix", lv))) for lv in PAPER_LEVELS
                 ]
                 lines.append(f"| {method} | {norm} | " + " | ".join(cells_row) + " |")
-            if task in PAPER_TABLE:
+            if method in PAPER_TABLE.get(task, {}):
                 lines.append(
                     f"| {method} (paper, v2) | paper | "
                     + " | ".join(f"{v:.0f}" for v in PAPER_TABLE[task][method])
@@ -311,7 +339,7 @@ def write_report(out: Path) -> None:
             "| method | " + " | ".join(f"{lv:g}" for lv in extended) + " |",
             "|---|" + "---|" * len(extended),
         ]
-        for method in ("BC", "DeCIL"):
+        for method in _methods(table, task):
             lines.append(
                 f"| {method} | "
                 + " | ".join(
@@ -328,7 +356,7 @@ def write_report(out: Path) -> None:
             "| method | " + " | ".join(f"{f:g}" for f in GAUSSIAN_FRACTIONS) + " |",
             "|---|" + "---|" * len(GAUSSIAN_FRACTIONS),
         ]
-        for method in ("BC", "DeCIL"):
+        for method in _methods(table, task):
             lines.append(
                 f"| {method} | "
                 + " | ".join(
@@ -380,7 +408,7 @@ def _plot(task: str, table: dict, path: Path) -> None:
     except ImportError:
         return
     figure, axis = plt.subplots(figsize=(6, 3.5))
-    for method in ("BC", "DeCIL"):
+    for method in _methods(table, task):
         for norm, style in (("standard", "-"), ("paper", "--")):
             points = sorted(
                 (k[5], v) for k, v in table.items() if k[:5] == (task, method, norm, None, "mix")
@@ -417,6 +445,7 @@ def main() -> None:
     run.add_argument("--data-dir", default=str(Path(__file__).resolve().parent / "data"))
     run.add_argument("--tasks", nargs="*", default=list(TASKS))
     run.add_argument("--seeds", type=int, default=3)
+    run.add_argument("--methods", nargs="*", default=["BC", "DeCIL"], choices=METHODS)
     run.add_argument("--workers", type=int, default=1)
     run.add_argument(
         "--quick", action="store_true", help="1 task, 1 seed, 3 demos, 20 epochs, 3 episodes"
