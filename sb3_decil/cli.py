@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import torch
 
 from sb3_decil.bc import BC
 from sb3_decil.decil import DeCIL
@@ -99,6 +100,7 @@ def _evaluate_cases(policy: Any, episodes: int, seed: int) -> dict[str, EvalResu
 
 def cmd_demo(args: argparse.Namespace) -> None:
     start = time.perf_counter()
+    torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     env = gym.make(INTERSECTION_ID)
@@ -207,6 +209,13 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--n-epochs", type=int, default=None, help="default: 6000 gradient steps")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--no-progress", action="store_true")
+    demo.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch CPU threads (default 1: as fast for these small networks, and a busy "
+        "machine cannot slow OpenMP's spinning threads down)",
+    )
     demo.set_defaults(func=cmd_demo)
 
     collect = sub.add_parser("collect", help="collect expert demos into an .npz file")
