@@ -1,0 +1,97 @@
+"""Why the paper's normalization does or does not break BC on MetaWorld (one task, one seed).
+
+1. Weight decay on dead inputs: BC (paper normalization) trained for several epoch budgets; for
+   each, the largest first-layer weight on the dims that are exactly constant in the demos and
+   the mean |action change| when those dims get N(0, 1e-4) noise on held-out states.
+2. Near-constant dims: the same BC trained for ``--epochs`` on demos whose constant dims are
+   jittered with N(0, jitter), evaluated under mix noise.
+
+    python benchmarks/normalization_check.py [--task drawer-close-v3] [--epochs 1500]
+
+Results are printed as markdown (see benchmarks/results/metaworld_noise_notes.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="drawer-close-v3")
+    parser.add_argument("--budgets", type=int, nargs="*", default=[1, 50, 300, 1500])
+    parser.add_argument("--epochs", type=int, default=1500)
+    parser.add_argument("--jitter", type=float, default=1e-6)
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--levels", type=float, nargs="*", default=[0.0, 1e-4, 5e-4, 2e-3])
+    args = parser.parse_args()
+    warnings.filterwarnings("ignore")
+    torch.set_num_threads(1)
+
+    from sb3_decil import BC, Demos
+    from sb3_decil.envs.metaworld import collect_metaworld_demos, make_metaworld_env
+    from sb3_decil.evaluation import evaluate_under_noise
+
+    demos = collect_metaworld_demos(args.task, n_episodes=10, seed=0, data_dir=DATA)
+    train, val = demos.split(val_episodes=2)
+    dead = np.flatnonzero(demos.states().std(axis=0) < 1e-6)
+    env = make_metaworld_env(args.task, seed=0)
+    print(f"{args.task}: {len(dead)} of {demos.obs_dim} dims are constant in the demos\n")
+
+    print("| epochs | max first-layer weight on dead dims | mean on live dims | action change |")
+    print("|---|---|---|---|")
+    rng = np.random.default_rng(0)
+    obs = val.observations[:200]
+    noisy = obs.copy()
+    noisy[:, dead] += 1e-4 * rng.normal(size=(len(obs), len(dead)))
+    for epochs in args.budgets:
+        policy = BC(env.observation_space, env.action_space, normalization="paper", seed=0)
+        policy.learn_from_demos(train, n_epochs=epochs)
+        weights = policy.actor.hidden[0].weight.detach().cpu().numpy()
+        change = np.abs(policy.predict(noisy.astype(np.float32))[0] - policy.predict(obs)[0]).mean()
+        live = np.delete(weights, dead, axis=1)
+        print(
+            f"| {epochs} | {np.abs(weights[:, dead]).max():.2g} | {np.abs(live).mean():.3f} | {change:.2f} |"
+        )
+
+    def jitter(x: np.ndarray) -> np.ndarray:
+        out = x.astype(np.float64).copy()
+        out[:, dead] += args.jitter * rng.normal(size=(len(x), len(dead)))
+        return out.astype(np.float32)
+
+    jittered = Demos.from_arrays(
+        jitter(train.observations),
+        train.actions,
+        jitter(train.next_observations),
+        train.episode_index,
+    )
+    policy = BC(env.observation_space, env.action_space, normalization="paper", seed=0)
+    policy.learn_from_demos(jittered, n_epochs=args.epochs)
+    rows = evaluate_under_noise(
+        policy,
+        lambda seed: make_metaworld_env(args.task, seed=seed),
+        args.levels,
+        n_episodes=args.episodes,
+        seed=100_000,
+    )
+    print(
+        f"\nBC, dead dims jittered with N(0, {args.jitter:g}), {args.epochs} epochs, mix noise:\n"
+    )
+    print("| level | " + " | ".join(f"{r.level:g}" for r in rows) + " |")
+    print("|---|" + "---|" * len(rows))
+    print(
+        "| return (final success) | "
+        + " | ".join(f"{r.mean_return:.0f} ({r.success_final:.1f})" for r in rows)
+        + " |"
+    )
+
+
+if __name__ == "__main__":
+    main()
