@@ -37,6 +37,8 @@ PAPER_DECIL = {
     "button-press-topdown-v3": {"noise_std": 0.005, "action_loss_weight": 0.1},
     "coffee-pull-v3": {"noise_std": 0.005, "action_loss_weight": 0.635},
 }
+NORMALIZATIONS = ("standard", "paper", "paper-jittered")
+JITTER_STD = 1e-6
 PAPER_LEVELS = (0.0, 1e-4, 5e-4, 1e-3, 2e-3)
 EXTENDED_LEVELS = PAPER_LEVELS + (3e-3, 1e-2, 3e-2, 1e-1, 3e-1)
 GAUSSIAN_FRACTIONS = (0.03, 0.1, 0.3, 1.0)
@@ -73,7 +75,7 @@ class Cell:
 
     task: str
     method: str  # a name in METHODS, or "DeCIL-sigma" (DeCIL defaults with a swept sigma)
-    normalization: str  # "paper" | "standard"
+    normalization: str  # "standard" | "paper" | "paper-jittered" (see jitter_dead_dims)
     seed: int
     sigma: float | None = None
 
@@ -99,7 +101,7 @@ def plan(
         Cell(task, method, normalization, seed)
         for seed in seeds
         for task in tasks
-        for normalization in ("standard", "paper")
+        for normalization in NORMALIZATIONS
         for method in methods
     ]
     first_seed = [cell for cell in main if cell.seed == seeds[0]]
@@ -115,11 +117,41 @@ def plan(
     )
 
 
+def jitter_dead_dims(train: Any, val: Any, seed: int, std: float = JITTER_STD) -> tuple[Any, Any]:
+    """Add N(0, std) to the observation dims that are exactly constant in the demos.
+
+    Our v3 demos have exactly constant padded dims; on those, Adam's L2 term drives the
+    first-layer weights to 0 and the paper's ``std + 1e-8`` normalization stops mattering.
+    Near-constant dims (std ~1e-6, like float jitter) keep O(1) normalized inputs with real
+    gradients, which is the condition under which the paper's BC collapses
+    (``benchmarks/results/metaworld_noise_notes.md``). The env is not changed.
+    """
+    from sb3_decil import Demos
+
+    dead = np.flatnonzero(np.concatenate([train.states(), val.states()]).std(axis=0) < 1e-6)
+    rng = np.random.default_rng([seed, 0x6A17])
+
+    def jitter(demos: Any) -> Any:
+        def noisy(x: np.ndarray) -> np.ndarray:
+            out = x.astype(np.float64)
+            out[:, dead] += std * rng.normal(size=(len(x), len(dead)))
+            return out.astype(np.float32)
+
+        return Demos.from_arrays(
+            noisy(demos.observations),
+            demos.actions,
+            noisy(demos.next_observations),
+            demos.episode_index,
+        )
+
+    return jitter(train), jitter(val)
+
+
 def _policy(cell: Cell, observation_space, action_space):
     import sb3_decil
 
     common = {
-        "normalization": cell.normalization,
+        "normalization": "paper" if cell.normalization == "paper-jittered" else cell.normalization,
         "seed": cell.seed,
         "learning_rate": 4e-4,
         "weight_decay": 1e-5,
@@ -152,6 +184,8 @@ def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, An
         cell.task, n_episodes=n_demos, seed=cell.seed, data_dir=data_dir
     )
     train, val = demos.split(val_episodes=1 if quick else 2)
+    if cell.normalization == "paper-jittered":
+        train, val = jitter_dead_dims(train, val, seed=cell.seed)
     env = make_metaworld_env(cell.task, seed=cell.seed)
     policy = _policy(cell, env.observation_space, env.action_space)
     env.close()
@@ -166,7 +200,7 @@ def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, An
     sweeps: dict[str, Any] = {}
     if cell.method == "DeCIL-sigma":
         sweeps["mix"] = SIGMA_LEVELS
-    elif cell.normalization == "paper":
+    elif cell.normalization in ("paper", "paper-jittered"):
         sweeps["mix"] = PAPER_LEVELS
     else:
         sweeps["mix"] = EXTENDED_LEVELS
@@ -322,7 +356,7 @@ def write_report(out: Path) -> None:
         ]
         lines += ["|---|---|" + "---|" * len(PAPER_LEVELS)]
         for method in _methods(table, task):
-            for norm in ("paper", "standard"):
+            for norm in ("paper", "paper-jittered", "standard"):
                 cells_row = [
                     _fmt(table.get((task, method, norm, None, "mix", lv))) for lv in PAPER_LEVELS
                 ]
@@ -409,7 +443,7 @@ def _plot(task: str, table: dict, path: Path) -> None:
         return
     figure, axis = plt.subplots(figsize=(6, 3.5))
     for method in _methods(table, task):
-        for norm, style in (("standard", "-"), ("paper", "--")):
+        for norm, style in (("standard", "-"), ("paper", "--"), ("paper-jittered", ":")):
             points = sorted(
                 (k[5], v) for k, v in table.items() if k[:5] == (task, method, norm, None, "mix")
             )

@@ -29,7 +29,7 @@ def test_metaworld_noise_quick_mode_runs_and_resumes(tmp_path):
     first = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stderr[-3000:]
     cells = sorted((out / "cells").glob("*.json"))
-    assert len(cells) == 4  # BC and DeCIL x paper and standard normalization
+    assert len(cells) == 6  # BC and DeCIL x standard, paper and paper-jittered normalization
     cell = json.loads(cells[0].read_text())
     rows = cell["evaluations"]["mix"]
     assert [row["level"] for row in rows] == [0.0, 1e-4]
@@ -38,4 +38,4 @@ def test_metaworld_noise_quick_mode_runs_and_resumes(tmp_path):
     assert "drawer-close-v3" in report and "(paper, v2)" in report
     assert (out / "metaworld_noise_drawer-close-v3.png").stat().st_size > 0
     second = subprocess.run(command, capture_output=True, text=True, timeout=600)
-    assert second.returncode == 0 and "4 done, 0 to run" in second.stdout
+    assert second.returncode == 0 and "6 done, 0 to run" in second.stdout
