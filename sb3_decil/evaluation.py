@@ -35,6 +35,14 @@ class EvalResult:
         return f"{self.mean:.2f} ± {self.sem:.2f} (n={len(self.returns)})"
 
 
+def _check_policy_spaces(policy: Any, venv: VecEnv) -> None:
+    """Raise SpaceMismatchError if a policy that has spaces disagrees with the env's."""
+    if hasattr(policy, "observation_space") and hasattr(policy, "action_space"):
+        check_spaces_match(
+            policy.observation_space, policy.action_space, venv.observation_space, venv.action_space
+        )
+
+
 def make_vec_env(make_env: Callable[[], gym.Env], n_envs: int) -> DummyVecEnv:
     """A DummyVecEnv of ``n_envs`` Monitor-wrapped envs that write no files."""
     return DummyVecEnv([lambda: Monitor(make_env()) for _ in range(n_envs)])
@@ -62,13 +70,7 @@ def evaluate(
         make_env = lambda: gym.make(env_id, **kwargs)  # noqa: E731
     venv = make_vec_env(make_env, min(n_envs, n_episodes))
     try:
-        if hasattr(policy, "observation_space") and hasattr(policy, "action_space"):
-            check_spaces_match(
-                policy.observation_space,
-                policy.action_space,
-                venv.observation_space,
-                venv.action_space,
-            )
+        _check_policy_spaces(policy, venv)
         if hasattr(policy, "seed") and callable(policy.seed):
             policy.seed(seed)
         venv.seed(seed)
@@ -200,13 +202,7 @@ def evaluate_under_noise(
             vec_env_cls,
         )
         try:
-            if hasattr(policy, "observation_space") and hasattr(policy, "action_space"):
-                check_spaces_match(
-                    policy.observation_space,
-                    policy.action_space,
-                    venv.observation_space,
-                    venv.action_space,
-                )
+            _check_policy_spaces(policy, venv)
             venv.seed(seed)
             start = time.perf_counter()
             episodes = run_episodes(policy, venv, n_episodes, deterministic)
