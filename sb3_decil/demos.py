@@ -40,6 +40,33 @@ def _as_float_matrix(name: str, value: Any) -> np.ndarray:
     return array
 
 
+def rollout_episode(
+    env: Any, expert: Callable[[np.ndarray], np.ndarray], seed: int | None = None
+) -> dict[str, np.ndarray]:
+    """Run ``expert`` (obs -> action) for one episode of a Gymnasium ``env``.
+
+    Returns ``observations`` (T+1, obs_dim) float32, ``actions`` (T, act_dim) float32,
+    ``rewards`` (T,) and ``successes`` (T,) bool (``info["success"]``, False when absent).
+    """
+    obs, _ = env.reset(seed=seed)
+    observations, actions, rewards, successes = [obs], [], [], []
+    done = False
+    while not done:
+        action = np.asarray(expert(obs), dtype=np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        observations.append(obs)
+        actions.append(action)
+        rewards.append(float(reward))
+        successes.append(bool(info.get("success", False)))
+        done = terminated or truncated
+    return {
+        "observations": np.asarray(observations, dtype=np.float32),
+        "actions": np.asarray(actions, dtype=np.float32),
+        "rewards": np.asarray(rewards, dtype=np.float32),
+        "successes": np.asarray(successes, dtype=bool),
+    }
+
+
 class Demos:
     """Expert transitions, never crossing an episode boundary.
 
@@ -240,17 +267,9 @@ class Demos:
             expert.seed(seed)
         episodes = []
         for i in range(n_episodes):
-            obs, _ = env.reset(seed=None if seed is None else seed + i)
-            observations, actions, rewards = [obs], [], []
-            done = False
-            while not done:
-                action = np.asarray(expert(obs), dtype=np.float32)
-                obs, reward, terminated, truncated, _ = env.step(action)
-                observations.append(obs)
-                actions.append(action)
-                rewards.append(reward)
-                done = terminated or truncated
-            episodes.append({"observations": observations, "actions": actions, "rewards": rewards})
+            episode = rollout_episode(env, expert, seed=None if seed is None else seed + i)
+            del episode["successes"]  # generic envs report none
+            episodes.append(episode)
         return cls.from_episodes(episodes)
 
     # ------------------------------------------------------------------ properties

@@ -92,7 +92,7 @@ def train(
     )
     try:
         for epoch in bar:
-            sums: dict[str, float] = {}
+            sums: dict[str, torch.Tensor] = {}
             for rows in _batches(n, batch_size, generator, device):
                 loss, parts = policy.compute_loss(
                     {k: v[rows] for k, v in train_data.items()}, generator
@@ -101,10 +101,10 @@ def train(
                 loss.backward()
                 optimizer.step()
                 steps += 1
-                for key, value in parts.items():
-                    sums[key] = sums.get(key, 0.0) + float(value.detach())
+                for key, value in parts.items():  # summed on the device: no sync per batch
+                    sums[key] = sums.get(key, 0.0) + value.detach()
             entry: dict[str, Any] = {"epoch": epoch + 1, "steps": steps}
-            entry.update({key: value / steps_per_epoch for key, value in sums.items()})
+            entry.update({key: float(value) / steps_per_epoch for key, value in sums.items()})
             if val_data is not None and ((epoch + 1) % val_interval == 0 or epoch + 1 == n_epochs):
                 policy.set_training_mode(False)
                 val_generator = torch.Generator(device=device).manual_seed(seed + 1)

@@ -40,7 +40,7 @@ from gymnasium import spaces
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from sb3_decil.demos import Demos
+from sb3_decil.demos import Demos, rollout_episode
 
 __all__ = [
     "MetaWorldExpert",
@@ -295,23 +295,7 @@ def demo_cache_path(
 
 def _rollout(env: gym.Env, expert: Callable[[np.ndarray], np.ndarray]) -> dict[str, np.ndarray]:
     """One episode: observations (T+1, 39), actions (T, 4), rewards (T,), successes (T,)."""
-    obs, _ = env.reset()
-    observations, actions, rewards, successes = [obs], [], [], []
-    done = False
-    while not done:
-        action = np.asarray(expert(obs), dtype=np.float32)
-        obs, reward, terminated, truncated, info = env.step(action)
-        observations.append(obs)
-        actions.append(action)
-        rewards.append(float(reward))
-        successes.append(bool(info.get("success", False)))
-        done = terminated or truncated
-    return {
-        "observations": np.asarray(observations, dtype=np.float32),
-        "actions": np.asarray(actions, dtype=np.float32),
-        "rewards": np.asarray(rewards, dtype=np.float32),
-        "successes": np.asarray(successes, dtype=bool),
-    }
+    return rollout_episode(env, expert)
 
 
 def collect_metaworld_demos(
