@@ -98,21 +98,21 @@ class NoiseEvalRow:
 
 
 def _noisy_vec_env(
-    make_env: Callable[[int], gym.Env],
+    make_base_env: Callable[[int], gym.Env],
     level: float,
     n_envs: int,
-    seed: int,
     obs_mode: str,
     act_mode: str,
     obs_std: np.ndarray | None,
     act_std: np.ndarray | None,
     vec_env_cls: type[VecEnv],
 ) -> VecEnv:
+    """A VecEnv whose sub-env ``i`` is ``make_base_env(i)`` under fresh noise wrappers."""
     from sb3_decil.wrappers import ActionNoise, ObservationNoise
 
     def factory(index: int) -> Callable[[], gym.Env]:
         def build() -> gym.Env:
-            env = ObservationNoise(make_env(seed + index), level, mode=obs_mode, std=obs_std)
+            env = ObservationNoise(make_base_env(index), level, mode=obs_mode, std=obs_std)
             return Monitor(ActionNoise(env, level, mode=act_mode, std=act_std))
 
         return build
@@ -188,39 +188,58 @@ def evaluate_under_noise(
         raise ValueError(f"n_episodes and n_envs must be >= 1, got {n_episodes}, {n_envs}")
     if len(levels) == 0:
         raise ValueError("levels is empty")
+    n_envs = min(n_envs, n_episodes)
+    # In-process VecEnvs share one set of base envs over all levels (making a MetaWorld env
+    # costs ~0.7 s); resetting with the seed gives every level the same episodes anyway.
+    share_envs = issubclass(vec_env_cls, DummyVecEnv)
+    base_envs: dict[int, gym.Env] = {}
+
+    def make_base_env(index: int) -> gym.Env:
+        if not share_envs:
+            return make_env(seed + index)
+        if index not in base_envs:
+            base_envs[index] = make_env(seed + index)
+        return base_envs[index]
+
     rows = []
-    for level in tqdm(list(levels), desc="noise levels", unit="level", disable=not progress_bar):
-        venv = _noisy_vec_env(
-            make_env,
-            float(level),
-            min(n_envs, n_episodes),
-            seed,
-            obs_mode,
-            act_mode,
-            obs_std,
-            act_std,
-            vec_env_cls,
-        )
-        try:
-            _check_policy_spaces(policy, venv)
-            venv.seed(seed)
-            start = time.perf_counter()
-            episodes = run_episodes(policy, venv, n_episodes, deterministic)
-            elapsed = time.perf_counter() - start
-        finally:
-            venv.close()
-        result = EvalResult(episodes["returns"].astype(np.float64))
-        rows.append(
-            NoiseEvalRow(
-                level=float(level),
-                mean_return=result.mean,
-                sem_return=result.sem,
-                success_any=float(episodes["success_any"].mean()),
-                success_final=float(episodes["success_final"].mean()),
-                n_episodes=len(result.returns),
-                episodes_per_s=len(result.returns) / elapsed,
+    try:
+        for level in tqdm(
+            list(levels), desc="noise levels", unit="level", disable=not progress_bar
+        ):
+            venv = _noisy_vec_env(
+                make_base_env,
+                float(level),
+                n_envs,
+                obs_mode,
+                act_mode,
+                obs_std,
+                act_std,
+                vec_env_cls,
             )
-        )
+            try:
+                _check_policy_spaces(policy, venv)
+                venv.seed(seed)
+                start = time.perf_counter()
+                episodes = run_episodes(policy, venv, n_episodes, deterministic)
+                elapsed = time.perf_counter() - start
+            finally:
+                if not share_envs:
+                    venv.close()
+            result = EvalResult(episodes["returns"].astype(np.float64))
+            rows.append(
+                NoiseEvalRow(
+                    level=float(level),
+                    mean_return=result.mean,
+                    sem_return=result.sem,
+                    success_any=float(episodes["success_any"].mean()),
+                    success_final=float(episodes["success_final"].mean()),
+                    n_episodes=len(result.returns),
+                    episodes_per_s=len(result.returns) / elapsed,
+                )
+            )
+    finally:
+        for env in base_envs.values():
+            env.close()
     return rows
 
 

@@ -6,6 +6,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from stable_baselines3.common.vec_env import SubprocVecEnv
+
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.evaluation import evaluate, evaluate_under_noise, format_table, run_episodes
 from sb3_decil.wrappers import ActionNoise, ObservationNoise
@@ -61,6 +63,22 @@ def test_noise_lowers_the_return_and_repeats_exactly():
     second = evaluate_under_noise(TowardsGoal(), make_env, levels, n_episodes=20, seed=0, n_envs=4)
     assert [r.mean_return for r in first] == [r.mean_return for r in second]
     assert first[1].mean_return < first[0].mean_return - 1.0
+
+
+def test_each_level_equals_a_fresh_evaluation_at_that_level():
+    """Sharing sub-envs across levels leaks no state from one level into the next, and gives
+    what a SubprocVecEnv (fresh envs per level) gives."""
+    kwargs = {"n_episodes": 6, "seed": 2, "n_envs": 3}
+    together = evaluate_under_noise(TowardsGoal(), make_env, [0.3, 0.0, 0.1], **kwargs)
+    alone = [evaluate_under_noise(TowardsGoal(), make_env, [lv], **kwargs)[0] for lv in (0.0, 0.1)]
+    assert [r.mean_return for r in together[1:]] == [r.mean_return for r in alone]
+    subproc = evaluate_under_noise(
+        TowardsGoal(), make_env, [0.3, 0.0, 0.1], vec_env_cls=SubprocVecEnv, **kwargs
+    )
+    # SubprocVecEnv does not cast observations to the space's float32 as DummyVecEnv does
+    np.testing.assert_allclose(
+        [r.mean_return for r in subproc], [r.mean_return for r in together], rtol=1e-6
+    )
 
 
 def test_gaussian_mode_and_table():

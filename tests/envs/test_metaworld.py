@@ -245,3 +245,24 @@ def test_module_imports_without_metaworld():
         "    raise SystemExit('no ImportError')\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_noise_levels_share_envs_without_leaking_state():
+    """evaluate_under_noise reuses the MetaWorld envs across levels: a level evaluated after
+    another gives exactly what it gives alone."""
+    from sb3_decil.evaluation import evaluate_under_noise
+
+    expert = mw.metaworld_expert("drawer-close-v3")
+
+    class Predictor:
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return expert(obs), state
+
+    def make_env(seed):
+        return mw.make_metaworld_env("drawer-close-v3", seed=seed, max_episode_steps=150)
+
+    kwargs = {"n_episodes": 2, "n_envs": 2, "seed": 11}
+    together = evaluate_under_noise(Predictor(), make_env, [0.05, 0.0], **kwargs)
+    alone = evaluate_under_noise(Predictor(), make_env, [0.0], **kwargs)
+    assert together[1].mean_return == alone[0].mean_return
+    assert together[0].mean_return != alone[0].mean_return
