@@ -5,7 +5,6 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
 from sb3_decil.envs import INTERSECTION_ID
