@@ -163,8 +163,10 @@ def _policy(cell: Cell, observation_space, action_space):
     if cell.method == "DeCIL-sigma":
         return sb3_decil.DeCIL(observation_space, action_space, noise_std=cell.sigma, **common)
     if cell.method == "StableBC":  # no known dynamics on MetaWorld: our learned closed-loop form
+        # The 39 x 39 closed-loop Jacobians cost ~25 ms per row-batch of 8 on one CPU thread;
+        # 32 rows per batch (of 1024) keeps a run near 10 min and still penalizes 192k states.
         return sb3_decil.StableBC(
-            observation_space, action_space, dynamics="learned", penalty_rows=128, **common
+            observation_space, action_space, dynamics="learned", penalty_rows=32, **common
         )
     return getattr(sb3_decil, cell.method)(observation_space, action_space, **common)
 
