@@ -312,6 +312,109 @@ def _fmt(entry: dict[str, float] | None) -> str:
     )
 
 
+def _mean(table: dict, *key: Any) -> float | None:
+    entry = table.get(key)
+    return None if entry is None else entry["mean"]
+
+
+def summary_lines(table: dict, tasks: list[str]) -> list[str]:
+    """The tables that answer the study's questions, computed from the aggregated cells:
+    the fraction of the clean return kept at the paper's largest level, where each method
+    breaks under a sane normalization, and the sigma sweep's score per sigma."""
+    top = PAPER_LEVELS[-1]
+    lines = [
+        "## Summary",
+        "",
+        f"### Fraction of the clean return kept at the paper's largest level ({top:g}, mix)",
+        "",
+        "| task | method | paper (v2) | paper norm. | paper norm. + jitter | standard norm. |",
+        "|---|---|---|---|---|---|",
+    ]
+
+    def kept(task: str, method: str, norm: str) -> str:
+        clean = _mean(table, task, method, norm, None, "mix", 0.0)
+        noisy = _mean(table, task, method, norm, None, "mix", top)
+        return "–" if clean is None or noisy is None else f"{noisy / clean:.2f}"
+
+    for task in tasks:
+        for method in _methods(table, task):
+            paper = PAPER_TABLE.get(task, {}).get(method)
+            paper_kept = "–" if paper is None else f"{paper[-1] / paper[0]:.2f}"
+            lines.append(
+                f"| {task} | {method} | {paper_kept} | "
+                + " | ".join(kept(task, method, n) for n in ("paper", "paper-jittered", "standard"))
+                + " |"
+            )
+    lines += [
+        "",
+        "### Where each method breaks (standard normalization, mix noise)",
+        "",
+        "First level whose mean return is below half of the clean return (`>` = never, up to "
+        f"{EXTENDED_LEVELS[-1]:g}).",
+        "",
+        "| task | method | clean return | breaks at |",
+        "|---|---|---|---|",
+    ]
+    for task in tasks:
+        for method in _methods(table, task):
+            clean = _mean(table, task, method, "standard", None, "mix", 0.0)
+            if clean is None:
+                continue
+            returns = [
+                (lv, _mean(table, task, method, "standard", None, "mix", lv))
+                for lv in EXTENDED_LEVELS
+            ]
+            broken = [lv for lv, r in returns if r is not None and r < clean / 2]
+            breaks = f"{broken[0]:g}" if broken else f"> {EXTENDED_LEVELS[-1]:g}"
+            lines.append(f"| {task} | {method} | {clean:.0f} | {breaks} |")
+    sigma_scores = sigma_sweep_scores(table, tasks)
+    if sigma_scores:
+        lines += [
+            "",
+            "### DeCIL sigma sweep score",
+            "",
+            "Score: mean over tasks and the levels "
+            + ", ".join(f"{lv:g}" for lv in SIGMA_LEVELS[1:])
+            + " of the return divided by the task's best clean return in the sweep (1.0 = no "
+            "loss under noise). Only sigmas run on every task are ranked.",
+            "",
+            "| sigma | score | clean (same normalization) |",
+            "|---|---|---|",
+        ]
+        for sigma, (score, clean) in sorted(sigma_scores.items()):
+            lines.append(f"| {sigma:g} | {score:.3f} | {clean:.3f} |")
+    return lines + [""]
+
+
+def sigma_sweep_scores(table: dict, tasks: list[str]) -> dict[float, tuple[float, float]]:
+    """sigma -> (noisy score, clean score) of the DeCIL-sigma cells, for the sigmas that were
+    run on every task that has sweep cells (see :func:`summary_lines`)."""
+    sweep_tasks = [t for t in tasks if any(k[:2] == (t, "DeCIL-sigma") for k in table)]
+    scores = {}
+    for sigma in SIGMA_SWEEP:
+        noisy, clean = [], []
+        for task in sweep_tasks:
+            best = max(
+                (
+                    v["mean"]
+                    for k, v in table.items()
+                    if k[:2] == (task, "DeCIL-sigma") and k[5] == 0.0
+                ),
+            )
+            returns = [
+                _mean(table, task, "DeCIL-sigma", "standard", sigma, "mix", lv)
+                for lv in SIGMA_LEVELS
+            ]
+            if any(r is None for r in returns):
+                break
+            clean.append(returns[0] / best)
+            noisy += [r / best for r in returns[1:]]
+        else:
+            if sweep_tasks:
+                scores[sigma] = (float(np.mean(noisy)), float(np.mean(clean)))
+    return scores
+
+
 def write_report(out: Path) -> None:
     """Write metaworld_noise.md/.csv and a reward-vs-noise PNG per task from the cells in
     ``out/cells``; into ``benchmarks/results/`` for the default ``out``, else into ``out``."""
@@ -351,6 +454,7 @@ def write_report(out: Path) -> None:
                 )
             )
         )
+    lines += summary_lines(table, tasks)
     for task in tasks:
         lines += [f"## {task}", "", "### mix noise at the paper's levels", ""]
         lines += [

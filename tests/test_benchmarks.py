@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -39,3 +40,39 @@ def test_metaworld_noise_quick_mode_runs_and_resumes(tmp_path):
     assert (out / "metaworld_noise_drawer-close-v3.png").stat().st_size > 0
     second = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert second.returncode == 0 and "6 done, 0 to run" in second.stdout
+
+
+def _load_metaworld_noise():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("mw_noise", BENCHMARKS / "metaworld_noise.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_summary_ranks_sigmas_and_finds_the_break_level():
+    mw = _load_metaworld_noise()
+
+    def entry(mean):
+        return {"mean": mean, "std_seeds": float("nan"), "sem_episodes": 1.0,
+                "success_final": 1.0, "success_any": 1.0, "n_seeds": 1}  # fmt: skip
+
+    table = {}
+    for task, scale in (("drawer-close-v3", 4000.0), ("coffee-pull-v3", 2000.0)):
+        for sigma in mw.SIGMA_SWEEP:
+            kept = 1.0 - abs(np.log10(sigma / 0.1)) / 3  # best at 0.1 on both tasks
+            for level in mw.SIGMA_LEVELS:
+                value = scale if level == 0.0 else scale * kept
+                table[(task, "DeCIL-sigma", "standard", sigma, "mix", level)] = entry(value)
+        for level in mw.EXTENDED_LEVELS:  # BC halves its clean return from 3e-2 on
+            value = scale if level < 3e-2 else scale / 3
+            table[(task, "BC", "standard", None, "mix", level)] = entry(value)
+    scores = mw.sigma_sweep_scores(table, ["drawer-close-v3", "coffee-pull-v3"])
+    assert max(scores, key=lambda s: scores[s][0]) == 0.1
+    np.testing.assert_allclose(scores[0.1], (1.0, 1.0))
+    del table[("coffee-pull-v3", "DeCIL-sigma", "standard", 0.5, "mix", 1e-2)]
+    assert 0.5 not in mw.sigma_sweep_scores(table, ["drawer-close-v3", "coffee-pull-v3"])
+    text = "\n".join(mw.summary_lines(table, ["drawer-close-v3", "coffee-pull-v3"]))
+    assert "| drawer-close-v3 | BC | 4000 | 0.03 |" in text
