@@ -30,6 +30,7 @@ import numpy as np
 
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_OUT = RESULTS / "metaworld_noise"
+DATA_DIR = Path(__file__).resolve().parent / "data"  # demo cache (not committed)
 TASKS = ("drawer-close-v3", "button-press-topdown-v3", "coffee-pull-v3")
 # spec 1.9: w = action_loss_weight_denoising, sigma = state_noise_multiplier (what the code used)
 PAPER_DECIL = {
@@ -171,19 +172,13 @@ def _policy(cell: Cell, observation_space, action_space):
     return getattr(sb3_decil, cell.method)(observation_space, action_space, **common)
 
 
-def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, Any]:
-    """Train and evaluate one cell; write ``out/cells/<name>.json`` atomically."""
-    import torch
-
-    from sb3_decil.checkpoint import atomic_write
+def prepare_cell(cell: Cell, quick: bool, data_dir: Path) -> tuple[Any, Any, Any]:
+    """(train demos, validation demos, untrained policy) of ``cell``: 10 demos split 8 / 2 by
+    episode (3 split 2 / 1 when ``quick``), jittered for ``"paper-jittered"``."""
     from sb3_decil.envs.metaworld import collect_metaworld_demos, make_metaworld_env
-    from sb3_decil.evaluation import evaluate_under_noise
 
-    torch.set_num_threads(1)
-    warnings.filterwarnings("ignore")
-    n_demos, n_epochs, n_episodes = (3, 20, 3) if quick else (10, 1500, 30)
     demos = collect_metaworld_demos(
-        cell.task, n_episodes=n_demos, seed=cell.seed, data_dir=data_dir
+        cell.task, n_episodes=3 if quick else 10, seed=cell.seed, data_dir=data_dir
     )
     train, val = demos.split(val_episodes=1 if quick else 2)
     if cell.normalization == "paper-jittered":
@@ -191,6 +186,21 @@ def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, An
     env = make_metaworld_env(cell.task, seed=cell.seed)
     policy = _policy(cell, env.observation_space, env.action_space)
     env.close()
+    return train, val, policy
+
+
+def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, Any]:
+    """Train and evaluate one cell; write ``out/cells/<name>.json`` atomically."""
+    import torch
+
+    from sb3_decil.checkpoint import atomic_write
+    from sb3_decil.envs.metaworld import make_metaworld_env
+    from sb3_decil.evaluation import evaluate_under_noise
+
+    torch.set_num_threads(1)
+    warnings.filterwarnings("ignore")
+    n_epochs, n_episodes = (20, 3) if quick else (1500, 30)
+    train, val, policy = prepare_cell(cell, quick, data_dir)
     start = time.perf_counter()
     log = policy.learn_from_demos(train, n_epochs=n_epochs, val_demos=val)
     train_s = time.perf_counter() - start
@@ -582,7 +592,7 @@ def main() -> None:
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run")
     run.add_argument("--out", default=str(DEFAULT_OUT))
-    run.add_argument("--data-dir", default=str(Path(__file__).resolve().parent / "data"))
+    run.add_argument("--data-dir", default=str(DATA_DIR))
     run.add_argument("--tasks", nargs="*", default=list(TASKS))
     run.add_argument("--seeds", type=int, default=3)
     run.add_argument("--methods", nargs="*", default=["BC", "DeCIL"], choices=METHODS)

@@ -76,3 +76,30 @@ def test_summary_ranks_sigmas_and_finds_the_break_level():
     assert 0.5 not in mw.sigma_sweep_scores(table, ["drawer-close-v3", "coffee-pull-v3"])
     text = "\n".join(mw.summary_lines(table, ["drawer-close-v3", "coffee-pull-v3"]))
     assert "| drawer-close-v3 | BC | 4000 | 0.03 |" in text
+
+
+@pytest.mark.slow
+def test_oracle_protocol_quick_cell(tmp_path):
+    pytest.importorskip("metaworld")
+    command = [
+        sys.executable,
+        str(BENCHMARKS / "oracle_protocol.py"),
+        "run",
+        "--quick",
+        "--out",
+        str(tmp_path / "cells"),
+        "--data-dir",
+        str(tmp_path / "data"),
+        "--cells",
+        "drawer-close-v3:BC:paper-jittered:0",
+    ]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    cell = json.loads(next((tmp_path / "cells").glob("*.json")).read_text())
+    assert sorted(cell["snapshots"]) == ["10", "20"]
+    oracle = [max(rows[i]["mean_return"] for rows in cell["snapshots"].values()) for i in (0, 1)]
+    assert cell["oracle"] == oracle and len(cell["final"]) == 2
+    assert (
+        "| drawer-close-v3 | BC | paper-jittered | oracle |"
+        in (tmp_path / "oracle_protocol.md").read_text()
+    )
