@@ -4,7 +4,7 @@
    each, the largest first-layer weight on the dims that are exactly constant in the demos and
    the mean |action change| when those dims get N(0, 1e-4) noise on held-out states.
 2. Near-constant dims: the same BC trained for ``--epochs`` on demos whose constant dims are
-   jittered with N(0, jitter), evaluated under mix noise.
+   jittered with N(0, std) for each std in ``--jitters``, evaluated under mix noise.
 
     python benchmarks/normalization_check.py [--task drawer-close-v3] [--epochs 1500]
 
@@ -28,14 +28,16 @@ def main() -> None:
     parser.add_argument("--task", default="drawer-close-v3")
     parser.add_argument("--budgets", type=int, nargs="*", default=[1, 50, 300, 1500])
     parser.add_argument("--epochs", type=int, default=1500)
-    parser.add_argument("--jitter", type=float, default=1e-6)
+    parser.add_argument("--jitters", type=float, nargs="*", default=[1e-6])
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--levels", type=float, nargs="*", default=[0.0, 1e-4, 5e-4, 2e-3])
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
 
-    from sb3_decil import BC, Demos
+    from metaworld_noise import jitter_dead_dims
+
+    from sb3_decil import BC
     from sb3_decil.envs.metaworld import collect_metaworld_demos, make_metaworld_env
     from sb3_decil.evaluation import evaluate_under_noise
 
@@ -61,36 +63,29 @@ def main() -> None:
             f"| {epochs} | {np.abs(weights[:, dead]).max():.2g} | {np.abs(live).mean():.3f} | {change:.2f} |"
         )
 
-    def jitter(x: np.ndarray) -> np.ndarray:
-        out = x.astype(np.float64).copy()
-        out[:, dead] += args.jitter * rng.normal(size=(len(x), len(dead)))
-        return out.astype(np.float32)
-
-    jittered = Demos.from_arrays(
-        jitter(train.observations),
-        train.actions,
-        jitter(train.next_observations),
-        train.episode_index,
-    )
-    policy = BC(env.observation_space, env.action_space, normalization="paper", seed=0)
-    policy.learn_from_demos(jittered, n_epochs=args.epochs)
-    rows = evaluate_under_noise(
-        policy,
-        lambda seed: make_metaworld_env(args.task, seed=seed),
-        args.levels,
-        n_episodes=args.episodes,
-        seed=100_000,
-    )
     print(
-        f"\nBC, dead dims jittered with N(0, {args.jitter:g}), {args.epochs} epochs, mix noise:\n"
+        f"\nBC, dead dims jittered with N(0, std), {args.epochs} epochs, mix noise, "
+        f"{args.episodes} episodes:\n"
     )
-    print("| level | " + " | ".join(f"{r.level:g}" for r in rows) + " |")
-    print("|---|" + "---|" * len(rows))
-    print(
-        "| return (final success) | "
-        + " | ".join(f"{r.mean_return:.0f} ({r.success_final:.1f})" for r in rows)
-        + " |"
-    )
+    print("| jitter std | " + " | ".join(f"{lv:g}" for lv in args.levels) + " |")
+    print("|---|" + "---|" * len(args.levels))
+    for std in args.jitters:
+        jittered, _ = jitter_dead_dims(train, val, seed=0, std=std)
+        policy = BC(env.observation_space, env.action_space, normalization="paper", seed=0)
+        policy.learn_from_demos(jittered, n_epochs=args.epochs)
+        rows = evaluate_under_noise(
+            policy,
+            lambda seed: make_metaworld_env(args.task, seed=seed),
+            args.levels,
+            n_episodes=args.episodes,
+            seed=100_000,
+        )
+        print(
+            f"| {std:g} | "
+            + " | ".join(f"{r.mean_return:.0f} ({r.success_final:.2f})" for r in rows)
+            + " |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":
