@@ -148,7 +148,7 @@ def jitter_dead_dims(train: Any, val: Any, seed: int, std: float = JITTER_STD) -
     return jitter(train), jitter(val)
 
 
-def _policy(cell: Cell, observation_space, action_space):
+def make_policy(cell: Cell, observation_space, action_space):
     import sb3_decil
 
     common = {
@@ -184,7 +184,7 @@ def prepare_cell(cell: Cell, quick: bool, data_dir: Path) -> tuple[Any, Any, Any
     if cell.normalization == "paper-jittered":
         train, val = jitter_dead_dims(train, val, seed=cell.seed)
     env = make_metaworld_env(cell.task, seed=cell.seed)
-    policy = _policy(cell, env.observation_space, env.action_space)
+    policy = make_policy(cell, env.observation_space, env.action_space)
     env.close()
     return train, val, policy
 

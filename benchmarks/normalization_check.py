@@ -4,7 +4,8 @@
    each, the largest first-layer weight on the dims that are exactly constant in the demos and
    the mean |action change| when those dims get N(0, 1e-4) noise on held-out states.
 2. Near-constant dims: the same BC trained for ``--epochs`` on demos whose constant dims are
-   jittered with N(0, std) for each std in ``--jitters``, evaluated under mix noise.
+   jittered with N(0, std) for each std in ``--jitters`` (and DeCIL with the paper's settings,
+   ``--methods BC DeCIL``), evaluated under mix noise.
 
     python benchmarks/normalization_check.py [--task drawer-close-v3] [--epochs 1500]
 
@@ -29,13 +30,14 @@ def main() -> None:
     parser.add_argument("--budgets", type=int, nargs="*", default=[1, 50, 300, 1500])
     parser.add_argument("--epochs", type=int, default=1500)
     parser.add_argument("--jitters", type=float, nargs="*", default=[1e-6])
+    parser.add_argument("--methods", nargs="*", default=["BC"], choices=["BC", "DeCIL"])
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--levels", type=float, nargs="*", default=[0.0, 1e-4, 5e-4, 2e-3])
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
 
-    from metaworld_noise import jitter_dead_dims
+    from metaworld_noise import Cell, jitter_dead_dims, make_policy
 
     from sb3_decil import BC
     from sb3_decil.envs.metaworld import collect_metaworld_demos, make_metaworld_env
@@ -64,28 +66,30 @@ def main() -> None:
         )
 
     print(
-        f"\nBC, dead dims jittered with N(0, std), {args.epochs} epochs, mix noise, "
-        f"{args.episodes} episodes:\n"
+        f"\nPaper normalization, dead dims jittered with N(0, std), {args.epochs} epochs, mix "
+        f"noise, {args.episodes} episodes (DeCIL with the paper's settings for the task):\n"
     )
-    print("| jitter std | " + " | ".join(f"{lv:g}" for lv in args.levels) + " |")
-    print("|---|" + "---|" * len(args.levels))
+    print("| method | jitter std | " + " | ".join(f"{lv:g}" for lv in args.levels) + " |")
+    print("|---|---|" + "---|" * len(args.levels))
     for std in args.jitters:
         jittered, _ = jitter_dead_dims(train, val, seed=0, std=std)
-        policy = BC(env.observation_space, env.action_space, normalization="paper", seed=0)
-        policy.learn_from_demos(jittered, n_epochs=args.epochs)
-        rows = evaluate_under_noise(
-            policy,
-            lambda seed: make_metaworld_env(args.task, seed=seed),
-            args.levels,
-            n_episodes=args.episodes,
-            seed=100_000,
-        )
-        print(
-            f"| {std:g} | "
-            + " | ".join(f"{r.mean_return:.0f} ({r.success_final:.2f})" for r in rows)
-            + " |",
-            flush=True,
-        )
+        for method in args.methods:
+            cell = Cell(args.task, method, "paper-jittered", seed=0)
+            policy = make_policy(cell, env.observation_space, env.action_space)
+            policy.learn_from_demos(jittered, n_epochs=args.epochs)
+            rows = evaluate_under_noise(
+                policy,
+                lambda seed: make_metaworld_env(args.task, seed=seed),
+                args.levels,
+                n_episodes=args.episodes,
+                seed=100_000,
+            )
+            print(
+                f"| {method} | {std:g} | "
+                + " | ".join(f"{r.mean_return:.0f} ({r.success_final:.2f})" for r in rows)
+                + " |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -134,7 +134,7 @@ def write_report(out: Path) -> None:
         paper = PAPER_TABLE.get(c["task"], {}).get(c["method"])
         if paper is not None and c["normalization"] == "paper-jittered" and len(levels) == 5:
             lines.append(f"{prefix} paper (v2) | " + " | ".join(f"{v:.0f}" for v in paper) + " |")
-    lines += ["", "Mean |oracle - final| over levels > 0, per cell:", ""]
+    lines += ["", "Mean (oracle - final) over the levels > 0, per cell:", ""]
     for cell in cells:
         gap = np.mean(np.subtract(cell["oracle"], cell["final"])[1:])
         lines.append(f"- {Cell(**cell['cell']).name}: {gap:+.0f}")
