@@ -393,27 +393,31 @@ def summary_lines(table: dict, tasks: list[str]) -> list[str]:
         ]
         for sigma, (score, clean) in sorted(sigma_scores.items()):
             lines.append(f"| {sigma:g} | {score:.3f} | {clean:.3f} |")
+        for method, label in (("BC", "BC"), ("DeCIL", "DeCIL, paper settings")):
+            for score, clean in sigma_sweep_scores(table, tasks, method).values():
+                lines.append(f"| {label} (all its seeds) | {score:.3f} | {clean:.3f} |")
     return lines + [""]
 
 
-def sigma_sweep_scores(table: dict, tasks: list[str]) -> dict[float, tuple[float, float]]:
+def sigma_sweep_scores(
+    table: dict, tasks: list[str], method: str = "DeCIL-sigma"
+) -> dict[float | None, tuple[float, float]]:
     """sigma -> (noisy score, clean score) of the DeCIL-sigma cells, for the sigmas that were
-    run on every task that has sweep cells (see :func:`summary_lines`)."""
+    run on every task that has sweep cells (see :func:`summary_lines`). With another
+    ``method`` (e.g. ``"BC"``), its standard-normalization cells scored the same way, keyed
+    ``None``."""
     sweep_tasks = [t for t in tasks if any(k[:2] == (t, "DeCIL-sigma") for k in table)]
     scores = {}
-    for sigma in SIGMA_SWEEP:
+    for sigma in SIGMA_SWEEP if method == "DeCIL-sigma" else (None,):
         noisy, clean = [], []
         for task in sweep_tasks:
             best = max(
-                (
-                    v["mean"]
-                    for k, v in table.items()
-                    if k[:2] == (task, "DeCIL-sigma") and k[5] == 0.0
-                ),
+                v["mean"]
+                for k, v in table.items()
+                if k[:2] == (task, "DeCIL-sigma") and k[5] == 0.0
             )
             returns = [
-                _mean(table, task, "DeCIL-sigma", "standard", sigma, "mix", lv)
-                for lv in SIGMA_LEVELS
+                _mean(table, task, method, "standard", sigma, "mix", lv) for lv in SIGMA_LEVELS
             ]
             if any(r is None for r in returns):
                 break
@@ -526,6 +530,15 @@ def write_report(out: Path) -> None:
                 "| sigma | " + " | ".join(f"{lv:g}" for lv in SIGMA_LEVELS) + " |",
                 "|---|" + "---|" * len(SIGMA_LEVELS),
             ]
+            for method, label in (("BC", "BC"), ("DeCIL", "DeCIL, paper settings")):
+                lines.append(
+                    f"| {label} (reference, all its seeds) | "
+                    + " | ".join(
+                        _fmt(table.get((task, method, "standard", None, "mix", lv)))
+                        for lv in SIGMA_LEVELS
+                    )
+                    + " |"
+                )
             for sigma in sigmas:
                 lines.append(
                     f"| {sigma:g} | "
