@@ -388,44 +388,47 @@ def summary_lines(table: dict, tasks: list[str]) -> list[str]:
             + " of the return divided by the task's best clean return in the sweep (1.0 = no "
             "loss under noise). Only sigmas run on every task are ranked.",
             "",
-            "| sigma | score | clean (same normalization) |",
+            "| sigma | score under noise ± SE (episodes) | clean score |",
             "|---|---|---|",
         ]
-        for sigma, (score, clean) in sorted(sigma_scores.items()):
-            lines.append(f"| {sigma:g} | {score:.3f} | {clean:.3f} |")
+        for sigma, (score, se, clean) in sorted(sigma_scores.items()):
+            lines.append(f"| {sigma:g} | {score:.3f} ± {se:.3f} | {clean:.3f} |")
         for method, label in (("BC", "BC"), ("DeCIL", "DeCIL, paper settings")):
-            for score, clean in sigma_sweep_scores(table, tasks, method).values():
-                lines.append(f"| {label} (all its seeds) | {score:.3f} | {clean:.3f} |")
+            for score, se, clean in sigma_sweep_scores(table, tasks, method).values():
+                lines.append(f"| {label} (all its seeds) | {score:.3f} ± {se:.3f} | {clean:.3f} |")
     return lines + [""]
 
 
 def sigma_sweep_scores(
     table: dict, tasks: list[str], method: str = "DeCIL-sigma"
 ) -> dict[float | None, tuple[float, float]]:
-    """sigma -> (noisy score, clean score) of the DeCIL-sigma cells, for the sigmas that were
-    run on every task that has sweep cells (see :func:`summary_lines`). With another
+    """sigma -> (noisy score, its standard error from the episode SEMs, clean score) of the
+    DeCIL-sigma cells, for the sigmas that were run on every task that has sweep cells (see
+    :func:`summary_lines`). With another
     ``method`` (e.g. ``"BC"``), its standard-normalization cells scored the same way, keyed
     ``None``."""
     sweep_tasks = [t for t in tasks if any(k[:2] == (t, "DeCIL-sigma") for k in table)]
     scores = {}
     for sigma in SIGMA_SWEEP if method == "DeCIL-sigma" else (None,):
-        noisy, clean = [], []
+        noisy, noisy_sem, clean = [], [], []
         for task in sweep_tasks:
             best = max(
                 v["mean"]
                 for k, v in table.items()
                 if k[:2] == (task, "DeCIL-sigma") and k[5] == 0.0
             )
-            returns = [
-                _mean(table, task, method, "standard", sigma, "mix", lv) for lv in SIGMA_LEVELS
+            entries = [
+                table.get((task, method, "standard", sigma, "mix", lv)) for lv in SIGMA_LEVELS
             ]
-            if any(r is None for r in returns):
+            if any(e is None for e in entries):
                 break
-            clean.append(returns[0] / best)
-            noisy += [r / best for r in returns[1:]]
+            clean.append(entries[0]["mean"] / best)
+            noisy += [e["mean"] / best for e in entries[1:]]
+            noisy_sem += [e["sem_episodes"] / best for e in entries[1:]]
         else:
             if sweep_tasks:
-                scores[sigma] = (float(np.mean(noisy)), float(np.mean(clean)))
+                se = float(np.sqrt(np.sum(np.square(noisy_sem))) / len(noisy))
+                scores[sigma] = (float(np.mean(noisy)), se, float(np.mean(clean)))
     return scores
 
 

@@ -39,10 +39,16 @@ class DeCIL(ImitationPolicy):
         noise_std: sigma of the Gaussian added to the next state, in normalized units (times
             each dim's std in normalized units, ~1, and 0 on dims constant in the demos). The
             authors' MetaWorld configs use 0.005, their sensitivity analysis favours ~0.1.
-            Default 0.2: on Intersection (10 demos, 8 train / 2 held out) the denoiser only
-            beats the identity on held-out episodes for sigma >= 0.2 (held-out MSE ratio
-            denoised/noisy: 3.9 at 0.05, 1.6 at 0.1, 0.62 at 0.2, 0.29 at 0.3, 0.12 at 0.5),
-            while the case-1 return stayed within noise (14.2-14.8) over 0.02-1.0.
+            Default 0.2, from two measurements. MetaWorld sweep (drawer-close, button-press-
+            topdown, coffee-pull v3, seed 0, mix noise 1e-2 / 3e-2 / 1e-1, return over the
+            task's best clean return; ``benchmarks/results/metaworld_noise.md``): 0.572 at
+            0.005, 0.599 at 0.02, 0.589 at 0.05, 0.617 at 0.1, 0.598 at 0.2, 0.592 at 0.5
+            (BC ~0.53; SE ~0.011 from the episodes alone), so 0.02-0.5 are within noise of
+            each other and all beat BC; button-press gains most (3000 at 0.2 vs BC 1666 at
+            level 0.1). Intersection (10 demos, 8 train / 2 held out): the denoiser beats the
+            identity on held-out episodes only for sigma >= 0.2 (MSE ratio denoised/noisy 3.9
+            at 0.05, 1.6 at 0.1, 0.62 at 0.2, 0.29 at 0.3), so 0.2 is the smallest value
+            that denoises there and is tied-best on MetaWorld.
         residual: d's state output is the corrupted next state plus a learned correction
             (the paper's residual view x = y - eps(x, y)); False predicts it directly.
         action_noise_std: sigma for the noisy action of the joint variant (default: noise_std).

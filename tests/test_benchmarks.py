@@ -71,7 +71,8 @@ def test_summary_ranks_sigmas_and_finds_the_break_level():
             table[(task, "BC", "standard", None, "mix", level)] = entry(value)
     scores = mw.sigma_sweep_scores(table, ["drawer-close-v3", "coffee-pull-v3"])
     assert max(scores, key=lambda s: scores[s][0]) == 0.1
-    np.testing.assert_allclose(scores[0.1], (1.0, 1.0))
+    se = np.sqrt(3 / 4000**2 + 3 / 2000**2) / 6  # episode SEM 1.0 on 3 noisy levels per task
+    np.testing.assert_allclose(scores[0.1], (1.0, se, 1.0))
     del table[("coffee-pull-v3", "DeCIL-sigma", "standard", 0.5, "mix", 1e-2)]
     assert 0.5 not in mw.sigma_sweep_scores(table, ["drawer-close-v3", "coffee-pull-v3"])
     text = "\n".join(mw.summary_lines(table, ["drawer-close-v3", "coffee-pull-v3"]))
