@@ -31,6 +31,7 @@ import numpy as np
 RESULTS = Path(__file__).resolve().parent / "results"
 DEFAULT_OUT = RESULTS / "metaworld_noise"
 DATA_DIR = Path(__file__).resolve().parent / "data"  # demo cache (not committed)
+NOTES = "metaworld_noise_notes.md"  # hand-written findings, included in the report
 TASKS = ("drawer-close-v3", "button-press-topdown-v3", "coffee-pull-v3")
 # spec 1.9: w = action_loss_weight_denoising, sigma = state_noise_multiplier (what the code used)
 PAPER_DECIL = {
@@ -452,6 +453,13 @@ def write_report(out: Path) -> None:
         "CCIL pickles.",
         "",
     ]
+    notes = report_dir / NOTES
+    if notes.exists():  # the hand-written findings, one heading level down
+        lines += [
+            ("#" + line if line.startswith("#") else line)
+            for line in notes.read_text().splitlines()
+        ]
+        lines += ["", f"(Section above: `{NOTES}`; the tables below are generated.)", ""]
     csv = [
         "task,method,normalization,sigma,mode,level,mean_return,std_seeds,sem_episodes,success_final,success_any,n_seeds"
     ]
