@@ -165,8 +165,9 @@ def make_policy(cell: Cell, observation_space, action_space):
     if cell.method == "DeCIL-sigma":
         return sb3_decil.DeCIL(observation_space, action_space, noise_std=cell.sigma, **common)
     if cell.method == "StableBC":  # no known dynamics on MetaWorld: our learned closed-loop form
-        # The 39 x 39 closed-loop Jacobians cost ~25 ms per row-batch of 8 on one CPU thread;
-        # 32 rows per batch (of 1024) keeps a run near 10 min and still penalizes 192k states.
+        # The 39 x 39 closed-loop Jacobians, eigenvalues and backward cost ~97 ms per batch at
+        # 32 rows and ~343 ms at 128 on one CPU thread (a BC step: 15 ms); 32 rows keeps a run
+        # near 10 min and still penalizes 192k states over training.
         return sb3_decil.StableBC(
             observation_space, action_space, dynamics="learned", penalty_rows=32, **common
         )
@@ -321,6 +322,12 @@ def _fmt(entry: dict[str, float] | None) -> str:
     return (
         f"{entry['mean']:.0f} ± {spread:.0f} ({entry['success_final']:.2f}; n={entry['n_seeds']})"
     )
+
+
+def _row(label: str, table: dict, task: str, method: str, norm: str, sigma, mode, levels) -> str:
+    """One markdown row: ``label`` then the formatted entry of each level."""
+    entries = (_fmt(table.get((task, method, norm, sigma, mode, lv))) for lv in levels)
+    return f"| {label} | " + " | ".join(entries) + " |"
 
 
 def _mean(table: dict, *key: Any) -> float | None:
@@ -488,10 +495,9 @@ def write_report(out: Path) -> None:
         lines += ["|---|---|" + "---|" * len(PAPER_LEVELS)]
         for method in _methods(table, task):
             for norm in ("paper", "paper-jittered", "standard"):
-                cells_row = [
-                    _fmt(table.get((task, method, norm, None, "mix", lv))) for lv in PAPER_LEVELS
-                ]
-                lines.append(f"| {method} | {norm} | " + " | ".join(cells_row) + " |")
+                lines.append(
+                    _row(f"{method} | {norm}", table, task, method, norm, None, "mix", PAPER_LEVELS)
+                )
             if method in PAPER_TABLE.get(task, {}):
                 lines.append(
                     f"| {method} (paper, v2) | paper | "
@@ -505,13 +511,7 @@ def write_report(out: Path) -> None:
             "|---|" + "---|" * len(extended),
         ]
         for method in _methods(table, task):
-            lines.append(
-                f"| {method} | "
-                + " | ".join(
-                    _fmt(table.get((task, method, "standard", None, "mix", lv))) for lv in extended
-                )
-                + " |"
-            )
+            lines.append(_row(method, table, task, method, "standard", None, "mix", extended))
         lines += [
             "",
             "### gaussian noise, std = fraction × each dim's demo std (standard normalization)",
@@ -523,12 +523,7 @@ def write_report(out: Path) -> None:
         ]
         for method in _methods(table, task):
             lines.append(
-                f"| {method} | "
-                + " | ".join(
-                    _fmt(table.get((task, method, "standard", None, "gaussian", f)))
-                    for f in GAUSSIAN_FRACTIONS
-                )
-                + " |"
+                _row(method, table, task, method, "standard", None, "gaussian", GAUSSIAN_FRACTIONS)
             )
         sigmas = sorted({k[3] for k in table if k[0] == task and k[1] == "DeCIL-sigma"})
         if sigmas:
@@ -542,22 +537,22 @@ def write_report(out: Path) -> None:
                 "|---|" + "---|" * len(SIGMA_LEVELS),
             ]
             for method, label in (("BC", "BC"), ("DeCIL", "DeCIL, paper settings")):
+                label = f"{label} (reference, all its seeds)"
                 lines.append(
-                    f"| {label} (reference, all its seeds) | "
-                    + " | ".join(
-                        _fmt(table.get((task, method, "standard", None, "mix", lv)))
-                        for lv in SIGMA_LEVELS
-                    )
-                    + " |"
+                    _row(label, table, task, method, "standard", None, "mix", SIGMA_LEVELS)
                 )
             for sigma in sigmas:
                 lines.append(
-                    f"| {sigma:g} | "
-                    + " | ".join(
-                        _fmt(table.get((task, "DeCIL-sigma", "standard", sigma, "mix", lv)))
-                        for lv in SIGMA_LEVELS
+                    _row(
+                        f"{sigma:g}",
+                        table,
+                        task,
+                        "DeCIL-sigma",
+                        "standard",
+                        sigma,
+                        "mix",
+                        SIGMA_LEVELS,
                     )
-                    + " |"
                 )
         lines.append("")
         _plot(task, table, report_dir / f"metaworld_noise_{task}.png")

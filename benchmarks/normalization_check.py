@@ -16,12 +16,9 @@ from __future__ import annotations
 
 import argparse
 import warnings
-from pathlib import Path
 
 import numpy as np
 import torch
-
-DATA = Path(__file__).resolve().parent / "data"
 
 
 def main() -> None:
@@ -37,13 +34,13 @@ def main() -> None:
     warnings.filterwarnings("ignore")
     torch.set_num_threads(1)
 
-    from metaworld_noise import Cell, jitter_dead_dims, make_policy
+    from metaworld_noise import DATA_DIR, Cell, jitter_dead_dims, make_policy
 
     from sb3_decil import BC
     from sb3_decil.envs.metaworld import collect_metaworld_demos, make_metaworld_env
     from sb3_decil.evaluation import evaluate_under_noise
 
-    demos = collect_metaworld_demos(args.task, n_episodes=10, seed=0, data_dir=DATA)
+    demos = collect_metaworld_demos(args.task, n_episodes=10, seed=0, data_dir=DATA_DIR)
     train, val = demos.split(val_episodes=2)
     dead = np.flatnonzero(demos.states().std(axis=0) < 1e-6)
     env = make_metaworld_env(args.task, seed=0)

@@ -293,11 +293,6 @@ def demo_cache_path(
     return Path(data_dir) / "metaworld" / f"{task}_n{n_episodes}_seed{seed}{suffix}.npz"
 
 
-def _rollout(env: gym.Env, expert: Callable[[np.ndarray], np.ndarray]) -> dict[str, np.ndarray]:
-    """One episode: observations (T+1, 39), actions (T, 4), rewards (T,), successes (T,)."""
-    return rollout_episode(env, expert)
-
-
 def collect_metaworld_demos(
     task: str,
     n_episodes: int,
@@ -338,7 +333,7 @@ def collect_metaworld_demos(
     while len(episodes) < n_episodes and attempt < attempts:
         env = make_metaworld_env(task, _attempt_seed(seed, attempt))
         try:
-            episode = _rollout(env, expert)
+            episode = rollout_episode(env, expert)
         finally:
             env.close()
         attempt += 1

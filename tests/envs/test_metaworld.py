@@ -136,7 +136,7 @@ def test_gives_up_when_the_expert_keeps_failing(tmp_path, monkeypatch):
         }
 
     monkeypatch.setattr(mw, "make_metaworld_env", fake_make)
-    monkeypatch.setattr(mw, "_rollout", failing_rollout)
+    monkeypatch.setattr(mw, "rollout_episode", failing_rollout)
     with pytest.raises(RuntimeError, match="succeeded in only 0 of 6"):
         mw.collect_metaworld_demos(TASK, 2, seed=1, data_dir=tmp_path)
     assert len(set(made)) == 6  # one distinct make-seed per attempt
