@@ -96,6 +96,7 @@ def plan(
     seeds: tuple[int, ...],
     sigma_sweep: bool,
     methods: tuple[str, ...] = ("BC", "DeCIL"),
+    normalizations: tuple[str, ...] = NORMALIZATIONS,
 ) -> list[Cell]:
     """All cells of the study: the first seed of the main table, the sigma sweep, then the
     other seeds (so a partial run already covers every question once)."""
@@ -103,7 +104,7 @@ def plan(
         Cell(task, method, normalization, seed)
         for seed in seeds
         for task in tasks
-        for normalization in NORMALIZATIONS
+        for normalization in normalizations
         for method in methods
     ]
     first_seed = [cell for cell in main if cell.seed == seeds[0]]
@@ -264,7 +265,13 @@ def cmd_run(args: argparse.Namespace) -> None:
     tasks = TASKS[:1] if args.quick else tuple(args.tasks)
     seeds = (0,) if args.quick else tuple(range(args.seeds))
     sigma_sweep = not args.quick and not args.no_sigma_sweep
-    cells = plan(tasks, seeds, sigma_sweep=sigma_sweep, methods=tuple(args.methods))
+    cells = plan(
+        tasks,
+        seeds,
+        sigma_sweep=sigma_sweep,
+        methods=tuple(args.methods),
+        normalizations=tuple(args.normalizations),
+    )
     todo = [c for c in cells if not (out / "cells" / f"{c.name}.json").exists()]
     print(f"{len(cells)} cells, {len(cells) - len(todo)} done, {len(todo)} to run", flush=True)
     jobs = [(cell, out, args.quick, Path(args.data_dir)) for cell in todo]
@@ -615,6 +622,9 @@ def main() -> None:
     run.add_argument("--tasks", nargs="*", default=list(TASKS))
     run.add_argument("--seeds", type=int, default=3)
     run.add_argument("--methods", nargs="*", default=["BC", "DeCIL"], choices=METHODS)
+    run.add_argument(
+        "--normalizations", nargs="*", default=list(NORMALIZATIONS), choices=NORMALIZATIONS
+    )
     run.add_argument("--workers", type=int, default=1)
     run.add_argument(
         "--quick", action="store_true", help="1 task, 1 seed, 3 demos, 20 epochs, 3 episodes"

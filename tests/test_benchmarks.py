@@ -52,6 +52,18 @@ def _load_metaworld_noise():
     return module
 
 
+def test_plan_puts_the_first_seed_first_and_filters_normalizations():
+    mw = _load_metaworld_noise()
+    tasks = ("drawer-close-v3", "coffee-pull-v3")
+    cells = mw.plan(tasks, (0, 1), sigma_sweep=True, methods=("BC", "StableBC"))
+    assert len(cells) == 2 * 2 * 3 * 2 + 2 * len(mw.SIGMA_SWEEP)
+    seeds = [cell.seed for cell in cells]
+    assert seeds == sorted(seeds)  # seed 0 and its sweep before any seed-1 cell
+    assert len({cell.name for cell in cells}) == len(cells)
+    only = mw.plan(tasks, (0,), sigma_sweep=False, methods=("BC",), normalizations=("standard",))
+    assert [(c.task, c.normalization) for c in only] == [(t, "standard") for t in tasks]
+
+
 def test_summary_ranks_sigmas_and_finds_the_break_level():
     mw = _load_metaworld_noise()
 
