@@ -87,8 +87,13 @@ class Cell:
         return f"{self.task}__{self.method}__{self.normalization}__s{self.seed}{sigma}"
 
 
-METHODS = ("BC", "DeCIL", "NoisyBC", "JointBC", "StableBC", "DiffusionPolicy")
-"""DeCIL runs with the paper's per-task settings, the baselines with their package defaults."""
+METHODS = ("BC", "DeCIL", "NoisyBC", "JointBC", "StableBC", "StableBC-full", "DiffusionPolicy")
+"""DeCIL runs with the paper's per-task settings, the baselines with their package defaults.
+StableBC is the learned-dynamics form penalizing the closed-loop block on the dims the action
+drives (hand xyz and gripper, HAND_DIMS); StableBC-full penalizes the full 39 x 39 closed loop."""
+
+HAND_DIMS = [0, 1, 2, 3]
+"""MetaWorld observation dims the action moves: the hand's xyz and the gripper opening."""
 
 
 def plan(
@@ -165,12 +170,18 @@ def make_policy(cell: Cell, observation_space, action_space):
         )
     if cell.method == "DeCIL-sigma":
         return sb3_decil.DeCIL(observation_space, action_space, noise_std=cell.sigma, **common)
-    if cell.method == "StableBC":  # no known dynamics on MetaWorld: our learned closed-loop form
+    if cell.method.startswith("StableBC"):  # no known dynamics on MetaWorld: our learned form
         # The 39 x 39 closed-loop Jacobians, eigenvalues and backward cost ~97 ms per batch at
         # 32 rows and ~343 ms at 128 on one CPU thread (a BC step: 15 ms); 32 rows keeps a run
-        # near 10 min and still penalizes 192k states over training.
+        # near 10 min and still penalizes 192k states over training. Both forms use 32.
+        controlled = None if cell.method == "StableBC-full" else HAND_DIMS
         return sb3_decil.StableBC(
-            observation_space, action_space, dynamics="learned", penalty_rows=32, **common
+            observation_space,
+            action_space,
+            dynamics="learned",
+            controlled_dims=controlled,
+            penalty_rows=32,
+            **common,
         )
     return getattr(sb3_decil, cell.method)(observation_space, action_space, **common)
 

@@ -15,10 +15,16 @@ Two forms:
 - ``dynamics="learned"`` (our design; the authors' code has none for MetaWorld): a model
   f(x, a) of the state increment x_{t+1} - x_t is trained with the policy (MSE on next_obs),
   and the penalty is ``eigen_weight * mean_b sum_i ReLU(Re eig(d f(x, pi(x)) / d x))`` on the
-  full obs_dim x obs_dim closed loop. f models the increment, the discrete analogue of the
-  quadrotor's x_dot, because the Jacobian of x_{t+1} itself has eigenvalues near 1 for any
-  smooth system and the penalty would fight the data. The penalty's gradient reaches only
-  the policy: f's weights enter it detached, so f cannot satisfy it by distorting the model.
+  full obs_dim x obs_dim closed loop, or with ``controlled_dims`` on its square block on those
+  dims (e.g. MetaWorld's hand xyz and gripper, dims 0-3). f models the increment, the
+  discrete analogue of the quadrotor's x_dot, because the Jacobian of x_{t+1} itself has
+  eigenvalues near 1 for any smooth system and the penalty would fight the data. The
+  penalty's gradient reaches only the policy: f's weights enter it detached, so f cannot
+  satisfy it by distorting the model. On the full closed loop the penalty also asks the
+  policy to stabilize dims it cannot move (objects, goals, padded dims, whose modelled
+  increment is arbitrary off the data), which it can only try with large gains; the block on
+  the dims the action drives avoids that and costs len(controlled_dims) instead of obs_dim
+  backward passes per Jacobian.
 
 Jacobians are in normalized units, computed batched with ``torch.func.vmap(jacrev(...))`` and
 differentiable w.r.t. the weights; ``torch.linalg.eigvals`` is differentiable too.
@@ -56,9 +62,10 @@ class StableBC(BC):
 
     Args:
         observation_space, action_space: 1-D Box spaces.
-        controlled_dims: observation dims the action drives (model-free form); there must be
-            exactly act_dim of them. On Intersection: ``[0, 1]``, the robot's xy. Default:
-            every dim, which requires act_dim == obs_dim. Not used with ``"learned"``.
+        controlled_dims: observation dims the action drives. Model-free form: exactly
+            act_dim of them (on Intersection ``[0, 1]``, the robot's xy); default every dim,
+            which requires act_dim == obs_dim. Learned form: any number of dims, whose block
+            of the closed-loop Jacobian is penalized; default the full Jacobian.
         eigen_weight: weight of the positive-eigenvalue term (the authors' 10.0).
         coupling_weight: weight of the Frobenius norm on the other dims (the authors' 0.1);
             model-free form only (the learned form has no "other" dims).
@@ -83,11 +90,6 @@ class StableBC(BC):
     ) -> None:
         if dynamics not in DYNAMICS:
             raise ValueError(f"dynamics must be one of {DYNAMICS}, got {dynamics!r}")
-        if dynamics == "learned" and controlled_dims is not None:
-            raise ValueError(
-                "controlled_dims is for dynamics='none'; dynamics='learned' penalizes the full "
-                "obs_dim x obs_dim closed-loop Jacobian"
-            )
         if eigen_weight < 0 or coupling_weight < 0:
             raise ValueError("eigen_weight and coupling_weight must be >= 0")
         self.controlled_dims = (
@@ -101,12 +103,15 @@ class StableBC(BC):
 
     def _build(self) -> None:
         super()._build()
+        dims = self.controlled_dims
         if self.dynamics == "learned":
             self.dynamics_model = SkipSumMLP(
                 self.obs_dim + self.act_dim, self.obs_dim, self.hidden_dim, self.n_layers
             )
+            if dims is not None:
+                self._check_dims(dims)
+            self._controlled = dims
             return
-        dims = self.controlled_dims
         if dims is None:
             if self.act_dim != self.obs_dim:
                 raise ValueError(
@@ -122,20 +127,31 @@ class StableBC(BC):
                 f"controlled_dims must be {self.act_dim} distinct dims (one per action dim), "
                 f"got {dims}"
             )
-        if not all(0 <= d < self.obs_dim for d in dims):
-            raise ValueError(f"controlled_dims must lie in [0, {self.obs_dim}), got {dims}")
+        self._check_dims(dims)
         self._controlled = dims
         self._other = [d for d in range(self.obs_dim) if d not in dims]
 
+    def _check_dims(self, dims: list[int]) -> None:
+        if not dims or len(set(dims)) != len(dims):
+            raise ValueError(f"controlled_dims must be distinct dims, got {dims}")
+        if not all(0 <= d < self.obs_dim for d in dims):
+            raise ValueError(f"controlled_dims must lie in [0, {self.obs_dim}), got {dims}")
+
     def _closed_loop_increment(self, obs: torch.Tensor) -> torch.Tensor:
-        """f(x, pi(x)) with f's weights detached: the penalty trains only the policy."""
+        """f(x, pi(x)) on the penalized dims (all, or ``controlled_dims``), with f's weights
+        detached: the penalty trains only the policy."""
         params = {k: v.detach() for k, v in self.dynamics_model.named_parameters()}
-        return functional_call(self.dynamics_model, params, (torch.cat([obs, self.actor(obs)], 1),))
+        increment = functional_call(
+            self.dynamics_model, params, (torch.cat([obs, self.actor(obs)], 1),)
+        )
+        return increment if self._controlled is None else increment[:, self._controlled]
 
     def stability_penalty(self, obs: torch.Tensor) -> dict[str, torch.Tensor]:
         """The penalty terms at normalized observations (B, obs_dim), each a batch mean."""
         if self.dynamics == "learned":
             jacobian = batched_jacobian(self._closed_loop_increment, obs)
+            if self._controlled is not None:
+                jacobian = jacobian[:, :, self._controlled]
             return {"eigen_penalty": positive_eigen_mass(jacobian).mean()}
         jacobian = batched_jacobian(self.actor, obs)
         terms = {"eigen_penalty": positive_eigen_mass(jacobian[:, :, self._controlled]).mean()}

@@ -174,8 +174,10 @@ def test_stable_bc_controlled_dims_errors():
         StableBC(_box(4), _box(2), controlled_dims=[1, 1])
     with pytest.raises(ValueError, match=r"in \[0, 4\)"):
         StableBC(_box(4), _box(2), controlled_dims=[0, 4])
-    with pytest.raises(ValueError, match="controlled_dims is for dynamics='none'"):
-        StableBC(_box(4), _box(2), controlled_dims=[0, 1], dynamics="learned")
+    with pytest.raises(ValueError, match="distinct dims"):
+        StableBC(_box(4), _box(2), controlled_dims=[2, 2, 3], dynamics="learned")
+    with pytest.raises(ValueError, match=r"in \[0, 4\)"):
+        StableBC(_box(4), _box(2), controlled_dims=[0, 1, 9], dynamics="learned")
     with pytest.raises(ValueError, match="dynamics must be one of"):
         StableBC(_box(4), _box(2), dynamics="known")
     square = StableBC(_box(3), _box(3), **TINY)  # act_dim == obs_dim: every dim is controlled
@@ -198,6 +200,20 @@ def test_trained_stable_bc_is_more_stable_than_bc(intersection_env, intersection
     bc_mass, stable_mass = (_mean_positive_mass(p, intersection_demos) for p in (bc, stable))
     # measured: BC 0.0165, StableBC 0.0005
     assert stable_mass < 0.25 * bc_mass, (bc_mass, stable_mass)
+
+
+def test_learned_dynamics_penalty_on_controlled_block_matches_full_jacobian():
+    full = StableBC(_box(5), _box(2), dynamics="learned", seed=0, **TINY).double()
+    block = StableBC(
+        _box(5), _box(2), dynamics="learned", controlled_dims=[3, 0, 1], seed=0, **TINY
+    ).double()
+    block.load_state_dict(full.state_dict())
+    obs = torch.randn(6, 5, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    jacobian = batched_jacobian(full._closed_loop_increment, obs)  # (6, 5, 5)
+    rows = jacobian[:, [3, 0, 1]][:, :, [3, 0, 1]]
+    expected = torch.relu(torch.linalg.eigvals(rows).real).sum(-1).mean()
+    torch.testing.assert_close(block.stability_penalty(obs)["eigen_penalty"], expected)
+    assert not torch.allclose(full.stability_penalty(obs)["eigen_penalty"], expected)
 
 
 def test_learned_dynamics_variant_trains_predicts_and_reloads(
