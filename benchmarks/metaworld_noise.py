@@ -87,10 +87,24 @@ class Cell:
         return f"{self.task}__{self.method}__{self.normalization}__s{self.seed}{sigma}"
 
 
-METHODS = ("BC", "DeCIL", "NoisyBC", "JointBC", "StableBC", "StableBC-full", "DiffusionPolicy")
+METHODS = (
+    "BC",
+    "DeCIL",
+    "NoisyBC",
+    "JointBC",
+    "StableBC",
+    "StableBC-full",
+    "DiffusionPolicy",
+    "DiffusionPolicy-3x",
+)
 """DeCIL runs with the paper's per-task settings, the baselines with their package defaults.
 StableBC is the learned-dynamics form penalizing the closed-loop block on the dims the action
-drives (hand xyz and gripper, HAND_DIMS); StableBC-full penalizes the full 39 x 39 closed loop."""
+drives (hand xyz and gripper, HAND_DIMS); StableBC-full penalizes the full 39 x 39 closed loop.
+DiffusionPolicy-3x trains 3x longer than every other method (4500 epochs; the authors' config
+has 5000 diffusion epochs): at the shared budget it fails clean coffee-pull
+(``benchmarks/diffusion_check.py``)."""
+
+EPOCH_FACTOR = {"DiffusionPolicy-3x": 3}
 
 HAND_DIMS = [0, 1, 2, 3]
 """MetaWorld observation dims the action moves: the hand's xyz and the gripper opening."""
@@ -183,7 +197,8 @@ def make_policy(cell: Cell, observation_space, action_space):
             penalty_rows=32,
             **common,
         )
-    return getattr(sb3_decil, cell.method)(observation_space, action_space, **common)
+    method = cell.method.removesuffix("-3x")
+    return getattr(sb3_decil, method)(observation_space, action_space, **common)
 
 
 def prepare_cell(cell: Cell, quick: bool, data_dir: Path) -> tuple[Any, Any, Any]:
@@ -214,6 +229,7 @@ def run_cell(cell: Cell, out: Path, quick: bool, data_dir: Path) -> dict[str, An
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore")
     n_epochs, n_episodes = (20, 3) if quick else (1500, 30)
+    n_epochs *= EPOCH_FACTOR.get(cell.method, 1)
     train, val, policy = prepare_cell(cell, quick, data_dir)
     start = time.perf_counter()
     log = policy.learn_from_demos(train, n_epochs=n_epochs, val_demos=val)
