@@ -185,9 +185,9 @@ def make_policy(cell: Cell, observation_space, action_space):
     if cell.method == "DeCIL-sigma":
         return sb3_decil.DeCIL(observation_space, action_space, noise_std=cell.sigma, **common)
     if cell.method.startswith("StableBC"):  # no known dynamics on MetaWorld: our learned form
-        # The 39 x 39 closed-loop Jacobians, eigenvalues and backward cost ~97 ms per batch at
-        # 32 rows and ~343 ms at 128 on one CPU thread (a BC step: 15 ms); 32 rows keeps a run
-        # near 10 min and still penalizes 192k states over training. Both forms use 32.
+        # A training step with 32 penalized rows per batch costs ~80 ms (hand block) and ~204
+        # ms (full 39 x 39) on one loaded CPU thread, vs ~27 ms for BC; 32 rows keeps a run
+        # near 10 min and still penalizes 192k states over training.
         controlled = None if cell.method == "StableBC-full" else HAND_DIMS
         return sb3_decil.StableBC(
             observation_space,
@@ -197,8 +197,9 @@ def make_policy(cell: Cell, observation_space, action_space):
             penalty_rows=32,
             **common,
         )
-    method = cell.method.removesuffix("-3x")
-    return getattr(sb3_decil, method)(observation_space, action_space, **common)
+    if cell.method == "DiffusionPolicy-3x":  # package defaults; only its budget differs
+        return sb3_decil.DiffusionPolicy(observation_space, action_space, **common)
+    return getattr(sb3_decil, cell.method)(observation_space, action_space, **common)
 
 
 def prepare_cell(cell: Cell, quick: bool, data_dir: Path) -> tuple[Any, Any, Any]:
