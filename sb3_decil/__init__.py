@@ -5,6 +5,7 @@ Importing the package registers its Gymnasium environments (``sb3_decil/Intersec
 """
 
 from sb3_decil.algorithms import DART, MOReL
+from sb3_decil.contraction import SensitivityRatio, decil_sensitivity_ratio, sensitivity_ratio
 from sb3_decil.data import Demos, TransitionBatch, collect_demos
 from sb3_decil.envs import IntersectionExpert, make_expert, register_envs
 from sb3_decil.errors import (
@@ -47,11 +48,14 @@ __all__ = [
     "JointBC",
     "MOReL",
     "NoisyBC",
+    "SensitivityRatio",
     "SpaceMismatchError",
     "StableBC",
     "TransitionBatch",
     "__version__",
     "collect_demos",
+    "decil_sensitivity_ratio",
     "load_policy",
     "make_expert",
+    "sensitivity_ratio",
 ]

@@ -14,6 +14,7 @@ normalized units; the noise is redrawn every batch.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,7 @@ from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 
 VARIANTS = ("state_only", "joint")
+UNITS = ("normalized", "raw")
 RESIDUALS = ("next_state", "state", "none")
 INFERENCE_MODES = ("one_step", "filter")
 
@@ -241,3 +243,40 @@ class DeCIL(ImitationPolicy):
             act = self.action_normalizer.unnormalize(out[:, : self.act_dim])
             state = self.obs_normalizer.unnormalize(out[:, self.act_dim :])
         return act.cpu().numpy(), state.cpu().numpy()
+
+    def next_state_maps(
+        self, units: str = "normalized"
+    ) -> tuple[Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray, np.ndarray], np.ndarray]]:
+        """f and d's next-state output as NumPy functions, e.g. to measure contraction
+        (:func:`sb3_decil.contraction.decil_sensitivity_ratio`); they change nothing.
+
+        Returns ``(f, d)``: ``f(states)`` maps (N, obs_dim) states to f's predicted next states
+        (N, obs_dim); ``d(states, next_states)`` maps states and candidate next states (both
+        (N, obs_dim)) to d's denoised next states (N, obs_dim), the joint variant's action
+        input being f's action at ``states`` (as at run time). ``units``: ``"normalized"``
+        (default; what the networks see) or ``"raw"`` (observation units), for inputs and
+        outputs alike.
+        """
+        if units not in UNITS:
+            raise ValueError(f"units must be one of {UNITS}, got {units!r}")
+        raw = units == "raw"
+
+        def to_input(array: np.ndarray) -> torch.Tensor:
+            tensor = torch.as_tensor(np.asarray(array, np.float32), device=self.device)
+            return self.obs_normalizer(tensor) if raw else tensor
+
+        def to_output(tensor: torch.Tensor) -> np.ndarray:
+            return (self.obs_normalizer.unnormalize(tensor) if raw else tensor).cpu().numpy()
+
+        def dynamics(states: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                return to_output(self.dynamics(to_input(states))[:, -self.obs_dim :])
+
+        def denoiser(states: np.ndarray, next_states: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                x, y = to_input(states), to_input(next_states)
+                if self.variant == "joint":
+                    y = torch.cat([self.dynamics(x)[:, : self.act_dim], y], dim=1)
+                return to_output(self._denoise(x, y)[:, self.act_dim :])
+
+        return dynamics, denoiser
