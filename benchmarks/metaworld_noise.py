@@ -97,16 +97,22 @@ def noise_sweeps(cell: Cell) -> dict[str, tuple[float, ...]]:
     return {"mix": EXTENDED_LEVELS, "gaussian": GAUSSIAN_FRACTIONS}
 
 
-def run_cell(cell: Cell, quick: bool, data_dir: Path) -> dict[str, Any]:
-    """Train ``cell`` and evaluate its final weights at the levels of :func:`noise_sweeps`
-    (``quick``: 20 epochs, the first two levels, 3 episodes)."""
+def run_cell(
+    cell: Cell,
+    quick: bool,
+    data_dir: Path,
+    sweeps: dict[str, tuple[float, ...]] | None = None,
+) -> dict[str, Any]:
+    """Train ``cell`` and evaluate its final weights at the levels of ``sweeps`` (noise mode ->
+    levels; default :func:`noise_sweeps`); ``quick``: 20 epochs, the first two levels, 3
+    episodes."""
     n_epochs, n_episodes = (20, 3) if quick else (1500, 30)
     demos, val, policy = prepare_cell(cell, quick, data_dir)
     log, train_s = train(
         policy, demos, n_epochs * VARIANTS[cell.method].epoch_factor, val_demos=val
     )
     evaluations = {}
-    for mode, levels in noise_sweeps(cell).items():
+    for mode, levels in (noise_sweeps(cell) if sweeps is None else sweeps).items():
         scale = {}
         if mode == "gaussian":  # fractions of each dim's demo std
             scale = {
