@@ -59,10 +59,32 @@ PAPER_SIGMA_S = 0.02
 equals the mean radius of the authors' disk."""
 N_SAMPLES = 20
 TOY = "sinusoid"
-TASKS = ("intersection", "drawer-close-v3")
+TASK_VARIANTS = {
+    "DeCIL": {},
+    "DeCIL-residual-next_state": {"residual": "next_state"},
+    "DeCIL-residual-none": {"residual": "none"},
+}
+"""The default DeCIL, and (Intersection only) its other residuals: the paper's x = y - eps(x, y)
+and the authors' direct output."""
+TASK_CELLS = (
+    ("intersection", "DeCIL"),
+    ("drawer-close-v3", "DeCIL"),
+    ("intersection", "DeCIL-residual-next_state"),
+    ("intersection", "DeCIL-residual-none"),
+)
+QUICK_SUFFIX = "-quick"
 TASK_SIGMAS = (0.05, 0.1, 0.2, 0.5)
 """Perturbation stds on the trained policies, in their normalized units (1 = a dim's demo std)."""
 PROTOCOLS = ("paper", "authors_code")
+UNPERTURBED = "unperturbed"
+"""The diagnostic beside the two protocols: mean ||d(x, f(x)) - x'|| / mean ||f(x) - x'|| at
+the clean training states, i.e. how much d shrinks f's own error without any perturbation."""
+MEASURES = (*PROTOCOLS, UNPERTURBED)
+LABELS = {
+    "paper": "ours, paper's definition",
+    "authors_code": "ours, authors' code",
+    UNPERTURBED: "ours, no perturbation (f's error at the data)",
+}
 
 
 # ---------------------------------------------------------------------- the toy
@@ -222,7 +244,10 @@ def toy_ratios(
         "paper": {"sigma": PAPER_SIGMA_S, "protocol": "paper"},
         "authors_code": {"sigma": RADIUS, "protocol": "authors_code"},
     }
-    ratios = {}
+    predicted = f(states)
+    error_f = np.linalg.norm(predicted - next_states, axis=1).mean()
+    error_fd = np.linalg.norm(denoiser(states, predicted) - next_states, axis=1).mean()
+    ratios = {UNPERTURBED: {"rho": float(error_fd / error_f), "s_f": error_f, "s_fd": error_fd}}
     for name, kwargs in settings.items():
         result = sensitivity_ratio(
             f, denoiser, states, next_states, n_samples=N_SAMPLES, seed=seed, **kwargs
@@ -293,12 +318,14 @@ def task_demos(task: str, n_demos: int) -> Demos:
 
 
 def run_task_cell(cell: Cell, quick: bool) -> dict[str, Any]:
-    """Train a default DeCIL on the task's demos, measure rho on them at :data:`TASK_SIGMAS`."""
+    """Train the cell's DeCIL (:data:`TASK_VARIANTS`) on the task's demos, measure rho on them
+    at :data:`TASK_SIGMAS`."""
     demos = task_demos(cell.task, 3 if quick else 10)
     from gymnasium import spaces
 
     box = functools.partial(spaces.Box, -np.inf, np.inf, dtype=np.float32)
-    policy = DeCIL(box((demos.obs_dim,)), box((demos.act_dim,)), seed=cell.seed)
+    kwargs = TASK_VARIANTS[cell.method.removesuffix(QUICK_SUFFIX)]
+    policy = DeCIL(box((demos.obs_dim,)), box((demos.act_dim,)), seed=cell.seed, **kwargs)
     start = time.perf_counter()
     policy.learn_from_demos(demos, n_epochs=20 if quick else None)
     train_seconds = time.perf_counter() - start
@@ -325,12 +352,12 @@ def run_task_cell(cell: Cell, quick: bool) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------- report
 def toy_curves(cells: list[dict[str, Any]]) -> dict[str, dict[float, tuple[float, float, int]]]:
-    """protocol -> sigma -> (mean rho, std rho, n) over the accepted tries."""
+    """measure (:data:`MEASURES`) -> sigma -> (mean rho, std rho, n) over the accepted tries."""
     curves: dict[str, dict[float, tuple[float, float, int]]] = {}
-    for protocol in PROTOCOLS:
+    for protocol in MEASURES:
         by_sigma: dict[float, list[float]] = {}
         for c in cells:
-            if c["accepted"]:
+            if c["accepted"] and protocol in c["ratios"]:
                 by_sigma.setdefault(c["cell"]["sigma"], []).append(c["ratios"][protocol]["rho"])
         curves[protocol] = {
             sigma: (float(np.mean(v)), float(np.std(v)), len(v))
@@ -373,6 +400,26 @@ def verdicts(curve: dict[float, tuple[float, float, int]]) -> list[str]:
     return lines
 
 
+def what_the_code_measured(curves: dict[str, dict[float, tuple[float, float, int]]]) -> list[str]:
+    """How close each protocol's curve is to the no-perturbation error ratio."""
+    if not curves[UNPERTURBED]:
+        return []
+    lines = [
+        "### Why the two definitions differ",
+        "",
+        "Both sensitivities contain f's own error at the data point, ||f(x_t) - x_{t+1}||, which",
+        "d shrinks too. The authors' code divides every distance by the perturbation's radius r",
+        "~ U(0, 0.05), which is often near 0, so that term / r dominates its average. Distance of",
+        "each curve from the no-perturbation ratio (mean over sigma of |difference|):",
+        "",
+    ]
+    for protocol in PROTOCOLS:
+        common = sorted(set(curves[protocol]) & set(curves[UNPERTURBED]))
+        gap = np.mean([abs(curves[protocol][s][0] - curves[UNPERTURBED][s][0]) for s in common])
+        lines.append(f"- {LABELS[protocol]}: {gap:.2f}")
+    return [*lines, ""]
+
+
 def _fmt(entry: tuple[float, float, int] | None) -> str:
     return "–" if entry is None else f"{entry[0]:.2f} ± {entry[1]:.2f} (n={entry[2]})"
 
@@ -385,7 +432,6 @@ def write_report(
     sigmas = sorted({c["cell"]["sigma"] for c in toy_cells})
     paper = dict(zip(SIGMAS, PAPER_RHO, strict=True))
     command = toy_cells[0]["provenance"]["command"] if toy_cells else "–"
-    labels = {"paper": "ours, paper's definition", "authors_code": "ours, authors' code"}
     lines = [
         "# Fig. 2: sensitivity-reduction ratio vs the denoiser's noise (sinusoid toy)",
         "",
@@ -414,7 +460,7 @@ def write_report(
         "Both use the same f and d; the rows are the mean ± std over the accepted seeds (the",
         "paper's band). The paper's values are read off its figure (spec 4.2).",
         "",
-        *md_head("sigma", "paper (read off)", *(labels[p] for p in PROTOCOLS), "tries (rejected)"),
+        *md_head("sigma", "paper (read off)", *(LABELS[p] for p in MEASURES), "tries (rejected)"),
     ]
     for sigma in sigmas:
         tries = [c for c in toy_cells if c["cell"]["sigma"] == sigma]
@@ -424,7 +470,7 @@ def write_report(
             md_row(
                 f"{sigma:.4f}",
                 "–" if reference is None else f"{reference:.2f}",
-                *(_fmt(curves[p].get(sigma)) for p in PROTOCOLS),
+                *(_fmt(curves[p].get(sigma)) for p in MEASURES),
                 f"{len(tries)} ({rejected})",
             )
         )
@@ -438,20 +484,21 @@ def write_report(
         *md_head("curve", "sigma at the minimum", "rho at the minimum"),
         md_row("paper (read off)", "0.113", "0.39"),
     ]
-    for protocol in PROTOCOLS:
+    for protocol in MEASURES:
         if curves[protocol]:
             sigma_min, rho_min = curve_minimum(curves[protocol])
-            lines.append(md_row(labels[protocol], f"{sigma_min:.3f}", f"{rho_min:.2f}"))
+            lines.append(md_row(LABELS[protocol], f"{sigma_min:.3f}", f"{rho_min:.2f}"))
     lines.append("")
     for protocol in PROTOCOLS:
         if curves[protocol]:
-            lines += [f"### {labels[protocol]} vs the paper", ""]
+            lines += [f"### {LABELS[protocol]} vs the paper", ""]
             lines += [f"- {line}" for line in verdicts(curves[protocol])] + [""]
+    lines += what_the_code_measured(curves)
     lines += task_section(task_cells, quick)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sensitivity_ratio.md").write_text("\n".join(lines) + "\n")
     csv = ["sigma,protocol,rho_mean,rho_std,n_accepted,paper_rho"]
-    for protocol in PROTOCOLS:
+    for protocol in MEASURES:
         for sigma, (mean, std, n) in curves[protocol].items():
             reference = next((f"{v:g}" for s, v in paper.items() if abs(s - sigma) < 1e-9), "")
             csv.append(f"{sigma:.6g},{protocol},{mean:.6g},{std:.6g},{n},{reference}")
@@ -466,7 +513,8 @@ def task_section(task_cells: list[dict[str, Any]], quick: bool) -> list[str]:
     lines = [
         "## Contraction of trained DeCIL policies",
         "",
-        "`sb3_decil.decil_sensitivity_ratio(policy, demos, sigma)` on a default `DeCIL` (one seed)",
+        "`sb3_decil.decil_sensitivity_ratio(policy, demos, sigma)` on a `DeCIL` (one seed; the",
+        'default, and on Intersection also with `residual="next_state"` and `"none"`)',
         f"trained on {'3 (quick run: 20 epochs)' if quick else '10'} expert demos of each task (Intersection case 1: `Demos.collect(env,",
         "IntersectionExpert(), 10, seed=0)`; MetaWorld: `collect_metaworld_demos(task, 10, seed=0)`),",
         "measured on those demos. sigma is in the policy's **normalized units** (1 = a dim's demo",
@@ -475,7 +523,14 @@ def task_section(task_cells: list[dict[str, Any]], quick: bool) -> list[str]:
         "for the authors' code).",
         "",
         *md_head(
-            "task", "transitions", "sigma", "rho (paper)", "S_f", "S_fd", "rho (authors' code)"
+            "task",
+            "policy",
+            "transitions",
+            "sigma",
+            "rho (paper)",
+            "S_f",
+            "S_fd",
+            "rho (authors' code)",
         ),
     ]
     for cell in task_cells:
@@ -485,6 +540,7 @@ def task_section(task_cells: list[dict[str, Any]], quick: bool) -> list[str]:
             lines.append(
                 md_row(
                     cell["cell"]["task"],
+                    cell["cell"]["method"],
                     str(cell["n_transitions"]),
                     f"{sigma:g}",
                     f"{paper['rho']:.3f}",
@@ -493,11 +549,25 @@ def task_section(task_cells: list[dict[str, Any]], quick: bool) -> list[str]:
                     f"{code['rho']:.3f}",
                 )
             )
+    lines.append("")
+    for cell in task_cells:
+        paper = [r["rho"] for r in cell["ratios"] if r["protocol"] == "paper"]
+        verdict = (
+            "d contracts perturbations of f's input at every sigma"
+            if max(paper) < 1
+            else "d amplifies perturbations of f's input at every sigma"
+            if min(paper) > 1
+            else "d contracts at some sigmas and amplifies at others"
+        )
+        lines.append(
+            f"- {cell['cell']['task']} ({cell['cell']['method']}): rho (paper) "
+            f"{min(paper):.2f} to {max(paper):.2f}: {verdict}."
+        )
     return [*lines, ""]
 
 
 def plot(path: Path, curves: dict[str, dict[float, tuple[float, float, int]]]) -> None:
-    """Our two curves with their ±1 std bands beside the paper's (dashed)."""
+    """Our curves with their ±1 std bands beside the paper's (dashed)."""
     try:
         import matplotlib
 
@@ -507,16 +577,16 @@ def plot(path: Path, curves: dict[str, dict[float, tuple[float, float, int]]]) -
         return
     figure, axis = plt.subplots(figsize=(6.5, 3.8))
     axis.plot(SIGMAS, PAPER_RHO, "k--", marker="s", label="paper (read off its Fig. 2)")
-    styles = {"paper": ("tab:blue", "ours, paper's definition"), "authors_code": (
-        "tab:orange", "ours, authors' code")}  # fmt: skip
+    styles = {"paper": ("tab:blue", "-"), "authors_code": ("tab:orange", "-"), UNPERTURBED: (
+        "tab:grey", ":")}  # fmt: skip
     for protocol, curve in curves.items():
         if not curve:
             continue
-        color, label = styles[protocol]
+        color, linestyle = styles[protocol]
         x = np.array(sorted(curve))
         mean = np.array([curve[s][0] for s in x])
         std = np.array([curve[s][1] for s in x])
-        axis.plot(x, mean, color=color, marker="o", label=label)
+        axis.plot(x, mean, color=color, linestyle=linestyle, marker="o", label=LABELS[protocol])
         axis.fill_between(x, mean - std, mean + std, color=color, alpha=0.2)
     axis.axhline(1.0, color="grey", linewidth=0.8)
     axis.set_xlabel("denoiser's training noise std sigma")
@@ -537,8 +607,8 @@ def main() -> None:
     toy_dir, task_dir = (args.out / "sensitivity" / name for name in ("cells", "tasks"))
     for folder in (toy_dir, task_dir):
         folder.mkdir(parents=True, exist_ok=True)
-    suffix = "-quick" if args.quick else ""
-    toy_method, task_method = "bottleneck-denoiser" + suffix, "DeCIL" + suffix
+    suffix = QUICK_SUFFIX if args.quick else ""
+    toy_method = "bottleneck-denoiser" + suffix
     if args.quick:
         run_toy(toy_dir, toy_method, SIGMAS[::4], 1, 1, n_epochs=20, threshold=float("inf"))
     else:
@@ -546,20 +616,16 @@ def main() -> None:
             toy_dir, toy_method, SIGMAS, ACCEPTED_PER_SIGMA, MAX_TRIES, n_epochs=300,
             threshold=LOSS_THRESHOLD,
         )  # fmt: skip
-    tasks = TASKS[:1] if args.quick else TASKS
-    run_cells(
-        [Cell(task, task_method, "standard", 0) for task in tasks],
-        functools.partial(run_task_cell, quick=args.quick),
-        task_dir,
-    )
-
-    def of(method: str, cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
-        return [c for c in cells if c["cell"]["method"] == method]
-
+    task_cells = [
+        Cell(task, method + suffix, "standard", 0)
+        for task, method in (TASK_CELLS[:1] if args.quick else TASK_CELLS)
+    ]
+    run_cells(task_cells, functools.partial(run_task_cell, quick=args.quick), task_dir)
+    names = {cell.name for cell in task_cells}
     write_report(
         args.out,
-        of(toy_method, load_cells(toy_dir)),
-        of(task_method, load_cells(task_dir)),
+        [c for c in load_cells(toy_dir) if c["cell"]["method"] == toy_method],
+        [c for c in load_cells(task_dir) if Cell(**c["cell"]).name in names],
         args.quick,
     )
     print(f"wrote {args.out / 'sensitivity_ratio.md'}")
