@@ -12,7 +12,7 @@ IMITATION_VENV ?= .venv-imitation
 IMITATION_PY := $(IMITATION_VENV)/bin/python
 PACKAGE_FILES := setup.cfg pyproject.toml
 
-.PHONY: demo test test-imitation lint clean mutants
+.PHONY: demo test test-imitation lint clean mutants reproduce
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -53,6 +53,11 @@ lint: $(VENV)/.installed-test
 
 clean:
 	rm -rf runs build *.egg-info .pytest_cache
+
+# Every table and figure of the paper that we reproduce (resumable, both cores); QUICK=1 runs
+# each study's smoke mode into benchmarks/data/reproduce_quick (minutes).
+reproduce: $(VENV)/.installed-test
+	$(PY) -m benchmarks.reproduce $(if $(QUICK),--quick)
 
 mutants: $(VENV)/.installed-test
 	$(PY) -m benchmarks.mutations
