@@ -30,7 +30,7 @@ from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head,
 from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, IntersectionExpert, NoisyBC
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.evaluation import evaluate_under_noise
-from sb3_decil.smoothing import ObservationEMA
+from sb3_decil.smoothing import FrameStack, ObservationEMA, stack_frames, stacked_space
 
 DEFAULT_OUT = RESULTS / "robustness"
 INTERSECTION = "intersection"
@@ -54,6 +54,7 @@ VARIANTS = {
     for variant in (
         Variant("BC", BC),
         Variant("BC+EMA0.5", BC),
+        Variant("BC-stack3", BC),
         Variant("NoisyBC", NoisyBC),
         Variant("NoisyBC-1.0", NoisyBC, {"noise_std": 1.0}),
         Variant("DiffusionPolicy", DiffusionPolicy),
@@ -66,10 +67,13 @@ VARIANTS = {
         ),
     )
 }
-"""Trained methods: BC, BC behind a moving average of its observations, NoisyBC with its
+"""Trained methods: BC, BC behind a moving average of its observations, BC on its last 3
+observations (frame stack), NoisyBC with its
 default noise and with noise matched to k = 1, DiffusionPolicy, DeCIL as the paper runs it
 (one step), and DeCIL as a learned state filter (two training-noise settings)."""
 EVAL_WRAPPERS = {"BC+EMA0.5": functools.partial(ObservationEMA, alpha=0.5)}
+FRAME_STACKS = {"BC-stack3": 3}
+"""Methods trained on, and fed, stacked observations: name -> number of frames."""
 EXPERT = "Expert"
 METHODS = (EXPERT, *VARIANTS)
 
@@ -106,12 +110,21 @@ def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
     if cell.method == EXPERT:
         policy = expert
     else:
+        n_frames = FRAME_STACKS.get(cell.method)
+        observation_space = env.observation_space
+        if n_frames is not None:
+            observation_space = stacked_space(env.observation_space, n_frames)
         policy = VARIANTS[cell.method].build(
-            cell, env.observation_space, env.action_space, seed=cell.seed
+            cell, observation_space, env.action_space, seed=cell.seed
         )
         start = time.perf_counter()
-        policy.learn_from_demos(demos, n_epochs=20 if quick else None)
+        policy.learn_from_demos(
+            demos if n_frames is None else stack_frames(demos, n_frames),
+            n_epochs=20 if quick else None,
+        )
         train_seconds = time.perf_counter() - start
+        if n_frames is not None:
+            policy = FrameStack(policy, n_frames, env.observation_space)
         policy = EVAL_WRAPPERS.get(cell.method, lambda p: p)(policy)
     env.close()
     obs_std, act_std = demos.states().std(axis=0), demos.actions.std(axis=0)

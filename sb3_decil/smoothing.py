@@ -1,8 +1,8 @@
-"""``ObservationEMA``: any SB3-style policy fed an exponential moving average of its observations.
-
-The first thing an engineer tries against sensor noise, and so the baseline every filtering
-policy must beat. It is recurrent in SB3's sense: the average travels in ``predict``'s
-``state`` and restarts at ``episode_start``.
+"""The first things an engineer tries against sensor noise, and so the baselines every
+filtering policy must beat: ``ObservationEMA`` (any SB3-style policy fed an exponential moving
+average of its observations) and ``FrameStack`` (a policy trained on, and fed, the last few
+observations; build its training data with :func:`stack_frames`). Both are recurrent in SB3's
+sense: their memory travels in ``predict``'s ``state`` and restarts at ``episode_start``.
 """
 
 from __future__ import annotations
@@ -10,6 +10,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
+
+from sb3_decil.data.demos import Demos
 
 
 class ObservationEMA:
@@ -52,3 +55,94 @@ class ObservationEMA:
             smoothed if obs.ndim == 2 else smoothed[0], deterministic=deterministic
         )
         return actions, (average,)
+
+
+def stacked_space(space: spaces.Box, n_frames: int) -> spaces.Box:
+    """The Box of ``n_frames`` observations of the 1-D Box ``space``, oldest first."""
+    if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+        raise ValueError(f"frame stacking needs a 1-D Box observation space, got {space}")
+    _check_frames(n_frames)
+    return spaces.Box(
+        np.tile(space.low, n_frames), np.tile(space.high, n_frames), dtype=space.dtype
+    )
+
+
+def stack_frames(demos: Demos, n_frames: int) -> Demos:
+    """Demos whose observation at step t is ``[o_{t-n+1}, ..., o_t]`` (shape (N, n * obs_dim)),
+    the episode's first observation repeated before its start, and whose next observation is
+    the same stack one step later; actions, episodes and the other fields are unchanged."""
+    _check_frames(n_frames)
+    starts = np.flatnonzero(np.r_[True, demos.episode_index[1:] != demos.episode_index[:-1]])
+    first_row = starts[np.searchsorted(starts, np.arange(len(demos)), side="right") - 1]
+
+    def stack(rows_back: int) -> np.ndarray:
+        # row of o_{t - rows_back} within its episode (clamped at the start); o_{t} is row t
+        rows = np.maximum(np.arange(len(demos)) - rows_back, first_row)
+        return demos.observations[rows]
+
+    frames = [stack(back) for back in range(n_frames - 1, -1, -1)]
+    next_frames = [*frames[1:], demos.next_observations]
+    return Demos(
+        np.concatenate(frames, axis=1),
+        demos.actions,
+        np.concatenate(next_frames, axis=1),
+        demos.episode_index,
+        demos.rewards,
+        demos.successes,
+        demos.action_executed,
+    )
+
+
+class FrameStack:
+    """``policy.predict([o_{t-n+1}, ..., o_t])``, the first observation of an episode repeated
+    until ``n_frames`` have been seen; ``policy`` was trained on :func:`stack_frames` demos.
+
+    Args:
+        policy: an SB3-style policy whose observations are ``n_frames`` stacked observations.
+        n_frames: number of observations in the stack, >= 1.
+        observation_space: the env's (unstacked) observation space, exposed as this one's.
+    """
+
+    def __init__(self, policy: Any, n_frames: int, observation_space: spaces.Box) -> None:
+        expected = stacked_space(observation_space, n_frames)
+        if policy.observation_space.shape != expected.shape:
+            raise ValueError(
+                f"policy observes shape {policy.observation_space.shape}, but {n_frames} "
+                f"stacked frames of {observation_space.shape} have shape {expected.shape}"
+            )
+        self.policy, self.n_frames = policy, int(n_frames)
+        self.observation_space = observation_space
+        self.action_space = policy.action_space
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray]]:
+        """Actions for (obs_dim,) or (n_envs, obs_dim) observations; ``state`` is
+        ``(history,)`` of shape (n_envs, n_frames, obs_dim), oldest first."""
+        obs = np.asarray(observation, dtype=np.float32)
+        batch = np.atleast_2d(obs)
+        fresh = np.repeat(batch[:, None], self.n_frames, axis=1)
+        if state is None:
+            history = fresh
+        else:
+            previous = np.asarray(state[0], dtype=np.float32)
+            if previous.shape != fresh.shape:
+                raise ValueError(f"state must have shape {fresh.shape}, got {previous.shape}")
+            history = np.concatenate([previous[:, 1:], batch[:, None]], axis=1)
+            if episode_start is not None:
+                starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(batch),))
+                history = np.where(starts[:, None, None], fresh, history)
+        stacked = history.reshape(len(batch), -1)
+        actions, _ = self.policy.predict(
+            stacked if obs.ndim == 2 else stacked[0], deterministic=deterministic
+        )
+        return actions, (history,)
+
+
+def _check_frames(n_frames: int) -> None:
+    if int(n_frames) != n_frames or n_frames < 1:
+        raise ValueError(f"n_frames must be a positive integer, got {n_frames!r}")

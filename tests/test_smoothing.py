@@ -1,11 +1,13 @@
-"""ObservationEMA: the moving-average baseline against sensor noise."""
+"""ObservationEMA and FrameStack: the moving-average and history baselines against sensor noise."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from gymnasium import spaces
 
-from sb3_decil.smoothing import ObservationEMA
+from sb3_decil import BC, Demos
+from sb3_decil.smoothing import FrameStack, ObservationEMA, stack_frames, stacked_space
 from tests.helpers import box_space
 
 
@@ -36,3 +38,64 @@ def test_bad_alpha_and_state():
         ObservationEMA(Echo(), alpha=0.0)
     with pytest.raises(ValueError, match="state must have shape"):
         ObservationEMA(Echo(), 0.5).predict(np.zeros((2, 2)), state=(np.zeros((3, 2)),))
+
+
+class StackEcho(Echo):
+    """Returns its (3 x 2 stacked) observation."""
+
+    observation_space = box_space(6)
+
+
+def _two_episodes() -> Demos:
+    obs = np.arange(10, dtype=np.float32).reshape(5, 2)  # rows 0-2 episode 0, rows 3-4 episode 1
+    return Demos.from_arrays(obs, np.zeros((5, 1)), obs + 100, np.array([0, 0, 0, 1, 1]))
+
+
+def test_stack_frames_repeats_the_first_observation_and_never_crosses_episodes():
+    stacked = stack_frames(_two_episodes(), 3)
+    np.testing.assert_array_equal(stacked.observations[0], [0, 1, 0, 1, 0, 1])
+    np.testing.assert_array_equal(stacked.observations[2], [0, 1, 2, 3, 4, 5])
+    np.testing.assert_array_equal(stacked.observations[3], [6, 7, 6, 7, 6, 7])  # episode 1
+    np.testing.assert_array_equal(stacked.next_observations[2], [2, 3, 4, 5, 104, 105])
+    np.testing.assert_array_equal(stacked.next_observations[3], [6, 7, 6, 7, 106, 107])
+    np.testing.assert_array_equal(
+        stack_frames(_two_episodes(), 1).observations, _two_episodes().observations
+    )
+
+
+def test_frame_stack_matches_the_training_stacks_and_restarts():
+    policy = FrameStack(StackEcho(), 3, box_space(2))
+    first, state = policy.predict(np.array([[0.0, 1.0], [6.0, 7.0]]))
+    np.testing.assert_array_equal(first, [[0, 1, 0, 1, 0, 1], [6, 7, 6, 7, 6, 7]])
+    second, state = policy.predict(np.array([[2.0, 3.0], [8.0, 9.0]]), state, np.array([0, 1]))
+    np.testing.assert_array_equal(second, [[0, 1, 0, 1, 2, 3], [8, 9, 8, 9, 8, 9]])
+    third, _ = policy.predict(np.array([[4.0, 5.0], [1.0, 1.0]]), state, np.array([0, 0]))
+    np.testing.assert_array_equal(third[0], stack_frames(_two_episodes(), 3).observations[2])
+
+
+def test_frame_stack_errors_name_the_problem():
+    with pytest.raises(ValueError, match="n_frames must be a positive integer"):
+        stacked_space(box_space(2), 0)
+    with pytest.raises(ValueError, match=r"policy observes shape \(6,\)"):
+        FrameStack(StackEcho(), 2, box_space(2))
+    with pytest.raises(ValueError, match="state must have shape"):
+        FrameStack(StackEcho(), 3, box_space(2)).predict(np.zeros(2), (np.zeros((1, 2, 2)),))
+
+
+def test_bc_on_stacked_frames_learns_from_the_history():
+    # the action is the previous observation: only a policy that sees the history can fit it
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(400, 1)).astype(np.float32)
+    actions = np.r_[obs[:1], obs[:-1]]
+    demos = Demos.from_arrays(obs, actions, np.r_[obs[1:], obs[:1]], np.zeros(400, np.int64))
+    errors = {}
+    for n_frames in (1, 2):
+        space = stacked_space(box_space(1), n_frames)
+        bc = BC(space, spaces.Box(-5.0, 5.0, (1,), np.float32), seed=0, hidden_dim=32, n_layers=2)
+        bc.learn_from_demos(stack_frames(demos, n_frames), n_epochs=300)
+        policy, state, predicted = FrameStack(bc, n_frames, box_space(1)), None, []
+        for o in obs[:100]:
+            action, state = policy.predict(o, state)
+            predicted.append(action[0])
+        errors[n_frames] = float(np.mean(np.abs(np.array(predicted) - actions[:100, 0])))
+    assert errors[2] < 0.3 * errors[1], errors
