@@ -185,42 +185,45 @@ def _fmt(entry: Entry | None, with_success: bool) -> str:
 
 
 def goal_check(table: dict[Key, Entry], task: str, methods: list[str]) -> list[str]:
-    """The goal of the study on the sensor block of ``task``, one line per level: is the best
-    DeCIL mode within 1 SEM of the best other method, > 2 SEM above BC where BC lost a quarter
-    of its clean return, and (clean) within 2% of BC?"""
+    """The goal of the study on the sensor block of ``task`` for each DeCIL configuration
+    separately (one configuration for all tasks, not the best per level), one line per level:
+    is it within 1 SEM of the best other method, > 2 SEM above BC where BC lost a quarter of its
+    clean return, and (clean) within 2% of BC? Then one line per configuration: levels met."""
 
     def at(method: str, level: float) -> Entry | None:
         return table.get(Key(task, method, "standard", None, "sensor", level))
 
-    decil = [m for m in methods if m.startswith("DeCIL")]
     others = [m for m in methods if not m.startswith("DeCIL") and m != EXPERT]
-    lines = []
     bc_clean = at("BC", 0.0)
-    for level in BLOCKS["sensor"]:
-        d = [(m, at(m, level)) for m in decil if at(m, level) is not None]
-        o = [(m, at(m, level)) for m in others if at(m, level) is not None]
-        bc = at("BC", level)
-        if not d or not o or bc is None or bc_clean is None:
-            continue
-        best_d, best_o = (
-            max(d, key=lambda x: x[1].mean_return),
-            max(o, key=lambda x: x[1].mean_return),
-        )
-        verdicts = [
-            f"best DeCIL {best_d[0]} {best_d[1].mean_return:.2f}, best other {best_o[0]} {best_o[1].mean_return:.2f}"
-        ]
-        tied = best_d[1].mean_return >= best_o[1].mean_return - _spread(best_d[1])
-        verdicts.append("at least the best other within 1 SEM: " + ("yes" if tied else "**no**"))
-        if level == 0.0:
-            near = best_d[1].mean_return >= 0.98 * bc.mean_return
-            verdicts.append("clean within 2% of BC: " + ("yes" if near else "**no**"))
-        elif bc.mean_return < 0.75 * bc_clean.mean_return:
-            margin = (best_d[1].mean_return - bc.mean_return) / max(_spread(best_d[1]), 1e-9)
-            verdicts.append(
-                "BC lost > 25%; DeCIL beats BC by > 2 SEM: " + ("yes" if margin > 2 else "**no**")
-            )
-        lines.append(f"- k = {level:g}: " + "; ".join(verdicts))
-    return lines
+    lines, summary = [], []
+    for mode in (m for m in methods if m.startswith("DeCIL")):
+        met = checked = 0
+        for level in BLOCKS["sensor"]:
+            ours, bc = at(mode, level), at("BC", level)
+            rivals = [(m, at(m, level)) for m in others if at(m, level) is not None]
+            if ours is None or not rivals or bc is None or bc_clean is None:
+                continue
+            rival, best = max(rivals, key=lambda x: x[1].mean_return)
+            tied = ours.mean_return >= best.mean_return - _spread(ours)
+            verdicts = [
+                f"{mode} {ours.mean_return:.2f}, best other {rival} {best.mean_return:.2f}",
+                "at least the best other within 1 SEM: " + ("yes" if tied else "**no**"),
+            ]
+            passed = tied
+            if level == 0.0:
+                near = ours.mean_return >= 0.98 * bc.mean_return
+                verdicts.append("clean within 2% of BC: " + ("yes" if near else "**no**"))
+                passed = passed and near
+            elif bc.mean_return < 0.75 * bc_clean.mean_return:
+                beats = (ours.mean_return - bc.mean_return) / max(_spread(ours), 1e-9) > 2
+                verdicts.append(
+                    "BC lost > 25%; DeCIL beats BC by > 2 SEM: " + ("yes" if beats else "**no**")
+                )
+                passed = passed and beats
+            met, checked = met + passed, checked + 1
+            lines.append(f"- k = {level:g}: " + "; ".join(verdicts))
+        summary.append(f"- **{mode}: goal met at {met} of {checked} sensor levels**")
+    return lines + summary
 
 
 def write_report(out: Path) -> None:

@@ -37,6 +37,7 @@ def test_goal_check_states_each_criterion():
     lines = robustness.goal_check(table, "t", ["BC", "NoisyBC", "DeCIL-filter"])
     assert "clean within 2% of BC: yes" in lines[0] and "within 1 SEM: yes" in lines[0]
     assert "DeCIL beats BC by > 2 SEM: yes" in lines[1]
+    assert lines[-1] == "- **DeCIL-filter: goal met at 2 of 2 sensor levels**"
     table[Key("t", "NoisyBC", "standard", None, "sensor", 1.0)] = _entry(9.5, 0.1)
     table[Key("t", "DeCIL-filter", "standard", None, "sensor", 1.0)] = _entry(9.3, 0.1)
     assert (
