@@ -6,7 +6,10 @@ sb3_decil``) together with the expert that demonstrates it, so ``gymnasium.make(
 
 - ``sb3_decil/Intersection-v0``: the two-car Intersection task (:mod:`.intersection`);
 - ``sb3_decil/MetaWorld-<task>`` for each MT50 task, e.g. ``sb3_decil/MetaWorld-drawer-close-v3``
-  (needs the ``[metaworld]`` extra; :mod:`.metaworld`).
+  (needs the ``[metaworld]`` extra; :mod:`.metaworld`);
+- ``sb3_decil/HighwayIntersection-v0``: highway-env's intersection with continuous actions
+  (needs the ``[highway]`` extra; :mod:`.highway`, imported only when the env or its expert is
+  made).
 """
 
 from __future__ import annotations
@@ -24,9 +27,11 @@ from sb3_decil.envs.metaworld import MT50_TASKS, metaworld_expert
 
 INTERSECTION_ID = "sb3_decil/Intersection-v0"
 METAWORLD_ID_PREFIX = "sb3_decil/MetaWorld-"
+HIGHWAY_INTERSECTION_ID = "sb3_decil/HighwayIntersection-v0"
 
 __all__ = [
     "ENVS",
+    "HIGHWAY_INTERSECTION_ID",
     "INTERSECTION_ID",
     "EnvEntry",
     "IntersectionEnv",
@@ -73,14 +78,23 @@ def make_expert(env_id: str) -> Any:
     if env_id not in ENVS:
         raise ValueError(
             f"no scripted expert for env {env_id!r}; sb3_decil ships experts for "
-            f"{INTERSECTION_ID} and {METAWORLD_ID_PREFIX}<task> (MT50 tasks)"
+            f"{INTERSECTION_ID}, {HIGHWAY_INTERSECTION_ID} and {METAWORLD_ID_PREFIX}<task> "
+            "(MT50 tasks)"
         )
     return ENVS[env_id].make_expert()
 
 
+def highway_intersection_expert() -> Any:
+    """The scripted expert of :data:`HIGHWAY_INTERSECTION_ID` (imports highway-env)."""
+    from sb3_decil.envs.highway import HighwayIntersectionExpert
+
+    return HighwayIntersectionExpert()
+
+
 def register_envs() -> None:
     """Register every env of sb3_decil (idempotent). Intersection truncates itself after its
-    horizon and MetaWorld after 500 steps, so no ``max_episode_steps`` is set."""
+    horizon, MetaWorld after 500 steps and HighwayIntersection after its duration, so no
+    ``max_episode_steps`` is set."""
     register_env(
         INTERSECTION_ID,
         "sb3_decil.envs.intersection:IntersectionEnv",
@@ -96,3 +110,8 @@ def register_envs() -> None:
             kwargs={"task": task},
             disable_env_checker=True,  # MetaWorld fails gymnasium's checks (float64, reset seeds)
         )
+    register_env(
+        HIGHWAY_INTERSECTION_ID,
+        "sb3_decil.envs.highway:HighwayIntersectionEnv",
+        EnvEntry(make_expert=highway_intersection_expert, successful_demos_only=True),
+    )

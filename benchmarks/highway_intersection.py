@@ -1,0 +1,342 @@
+"""Noise study on highway-env's intersection (``sb3_decil/HighwayIntersection-v0``).
+
+The robustness study's sensor and actuator blocks (:mod:`benchmarks.robustness`) on a driving
+simulator: each cell trains one method on 10 successful expert demos of one seed and evaluates
+its final weights under i.i.d. Gaussian noise of ``k`` x each dim's demo std on the
+observations (``sensor``) or on the actions (``actuator``), the expert under the same noise as
+the reference row. Every level runs 20 episodes (seeded, the same scenes for every method and
+level); the clean level 0 is evaluated once and reported in both blocks. Besides the return,
+each level records the success rate (arrived at the left-turn exit without a crash) and the
+crash rate.
+
+    python -m benchmarks.highway_intersection run [--methods ...] [--seeds 3] [--workers 1]
+    python -m benchmarks.highway_intersection run --quick --out /tmp/highway   # smoke (~1 min)
+    python -m benchmarks.highway_intersection report
+
+Size: 7 methods x 3 seeds = 21 cells of 7 evaluations x 20 episodes (~85 steps each) plus
+training; ~8-12 min per cell on one shared core, ~3-4 h in all with one worker.
+Results: ``benchmarks/results/highway_intersection.md`` + CSV + PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from benchmarks.common import DATA_DIR, RESULTS, Cell, Variant, load_cells, run_cells
+from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row
+from sb3_decil import BC, DeCIL, DiffusionPolicy, NoisyBC, StableBC, collect_demos
+from sb3_decil.data.demos import Demos
+from sb3_decil.envs import HIGHWAY_INTERSECTION_ID
+from sb3_decil.evaluation import evaluate_under_noise
+
+DEFAULT_OUT = RESULTS / "highway_intersection"
+TASK = "highway-intersection"
+SENSOR_LEVELS = (0.0, 0.05, 0.1, 0.25)
+ACTUATOR_LEVELS = (0.5, 1.0, 2.0)
+"""Noise levels (multiples of each dim's demo std); level 0 is shared by both blocks. Sensor
+levels are small because positions vary over the whole route in the demos (std ~30 m): 0.1 x
+std is ~3 m of position noise."""
+N_DEMOS = 10
+N_EPISODES = 20
+N_ENVS = 10
+EGO_DIMS = (1, 2, 3, 4, 5, 6)
+"""The ego's x, y, vx, vy, cos_h, sin_h in the observation: the state the actions drive."""
+
+VARIANTS = {
+    variant.name: variant
+    for variant in (
+        Variant("BC", BC),
+        Variant("NoisyBC", NoisyBC),
+        Variant("DiffusionPolicy", DiffusionPolicy),
+        Variant("DeCIL", DeCIL),
+        Variant("DeCIL-filter", DeCIL, {"inference": "filter", "context_noise_std": 0.2}),
+        Variant(
+            "StableBC",
+            StableBC,
+            {"dynamics": "learned", "controlled_dims": EGO_DIMS, "penalty_rows": 128},
+        ),
+    )
+}
+"""Trained methods with their defaults; DeCIL-filter as in the robustness study; StableBC with
+a learned model, penalized on the ego's block of the closed-loop Jacobian."""
+EXPERT = "Expert"
+METHODS = (EXPERT, *VARIANTS)
+QUICK_METHODS = (EXPERT, "BC", "DeCIL")
+
+
+class OutcomeRecorder(gym.Wrapper):
+    """Records ``info["crashed"]`` at the end of each episode; a reset with a seed (the start
+    of an evaluation) opens a new list in :attr:`evaluations`."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.evaluations: list[list[bool]] = []
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None or not self.evaluations:
+            self.evaluations.append([])
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action: Any):
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        if terminated or truncated:
+            self.evaluations[-1].append(bool(info["crashed"]))
+        return observation, reward, terminated, truncated, info
+
+
+def crash_rates(recorders: list[OutcomeRecorder], n_episodes: int) -> list[float]:
+    """Crash rate of each evaluation, counting sub-env ``i``'s first ``(n_episodes + i) //
+    n_envs`` episodes, the ones ``evaluate_under_noise`` counts (``run_episodes``)."""
+    n_envs = len(recorders)
+    rates = []
+    for evaluation in range(len(recorders[0].evaluations)):
+        crashed = [
+            flag
+            for i, recorder in enumerate(recorders)
+            for flag in recorder.evaluations[evaluation][: (n_episodes + i) // n_envs]
+        ]
+        rates.append(float(np.mean(crashed)))
+    return rates
+
+
+def evaluate_block(
+    policy: Any,
+    levels: tuple[float, ...],
+    obs_std: np.ndarray,
+    act_std: np.ndarray,
+    n_episodes: int,
+    seed: int,
+) -> list[dict[str, Any]]:
+    """``evaluate_under_noise`` rows (as dicts, with ``crash_rate`` added) of ``policy`` under
+    Gaussian noise of ``level`` x ``obs_std`` on observations and ``level`` x ``act_std`` on
+    actions, for each level."""
+    recorders: list[OutcomeRecorder] = []
+
+    def make_env(_seed: int) -> gym.Env:
+        recorders.append(OutcomeRecorder(gym.make(HIGHWAY_INTERSECTION_ID)))
+        return recorders[-1]
+
+    rows = evaluate_under_noise(
+        policy,
+        make_env,
+        levels,
+        n_episodes=n_episodes,
+        seed=seed,
+        n_envs=min(N_ENVS, n_episodes),
+        obs_mode="gaussian",
+        act_mode="gaussian",
+        obs_std=obs_std,
+        act_std=act_std,
+    )
+    return [
+        {**row.__dict__, "crash_rate": rate}
+        for row, rate in zip(rows, crash_rates(recorders, n_episodes), strict=True)
+    ]
+
+
+def demos_of_seed(seed: int, n_demos: int, data_dir: Path) -> Demos:
+    """``n_demos`` successful expert episodes of ``seed`` (cached under ``data_dir``)."""
+    from sb3_decil.envs.highway import HighwayIntersectionExpert
+
+    return collect_demos(
+        lambda _seed: gym.make(HIGHWAY_INTERSECTION_ID),
+        HighwayIntersectionExpert(),
+        n_demos,
+        seed=1_000 + seed,
+        only_successful=True,
+        cache_path=data_dir / "highway" / f"intersection_n{n_demos}_seed{seed}.npz",
+    )
+
+
+def run_cell(cell: Cell, quick: bool = False, data_dir: Path = DATA_DIR) -> dict[str, Any]:
+    """Train ``cell.method`` on the seed's demos (none for the expert), evaluate both blocks."""
+    from sb3_decil.envs.highway import HighwayIntersectionExpert
+
+    demos = demos_of_seed(cell.seed, 2 if quick else N_DEMOS, data_dir)
+    train_seconds = 0.0
+    if cell.method == EXPERT:
+        policy: Any = HighwayIntersectionExpert()
+    else:
+        env = gym.make(HIGHWAY_INTERSECTION_ID)
+        policy = VARIANTS[cell.method].build(
+            cell, env.observation_space, env.action_space, seed=cell.seed
+        )
+        env.close()
+        start = time.perf_counter()
+        policy.learn_from_demos(demos, n_epochs=20 if quick else None)
+        train_seconds = time.perf_counter() - start
+    obs_std, act_std = demos.states().std(axis=0), demos.actions.std(axis=0)
+    n_episodes = 2 if quick else N_EPISODES
+    seed = 100_000 + 1_000 * cell.seed
+    sensor_levels = SENSOR_LEVELS[::3] if quick else SENSOR_LEVELS
+    actuator_levels = ACTUATOR_LEVELS[1:2] if quick else ACTUATOR_LEVELS
+    sensor = evaluate_block(policy, sensor_levels, obs_std, 0 * act_std, n_episodes, seed)
+    actuator = evaluate_block(policy, actuator_levels, 0 * obs_std, act_std, n_episodes, seed)
+    return {
+        "cell": cell.__dict__,
+        "train_seconds": train_seconds,
+        "n_demo_transitions": len(demos),
+        "evaluations": {"sensor": sensor, "actuator": [sensor[0], *actuator]},
+    }
+
+
+def plan(methods: tuple[str, ...], seeds: int) -> list[Cell]:
+    """Every (method, seed) cell, seed-major so that a partial run covers every method."""
+    return [Cell(TASK, method, "standard", seed) for seed in range(seeds) for method in methods]
+
+
+# ---------------------------------------------------------------------- report
+def _spread(entry: Entry) -> float:
+    """SEM of the mean over seeds (episode SEM with one seed)."""
+    if entry.n_seeds > 1:
+        return entry.std_seeds / np.sqrt(entry.n_seeds - 1)  # std_seeds is ddof=0
+    return entry.sem_episodes
+
+
+def crash_table(cells: list[dict[str, Any]]) -> dict[Key, float]:
+    """Key -> crash rate averaged over the seeds of ``cells``."""
+    groups: dict[Key, list[float]] = {}
+    for cell in cells:
+        c = cell["cell"]
+        for mode, rows in cell["evaluations"].items():
+            series = Series(c["task"], c["method"], c["normalization"], c["sigma"], mode)
+            for row in rows:
+                groups.setdefault(series.at(row["level"]), []).append(row["crash_rate"])
+    return {key: float(np.mean(rates)) for key, rates in groups.items()}
+
+
+def _fmt(entry: Entry | None, crash: float | None) -> str:
+    if entry is None or crash is None:
+        return "–"
+    return (
+        f"{entry.success_final:.2f} / {crash:.2f} / {entry.mean_return:.1f} ± {_spread(entry):.1f}"
+    )
+
+
+def _speed_lines(cells: list[dict[str, Any]]) -> list[str]:
+    lines = []
+    for method in METHODS:
+        rows = [
+            row
+            for cell in cells
+            if cell["cell"]["method"] == method
+            for row in cell["evaluations"]["sensor"]
+        ]
+        if rows:
+            train = [c["train_seconds"] for c in cells if c["cell"]["method"] == method]
+            lines.append(
+                f"- {method}: {np.mean([r['episodes_per_s'] for r in rows]):.2f} episodes/s "
+                f"in evaluation (10 envs in one process), training {np.mean(train):.0f} s"
+            )
+    return lines
+
+
+def write_report(out: Path) -> None:
+    cells = load_cells(out / "cells")
+    table, crashes = aggregate(cells), crash_table(cells)
+    seeds = sorted({c["cell"]["seed"] for c in cells})
+    methods = [m for m in METHODS if any(k.method == m for k in table)]
+    blocks = {"sensor": SENSOR_LEVELS, "actuator": (0.0, *ACTUATOR_LEVELS)}
+    lines = [
+        "# Noise study on highway-env's intersection (`sb3_decil/HighwayIntersection-v0`)",
+        "",
+        "Generated by `python -m benchmarks.highway_intersection report` from the cells under",
+        "`benchmarks/results/highway_intersection/cells/` (`... run` makes them; each records its",
+        "command, commit and versions). Each entry: success rate / crash rate / return (mean over",
+        "seeds ± its SEM; episode SEM with one seed), over 20 seeded episodes per seed and level.",
+        "Levels are multiples of each dim's demo std (10 successful expert demos per seed).",
+        f"Cells: {len(cells)} of {len(METHODS) * 3} (seeds {seeds}).",
+        "",
+    ]
+    for block, levels in blocks.items():
+        lines += [f"## {block}", "", *md_head("method", *(f"k = {x:g}" for x in levels))]
+        for method in methods:
+            series = Series(TASK, method, "standard", None, block)
+            lines.append(
+                md_row(
+                    method,
+                    *(_fmt(table.get(series.at(x)), crashes.get(series.at(x))) for x in levels),
+                )
+            )
+        lines.append("")
+    lines += ["## Speed", "", *_speed_lines(cells), ""]
+    out.mkdir(parents=True, exist_ok=True)
+    (out.parent / "highway_intersection.md").write_text("\n".join(lines))
+    (out.parent / "highway_intersection.csv").write_text("\n".join(csv_lines(table)) + "\n")
+    _plot(table, crashes, out.parent / "highway_intersection.png")
+
+
+def _plot(table: dict[Key, Entry], crashes: dict[Key, float], path: Path) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    figure, axes = plt.subplots(2, 2, figsize=(9, 6), squeeze=False)
+    for column, block in enumerate(("sensor", "actuator")):
+        for method in METHODS:
+            keys = sorted(
+                (k for k in table if k.method == method and k.mode == block), key=lambda k: k.level
+            )
+            if not keys:
+                continue
+            style = "--" if method == EXPERT else "-"
+            levels = [k.level for k in keys]
+            axes[0][column].plot(
+                levels, [table[k].success_final for k in keys], style, marker="o", label=method
+            )
+            axes[1][column].plot(levels, [crashes[k] for k in keys], style, marker="o")
+        axes[0][column].set_title(f"{block} noise", fontsize=9)
+        axes[1][column].set_xlabel("noise (x demo std)")
+    axes[0][0].set_ylabel("success rate")
+    axes[1][0].set_ylabel("crash rate")
+    axes[0][1].legend(fontsize=7)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.highway_intersection", description=__doc__
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run")
+    run.add_argument("--methods", nargs="+", default=None, choices=METHODS)
+    run.add_argument("--seeds", type=int, default=3)
+    run.add_argument("--workers", type=int, default=1)
+    run.add_argument(
+        "--quick", action="store_true", help="1 seed, Expert/BC/DeCIL, 2 demos, 20 epochs"
+    )
+    run.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    report = sub.add_parser("report")
+    report.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    args = parser.parse_args()
+    if args.command == "run":
+        if args.seeds < 1 or args.workers < 1:
+            parser.error("--seeds and --workers must be >= 1")
+        methods = args.methods or (QUICK_METHODS if args.quick else METHODS)
+        cells = plan(tuple(methods), 1 if args.quick else args.seeds)
+        (args.out / "cells").mkdir(parents=True, exist_ok=True)
+        data_dir = args.out / "demos" if args.quick else DATA_DIR
+        run_cells(
+            cells,
+            functools.partial(run_cell, quick=args.quick, data_dir=data_dir),
+            args.out / "cells",
+            args.workers,
+        )
+    write_report(args.out)
+    print(f"wrote {args.out.parent / 'highway_intersection.md'}")
+
+
+if __name__ == "__main__":
+    main()

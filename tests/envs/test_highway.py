@@ -1,0 +1,179 @@
+"""HighwayIntersection: highway-env's intersection with continuous actions, and its expert."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+pytest.importorskip("highway_env")
+
+from highway_env.road.regulation import RegulatedRoad  # noqa: E402
+
+from sb3_decil import BC, Demos, collect_demos, make_expert  # noqa: E402
+from sb3_decil.envs import ENVS, HIGHWAY_INTERSECTION_ID  # noqa: E402
+from sb3_decil.envs.highway import (  # noqa: E402
+    DEFAULT_CONFIG,
+    FEATURES,
+    ConflictCachingRoad,
+    HighwayIntersectionEnv,
+    HighwayIntersectionExpert,
+)
+from sb3_decil.evaluation import make_vec_env, run_episodes  # noqa: E402
+
+N_FEATURES = len(FEATURES)
+
+
+def _rollout(env: gym.Env, policy, seed: int) -> dict[str, list]:
+    observation, info = env.reset(seed=seed)
+    trace = {"observations": [observation], "rewards": [], "infos": [info]}
+    done = False
+    while not done:
+        observation, reward, terminated, truncated, info = env.step(policy(observation))
+        done = terminated or truncated
+        trace["observations"].append(observation)
+        trace["rewards"].append(reward)
+        trace["infos"].append(info)
+    return trace
+
+
+class RandomPolicy:
+    """Uniform actions in [-1, 1]^2 from its own seeded generator."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, size=2).astype(np.float32)
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        return self.rng.uniform(-1.0, 1.0, size=(len(observation), 2)).astype(np.float32), None
+
+
+def test_registered_with_a_successful_demos_expert_and_passes_check_env():
+    assert ENVS[HIGHWAY_INTERSECTION_ID].successful_demos_only
+    assert isinstance(make_expert(HIGHWAY_INTERSECTION_ID), HighwayIntersectionExpert)
+    env = gym.make(HIGHWAY_INTERSECTION_ID)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)
+    assert [str(w.message) for w in caught if "highway" in str(w.filename)] == []
+    space = env.observation_space
+    assert space.shape == (N_FEATURES * DEFAULT_CONFIG["vehicles_count"],)
+    assert space.dtype == np.float32 and np.all(np.isfinite(space.low) & np.isfinite(space.high))
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+
+def test_seeded_resets_repeat_the_episode():
+    first, second = HighwayIntersectionEnv(), HighwayIntersectionEnv()
+    a = _rollout(first, RandomPolicy(0), seed=7)
+    _rollout(first, RandomPolicy(1), seed=None)  # something else in between
+    b = _rollout(second, RandomPolicy(0), seed=7)
+    c = _rollout(first, RandomPolicy(0), seed=7)
+    for other in (b, c):
+        np.testing.assert_array_equal(np.array(a["observations"]), np.array(other["observations"]))
+        assert a["rewards"] == other["rewards"] and a["infos"] == other["infos"]
+    d = _rollout(first, RandomPolicy(0), seed=8)
+    assert not np.array_equal(a["observations"][0], d["observations"][0])
+
+
+def test_observation_is_the_ego_then_the_nearest_vehicles():
+    env = HighwayIntersectionEnv()
+    observation, info = env.reset(seed=3)
+    rows = observation.reshape(-1, N_FEATURES)
+    ego = env._sim.vehicle
+    np.testing.assert_allclose(
+        rows[0], [1, *ego.position, *ego.velocity, *ego.direction], atol=1e-5
+    )
+    present = rows[1:, 0] == 1
+    distances = np.linalg.norm(rows[1:, 1:3][present] - ego.position, axis=1)
+    assert present.sum() >= 3 and np.all(np.diff(distances) >= -1e-4)
+    assert set(info) == {"crashed", "arrived", "success", "speed"}
+
+
+def test_conflict_cache_finds_the_conflicts_of_highway_envs_rule():
+    env = HighwayIntersectionEnv()
+    policy = RandomPolicy(0)
+    checked = conflicts = 0
+    for seed in range(3):
+        env.reset(seed=seed)
+        for _ in range(15):
+            env.step(policy(None))
+            road = env._sim.road
+            assert isinstance(road, ConflictCachingRoad)
+            road._trajectories = {
+                id(v): v.predict_trajectory_constant_speed(np.arange(0.25, 3.0, 0.25))
+                for v in road.vehicles
+            }
+            for i, first in enumerate(road.vehicles):
+                for second in road.vehicles[i + 1 :]:
+                    expected = bool(RegulatedRoad.is_conflict_possible(first, second))
+                    assert road.is_conflict_possible(first, second) == expected
+                    checked += 1
+                    conflicts += expected
+            del road._trajectories
+    assert checked > 500 and conflicts > 0
+
+
+def test_expert_beats_a_random_policy_on_20_episodes():
+    env = HighwayIntersectionEnv()
+    expert, random_policy = HighwayIntersectionExpert(), RandomPolicy(0)
+    expert_outcomes = [_rollout(env, expert, seed)["infos"][-1] for seed in range(20)]
+    random_outcomes = [_rollout(env, random_policy, seed)["infos"][-1] for seed in range(2)]
+    expert_success = np.mean([info["success"] for info in expert_outcomes])
+    random_success = np.mean([info["success"] for info in random_outcomes])
+    assert expert_success >= 0.7  # 0.85 on these seeds
+    assert expert_success >= random_success + 0.4
+    assert np.mean([info["crashed"] for info in expert_outcomes]) <= 0.1
+
+
+def test_bc_on_a_few_expert_demos_beats_a_random_policy():
+    demos = collect_demos(
+        lambda seed: gym.make(HIGHWAY_INTERSECTION_ID), HighwayIntersectionExpert(), 4, seed=0,
+        only_successful=True,
+    )  # fmt: skip
+    assert isinstance(demos, Demos) and demos.n_episodes == 4
+    env = HighwayIntersectionEnv()
+    policy = BC(env.observation_space, env.action_space, seed=0)
+    policy.learn_from_demos(demos, n_epochs=300)
+    venv = make_vec_env(HighwayIntersectionEnv, 4)
+    venv.seed(500)
+    bc_returns = run_episodes(policy, venv, 4)["returns"]
+    venv.seed(500)
+    random_returns = run_episodes(RandomPolicy(1), venv, 4)["returns"]
+    assert bc_returns.mean() > random_returns.mean() + 3.0
+
+
+@pytest.mark.parametrize(
+    ("config", "message"),
+    [
+        ({"vehicle_count": 5}, "unknown HighwayIntersectionEnv config key 'vehicle_count'"),
+        ({"policy_frequency": 0}, "'policy_frequency' must be a positive integer"),
+        ({"simulation_frequency": 12}, "'simulation_frequency' must be a multiple"),
+        ({"duration": -1.0}, "'duration' must be a positive number"),
+        ({"spawn_probability": 1.5}, r"'spawn_probability' must be in \[0, 1\]"),
+        ({"destination": "o4"}, "'destination' must be one of"),
+        ({"initial_vehicle_count": 1}, "'initial_vehicle_count' must be an integer >= 2"),
+    ],
+)
+def test_bad_config_raises_a_named_error(config, message):
+    with pytest.raises(ValueError, match=message):
+        gym.make(HIGHWAY_INTERSECTION_ID, config=config)
+    with pytest.raises(ValueError, match=message):
+        HighwayIntersectionExpert(config)
+
+
+def test_bad_actions_and_options_raise_named_errors():
+    env = HighwayIntersectionEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must be 2 finite numbers"):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError, match="action must be 2 finite numbers"):
+        env.step(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="takes no options"):
+        env.reset(options={"config": {}})
+    with pytest.raises(ValueError, match="does not render"):
+        HighwayIntersectionEnv(render_mode="rgb_array")
