@@ -408,9 +408,10 @@ def what_the_code_measured(curves: dict[str, dict[float, tuple[float, float, int
         "### Why the two definitions differ",
         "",
         "Both sensitivities contain f's own error at the data point, ||f(x_t) - x_{t+1}||, which",
-        "d shrinks too. The authors' code divides every distance by the perturbation's radius r",
-        "~ U(0, 0.05), which is often near 0, so that term / r dominates its average. Distance of",
-        "each curve from the no-perturbation ratio (mean over sigma of |difference|):",
+        "d shrinks too (the no-perturbation column). The authors' code divides every distance by",
+        "the perturbation's radius r ~ U(0, 0.05), often near 0, which weighs that error by 1/r;",
+        "the paper's definition does not divide, so the perturbation's own effect weighs more.",
+        "Distance of each curve from the no-perturbation ratio (mean over sigma of |difference|):",
         "",
     ]
     for protocol in PROTOCOLS:
@@ -515,10 +516,13 @@ def task_section(task_cells: list[dict[str, Any]], quick: bool) -> list[str]:
         "",
         "`sb3_decil.decil_sensitivity_ratio(policy, demos, sigma)` on a `DeCIL` (one seed; the",
         'default, and on Intersection also with `residual="next_state"` and `"none"`)',
-        f"trained on {'3 (quick run: 20 epochs)' if quick else '10'} expert demos of each task (Intersection case 1: `Demos.collect(env,",
-        "IntersectionExpert(), 10, seed=0)`; MetaWorld: `collect_metaworld_demos(task, 10, seed=0)`),",
-        "measured on those demos. sigma is in the policy's **normalized units** (1 = a dim's demo",
-        "std); paper protocol: eta ~ N(0, sigma^2 I) at every demo state, 20 draws; authors' code:",
+        f"trained on {'3 (quick run: 20 epochs)' if quick else '10'} expert demos of each task",
+        "(Intersection case 1: `Demos.collect(env, IntersectionExpert(), 10, seed=0)`; MetaWorld:",
+        "`collect_metaworld_demos(task, 10, seed=0)`) with its default epochs, measured on those",
+        "demos. sigma is in the policy's **normalized units** (1 = a dim's demo std; every dim is",
+        "perturbed, also those constant in the demos, such as MetaWorld's zero padding, whose unit",
+        "is `std_floor` = 0.01 raw). Paper protocol: eta ~ N(0, sigma^2 I) at every demo state, 20",
+        "draws; authors' code:",
         "5 states, radius sigma. S_f, S_fd: mean sensitivities (normalized units; per unit radius",
         "for the authors' code).",
         "",
@@ -591,7 +595,7 @@ def plot(path: Path, curves: dict[str, dict[float, tuple[float, float, int]]]) -
     axis.axhline(1.0, color="grey", linewidth=0.8)
     axis.set_xlabel("denoiser's training noise std sigma")
     axis.set_ylabel("sensitivity reduction ratio rho")
-    axis.set_title("Sinusoid toy: rho = S_{f∘d} / S_f (mean ± std over seeds)", fontsize=9)
+    axis.set_title("Sinusoid toy: rho = S_fd / S_f (mean ± std over accepted seeds)", fontsize=9)
     axis.legend(fontsize=7)
     figure.tight_layout()
     figure.savefig(path, dpi=110)

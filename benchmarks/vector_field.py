@@ -8,10 +8,10 @@ The continuous toy: the expert manifold is y = sin x on [-pi, pi]. f learns the 
 (1, cos x) from 300 manifold points; d is a pure state denoiser (2 -> 2) that learns the clean
 point from 300 manifold points with both coordinates perturbed by N(0, 0.3^2). Both are
 2-64-64-2 ReLU MLPs trained full-batch (Adam 1e-3, 500 epochs, MSE) under seed 49. From
-x0 = (-pi + N(0, 0.2), N(0, 0.2)) (a NumPy generator seeded 49) Euler steps (dt 0.1, 100 steps) follow
-x' = f(x) ("f only") and x' = f(x) + (d(x) - x) ("f + d"). The figure is
-``<out>/vector_field.png``; ``<out>/vector_field.md`` says how far each trajectory stays from
-the manifold. ``--quick``: 100 epochs (a smoke run of a few seconds).
+x0 = (-pi + N(0, 0.2), N(0, 0.2)) (NumPy's RandomState(49): the authors' start point),
+Euler steps (dt 0.1, 100 steps) follow x' = f(x) ("f only") and x' = f(x) + (d(x) - x)
+("f + d"). The figure is ``<out>/vector_field.png``; ``<out>/vector_field.md`` says how far
+each trajectory stays from the manifold. ``--quick``: 100 epochs (a smoke run of a few seconds).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ PAPER_OFFSET_F = (-0.6, -0.4)
 def train_fields(n_epochs: int) -> tuple[StackedMLP, np.ndarray]:
     """f (index 0) and d (index 1) trained together, independently, full batch; returns them
     and the start point x0 (2,)."""
-    rng = np.random.default_rng(SEED)
+    rng = np.random.RandomState(SEED)  # NumPy's legacy stream, as the authors seeded it
     torch.manual_seed(SEED)
     x = np.linspace(-np.pi, np.pi, N_POINTS)
     manifold = np.stack([x, np.sin(x)], axis=1)
@@ -53,7 +53,7 @@ def train_fields(n_epochs: int) -> tuple[StackedMLP, np.ndarray]:
     inputs = torch.as_tensor(np.stack([manifold, noisy]), dtype=torch.float32)
     targets = torch.as_tensor(np.stack([drift, manifold]), dtype=torch.float32)
     fit(fields, inputs, targets, n_epochs, 1e-3)
-    start = np.random.default_rng(SEED).normal(0.0, START_NOISE, 2) + [-np.pi, 0.0]
+    start = np.random.RandomState(SEED).normal(0.0, START_NOISE, 2) + [-np.pi, 0.0]
     return fields, start
 
 
@@ -125,13 +125,14 @@ def write_report(out: Path, paths: dict[str, np.ndarray], n_epochs: int) -> None
         f"drift (1, cos x) from {N_POINTS} points of y = sin x on [-pi, pi]; d learns the clean",
         f"point from the same points perturbed by N(0, {DENOISER_NOISE}^2) in both coordinates;",
         f"both 2-64-64-2 ReLU MLPs, full batch, Adam 1e-3, {n_epochs} epochs, seed {SEED}. From",
-        f"x0 = ({start[0]:.3f}, {start[1]:.3f}) (-pi + N(0, 0.2), N(0, 0.2), NumPy generator seeded 49),",
-        f"{N_STEPS} Euler steps of dt = {DT} follow x' = f(x) and x' = f(x) + (d(x) - x).",
+        f"x0 = ({start[0]:.3f}, {start[1]:.3f}) (-pi + N(0, 0.2), N(0, 0.2) from NumPy's",
+        f"RandomState(49), the authors' start point), {N_STEPS} Euler steps of dt = {DT}",
+        "follow x' = f(x) and x' = f(x) + (d(x) - x).",
         "",
         "Distance to the manifold, y - sin x, along each trajectory at its points inside the",
         "figure (|x| <= 1.2 pi), against the paper's figure read by eye:",
         "",
-        *md_head("trajectory", "points", "mean y - sin x", "mean |y - sin x|", "paper's figure"),
+        *md_head("trajectory", "points", "mean y - sin x", "mean abs(y - sin x)", "paper's figure"),
     ]
     for name, values in offsets.items():
         lines.append(

@@ -123,6 +123,9 @@ def sensitivity_ratio(
             N); ``"paper"`` uses every state.
         seed: seeds the perturbations (and the points); the same seed gives the same result.
 
+    Returns:
+        :class:`SensitivityRatio` (rho, the mean sensitivities, rho per evaluated state).
+
     Raises:
         ValueError: a shape mismatch, empty or non-finite data or outputs, sigma <= 0, an
             unknown protocol, n_samples or n_points < 1, or a state where S_f = 0.
@@ -201,6 +204,10 @@ def decil_sensitivity_ratio(
             under ``"standard"`` normalization) or ``"raw"`` (observation units). States,
             perturbations and distances are all taken in these units.
         protocol, n_samples, n_points, seed: as in :func:`sensitivity_ratio`.
+
+    Raises:
+        TypeError: ``policy`` is not a DeCIL. RuntimeError: it is not trained. ValueError: as
+            :func:`sensitivity_ratio`, data whose width is not ``obs_dim``, or unknown units.
     """
     if not isinstance(policy, DeCIL):
         raise TypeError(f"policy must be a DeCIL, got {type(policy).__name__}")
