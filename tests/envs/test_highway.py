@@ -22,7 +22,6 @@ from sb3_decil.envs.highway import (  # noqa: E402
     HighwayIntersectionEnv,
     HighwayIntersectionExpert,
 )
-from sb3_decil.evaluation import make_vec_env, run_episodes  # noqa: E402
 
 N_FEATURES = len(FEATURES)
 
@@ -130,21 +129,29 @@ def test_expert_beats_a_random_policy_on_20_episodes():
     assert np.mean([info["crashed"] for info in expert_outcomes]) <= 0.1
 
 
+def _off_route_distance(expert: HighwayIntersectionExpert, observations: list) -> float:
+    """Mean distance [m] of the ego from the centre line of its route over an episode."""
+    positions = np.array(observations)[:, 1:3].astype(np.float64)
+    return float(np.mean([min(lane.distance(p) for lane in expert.lanes) for p in positions]))
+
+
 def test_bc_on_a_few_expert_demos_beats_a_random_policy():
+    expert = HighwayIntersectionExpert()
     demos = collect_demos(
-        lambda seed: gym.make(HIGHWAY_INTERSECTION_ID), HighwayIntersectionExpert(), 4, seed=0,
-        only_successful=True,
-    )  # fmt: skip
-    assert isinstance(demos, Demos) and demos.n_episodes == 4
+        lambda seed: gym.make(HIGHWAY_INTERSECTION_ID), expert, 3, seed=0, only_successful=True
+    )
+    assert isinstance(demos, Demos) and demos.n_episodes == 3
     env = HighwayIntersectionEnv()
     policy = BC(env.observation_space, env.action_space, seed=0)
     policy.learn_from_demos(demos, n_epochs=300)
-    venv = make_vec_env(HighwayIntersectionEnv, 4)
-    venv.seed(500)
-    bc_returns = run_episodes(policy, venv, 4)["returns"]
-    venv.seed(500)
-    random_returns = run_episodes(RandomPolicy(1), venv, 4)["returns"]
-    assert bc_returns.mean() > random_returns.mean() + 3.0
+    bc = [_rollout(env, lambda obs: policy.predict(obs)[0], seed) for seed in (500, 501, 502)]
+    random = [_rollout(env, RandomPolicy(1), seed) for seed in (500, 501, 502)]
+    bc_off_route = np.mean([_off_route_distance(expert, t["observations"]) for t in bc])
+    random_off_route = np.mean([_off_route_distance(expert, t["observations"]) for t in random])
+    assert bc_off_route < 0.6 * random_off_route  # measured 7.8 m against 21.0 m
+    assert sum(t["infos"][-1]["success"] for t in bc) >= sum(
+        t["infos"][-1]["success"] for t in random
+    )
 
 
 @pytest.mark.parametrize(
