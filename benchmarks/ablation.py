@@ -22,7 +22,7 @@ import functools
 from collections.abc import Sequence
 from pathlib import Path
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, load_cells, run_cells
+from benchmarks.common import DATA_DIR, RESULTS, Cell, add_executor_arguments, load_cells, run_cells
 from benchmarks.metaworld_noise import run_cell
 from benchmarks.report import (
     Curve,
@@ -111,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     run = sub.add_parser("run")
     run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     run.add_argument("--seeds", type=int, default=3)
-    run.add_argument("--workers", type=int, default=1)
+    add_executor_arguments(run)
     run.add_argument("--quick", action="store_true", help="1 task, 1 seed, 20 epochs, 2 levels")
     run.add_argument("--out", type=Path, default=DEFAULT_OUT)
     run.add_argument("--data-dir", type=Path, default=DATA_DIR)
@@ -130,6 +130,8 @@ def main(argv: Sequence[str] | None = None) -> None:
             ),
             args.out / "cells",
             args.workers,
+            executor=args.executor,
+            address=args.address,
         )
     write_report(args.out)
     print(f"wrote {args.out.parent / 'ablation.md'}")

@@ -129,32 +129,103 @@ RunCell = Callable[[Cell], dict[str, Any]]
 """Trains and evaluates one cell and returns its JSON-able result (picklable for ``workers > 1``)."""
 
 
-def _run_job(job: tuple[RunCell, Cell, Path, dict[str, Any]]) -> str:
-    from sb3_decil.checkpoint import atomic_write
+EXECUTORS = ("local", "ray")
+"""Where cells run: ``local`` (this process, or a process pool of ``workers``) or ``ray`` (one
+Ray task with one CPU per cell; the optional ``[distributed]`` extra)."""
 
-    run, cell, cell_dir, origin = job
+
+def add_executor_arguments(parser: Any) -> None:
+    """``--workers``, ``--executor`` and ``--address`` on a study's ``run`` subcommand."""
+    parser.add_argument("--workers", type=int, default=1, help="processes or Ray CPUs")
+    parser.add_argument("--executor", choices=EXECUTORS, default="local")
+    parser.add_argument("--address", default=None, help="Ray cluster address, e.g. auto")
+
+
+def _compute_cell(job: tuple[RunCell, Cell, dict[str, Any]]) -> tuple[Cell, bytes, float]:
+    """(cell, its JSON result with provenance, wall seconds): what a worker sends back."""
+    run, cell, origin = job
     single_thread()
     start = time.perf_counter()
     result = {**run(cell), "provenance": origin}
-    text = json.dumps(result, indent=1).encode()
+    return cell, json.dumps(result, indent=1).encode(), time.perf_counter() - start
+
+
+def _store(cell_dir: Path, finished: tuple[Cell, bytes, float]) -> None:
+    """Write a finished cell atomically (by the driver, so remote workers need no shared disk)."""
+    from sb3_decil.checkpoint import atomic_write
+
+    cell, text, seconds = finished
     atomic_write(cell_path(cell_dir, cell), lambda handle: handle.write(text))
-    return f"{cell.name}: {time.perf_counter() - start:.0f} s"
+    print(f"{cell.name}: {seconds:.0f} s", flush=True)
 
 
-def run_cells(cells: Sequence[Cell], run: RunCell, cell_dir: Path, workers: int = 1) -> None:
-    """Run and store every cell of ``cells`` that has no file in ``cell_dir`` yet: in this
-    process when ``workers`` is 1, else in a pool of ``workers`` spawned processes."""
+def _run_on_ray(
+    jobs: list[tuple[RunCell, Cell, dict[str, Any]]],
+    cell_dir: Path,
+    workers: int,
+    address: str | None,
+) -> None:
+    """Each job as a Ray task with one CPU, on a local instance of ``workers`` CPUs or on the
+    cluster at ``address`` (e.g. ``"auto"``); cells are stored as their tasks finish."""
+    try:
+        import ray
+    except ImportError as error:
+        raise RuntimeError(
+            "executor 'ray' needs Ray: pip install 'sb3-decil[distributed]'"
+        ) from error
+    env_vars = {"OMP_NUM_THREADS": "1", "PYTHONPATH": str(BENCHMARKS.parent)}
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(
+            address=address,
+            num_cpus=None if address else workers,
+            include_dashboard=False,
+            runtime_env={"env_vars": env_vars},
+            log_to_driver=False,
+        )
+    try:
+        task = ray.remote(num_cpus=1)(_compute_cell)
+        pending = [task.remote(job) for job in jobs]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            _store(cell_dir, ray.get(done[0]))
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def run_cells(
+    cells: Sequence[Cell],
+    run: RunCell,
+    cell_dir: Path,
+    workers: int = 1,
+    executor: str = "local",
+    address: str | None = None,
+) -> None:
+    """Run and store every cell of ``cells`` that has no file in ``cell_dir`` yet.
+
+    ``executor="local"``: in this process when ``workers`` is 1, else in a pool of ``workers``
+    spawned processes; ``"ray"``: as Ray tasks (a local instance of ``workers`` CPUs, or the
+    cluster at ``address``). Either way the driver writes each cell as it finishes, so the
+    cell files and the results are the same.
+    """
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     todo = [cell for cell in cells if not cell_path(cell_dir, cell).exists()]
     print(f"{len(cells)} cells, {len(cells) - len(todo)} done, {len(todo)} to run", flush=True)
     if not todo:
         return
     origin = provenance()
-    jobs = [(run, cell, cell_dir, origin) for cell in todo]
-    if workers > 1:
+    jobs = [(run, cell, origin) for cell in todo]
+    if executor == "ray":
+        _run_on_ray(jobs, cell_dir, workers, address)
+    elif workers > 1:
         os.environ.setdefault("OMP_NUM_THREADS", "1")  # inherited by the spawned workers
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for message in pool.imap_unordered(_run_job, jobs):
-                print(message, flush=True)
+            for finished in pool.imap_unordered(_compute_cell, jobs):
+                _store(cell_dir, finished)
     else:
         for job in jobs:
-            print(_run_job(job), flush=True)
+            _store(cell_dir, _compute_cell(job))

@@ -42,7 +42,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.common import RESULTS, Cell, Variant, load_cells, run_cells
+from benchmarks.common import RESULTS, Cell, Variant, add_executor_arguments, load_cells, run_cells
 from benchmarks.reference.intersection import reference_rollout_demonstrators
 from benchmarks.report import md_head, md_row
 from sb3_decil import (
@@ -393,7 +393,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     run = sub.add_parser("run")
     run.add_argument("--demos", nargs="+", type=int, default=list(DEMO_COUNTS), choices=DEMO_COUNTS)
     run.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    run.add_argument("--workers", type=int, default=1)
+    add_executor_arguments(run)
     run.add_argument("--quick", action="store_true", help="2 runs, 3 epochs, 10 episodes")
     run.add_argument("--out", type=Path, default=DEFAULT_OUT)
     report = sub.add_parser("report")
@@ -409,6 +409,8 @@ def main(argv: Sequence[str] | None = None) -> None:
             functools.partial(run_cell, quick=args.quick),
             args.out / "cells",
             args.workers,
+            executor=args.executor,
+            address=args.address,
         )
     write_report(args.out)
     print(f"wrote {args.out.parent / 'intersection_tables.md'}")

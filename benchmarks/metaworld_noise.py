@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, load_cells, run_cells
+from benchmarks.common import DATA_DIR, RESULTS, Cell, add_executor_arguments, load_cells, run_cells
 from benchmarks.metaworld_setup import (
     METHODS,
     NORMALIZATIONS,
@@ -141,7 +141,7 @@ def cmd_run(args: argparse.Namespace) -> None:
         normalizations=tuple(args.normalizations),
     )
     run = functools.partial(run_cell, quick=args.quick, data_dir=Path(args.data_dir))
-    run_cells(cells, run, out / "cells", workers=args.workers)
+    run_cells(cells, run, out / "cells", args.workers, executor=args.executor, address=args.address)
     if not args.no_report:
         write_report(out)
 
@@ -364,7 +364,7 @@ def main() -> None:
     run.add_argument(
         "--normalizations", nargs="*", default=list(NORMALIZATIONS), choices=NORMALIZATIONS
     )
-    run.add_argument("--workers", type=int, default=1)
+    add_executor_arguments(run)
     run.add_argument(
         "--quick", action="store_true", help="1 task, 1 seed, 3 demos, 20 epochs, 3 episodes"
     )

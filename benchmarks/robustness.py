@@ -25,7 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, Variant, load_cells, run_cells
+from benchmarks.common import (
+    DATA_DIR,
+    RESULTS,
+    Cell,
+    Variant,
+    add_executor_arguments,
+    load_cells,
+    run_cells,
+)
 from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row
 from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, IntersectionExpert, NoisyBC
 from sb3_decil.envs import INTERSECTION_ID
@@ -299,7 +307,7 @@ def main() -> None:
     run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     run.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     run.add_argument("--seeds", type=int, default=3)
-    run.add_argument("--workers", type=int, default=1)
+    add_executor_arguments(run)
     run.add_argument("--quick", action="store_true", help="3 demos, 20 epochs, 2 levels")
     run.add_argument("--out", type=Path, default=DEFAULT_OUT)
     report = sub.add_parser("report")
@@ -312,7 +320,12 @@ def main() -> None:
         cells = plan(tasks, tuple(args.methods), 1 if args.quick else args.seeds)
         (args.out / "cells").mkdir(parents=True, exist_ok=True)
         run_cells(
-            cells, functools.partial(run_cell, quick=args.quick), args.out / "cells", args.workers
+            cells,
+            functools.partial(run_cell, quick=args.quick),
+            args.out / "cells",
+            args.workers,
+            executor=args.executor,
+            address=args.address,
         )
     write_report(args.out)
     print(f"wrote {args.out.parent / 'robustness.md'}")

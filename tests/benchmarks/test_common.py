@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
 from dataclasses import asdict
 
 import pytest
@@ -74,3 +76,39 @@ def test_variant_builds_its_policy_from_data():
     with pytest.raises(KeyError):  # per-task settings exist for every task the variant runs on
         variant.build(Cell("task-b", "X", "standard", 0), box, box)
     assert Variant("Y", _Recorder).build(CELLS[0], box, box).kwargs == {}
+
+
+def _without_timings(cell: dict) -> dict:
+    """A stored cell without what differs between two identical runs (timings, provenance)."""
+    cell = {key: value for key, value in cell.items() if key != "provenance"}
+    for run in cell.get("runs", []):
+        run.pop("train_seconds")
+    return cell
+
+
+@pytest.mark.slow
+def test_ray_executor_stores_the_cells_of_the_local_executor(tmp_path):
+    pytest.importorskip("ray")
+    outputs = {}
+    for executor in ("local", "ray"):
+        out = tmp_path / executor / "intersection_tables"
+        command = [
+            sys.executable, "-m", "benchmarks.intersection_tables", "run", "--quick",
+            "--methods", "Expert", "BC", "DeCIL", "--workers", "2", "--executor", executor,
+            "--out", str(out),
+        ]  # fmt: skip
+        done = subprocess.run(
+            command, cwd=BENCHMARKS.parent, capture_output=True, text=True, timeout=600
+        )
+        assert done.returncode == 0, done.stderr[-3000:]
+        outputs[executor] = [_without_timings(cell) for cell in load_cells(out / "cells")]
+    assert len(outputs["ray"]) == 3
+    assert outputs["ray"] == outputs["local"]
+
+
+def test_ray_executor_without_ray_names_the_extra(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    with pytest.raises(RuntimeError, match=r"sb3-decil\[distributed\]"):
+        run_cells(CELLS, fake_run, tmp_path, executor="ray")
+    with pytest.raises(ValueError, match="executor must be one of"):
+        run_cells(CELLS, fake_run, tmp_path, executor="dask")
