@@ -8,10 +8,10 @@ human ignores the robot), seeded from 10000 (``sb3_decil.evaluation.evaluate``).
 
     python -m benchmarks.dart_morel run [--methods BC DART ...] [--seeds 0 1 2]
     python -m benchmarks.dart_morel run --quick     # tiny budgets, 1 seed, 10 episodes
-    python -m benchmarks.dart_morel run --metaworld  # DART on drawer-close-v3 (seed 0)
+    python -m benchmarks.dart_morel run --metaworld [TASK ...]  # DART on MetaWorld (seed 0)
     python -m benchmarks.dart_morel report
 
-``--metaworld`` runs DART on MetaWorld drawer-close-v3 with the protocol of
+``--metaworld`` runs DART on the MetaWorld study tasks (default: all three) with the protocol of
 ``benchmarks.metaworld_noise`` (seed 0, standard normalization, the paper's optimizer, 30
 episodes per mix-noise level from evaluation seed 100000): its first 2 training demos, then 3
 rounds of 2 noise-injected expert episodes (8 episodes of labels, as BC's 8 training demos);
@@ -62,10 +62,11 @@ PAPER = {  # decil_paper.tex, Intersection tables, 10 demos (mean +- std over ru
     "case 2": {"BC": "14.19 ± 2.40", "DeCIL": "14.71 ± 0.98", "MOReL": "not reported"},
 }
 PAPER_MOREL_CASE1 = {2: 9.02, 5: 11.44, 10: 11.64, 20: 14.06, 50: 12.20}
-METAWORLD_TASK = "drawer-close-v3"
+METAWORLD_TASKS = ("drawer-close-v3", "button-press-topdown-v3", "coffee-pull-v3")
 METAWORLD_LEVELS = (0.0, 1e-3, 1e-2, 3e-2, 0.1)
 METAWORLD_EPISODES, METAWORLD_ROUNDS = 30, 3
-METAWORLD_BC = RESULTS / "metaworld_noise" / "cells" / f"{METAWORLD_TASK}__BC__standard__s0.json"
+METAWORLD_CELLS = RESULTS / "metaworld_noise" / "cells"
+"""Where BC's stored cells of each task are (``<task>__BC__standard__s0.json``)."""
 
 
 def build(method: str, env: gym.Env, seed: int, quick: bool) -> Any:
@@ -162,11 +163,12 @@ def run_metaworld_cell(cell: Cell, quick: bool, data_dir: Path) -> dict[str, Any
     }
 
 
-def _metaworld_lines(cells: list[dict[str, Any]]) -> list[str]:
-    """The MetaWorld section of the report: DART's cell beside BC's stored one."""
-    bc = json.loads(METAWORLD_BC.read_text()) if METAWORLD_BC.exists() else None
+def _metaworld_lines(task: str, cells: list[dict[str, Any]]) -> list[str]:
+    """The MetaWorld section of ``task`` in the report: DART's cell beside BC's stored one."""
+    bc_path = METAWORLD_CELLS / f"{task}__BC__standard__s0.json"
+    bc = json.loads(bc_path.read_text()) if bc_path.exists() else None
     lines = [
-        f"## DART on MetaWorld {METAWORLD_TASK} (seed 0)",
+        f"## DART on MetaWorld {task} (seed 0)",
         "",
         "Mean return (success rate at the final step) over 30 episodes per mix-noise level on "
         "observations and actions, evaluation seed 100000, standard normalization, the paper's "
@@ -332,8 +334,10 @@ def write_report(out: Path) -> None:
                 f"{r['case 1']['sem']:.2f} / {r['case 2']['mean']:.2f} ± {r['case 2']['sem']:.2f}"
                 f" (SEM over episodes), {cell['train_seconds']:.0f} s{extra}"
             )
-    if metaworld:
-        lines += ["", *_metaworld_lines(metaworld)]
+    for task in METAWORLD_TASKS:
+        task_cells = [c for c in metaworld if c["cell"]["task"] == task]
+        if task_cells:
+            lines += ["", *_metaworld_lines(task, task_cells)]
     lines += ["", FINDINGS]
     path = out.parent / "dart_morel.md"
     path.write_text("\n".join(lines))
@@ -348,14 +352,17 @@ def main() -> None:
     run.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
     run.add_argument("--out", default=None, help="cell folder (default results/dart_morel)")
     run.add_argument("--quick", action="store_true", help="tiny budgets, seed 0, 10 episodes")
-    run.add_argument("--metaworld", action="store_true", help=f"DART on {METAWORLD_TASK}")
+    run.add_argument(
+        "--metaworld", nargs="*", default=None, choices=METAWORLD_TASKS, help="DART on MetaWorld"
+    )
     run.add_argument("--data-dir", default=str(DATA_DIR), help="MetaWorld demo cache")
     report = sub.add_parser("report")
     report.add_argument("--out", default=str(OUT))
     args = parser.parse_args()
     out = Path(args.out or (QUICK_OUT if getattr(args, "quick", False) else OUT))
-    if args.command == "run" and args.metaworld:
-        cells = [Cell(METAWORLD_TASK, "DART", "standard", 0)]
+    if args.command == "run" and args.metaworld is not None:
+        tasks = args.metaworld or METAWORLD_TASKS
+        cells = [Cell(task, "DART", "standard", 0) for task in tasks]
         run = functools.partial(run_metaworld_cell, quick=args.quick, data_dir=Path(args.data_dir))
         run_cells(cells, run, out)
     elif args.command == "run":
