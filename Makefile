@@ -24,7 +24,7 @@ $(VENV)/.installed-demo: $(PY) $(PACKAGE_FILES)
 	touch $@
 
 $(VENV)/.installed-test: $(PY) $(PACKAGE_FILES)
-	$(PY) -m pip install --quiet -e ".[bench,test,metaworld,minari,distributed]"
+	$(PY) -m pip install --quiet -e ".[bench,test,metaworld,minari,distributed,highway]"
 	touch $@
 
 $(IMITATION_PY):
