@@ -142,12 +142,15 @@ def add_executor_arguments(parser: Any) -> None:
 
 
 def _compute_cell(job: tuple[RunCell, Cell, dict[str, Any]]) -> tuple[Cell, bytes, float]:
-    """(cell, its JSON result with provenance, wall seconds): what a worker sends back."""
+    """(cell, its JSON result with its wall seconds and provenance, the wall seconds): what a
+    worker sends back."""
     run, cell, origin = job
     single_thread()
     start = time.perf_counter()
-    result = {**run(cell), "provenance": origin}
-    return cell, json.dumps(result, indent=1).encode(), time.perf_counter() - start
+    result = run(cell)
+    seconds = time.perf_counter() - start
+    result = {**result, "wall_seconds": seconds, "provenance": origin}
+    return cell, json.dumps(result, indent=1).encode(), seconds
 
 
 def _store(cell_dir: Path, finished: tuple[Cell, bytes, float]) -> None:

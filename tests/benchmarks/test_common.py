@@ -45,6 +45,7 @@ def test_new_cells_carry_provenance(tmp_path):
     run_cells(CELLS[:1], fake_run, tmp_path)
     stored = json.loads(cell_path(tmp_path, CELLS[0]).read_text())
     assert stored["cell"] == asdict(CELLS[0]) and stored["value"] == 6
+    assert stored["wall_seconds"] >= 0
     origin = stored["provenance"]
     assert "pytest" in origin["command"]
     if (BENCHMARKS.parent / ".git").exists():
@@ -80,7 +81,7 @@ def test_variant_builds_its_policy_from_data():
 
 def _without_timings(cell: dict) -> dict:
     """A stored cell without what differs between two identical runs (timings, provenance)."""
-    cell = {key: value for key, value in cell.items() if key != "provenance"}
+    cell = {key: value for key, value in cell.items() if key not in ("provenance", "wall_seconds")}
     for run in cell.get("runs", []):
         run.pop("train_seconds")
     return cell
