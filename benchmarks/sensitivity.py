@@ -388,14 +388,21 @@ def verdicts(curve: dict[float, tuple[float, float, int]]) -> list[str]:
             if abs(sigma_min - 0.1133) <= step * 1.01
             else "**elsewhere**"
         ),
+        f"value at the minimum (the paper: 0.39): {rho_min:.2f}, "
+        + ("agrees (within 0.1)" if abs(rho_min - 0.39) <= 0.1 else "**disagrees**"),
+        f"depth of the dip, rho at the smallest sigma minus the minimum (the paper: 0.56): "
+        f"{means[0] - rho_min:.2f}",
         f"rise after the minimum (the paper: to ~0.46): rho at sigma = {sigmas[-1]:.3f} is "
         f"{means[-1]:.2f}, {means[-1] - rho_min:+.2f} from the minimum",
     ]
     common = [s for s in sigmas if any(abs(s - p) < 1e-9 for p in paper)]
     if common:
-        gaps = [curve[s][0] - paper[min(paper, key=lambda p: abs(p - s))] for s in common]
+        gap = np.mean(
+            [abs(curve[s][0] - paper[min(paper, key=lambda p: abs(p - s))]) for s in common]
+        )
         lines.append(
-            f"mean |ours - paper| over {len(common)} sigma(s): {np.mean(np.abs(gaps)):.2f}"
+            f"mean |ours - paper| over {len(common)} sigma(s): {gap:.2f}: "
+            + ("follows the paper's curve (<= 0.1)" if gap <= 0.1 else "**does not follow it**")
         )
     return lines
 
@@ -567,6 +574,14 @@ def task_section(task_cells: list[dict[str, Any]], quick: bool) -> list[str]:
             f"- {cell['cell']['task']} ({cell['cell']['method']}): rho (paper) "
             f"{min(paper):.2f} to {max(paper):.2f}: {verdict}."
         )
+    if all(r["rho"] > 1 for cell in task_cells for r in cell["ratios"] if r["protocol"] == "paper"):
+        lines += [
+            "",
+            "None of these denoisers contracts perturbations of f's input in the paper's sense",
+            "(rho > 1 throughout), unlike the toy's. With the default `residual=\"state\"`, d's",
+            "state output is x_t + a correction, so a perturbation of x_t reaches it one-to-one",
+            "unless the correction cancels it; f is free to be flatter than that.",
+        ]
     return [*lines, ""]
 
 

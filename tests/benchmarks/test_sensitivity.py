@@ -23,7 +23,10 @@ def test_quick_run_writes_the_report_and_resumes(tmp_path):
     assert "ours, authors' code" in report and "| intersection |" in report
     assert len(list((tmp_path / "sensitivity" / "cells").glob("*.json"))) == 3
     csv = (tmp_path / "sensitivity_ratio.csv").read_text().splitlines()
-    assert csv[0].startswith("sigma,protocol,rho_mean") and len(csv) == 1 + 2 * 3
+    assert (
+        csv[0].startswith("sigma,protocol,rho_mean")
+        and len(csv) == 1 + len(sensitivity.MEASURES) * 3
+    )
     second = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert second.returncode == 0, second.stderr[-3000:]
     assert "training" not in second.stdout and "1 done, 0 to run" in second.stdout
@@ -57,11 +60,14 @@ def test_stacked_models_train_as_if_alone():
 def test_verdicts_of_the_papers_own_curve_and_of_a_flat_one():
     paper = {s: (r, 0.0, 3) for s, r in zip(sensitivity.SIGMAS, sensitivity.PAPER_RHO, strict=True)}
     lines = sensitivity.verdicts(paper)
-    assert "yes" in lines[0] and "within one grid step" in lines[1]
-    assert lines[3].endswith(": 0.00")
+    assert "yes" in lines[0] and "within one grid step" in lines[1] and "agrees" in lines[2]
+    assert lines[3].endswith(": 0.56") and lines[-1].endswith(
+        "0.00: follows the paper's curve (<= 0.1)"
+    )
     flat = {s: (1.2 - 0.01 * i, 0.0, 3) for i, s in enumerate(sensitivity.SIGMAS)}
     lines = sensitivity.verdicts(flat)
-    assert "**no**" in lines[0] and "**elsewhere**" in lines[1]
+    assert "**no**" in lines[0] and "**elsewhere**" in lines[1] and "**disagrees**" in lines[2]
+    assert "**does not follow it**" in lines[-1]
 
 
 def test_the_toy_next_state_is_0_1_later_in_t_not_the_next_grid_point():
