@@ -1,9 +1,7 @@
-"""The Intersection tables study: demos per run, DART's label budget, the quick run, resume."""
+"""The Intersection tables study: demos per run, DART's label budget, the report's entries
+(its quick run is part of ``tests/benchmarks/test_reproduce.py``)."""
 
 from __future__ import annotations
-
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -36,29 +34,6 @@ def test_reference_expert_follows_the_case():
     default = tables.reference_expert_returns("case 1", 20, seed=0)
     assert shifted.shape == default.shape == (20,)
     assert not np.allclose(shifted, default)
-
-
-@pytest.mark.slow
-def test_quick_run_writes_every_case_and_resumes(tmp_path):
-    out = tmp_path / "intersection_tables"
-    methods = ["Expert", "BC", "DeCIL-joint", "DART"]
-    command = [
-        sys.executable, "-m", "benchmarks.intersection_tables", "run", "--quick",
-        "--out", str(out), "--methods", *methods,
-    ]  # fmt: skip
-    first = subprocess.run(command, capture_output=True, text=True, timeout=600)
-    assert first.returncode == 0, first.stderr[-3000:]
-    assert len(list((out / "cells").glob("*.json"))) == len(methods)
-    report = (tmp_path / "intersection_tables.md").read_text()
-    for heading in ("## case 1", "## case 2", "## case 3"):
-        assert heading in report
-    assert "| DeCIL-joint |" in report and "(paper DeCIL)" in report
-    csv = (tmp_path / "intersection_tables.csv").read_text().splitlines()
-    assert csv[0].startswith("n_demos,method,run,case,mean_return")
-    assert len(csv) == 1 + 3 * 2 * 3  # 3 trained methods x 2 quick runs x 3 cases
-    assert (tmp_path / "intersection_tables.png").exists()
-    second = subprocess.run(command, capture_output=True, text=True, timeout=600)
-    assert f"{len(methods)} done, 0 to run" in second.stdout
 
 
 def test_bad_arguments_are_rejected():

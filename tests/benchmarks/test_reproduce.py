@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from benchmarks import reproduce
+from benchmarks import intersection_tables, reproduce
 from benchmarks.common import BENCHMARKS
 
 
@@ -44,3 +44,11 @@ def test_quick_reproduction_writes_every_result(tmp_path):
         for name in step.outputs:
             assert step.written(tmp_path, name).exists(), name
     assert f"reproduced {len(reproduce.STEPS)} studies" in done.stdout
+    tables = (tmp_path / "intersection_tables.md").read_text()
+    for heading in ("## case 1", "## case 2", "## case 3"):
+        assert heading in tables
+    assert "| DeCIL-joint |" in tables and "(paper DeCIL)" in tables
+    csv = (tmp_path / "intersection_tables.csv").read_text().splitlines()
+    assert csv[0].startswith("n_demos,method,run,case,mean_return")
+    trained = len(intersection_tables.VARIANTS)
+    assert len(csv) == 1 + trained * 2 * len(intersection_tables.CASES)  # 2 quick runs each
