@@ -80,6 +80,9 @@ UNPERTURBED = "unperturbed"
 """The diagnostic beside the two protocols: mean ||d(x, f(x)) - x'|| / mean ||f(x) - x'|| at
 the clean training states, i.e. how much d shrinks f's own error without any perturbation."""
 MEASURES = (*PROTOCOLS, UNPERTURBED)
+OTHER_SIGMA_S = (0.005, 0.05)
+"""Further sigma_s of the paper's definition, to show that its curve does not hinge on 0.02."""
+SIGMA_S_MEASURES = tuple(f"paper, sigma_s={value:g}" for value in OTHER_SIGMA_S)
 LABELS = {
     "paper": "ours, paper's definition",
     "authors_code": "ours, authors' code",
@@ -234,7 +237,8 @@ def train_denoisers(tries: Sequence[Cell], n_epochs: int) -> tuple[StackedMLP, n
 def toy_ratios(
     f: Callable[[np.ndarray], np.ndarray], d: Callable[[np.ndarray], np.ndarray], seed: int
 ) -> dict[str, dict[str, float]]:
-    """rho of d over f on the 50 training transitions, both protocols (seeded by ``seed``)."""
+    """rho of d over f on the 50 training transitions (seeded by ``seed``): both protocols, the
+    paper's at :data:`OTHER_SIGMA_S` too, and the no-perturbation ratio."""
     states, next_states = sinusoid_transitions()
 
     def denoiser(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -243,6 +247,10 @@ def toy_ratios(
     settings = {
         "paper": {"sigma": PAPER_SIGMA_S, "protocol": "paper"},
         "authors_code": {"sigma": RADIUS, "protocol": "authors_code"},
+        **{
+            name: {"sigma": value, "protocol": "paper"}
+            for name, value in zip(SIGMA_S_MEASURES, OTHER_SIGMA_S, strict=True)
+        },
     }
     predicted = f(states)
     error_f = np.linalg.norm(predicted - next_states, axis=1).mean()
@@ -352,9 +360,10 @@ def run_task_cell(cell: Cell, quick: bool) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------- report
 def toy_curves(cells: list[dict[str, Any]]) -> dict[str, dict[float, tuple[float, float, int]]]:
-    """measure (:data:`MEASURES`) -> sigma -> (mean rho, std rho, n) over the accepted tries."""
+    """measure (:data:`MEASURES`, :data:`SIGMA_S_MEASURES`) -> sigma -> (mean rho, std rho, n)
+    over the accepted tries."""
     curves: dict[str, dict[float, tuple[float, float, int]]] = {}
-    for protocol in MEASURES:
+    for protocol in (*MEASURES, *SIGMA_S_MEASURES):
         by_sigma: dict[float, list[float]] = {}
         for c in cells:
             if c["accepted"] and protocol in c["ratios"]:
@@ -425,6 +434,33 @@ def what_the_code_measured(curves: dict[str, dict[float, tuple[float, float, int
         common = sorted(set(curves[protocol]) & set(curves[UNPERTURBED]))
         gap = np.mean([abs(curves[protocol][s][0] - curves[UNPERTURBED][s][0]) for s in common])
         lines.append(f"- {LABELS[protocol]}: {gap:.2f}")
+    return [*lines, ""]
+
+
+def other_sigma_s(curves: dict[str, dict[float, tuple[float, float, int]]]) -> list[str]:
+    """The paper's definition at the other sigma_s: each curve's range and minimum."""
+    measured = [m for m in SIGMA_S_MEASURES if curves.get(m)]
+    if not measured:
+        return []
+    lines = [
+        "### The paper's definition at other sigma_s",
+        "",
+        *md_head(
+            "sigma_s", "rho at the smallest sigma", "minimum (sigma)", "rho at the largest sigma"
+        ),
+    ]
+    for name in ("paper", *measured):
+        curve = curves[name]
+        sigma_min, rho_min = curve_minimum(curve)
+        sigma_s = PAPER_SIGMA_S if name == "paper" else OTHER_SIGMA_S[SIGMA_S_MEASURES.index(name)]
+        lines.append(
+            md_row(
+                f"{sigma_s:g}",
+                f"{curve[min(curve)][0]:.2f}",
+                f"{rho_min:.2f} ({sigma_min:.3f})",
+                f"{curve[max(curve)][0]:.2f}",
+            )
+        )
     return [*lines, ""]
 
 
@@ -502,12 +538,13 @@ def write_report(
             lines += [f"### {LABELS[protocol]} vs the paper", ""]
             lines += [f"- {line}" for line in verdicts(curves[protocol])] + [""]
     lines += what_the_code_measured(curves)
+    lines += other_sigma_s(curves)
     lines += task_section(task_cells, quick)
     out.mkdir(parents=True, exist_ok=True)
     (out / "sensitivity_ratio.md").write_text("\n".join(lines) + "\n")
     csv = ["sigma,protocol,rho_mean,rho_std,n_accepted,paper_rho"]
-    for protocol in MEASURES:
-        for sigma, (mean, std, n) in curves[protocol].items():
+    for protocol, curve in curves.items():
+        for sigma, (mean, std, n) in curve.items():
             reference = next((f"{v:g}" for s, v in paper.items() if abs(s - sigma) < 1e-9), "")
             csv.append(f"{sigma:.6g},{protocol},{mean:.6g},{std:.6g},{n},{reference}")
     (out / "sensitivity_ratio.csv").write_text("\n".join(csv) + "\n")
@@ -598,10 +635,10 @@ def plot(path: Path, curves: dict[str, dict[float, tuple[float, float, int]]]) -
     axis.plot(SIGMAS, PAPER_RHO, "k--", marker="s", label="paper (read off its Fig. 2)")
     styles = {"paper": ("tab:blue", "-"), "authors_code": ("tab:orange", "-"), UNPERTURBED: (
         "tab:grey", ":")}  # fmt: skip
-    for protocol, curve in curves.items():
+    for protocol, (color, linestyle) in styles.items():
+        curve = curves[protocol]
         if not curve:
             continue
-        color, linestyle = styles[protocol]
         x = np.array(sorted(curve))
         mean = np.array([curve[s][0] for s in x])
         std = np.array([curve[s][1] for s in x])

@@ -23,9 +23,8 @@ def test_quick_run_writes_the_report_and_resumes(tmp_path):
     assert "ours, authors' code" in report and "| intersection |" in report
     assert len(list((tmp_path / "sensitivity" / "cells").glob("*.json"))) == 3
     csv = (tmp_path / "sensitivity_ratio.csv").read_text().splitlines()
-    assert (
-        csv[0].startswith("sigma,protocol,rho_mean")
-        and len(csv) == 1 + len(sensitivity.MEASURES) * 3
+    assert csv[0].startswith("sigma,protocol,rho_mean") and len(csv) == 1 + 3 * (
+        len(sensitivity.MEASURES) + len(sensitivity.SIGMA_S_MEASURES)
     )
     second = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert second.returncode == 0, second.stderr[-3000:]
