@@ -461,6 +461,12 @@ def other_sigma_s(curves: dict[str, dict[float, tuple[float, float, int]]]) -> l
                 f"{curve[max(curve)][0]:.2f}",
             )
         )
+    lines += [
+        "",
+        "As sigma_s -> 0 the paper's definition becomes the per-state ratio of f's and d's errors",
+        "at the data (the no-perturbation column, averaged per state); as sigma_s grows it weighs",
+        "the perturbation's own effect more.",
+    ]
     return [*lines, ""]
 
 
