@@ -12,6 +12,7 @@ crash rate.
     python -m benchmarks.highway_intersection run [--methods ...] [--seeds 3] [--workers 1]
     python -m benchmarks.highway_intersection run --quick --out /tmp/highway   # smoke (~1 min)
     python -m benchmarks.highway_intersection report
+    python -m benchmarks.highway_intersection measure [--episodes 200]   # steps/s, expert rates
 
 Size: 7 methods x 3 seeds = 21 cells of 7 evaluations x 20 episodes (~85 steps each) plus
 training; ~8-12 min per cell on one shared core, ~3-4 h in all with one worker.
@@ -238,6 +239,26 @@ def _speed_lines(cells: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _closing_note(
+    table: dict[Key, Entry], crashes: dict[Key, float], methods: list[str]
+) -> list[str]:
+    """The table at two noise levels (sensor k = 0.1, actuator k = 1) and the env's speed."""
+    columns = {"clean": ("sensor", 0.0), "sensor k = 0.1": ("sensor", 0.1)}
+    columns["actuator k = 1"] = ("actuator", 1.0)
+    lines = ["## Closing note", "", *md_head("method", *columns)]
+    for method in methods:
+        keys = [
+            Key(TASK, method, "standard", None, mode, level) for mode, level in columns.values()
+        ]
+        lines.append(md_row(method, *(_fmt(table.get(k), crashes.get(k)) for k in keys)))
+    speed = RESULTS / "highway_intersection_speed.md"
+    if speed.exists():
+        rows = [line for line in speed.read_text().splitlines() if line.startswith("| ")][1:]
+        lines += ["", "Steps/s (`highway_intersection_speed.md`):", "", *md_head("what", "steps/s")]
+        lines += [row for row in rows if not row.startswith("|---")]
+    return [*lines, ""]
+
+
 def write_report(out: Path) -> None:
     cells = load_cells(out / "cells")
     table, crashes = aggregate(cells), crash_table(cells)
@@ -267,6 +288,7 @@ def write_report(out: Path) -> None:
             )
         lines.append("")
     lines += ["## Speed", "", *_speed_lines(cells), ""]
+    lines += _closing_note(table, crashes, methods)
     out.mkdir(parents=True, exist_ok=True)
     (out.parent / "highway_intersection.md").write_text("\n".join(lines))
     (out.parent / "highway_intersection.csv").write_text("\n".join(csv_lines(table)) + "\n")
@@ -305,6 +327,88 @@ def _plot(table: dict[Key, Entry], crashes: dict[Key, float], path: Path) -> Non
     plt.close(figure)
 
 
+def _steps_per_second(env: gym.Env, act: Any, n_steps: int) -> float:
+    """Steps/s of ``env`` driven by ``act(observation)`` for ``n_steps`` (resets included)."""
+    observation, _ = env.reset(seed=0)
+    start = time.perf_counter()
+    for _ in range(n_steps):
+        observation, _, terminated, truncated, _ = env.step(act(observation))
+        if terminated or truncated:
+            observation, _ = env.reset()
+    return n_steps / (time.perf_counter() - start)
+
+
+def measure(n_episodes: int, out: Path) -> None:
+    """Steps/s of highway-env's own intersection, of this env, of its expert and of a BC
+    evaluation, and the expert's success and crash rates over ``n_episodes`` seeded episodes;
+    written to ``<out>/highway_intersection_speed.md``."""
+    from benchmarks.common import single_thread
+    from sb3_decil.envs.highway import DEFAULT_CONFIG, HighwayIntersectionExpert
+    from sb3_decil.evaluation import make_vec_env, run_episodes
+
+    single_thread()
+    hold = lambda observation: np.array([0.2, 0.0])  # noqa: E731  (a constant action)
+    same_settings = {
+        "action": {"type": "ContinuousAction"},
+        **{k: DEFAULT_CONFIG[k] for k in ("policy_frequency", "simulation_frequency")},
+        "spawn_probability": DEFAULT_CONFIG["spawn_probability"],
+        "observation": {"type": "Kinematics", "vehicles_count": DEFAULT_CONFIG["vehicles_count"]},
+    }
+    speeds = {
+        "highway-env intersection-v0, its defaults (1 action/s, discrete)": _steps_per_second(
+            gym.make("intersection-v0"), lambda observation: 1, 40
+        ),
+        "highway-env intersection-v0, this env's settings": _steps_per_second(
+            gym.make("intersection-v0", config=same_settings), hold, 200
+        ),
+        "HighwayIntersection-v0, constant action": _steps_per_second(
+            gym.make(HIGHWAY_INTERSECTION_ID), hold, 400
+        ),
+    }
+    env, expert = gym.make(HIGHWAY_INTERSECTION_ID), HighwayIntersectionExpert()
+    outcomes, steps = [], 0
+    start = time.perf_counter()
+    for seed in range(n_episodes):
+        observation, _ = env.reset(seed=seed)
+        done = False
+        while not done:
+            observation, _, terminated, truncated, info = env.step(expert(observation))
+            done, steps = terminated or truncated, steps + 1
+        outcomes.append((info["success"], info["crashed"], truncated))
+    speeds["HighwayIntersection-v0 driven by its expert"] = steps / (time.perf_counter() - start)
+    success, crashed, timed_out = np.mean(outcomes, axis=0)
+    demos = demos_of_seed(0, N_DEMOS, DATA_DIR)
+    policy = BC(env.observation_space, env.action_space, seed=0)
+    policy.learn_from_demos(demos, n_epochs=50)
+    venv = make_vec_env(lambda: gym.make(HIGHWAY_INTERSECTION_ID), N_ENVS)
+    venv.seed(0)
+    start = time.perf_counter()
+    lengths = run_episodes(policy, venv, N_EPISODES)["lengths"]
+    elapsed = time.perf_counter() - start
+    speeds[f"evaluation of a BC policy ({N_ENVS} envs in one DummyVecEnv)"] = (
+        lengths.sum() / elapsed
+    )
+    lines = [
+        "# HighwayIntersection-v0: speed and expert rates",
+        "",
+        "Generated by `python -m benchmarks.highway_intersection measure`, one torch thread, on a",
+        "2-core machine shared with other jobs (absolute numbers vary with the load; the ratios",
+        "are the point).",
+        "",
+        *md_head("what", "steps/s"),
+        *(md_row(name, f"{value:.1f}") for name, value in speeds.items()),
+        "",
+        f"BC evaluation: {N_EPISODES / elapsed:.2f} episodes/s, {lengths.mean():.0f} steps/episode.",
+        "",
+        f"Expert over {n_episodes} episodes (seeds 0-{n_episodes - 1}, {steps / n_episodes:.0f}"
+        f" steps/episode): success {success:.3f}, crash {crashed:.3f}, time-out {timed_out:.3f}.",
+        "",
+    ]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "highway_intersection_speed.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         prog="python -m benchmarks.highway_intersection", description=__doc__
@@ -320,7 +424,13 @@ def main() -> None:
     run.add_argument("--out", type=Path, default=DEFAULT_OUT)
     report = sub.add_parser("report")
     report.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    speed = sub.add_parser("measure", help="steps/s and the expert's success and crash rates")
+    speed.add_argument("--episodes", type=int, default=200)
+    speed.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args()
+    if args.command == "measure":
+        measure(args.episodes, args.out)
+        return
     if args.command == "run":
         if args.seeds < 1 or args.workers < 1:
             parser.error("--seeds and --workers must be >= 1")
