@@ -59,7 +59,7 @@ def test_registered_with_a_successful_demos_expert_and_passes_check_env():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped, skip_render_check=True)
-    assert [str(w.message) for w in caught if "highway" in str(w.filename)] == []
+    assert [str(w.message) for w in caught] == []
     space = env.observation_space
     assert space.shape == (N_FEATURES * DEFAULT_CONFIG["vehicles_count"],)
     assert space.dtype == np.float32 and np.all(np.isfinite(space.low) & np.isfinite(space.high))
