@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import warnings
 
 import gymnasium as gym
@@ -184,3 +186,21 @@ def test_bad_actions_and_options_raise_named_errors():
         env.reset(options={"config": {}})
     with pytest.raises(ValueError, match="does not render"):
         HighwayIntersectionEnv(render_mode="rgb_array")
+
+
+def test_sb3_decil_imports_without_highway_env_and_names_the_extra():
+    code = (
+        "import sys\n"
+        "sys.modules['highway_env'] = None  # as if highway-env were not installed\n"
+        "import gymnasium as gym\n"
+        "import sb3_decil\n"
+        "from sb3_decil.envs import HIGHWAY_INTERSECTION_ID\n"
+        "assert HIGHWAY_INTERSECTION_ID in gym.registry\n"
+        "try:\n"
+        "    gym.make(HIGHWAY_INTERSECTION_ID)\n"
+        "except ImportError as error:\n"
+        "    print(error)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "pip install 'sb3-decil[highway]'" in done.stdout
