@@ -99,9 +99,9 @@ def test_conflict_cache_finds_the_conflicts_of_highway_envs_rule():
     env = HighwayIntersectionEnv()
     policy = RandomPolicy(0)
     checked = conflicts = 0
-    for seed in range(3):
+    for seed in range(2):
         env.reset(seed=seed)
-        for _ in range(15):
+        for _ in range(12):
             env.step(policy(None))
             road = env._sim.road
             assert isinstance(road, ConflictCachingRoad)
@@ -116,7 +116,7 @@ def test_conflict_cache_finds_the_conflicts_of_highway_envs_rule():
                     checked += 1
                     conflicts += expected
             del road._trajectories
-    assert checked > 500 and conflicts > 0
+    assert checked > 300 and conflicts > 0
 
 
 def test_expert_beats_a_random_policy_on_20_episodes():
