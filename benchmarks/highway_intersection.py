@@ -15,7 +15,9 @@ crash rate.
     python -m benchmarks.highway_intersection measure [--episodes 200]   # steps/s, expert rates
 
 Size: 7 methods x 3 seeds = 21 cells of 7 evaluations x 20 episodes (~85 steps each) plus
-training; ~8-12 min per cell on one shared core, ~3-4 h in all with one worker.
+training: ~8 min of CPU per cell (the expert's: 0.4 episodes/s), ~3 h for the study on one
+free core with one worker; ~12 min per cell and ~4-5 h on a 2-core machine shared with two
+other jobs.
 Results: ``benchmarks/results/highway_intersection.md`` + CSV + PNG.
 """
 
@@ -233,8 +235,9 @@ def _speed_lines(cells: list[dict[str, Any]]) -> list[str]:
         if rows:
             train = [c["train_seconds"] for c in cells if c["cell"]["method"] == method]
             lines.append(
-                f"- {method}: {np.mean([r['episodes_per_s'] for r in rows]):.2f} episodes/s "
-                f"in evaluation (10 envs in one process), training {np.mean(train):.0f} s"
+                f"- {method}: {np.median([r['episodes_per_s'] for r in rows]):.2f} episodes/s "
+                f"in evaluation (median over levels and seeds, 10 envs in one process), "
+                f"training {np.mean(train):.0f} s"
             )
     return lines
 
