@@ -262,6 +262,17 @@ def _closing_note(
     return [*lines, ""]
 
 
+def _csv(table: dict[Key, Entry], crashes: dict[Key, float]) -> list[str]:
+    """:func:`benchmarks.report.csv_lines` with a ``crash_rate`` column."""
+    by_fields = {tuple(str(x) for x in key): crash for key, crash in crashes.items()}
+    header, *rows = csv_lines(table)
+    n_key = len(Key._fields)
+    return [
+        f"{header},crash_rate",
+        *(f"{row},{by_fields[tuple(row.split(',')[:n_key])]:.6g}" for row in rows),
+    ]
+
+
 def write_report(out: Path) -> None:
     cells = load_cells(out / "cells")
     table, crashes = aggregate(cells), crash_table(cells)
@@ -294,7 +305,7 @@ def write_report(out: Path) -> None:
     lines += _closing_note(table, crashes, methods)
     out.mkdir(parents=True, exist_ok=True)
     (out.parent / "highway_intersection.md").write_text("\n".join(lines))
-    (out.parent / "highway_intersection.csv").write_text("\n".join(csv_lines(table)) + "\n")
+    (out.parent / "highway_intersection.csv").write_text("\n".join(_csv(table, crashes)) + "\n")
     _plot(table, crashes, out.parent / "highway_intersection.png")
 
 

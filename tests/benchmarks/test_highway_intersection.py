@@ -37,6 +37,7 @@ def test_quick_run_writes_cells_and_a_report_and_resumes(tmp_path):
     assert len(list((out / "cells").glob("*.json"))) == len(study.QUICK_METHODS)
     report = (tmp_path / "highway_intersection.md").read_text()
     assert "## sensor" in report and "## actuator" in report and "| DeCIL |" in report
-    assert (tmp_path / "highway_intersection.csv").read_text().count("highway-intersection") > 0
+    csv = (tmp_path / "highway_intersection.csv").read_text().splitlines()
+    assert csv[0].endswith(",crash_rate") and len(csv) > len(study.QUICK_METHODS)
     second = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert f"{len(study.QUICK_METHODS)} done, 0 to run" in second.stdout
