@@ -63,6 +63,8 @@ from sb3_decil.envs.intersection import intersection_step_cost
 from sb3_decil.evaluation import evaluate
 
 DEFAULT_OUT = RESULTS / "intersection_tables"
+NOTES = "intersection_tables_notes.md"
+"""Findings in words, written by hand beside the report and included at its top."""
 DEMO_COUNTS = (10, 2, 5, 20, 50)
 """Numbers of demos of the paper's tables, in run order (10 first: the closing-note column)."""
 N_RUNS = 10
@@ -264,6 +266,9 @@ def write_report(out: Path) -> None:
         "(its 10 runs); the paper's DeCIL is what the authors ran, our DeCIL-joint.",
         "",
     ]
+    notes = out.parent / NOTES
+    if notes.exists():
+        lines += [notes.read_text().strip(), ""]
     if expert is not None:
         lines += [
             "Expert (the demonstrator as the robot; mean ± SEM over episodes): package env vs "
