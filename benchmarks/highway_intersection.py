@@ -259,6 +259,10 @@ def _closing_note(
         rows = [line for line in speed.read_text().splitlines() if line.startswith("| ")][1:]
         lines += ["", "Steps/s (`highway_intersection_speed.md`):", "", *md_head("what", "steps/s")]
         lines += [row for row in rows if not row.startswith("|---")]
+        notes = [
+            line for line in speed.read_text().splitlines() if line.startswith(("BC ", "Expert "))
+        ]
+        lines += ["", *notes]
     return [*lines, ""]
 
 
