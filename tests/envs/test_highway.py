@@ -28,7 +28,8 @@ from sb3_decil.envs.highway import (  # noqa: E402
 N_FEATURES = len(FEATURES)
 
 
-def _rollout(env: gym.Env, policy, seed: int) -> dict[str, list]:
+def _rollout(env: gym.Env, policy, seed: int | None) -> dict[str, list]:
+    """One episode of ``policy`` (obs -> action): observations, rewards and infos."""
     observation, info = env.reset(seed=seed)
     trace = {"observations": [observation], "rewards": [], "infos": [info]}
     done = False
@@ -49,9 +50,6 @@ class RandomPolicy:
 
     def __call__(self, observation: np.ndarray) -> np.ndarray:
         return self.rng.uniform(-1.0, 1.0, size=2).astype(np.float32)
-
-    def predict(self, observation, state=None, episode_start=None, deterministic=True):
-        return self.rng.uniform(-1.0, 1.0, size=(len(observation), 2)).astype(np.float32), None
 
 
 def test_registered_with_a_successful_demos_expert_and_passes_check_env():
