@@ -300,6 +300,29 @@ def write_report(out: Path) -> None:
             if paper is not None and method != "DeCIL":
                 lines.append(md_row(f"(paper {paper_name})", *(paper.get(n, "–") for n in counts)))
         lines.append("")
+    lines += [
+        "## Paired against BC",
+        "",
+        "Method − BC on the same demos and evaluation episodes, run by run: mean ± SEM over the",
+        "runs (case 1 / case 2 / case 3).",
+        "",
+        *md_head("method", *(f"{n} demos" for n in counts)),
+    ]
+    for method in (m for m in methods if m != "BC"):
+        values = []
+        for n in counts:
+            cell, bc = by_key.get((_task(n), method)), by_key.get((_task(n), "BC"))
+            if cell is None or bc is None:
+                values.append("–")
+                continue
+            differences = [_run_means(cell, case) - _run_means(bc, case) for case in CASES]
+            values.append(
+                " / ".join(
+                    f"{d.mean():+.2f} ± {d.std(ddof=1) / np.sqrt(len(d)):.2f}" for d in differences
+                )
+            )
+        lines.append(md_row(method, *values))
+    lines.append("")
     missing = [
         f"{method} at {n} demos"
         for n in DEMO_COUNTS

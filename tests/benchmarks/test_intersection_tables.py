@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -41,3 +43,29 @@ def test_bad_arguments_are_rejected():
         tables.main(["run", "--demos", "7"])
     with pytest.raises(SystemExit):
         tables.main(["run", "--workers", "0"])
+
+
+def _cell(method: str, means: list[float]) -> dict:
+    runs = [
+        {
+            "run": run,
+            "train_seconds": 1.0,
+            "cases": {case: {"mean": mean, "sem": 0.1, "n": 200} for case in tables.CASES},
+        }
+        for run, mean in enumerate(means)
+    ]
+    cell = {"task": "10demos", "method": method, "normalization": "standard", "seed": 0}
+    return {"cell": {**cell, "sigma": None}, "batched": False, "runs": runs}
+
+
+def test_report_pairs_each_method_with_bc_run_by_run(tmp_path):
+    cells = tmp_path / "intersection_tables" / "cells"
+    cells.mkdir(parents=True)
+    bc, decil = [10.0, 14.0, 12.0], [11.0, 15.5, 12.5]  # spread over runs, but always ahead
+    for method, means in (("BC", bc), ("DeCIL", decil)):
+        (cells / f"{method}.json").write_text(json.dumps(_cell(method, means)))
+    tables.write_report(tmp_path / "intersection_tables")
+    report = (tmp_path / "intersection_tables.md").read_text()
+    assert "| BC | 12.00 ± 2.00 [1.15] |" in report
+    assert "| DeCIL | +1.00 ± 0.29 / +1.00 ± 0.29 / +1.00 ± 0.29 |" in report
+    assert "DART at 10 demos" in report  # the cells not run yet are named
