@@ -32,13 +32,15 @@ from benchmarks.common import DATA_DIR, RESULTS
 
 @dataclass(frozen=True)
 class Step:
-    """One study: its module, whether it has a ``run`` subcommand taking ``--workers``, and the
-    result files it writes into the results folder."""
+    """One study: its module, whether it has a ``run`` subcommand taking ``--workers``, the
+    result files it writes into the results folder, and what its smoke run adds to ``--quick``
+    (the smoke run checks that each step runs end to end, not every variant)."""
 
     title: str
     module: str
     pooled: bool
     outputs: tuple[str, ...]
+    quick_args: tuple[str, ...] = ()
 
     def command(self, results: Path, quick: bool, workers: int) -> list[str]:
         """The command line of this step writing into ``results``."""
@@ -48,7 +50,7 @@ class Step:
             command += ["run", "--workers", str(workers), "--out", str(results / self.module)]
         else:
             command += ["--out", str(results)]
-        return command + (["--quick"] if quick else [])
+        return command + (["--quick", *self.quick_args] if quick else [])
 
     def written(self, results: Path, name: str) -> Path:
         """Where output ``name`` is: in ``results``, or beside the cells of a study that keeps
@@ -58,8 +60,8 @@ class Step:
 
 
 STEPS = (
-    Step("MetaWorld noise study", "metaworld_noise", True, ("metaworld_noise.md", "metaworld_noise.csv")),
-    Step("Intersection tables", "intersection_tables", True, ("intersection_tables.md", "intersection_tables.csv", "intersection_tables.png")),
+    Step("MetaWorld noise study", "metaworld_noise", True, ("metaworld_noise.md", "metaworld_noise.csv"), ("--normalizations", "standard")),
+    Step("Intersection tables", "intersection_tables", True, ("intersection_tables.md", "intersection_tables.csv", "intersection_tables.png"), ("--methods", "Expert", "BC", "DeCIL-joint", "MOReL", "DART")),
     Step("Fig. 2: sensitivity-reduction ratio", "sensitivity", False, ("sensitivity_ratio.md", "sensitivity_ratio.png")),
     Step("Fig. 1: vector field", "vector_field", False, ("vector_field.md", "vector_field.png")),
     Step("Ablation: JointBC vs DeCIL", "ablation", True, ("ablation.md", "ablation.csv")),

@@ -50,5 +50,5 @@ def test_quick_reproduction_writes_every_result(tmp_path):
     assert "| DeCIL-joint |" in tables and "(paper DeCIL)" in tables
     csv = (tmp_path / "intersection_tables.csv").read_text().splitlines()
     assert csv[0].startswith("n_demos,method,run,case,mean_return")
-    trained = len(intersection_tables.VARIANTS)
+    trained = 4  # the smoke run's BC, DeCIL-joint, MOReL and DART
     assert len(csv) == 1 + trained * 2 * len(intersection_tables.CASES)  # 2 quick runs each
