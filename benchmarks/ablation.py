@@ -22,7 +22,14 @@ import functools
 from collections.abc import Sequence
 from pathlib import Path
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, add_executor_arguments, load_cells, run_cells
+from benchmarks.common import (
+    DATA_DIR,
+    RESULTS,
+    Cell,
+    add_executor_arguments,
+    load_cells,
+    run_cells_from_args,
+)
 from benchmarks.metaworld_noise import run_cell
 from benchmarks.report import (
     Curve,
@@ -123,15 +130,13 @@ def main(argv: Sequence[str] | None = None) -> None:
             parser.error("--seeds and --workers must be >= 1")
         tasks = args.tasks[:1] if args.quick else args.tasks
         (args.out / "cells").mkdir(parents=True, exist_ok=True)
-        run_cells(
+        run_cells_from_args(
             plan(tasks, 1 if args.quick else args.seeds),
             functools.partial(
                 run_cell, quick=args.quick, data_dir=args.data_dir, sweeps={"mix": LEVELS}
             ),
             args.out / "cells",
-            args.workers,
-            executor=args.executor,
-            address=args.address,
+            args,
         )
     write_report(args.out)
     print(f"wrote {args.out.parent / 'ablation.md'}")

@@ -141,6 +141,12 @@ def add_executor_arguments(parser: Any) -> None:
     parser.add_argument("--address", default=None, help="Ray cluster address, e.g. auto")
 
 
+def run_cells_from_args(cells: Sequence[Cell], run: RunCell, cell_dir: Path, args: Any) -> None:
+    """:func:`run_cells` with the ``--workers/--executor/--address`` of
+    :func:`add_executor_arguments`."""
+    run_cells(cells, run, cell_dir, args.workers, executor=args.executor, address=args.address)
+
+
 def _compute_cell(job: tuple[RunCell, Cell, dict[str, Any]]) -> tuple[Cell, bytes, float]:
     """(cell, its JSON result with its wall seconds and provenance, the wall seconds): what a
     worker sends back."""

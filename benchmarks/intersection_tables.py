@@ -42,7 +42,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.common import RESULTS, Cell, Variant, add_executor_arguments, load_cells, run_cells
+from benchmarks.common import (
+    RESULTS,
+    Cell,
+    Variant,
+    add_executor_arguments,
+    load_cells,
+    run_cells_from_args,
+)
 from benchmarks.reference.intersection import reference_rollout_demonstrators
 from benchmarks.report import md_head, md_row
 from sb3_decil import (
@@ -432,13 +439,11 @@ def main(argv: Sequence[str] | None = None) -> None:
             parser.error("--workers must be >= 1")
         demo_counts = args.demos[:1] if args.quick else args.demos
         (args.out / "cells").mkdir(parents=True, exist_ok=True)
-        run_cells(
+        run_cells_from_args(
             plan(demo_counts, args.methods),
             functools.partial(run_cell, quick=args.quick),
             args.out / "cells",
-            args.workers,
-            executor=args.executor,
-            address=args.address,
+            args,
         )
     write_report(args.out)
     print(f"wrote {args.out.parent / 'intersection_tables.md'}")

@@ -25,7 +25,14 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, add_executor_arguments, load_cells, run_cells
+from benchmarks.common import (
+    DATA_DIR,
+    RESULTS,
+    Cell,
+    add_executor_arguments,
+    load_cells,
+    run_cells_from_args,
+)
 from benchmarks.metaworld_setup import (
     METHODS,
     NORMALIZATIONS,
@@ -141,7 +148,7 @@ def cmd_run(args: argparse.Namespace) -> None:
         normalizations=tuple(args.normalizations),
     )
     run = functools.partial(run_cell, quick=args.quick, data_dir=Path(args.data_dir))
-    run_cells(cells, run, out / "cells", args.workers, executor=args.executor, address=args.address)
+    run_cells_from_args(cells, run, out / "cells", args)
     if not args.no_report:
         write_report(out)
 

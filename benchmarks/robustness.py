@@ -32,7 +32,7 @@ from benchmarks.common import (
     Variant,
     add_executor_arguments,
     load_cells,
-    run_cells,
+    run_cells_from_args,
 )
 from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row
 from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, IntersectionExpert, NoisyBC
@@ -319,13 +319,11 @@ def main() -> None:
         tasks = tuple(args.tasks[:1]) if args.quick else tuple(args.tasks)
         cells = plan(tasks, tuple(args.methods), 1 if args.quick else args.seeds)
         (args.out / "cells").mkdir(parents=True, exist_ok=True)
-        run_cells(
+        run_cells_from_args(
             cells,
             functools.partial(run_cell, quick=args.quick),
             args.out / "cells",
-            args.workers,
-            executor=args.executor,
-            address=args.address,
+            args,
         )
     write_report(args.out)
     print(f"wrote {args.out.parent / 'robustness.md'}")
