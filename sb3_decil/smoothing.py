@@ -40,16 +40,11 @@ class ObservationEMA:
         """Actions for (obs_dim,) or (n_envs, obs_dim) observations; ``state`` is ``(m,)``."""
         obs = np.asarray(observation, dtype=np.float64)
         batch = np.atleast_2d(obs)
-        if state is None:
-            average = batch
-        else:
-            previous = np.asarray(state[0], dtype=np.float64)
-            if previous.shape != batch.shape:
-                raise ValueError(f"state must have shape {batch.shape}, got {previous.shape}")
+        previous = _previous_memory(state, batch)
+        average = batch
+        if previous is not None:
             average = self.alpha * batch + (1 - self.alpha) * previous
-            if episode_start is not None:
-                starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(batch),))
-                average = np.where(starts[:, None], batch, average)
+            average = _restart_at_episode_start(average, batch, episode_start)
         smoothed = average.astype(np.float32)
         actions, _ = self.policy.predict(
             smoothed if obs.ndim == 2 else smoothed[0], deterministic=deterministic
@@ -126,16 +121,11 @@ class FrameStack:
         obs = np.asarray(observation, dtype=np.float32)
         batch = np.atleast_2d(obs)
         fresh = np.repeat(batch[:, None], self.n_frames, axis=1)
-        if state is None:
-            history = fresh
-        else:
-            previous = np.asarray(state[0], dtype=np.float32)
-            if previous.shape != fresh.shape:
-                raise ValueError(f"state must have shape {fresh.shape}, got {previous.shape}")
+        previous = _previous_memory(state, fresh)
+        history = fresh
+        if previous is not None:
             history = np.concatenate([previous[:, 1:], batch[:, None]], axis=1)
-            if episode_start is not None:
-                starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(batch),))
-                history = np.where(starts[:, None, None], fresh, history)
+            history = _restart_at_episode_start(history, fresh, episode_start)
         stacked = history.reshape(len(batch), -1)
         actions, _ = self.policy.predict(
             stacked if obs.ndim == 2 else stacked[0], deterministic=deterministic
@@ -146,3 +136,24 @@ class FrameStack:
 def _check_frames(n_frames: int) -> None:
     if int(n_frames) != n_frames or n_frames < 1:
         raise ValueError(f"n_frames must be a positive integer, got {n_frames!r}")
+
+
+def _previous_memory(state: tuple[np.ndarray, ...] | None, fresh: np.ndarray) -> np.ndarray | None:
+    """``state[0]`` as an array of ``fresh``'s shape and dtype (None without a state)."""
+    if state is None:
+        return None
+    previous = np.asarray(state[0], dtype=fresh.dtype)
+    if previous.shape != fresh.shape:
+        raise ValueError(f"state must have shape {fresh.shape}, got {previous.shape}")
+    return previous
+
+
+def _restart_at_episode_start(
+    updated: np.ndarray, fresh: np.ndarray, episode_start: np.ndarray | None
+) -> np.ndarray:
+    """``updated`` (n_envs, ...) with the rows of the envs whose episode starts set to
+    ``fresh``'s (``episode_start``: (n_envs,) bools or a scalar; None: no starts)."""
+    if episode_start is None:
+        return updated
+    starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(updated),))
+    return np.where(starts.reshape(-1, *[1] * (updated.ndim - 1)), fresh, updated)
