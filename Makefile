@@ -2,8 +2,9 @@
 # Both create .venv if missing, install torch==2.13.0 first (the CPU wheel; an unpinned torch
 # would pull a multi-GB CUDA build), then the package with the extras the target needs.
 # `make test-imitation` is CI's second job: imitation 1.0.1 on its own pins (gymnasium 0.29,
-# SB3 2.2.1) in .venv-imitation (torch==2.13.0 first, then imitation, then the package), the
-# non-slow tests plus every integration test; MetaWorld (gymnasium >= 1.1) is absent there.
+# SB3 2.2.1) in .venv-imitation (torch==2.13.0 first, then imitation, then the package): the
+# library's non-slow tests (not the studies of benchmarks/, which the main job runs) plus every
+# integration test; MetaWorld (gymnasium >= 1.1) is absent there.
 
 PYTHON ?= python3
 VENV ?= .venv
@@ -45,7 +46,8 @@ test: $(VENV)/.installed-test
 
 test-imitation: $(IMITATION_VENV)/.installed
 	$(IMITATION_PY) -m pip freeze | grep -iE "^(imitation|gymnasium|stable.baselines3|torch)=="
-	$(IMITATION_PY) -m pytest -p no:cacheprovider -m "not slow" --ignore=tests/integrations
+	$(IMITATION_PY) -m pytest -p no:cacheprovider -m "not slow" --ignore=tests/integrations \
+		--ignore=tests/benchmarks
 	$(IMITATION_PY) -m pytest -p no:cacheprovider tests/integrations
 
 lint: $(VENV)/.installed-test

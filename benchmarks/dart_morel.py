@@ -8,14 +8,17 @@ human ignores the robot), seeded from 10000 (``sb3_decil.evaluation.evaluate``).
 
     python -m benchmarks.dart_morel run [--methods BC DART ...] [--seeds 0 1 2]
     python -m benchmarks.dart_morel run --quick     # tiny budgets, 1 seed, 10 episodes
-    python -m benchmarks.dart_morel run --metaworld [TASK ...]  # DART on MetaWorld (seed 0)
+    python -m benchmarks.dart_morel run --metaworld [TASK ...]  # DART, MOReL on MetaWorld
     python -m benchmarks.dart_morel report
 
-``--metaworld`` runs DART on the MetaWorld study tasks (default: all three) with the protocol of
-``benchmarks.metaworld_noise`` (seed 0, standard normalization, the paper's optimizer, 30
-episodes per mix-noise level from evaluation seed 100000): its first 2 training demos, then 3
-rounds of 2 noise-injected expert episodes (8 episodes of labels, as BC's 8 training demos);
-BC is that study's stored cell.
+``--metaworld`` runs DART and MOReL (``--methods`` picks among :data:`METAWORLD_METHODS`) on
+the MetaWorld study tasks (default: all three) with the protocol of ``benchmarks.metaworld_noise``
+(seed 0, standard normalization, 30 episodes per mix-noise level from evaluation seed 100000).
+DART (the paper's optimizer): its first 2 training demos, then 3 rounds of 2 noise-injected
+expert episodes (8 episodes of labels, as BC's 8 training demos). MOReL: the 8 training demos
+and their rewards, package defaults; MOReL-fit6000: the same with ``fit_steps=6000``, the
+gradient steps of BC's cell, for the models and the BC initialization. BC is that study's
+stored cell.
 
 Resumable: one JSON per cell under ``results/dart_morel/`` (``--quick``: under
 ``benchmarks/data/dart_morel_quick/``, not committed); the report is
@@ -65,6 +68,7 @@ PAPER_MOREL_CASE1 = {2: 9.02, 5: 11.44, 10: 11.64, 20: 14.06, 50: 12.20}
 METAWORLD_TASKS = ("drawer-close-v3", "button-press-topdown-v3", "coffee-pull-v3")
 METAWORLD_LEVELS = (0.0, 1e-3, 1e-2, 3e-2, 0.1)
 METAWORLD_EPISODES, METAWORLD_ROUNDS = 30, 3
+METAWORLD_METHODS = ("DART", "MOReL", "MOReL-fit6000")
 METAWORLD_CELLS = RESULTS / "metaworld_noise" / "cells"
 """Where BC's stored cells of each task are (``<task>__BC__standard__s0.json``)."""
 
@@ -128,28 +132,39 @@ def run_cell(cell: Cell, quick: bool) -> dict[str, Any]:
 
 
 def run_metaworld_cell(cell: Cell, quick: bool, data_dir: Path) -> dict[str, Any]:
-    """DART on ``cell.task`` against BC's demos of ``benchmarks.metaworld_noise`` (module
-    docstring); ``quick``: 3 demos, 1 round of 1 episode, 20 epochs, 2 levels, 2 episodes."""
+    """DART or MOReL on ``cell.task`` against BC's demos of ``benchmarks.metaworld_noise``
+    (module docstring); ``quick``: 3 demos, 1 round of 1 episode, 20 epochs, one PPO update,
+    2 levels, 2 episodes."""
     from benchmarks.metaworld_setup import OPTIMIZER, cell_demos
     from benchmarks.metaworld_setup import evaluate as evaluate_metaworld
     from sb3_decil.envs.metaworld import make_metaworld_env, metaworld_expert
 
     train, _ = cell_demos(Cell(cell.task, "BC", cell.normalization, cell.seed), quick, data_dir)
     env = make_metaworld_env(cell.task, seed=cell.seed)
-    policy = DART(env.observation_space, env.action_space, seed=cell.seed, **OPTIMIZER)
+    spaces = (env.observation_space, env.action_space)
     env.close()
-    n_epochs = 20 if quick else None  # None: 6000 gradient steps per retraining, as BC's cell
-    rounds, per_round = (1, 1) if quick else (METAWORLD_ROUNDS, 2)
+    n_epochs = 20 if quick else None  # None: each method's default budget
+    info: dict[str, Any] = {}
     start = time.perf_counter()
-    policy.learn_from_demos(train.select_episodes(range(2)), n_epochs=n_epochs)
-    history = policy.learn_from_expert(
-        functools.partial(make_metaworld_env, cell.task),
-        metaworld_expert(cell.task),
-        n_iterations=rounds,
-        episodes_per_iteration=per_round,
-        seed=cell.seed,
-        n_epochs=n_epochs,
-    )
+    if cell.method == "DART":
+        policy: Any = DART(*spaces, seed=cell.seed, **OPTIMIZER)  # 6000 steps per retraining
+        rounds, per_round = (1, 1) if quick else (METAWORLD_ROUNDS, 2)
+        policy.learn_from_demos(train.select_episodes(range(2)), n_epochs=n_epochs)
+        info["dart_history"] = policy.learn_from_expert(
+            functools.partial(make_metaworld_env, cell.task),
+            metaworld_expert(cell.task),
+            n_iterations=rounds,
+            episodes_per_iteration=per_round,
+            seed=cell.seed,
+            n_epochs=n_epochs,
+        )
+        labels = len(policy.data)
+    else:
+        fit = {"fit_steps": 6000} if cell.method == "MOReL-fit6000" else {}
+        policy = MOReL(*spaces, seed=cell.seed, **fit, **({"rl_steps": 2048} if quick else {}))
+        policy.learn_from_demos(train, n_epochs=n_epochs)
+        info["morel"] = policy.training_info
+        labels = len(train)
     train_seconds = time.perf_counter() - start
     levels = METAWORLD_LEVELS[:2] if quick else METAWORLD_LEVELS
     episodes = 2 if quick else METAWORLD_EPISODES
@@ -157,24 +172,28 @@ def run_metaworld_cell(cell: Cell, quick: bool, data_dir: Path) -> dict[str, Any
     return {
         "cell": asdict(cell),
         "train_seconds": train_seconds,
-        "labels": len(policy.data),
-        "dart_history": history,
+        "labels": labels,
+        **info,
         "mix": [asdict(row) for row in rows],
     }
 
 
 def _metaworld_lines(task: str, cells: list[dict[str, Any]]) -> list[str]:
-    """The MetaWorld section of ``task`` in the report: DART's cell beside BC's stored one."""
+    """The MetaWorld section of ``task`` in the report: DART's and MOReL's cells beside BC's
+    stored one."""
     bc_path = METAWORLD_CELLS / f"{task}__BC__standard__s0.json"
     bc = json.loads(bc_path.read_text()) if bc_path.exists() else None
     lines = [
-        f"## DART on MetaWorld {task} (seed 0)",
+        f"## DART and MOReL on MetaWorld {task} (seed 0)",
         "",
         "Mean return (success rate at the final step) over 30 episodes per mix-noise level on "
-        "observations and actions, evaluation seed 100000, standard normalization, the paper's "
-        "optimizer. BC: the stored `metaworld_noise` cell (8 demos = 4000 labels, 1500 epochs). "
-        "DART: 2 of those demos, then 3 rounds of 2 noise-injected expert episodes (4000 "
-        "labels), each round retrained for 6000 gradient steps.",
+        "observations and actions, evaluation seed 100000, standard normalization. BC: the "
+        "stored `metaworld_noise` cell (8 demos = 4000 labels, 1500 epochs = 6000 gradient "
+        "steps, the paper's optimizer). DART (the paper's optimizer): 2 of those demos, then 3 "
+        "rounds of 2 noise-injected expert episodes (4000 labels), each round retrained for "
+        "6000 gradient steps. MOReL: the 8 demos with their rewards, package defaults (300 "
+        "model and BC-initialization steps, 20480 PPO steps); MOReL-fit6000: 6000 of those "
+        "steps.",
         "",
         *md_head("method", *(f"{level:g}" for level in METAWORLD_LEVELS), "train time (s)"),
     ]
@@ -191,11 +210,21 @@ def _metaworld_lines(task: str, cells: list[dict[str, Any]]) -> list[str]:
 
     if bc is not None:
         lines.append(row("BC", bc["evaluations"]["mix"], bc["train_seconds"]))
-    for cell in cells:
-        traces = ", ".join(f"{h['noise_trace']:.2g}" for h in cell["dart_history"])
-        lines.append(row("DART", cell["mix"], cell["train_seconds"]))
-        lines += ["", f"DART's tr Sigma per round: {traces} (raw action units squared)."]
-    return lines
+    notes = []
+    for cell in sorted(cells, key=lambda c: METAWORLD_METHODS.index(c["cell"]["method"])):
+        method = cell["cell"]["method"]
+        lines.append(row(method, cell["mix"], cell["train_seconds"]))
+        if "dart_history" in cell:
+            traces = ", ".join(f"{h['noise_trace']:.2g}" for h in cell["dart_history"])
+            notes.append(f"{method}'s tr Sigma per round: {traces} (raw action units squared).")
+        if "morel" in cell:
+            m = cell["morel"]
+            notes.append(
+                f"{method}: pessimistic-MDP return {m.get('model_return', float('nan')):.0f}, "
+                f"halt rate {m.get('halt_rate', float('nan')):.2f} over PPO's last episodes, "
+                f"USAD threshold {m['threshold']:.3g}."
+            )
+    return [*lines, "", *(f"- {note}" for note in notes)]
 
 
 def _fmt(values: list[float]) -> str:
@@ -348,12 +377,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run")
-    run.add_argument("--methods", nargs="*", default=list(METHODS), choices=METHODS)
+    run.add_argument(
+        "--methods",
+        nargs="*",
+        default=None,
+        choices=sorted({*METHODS, *METAWORLD_METHODS}),
+        help=f"default: {' '.join(METHODS)}; with --metaworld {' '.join(METAWORLD_METHODS)}",
+    )
     run.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
     run.add_argument("--out", default=None, help="cell folder (default results/dart_morel)")
     run.add_argument("--quick", action="store_true", help="tiny budgets, seed 0, 10 episodes")
     run.add_argument(
-        "--metaworld", nargs="*", default=None, choices=METAWORLD_TASKS, help="DART on MetaWorld"
+        "--metaworld",
+        nargs="*",
+        default=None,
+        choices=METAWORLD_TASKS,
+        help="DART and MOReL on these MetaWorld tasks (none named: all three)",
     )
     run.add_argument("--data-dir", default=str(DATA_DIR), help="MetaWorld demo cache")
     report = sub.add_parser("report")
@@ -362,15 +401,21 @@ def main() -> None:
     out = Path(args.out or (QUICK_OUT if getattr(args, "quick", False) else OUT))
     if args.command == "run" and args.metaworld is not None:
         tasks = args.metaworld or METAWORLD_TASKS
-        cells = [Cell(task, "DART", "standard", 0) for task in tasks]
+        methods = args.methods or METAWORLD_METHODS
+        if not set(methods) <= set(METAWORLD_METHODS):
+            parser.error(f"with --metaworld, --methods must be among {METAWORLD_METHODS}")
+        cells = [Cell(task, method, "standard", 0) for task in tasks for method in methods]
         run = functools.partial(run_metaworld_cell, quick=args.quick, data_dir=Path(args.data_dir))
         run_cells(cells, run, out)
     elif args.command == "run":
+        methods = args.methods or METHODS
+        if not set(methods) <= set(METHODS):
+            parser.error(f"--methods must be among {METHODS} (without --metaworld)")
         seeds = [0] if args.quick else args.seeds
         cells = [
             Cell(TASK, method, "standard", seed)
             for seed in seeds
-            for method in args.methods
+            for method in methods
             if method != "expert" or seed == seeds[0]
         ]
         run_cells(cells, functools.partial(run_cell, quick=args.quick), out)

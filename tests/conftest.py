@@ -10,13 +10,11 @@ import torch
 
 from sb3_decil import Demos, ImitationPolicy, IntersectionExpert
 from sb3_decil.envs import INTERSECTION_ID
-from tests.helpers import POLICY_FACTORIES
+from tests.helpers import INTERSECTION_EPOCHS, INTERSECTION_NETWORK, POLICY_FACTORIES
 
 # One intra-op thread: these networks are small, and with 2 OpenMP threads on a 2-core machine
 # any other busy process makes every step spin-wait (measured: 230 ms instead of 11 ms).
 torch.set_num_threads(1)
-
-
 
 
 @pytest.fixture(scope="session")
@@ -35,15 +33,20 @@ _trained: dict[str, ImitationPolicy] = {}
 
 @pytest.fixture(scope="session")
 def trained_policy(intersection_env, intersection_demos) -> Callable[[str], ImitationPolicy]:
-    """``trained_policy(name)``: the named policy with default settings, trained once on the
-    10 demos (seed 0) and cached for the whole session."""
+    """``trained_policy(name)``: the named policy with the authors' Intersection networks,
+    trained once on the 10 demos (seed 0) for :data:`INTERSECTION_EPOCHS` epochs (MOReL: its
+    default budget, which also sizes its model fit) and cached for the whole session."""
 
     def get(name: str) -> ImitationPolicy:
         if name not in _trained:
             policy = POLICY_FACTORIES[name](
-                intersection_env.observation_space, intersection_env.action_space, seed=0
+                intersection_env.observation_space,
+                intersection_env.action_space,
+                seed=0,
+                **INTERSECTION_NETWORK,
             )
-            policy.learn_from_demos(intersection_demos)
+            epochs = None if name == "MOReL" else INTERSECTION_EPOCHS
+            policy.learn_from_demos(intersection_demos, n_epochs=epochs)
             _trained[name] = policy
         return _trained[name]
 

@@ -15,6 +15,14 @@ from sb3_decil.data import TransitionBatch
 TINY = {"hidden_dim": 16, "n_layers": 2}
 """Small networks for tests that do not need a trained policy."""
 
+INTERSECTION_NETWORK = {"hidden_dim": 64, "n_layers": 2}
+"""The authors' Intersection networks (the package default, 4x256, is sized for MetaWorld)."""
+INTERSECTION_EPOCHS = 2000
+"""Gradient steps on the 200 demo transitions (one batch per epoch). Measured with the
+networks above (seed 0; 100 case-1 episodes from seed 10000, expert 14.98): every supervised
+policy and DART 14.4-15.2 and 1.5-2.2 above a goal-only controller on 200 paired episodes,
+5-23 s each; the default 6000 steps gave 13.5-15.1 at three times the cost."""
+
 POLICY_FACTORIES: dict[str, Callable[..., ImitationPolicy]] = {
     "BC": lambda obs_space, act_space, **kw: BC(obs_space, act_space, **kw),
     "DeCIL": lambda obs_space, act_space, **kw: DeCIL(obs_space, act_space, **kw),

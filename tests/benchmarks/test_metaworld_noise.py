@@ -31,12 +31,17 @@ def test_metaworld_noise_quick_mode_runs_and_resumes(tmp_path):
         str(out),
         "--data-dir",
         str(data),
+        "--normalizations",
+        "paper-jittered",  # test_reproduce.py runs the smoke run of "standard"
     ]
     run = {"capture_output": True, "text": True, "timeout": 600, "cwd": BENCHMARKS.parent}
     first = subprocess.run(command, **run)
     assert first.returncode == 0, first.stderr[-3000:]
     cells = sorted((out / "cells").glob("*.json"))
-    assert len(cells) == 6  # BC and DeCIL x standard, paper and paper-jittered normalization
+    assert [c.name for c in cells] == [
+        "drawer-close-v3__BC__paper-jittered__s0.json",
+        "drawer-close-v3__DeCIL__paper-jittered__s0.json",
+    ]
     cell = json.loads(cells[0].read_text())
     rows = cell["evaluations"]["mix"]
     assert [row["level"] for row in rows] == [0.0, 1e-4]
@@ -46,7 +51,7 @@ def test_metaworld_noise_quick_mode_runs_and_resumes(tmp_path):
     assert "drawer-close-v3" in report and "(paper, v2)" in report
     assert (out / "metaworld_noise_drawer-close-v3.png").stat().st_size > 0
     second = subprocess.run(command, **run)
-    assert second.returncode == 0 and "6 done, 0 to run" in second.stdout
+    assert second.returncode == 0 and "2 done, 0 to run" in second.stdout
 
 
 def test_plan_puts_the_first_seed_first_and_filters_normalizations():

@@ -7,15 +7,17 @@ import pytest
 import torch
 
 from sb3_decil import DeCIL
-from tests.helpers import TINY, box_space
+from tests.helpers import INTERSECTION_EPOCHS, INTERSECTION_NETWORK, TINY, box_space
 
 
 @pytest.fixture(scope="module")
 def held_out_decil(intersection_env, intersection_demos):
-    """DeCIL trained on 8 episodes; the other 2 are held out."""
+    """DeCIL (the authors' Intersection networks) trained on 8 episodes; the other 2 are held
+    out."""
     train, val = intersection_demos.split(val_episodes=2)
-    policy = DeCIL(intersection_env.observation_space, intersection_env.action_space, seed=0)
-    policy.learn_from_demos(train)
+    spaces = (intersection_env.observation_space, intersection_env.action_space)
+    policy = DeCIL(*spaces, seed=0, **INTERSECTION_NETWORK)
+    policy.learn_from_demos(train, n_epochs=INTERSECTION_EPOCHS)
     return policy, val
 
 
@@ -52,7 +54,8 @@ def test_denoiser_beats_its_inputs_and_an_input_blind_denoiser_on_held_out_episo
 @pytest.mark.parametrize("residual", ["state", "next_state", "none"])
 def test_residual_adds_the_correction_to_what_it_names(held_out_decil, residual):
     trained, val = held_out_decil
-    policy = DeCIL(trained.observation_space, trained.action_space, residual=residual, seed=0)
+    spaces = (trained.observation_space, trained.action_space)
+    policy = DeCIL(*spaces, residual=residual, seed=0, **INTERSECTION_NETWORK)
     policy.load_state_dict(trained.state_dict())
     obs = policy.obs_normalizer(torch.as_tensor(val.observations[:5]))
     corrupted = torch.randn(5, 4)

@@ -19,9 +19,9 @@ from tests.helpers import POLICY_FACTORIES
 NAMES = sorted(POLICY_FACTORIES)
 EVAL_EPISODES = 100
 EVAL_SEED = 10_000
-# Measured on this setup (10 demos, seed 0; 100 case-1 episodes from seed 10000):
-# expert 14.98 +- 0.60, BC 13.73 +- 0.57, DeCIL 14.11 +- 0.58, DeCIL-joint 14.69 +- 0.58,
-# a zero-action policy ~ -0.5.
+# Measured on this setup (10 demos, seed 0; 100 case-1 episodes from seed 10000; the policies
+# of conftest.trained_policy): expert 14.98 +- 0.60, BC 14.50, DeCIL 15.19, NoisyBC 14.38 (the
+# lowest), a zero-action policy ~ -0.5.
 # A policy passes if it is within MARGIN of the expert measured on the same episodes.
 MARGIN = 2.5
 
@@ -122,8 +122,8 @@ class _GoalOnly:
 @pytest.mark.parametrize("name", NAMES)
 def test_beats_a_goal_only_controller_on_the_same_episodes(name, trained_policy):
     """Paired per episode on the same 200 seeded episodes, the policy out-scores a controller
-    that ignores the human. Measured: BC +0.99 (paired SEM 0.26), the expert +2.09, and BC
-    trained on zeroed observations -2.75."""
+    that ignores the human. Measured: BC +1.62 (paired SEM 0.20), NoisyBC +1.48 (the lowest),
+    the expert +2.09, and BC (4x256) trained on zeroed observations -2.75."""
     policy = trained_policy(name)
     ours = evaluate(policy, INTERSECTION_ID, 200, seed=EVAL_SEED).returns
     goal_only = evaluate(_GoalOnly(), INTERSECTION_ID, 200, seed=EVAL_SEED).returns
