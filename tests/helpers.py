@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -73,3 +76,17 @@ def random_batch(obs_dim: int = 4, act_dim: int = 2, n: int = 64, seed: int = 0)
         act=torch.randn(n, act_dim, generator=g),
         next_obs=torch.randn(n, obs_dim, generator=g),
     )
+
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+
+
+def run_module(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
+    """``python -m <args>`` from the repository root; fails the test with its stderr unless it
+    exits 0."""
+    done = subprocess.run(
+        [sys.executable, "-m", *args], cwd=REPOSITORY, capture_output=True, text=True,
+        timeout=timeout,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    return done

@@ -2,21 +2,13 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 
-from benchmarks.common import BENCHMARKS
+from tests.helpers import run_module
 
 
 def _run(*args: str, timeout: int = 300) -> str:
-    command = [sys.executable, "-m", *args]
-    done = subprocess.run(
-        command, capture_output=True, text=True, timeout=timeout, cwd=BENCHMARKS.parent
-    )
-    assert done.returncode == 0, done.stderr[-3000:]
-    return done.stdout
+    return run_module(*args, timeout=timeout).stdout
 
 
 def test_intersection_speed_quick(tmp_path):

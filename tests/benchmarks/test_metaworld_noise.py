@@ -4,54 +4,39 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 from gymnasium import spaces
 
 from benchmarks import metaworld_noise as mw
-from benchmarks.common import BENCHMARKS, RESULTS, Cell
+from benchmarks.common import RESULTS, Cell
 from benchmarks.metaworld_setup import HAND_DIMS, VARIANTS, make_policy
 from benchmarks.report import Entry, Key
+from tests.helpers import run_module
 
 
 @pytest.mark.slow
-def test_metaworld_noise_quick_mode_runs_and_resumes(tmp_path):
+def test_metaworld_noise_quick_mode_runs_and_resumes(quick_reproduction):
     pytest.importorskip("metaworld")
-    out, data = tmp_path / "out", tmp_path / "data"
-    command = [
-        sys.executable,
-        "-m",
-        "benchmarks.metaworld_noise",
-        "run",
-        "--quick",
-        "--out",
-        str(out),
-        "--data-dir",
-        str(data),
-        "--normalizations",
-        "paper-jittered",  # test_reproduce.py runs the smoke run of "standard"
-    ]
-    run = {"capture_output": True, "text": True, "timeout": 600, "cwd": BENCHMARKS.parent}
-    first = subprocess.run(command, **run)
-    assert first.returncode == 0, first.stderr[-3000:]
+    out = quick_reproduction.out / "metaworld_noise"
     cells = sorted((out / "cells").glob("*.json"))
-    assert [c.name for c in cells] == [
-        "drawer-close-v3__BC__paper-jittered__s0.json",
-        "drawer-close-v3__DeCIL__paper-jittered__s0.json",
+    assert [c.name for c in cells] == [  # the smoke run's normalization (benchmarks.reproduce)
+        "drawer-close-v3__BC__standard__s0.json",
+        "drawer-close-v3__DeCIL__standard__s0.json",
     ]
     cell = json.loads(cells[0].read_text())
     rows = cell["evaluations"]["mix"]
     assert [row["level"] for row in rows] == [0.0, 1e-4]
     assert all(row["n_episodes"] == 3 for row in rows)
-    assert "benchmarks.metaworld_noise run --quick" in cell["provenance"]["command"]
+    assert "benchmarks.metaworld_noise run" in cell["provenance"]["command"]
+    assert "--quick" in cell["provenance"]["command"]
     report = (out / "metaworld_noise.md").read_text()
     assert "drawer-close-v3" in report and "(paper, v2)" in report
     assert (out / "metaworld_noise_drawer-close-v3.png").stat().st_size > 0
-    second = subprocess.run(command, **run)
-    assert second.returncode == 0 and "2 done, 0 to run" in second.stdout
+    command = ["benchmarks.metaworld_noise", "run", "--quick", "--out", str(out)]
+    second = run_module(*command, "--normalizations", "standard")
+    assert "2 done, 0 to run" in second.stdout
 
 
 def test_plan_puts_the_first_seed_first_and_filters_normalizations():

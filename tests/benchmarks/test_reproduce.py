@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 
 import pytest
 
@@ -33,17 +32,12 @@ def test_a_failing_step_stops_the_run_with_its_name(tmp_path):
 
 
 @pytest.mark.slow
-def test_quick_reproduction_writes_every_result(tmp_path):
-    done = subprocess.run(
-        [sys.executable, "-m", "benchmarks.reproduce", "--quick", "--workers", "1",
-         "--out", str(tmp_path)],
-        cwd=BENCHMARKS.parent, capture_output=True, text=True, timeout=1200,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-3000:]
+def test_quick_reproduction_writes_every_result(quick_reproduction):
+    tmp_path, stdout = quick_reproduction
     for step in reproduce.STEPS:
         for name in step.outputs:
             assert step.written(tmp_path, name).exists(), name
-    assert f"reproduced {len(reproduce.STEPS)} studies" in done.stdout
+    assert f"reproduced {len(reproduce.STEPS)} studies" in stdout
     tables = (tmp_path / "intersection_tables.md").read_text()
     for heading in ("## case 1", "## case 2", "## case 3"):
         assert heading in tables

@@ -3,19 +3,17 @@ independently; the verdicts compare a curve with the paper's."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
+import pytest
 import torch
 
 from benchmarks import sensitivity
+from tests.helpers import run_module
 
 
-def test_quick_run_writes_the_report_and_resumes(tmp_path):
-    command = [sys.executable, "-m", "benchmarks.sensitivity", "--quick", "--out", str(tmp_path)]
-    first = subprocess.run(command, capture_output=True, text=True, timeout=300)
-    assert first.returncode == 0, first.stderr[-3000:]
+@pytest.mark.slow
+def test_quick_run_writes_the_report_and_resumes(quick_reproduction):
+    tmp_path = quick_reproduction.out
     for suffix in ("md", "csv", "png"):
         assert (tmp_path / f"sensitivity_ratio.{suffix}").stat().st_size > 0
     report = (tmp_path / "sensitivity_ratio.md").read_text()
@@ -26,8 +24,7 @@ def test_quick_run_writes_the_report_and_resumes(tmp_path):
     assert csv[0].startswith("sigma,protocol,rho_mean") and len(csv) == 1 + 3 * (
         len(sensitivity.MEASURES) + len(sensitivity.SIGMA_S_MEASURES)
     )
-    second = subprocess.run(command, capture_output=True, text=True, timeout=300)
-    assert second.returncode == 0, second.stderr[-3000:]
+    second = run_module("benchmarks.sensitivity", "--quick", "--out", str(tmp_path))
     assert "training" not in second.stdout and "1 done, 0 to run" in second.stdout
 
 

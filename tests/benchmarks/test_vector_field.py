@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
+import pytest
 
 from benchmarks import vector_field
 
 
-def test_quick_run_writes_the_figure_and_the_distances(tmp_path):
-    command = [sys.executable, "-m", "benchmarks.vector_field", "--quick", "--out", str(tmp_path)]
-    done = subprocess.run(command, capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
+@pytest.mark.slow
+def test_quick_run_writes_the_figure_and_the_distances(quick_reproduction):
+    tmp_path = quick_reproduction.out
     assert (tmp_path / "vector_field.png").stat().st_size > 10_000
     report = (tmp_path / "vector_field.md").read_text()
     assert "| f only |" in report and "| f + d |" in report and "100 epochs" in report
