@@ -6,7 +6,7 @@ Trains ``DiffusionPolicy`` exactly as the benchmark cell does for each epoch bud
 prints a markdown table of return (final-step success).
 
     python -m benchmarks.diffusion_check [--task coffee-pull-v3] [--epochs 1500 4500]
-    python -m benchmarks.diffusion_check --quick    # 3 demos, 5 epochs, 2 episodes (< 1 min)
+    python -m benchmarks.diffusion_check --quick    # 3 demos, 5 epochs, 1 episode (< 1 min)
 """
 
 from __future__ import annotations
@@ -27,11 +27,11 @@ def main() -> None:
     parser.add_argument("--data-dir", default=str(DATA_DIR), help="demo cache")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument(
-        "--quick", action="store_true", help="3 demos, 5 epochs, 2 and 5 DDIM steps, 2 episodes"
+        "--quick", action="store_true", help="3 demos, 5 epochs, 2 and 5 DDIM steps, 1 episode"
     )
     args = parser.parse_args()
     if args.quick:
-        args.epochs, args.inference_steps, args.episodes = [5], [2, 5], 2
+        args.epochs, args.inference_steps, args.episodes = [5], [2, 5], 1
     single_thread()
     cell = Cell(args.task, "DiffusionPolicy", "standard", seed=0)
 

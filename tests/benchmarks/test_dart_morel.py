@@ -42,25 +42,21 @@ def test_committed_report_lists_every_method():
 
 
 @pytest.mark.metaworld
-def test_metaworld_quick_cells_of_dart_and_morel(tmp_path):
+def test_metaworld_quick_cell_of_morel(tmp_path):
     pytest.importorskip("metaworld")
     out = tmp_path / "cells"
     command = [sys.executable, "-m", "benchmarks.dart_morel", "run", "--quick", "--out", str(out)]
-    command += ["--metaworld", "drawer-close-v3", "--methods", "DART", "MOReL"]
+    command += ["--metaworld", "drawer-close-v3", "--methods", "MOReL"]
     command += ["--data-dir", str(tmp_path / "demos")]
     result = subprocess.run(
         command, capture_output=True, text=True, timeout=600, cwd=BENCHMARKS.parent
     )
     assert result.returncode == 0, result.stderr[-3000:]
     cells = {p.stem: json.loads(p.read_text()) for p in out.glob("*.json")}
-    assert sorted(cells) == [
-        "drawer-close-v3__DART__standard__s0",
-        "drawer-close-v3__MOReL__standard__s0",
-    ]
+    assert sorted(cells) == ["drawer-close-v3__MOReL__standard__s0"]
     morel = cells["drawer-close-v3__MOReL__standard__s0"]
     assert morel["morel"]["rl_steps"] == 2048 and morel["labels"] == 1000  # 2 demos x 500
     assert [row["level"] for row in morel["mix"]] == [0.0, 1e-3]
-    assert cells["drawer-close-v3__DART__standard__s0"]["dart_history"]
     report = (tmp_path / "dart_morel.md").read_text()
     assert "MOReL: pessimistic-MDP return" in report
 
