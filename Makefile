@@ -41,8 +41,10 @@ $(IMITATION_VENV)/.installed: $(IMITATION_PY) $(PACKAGE_FILES)
 demo: $(VENV)/.installed-demo
 	$(VENV)/bin/sb3-decil demo --out runs/demo
 
+# TEST_WORKERS pytest-xdist workers, each test file on one of them (tests/conftest.py)
+TEST_WORKERS ?= 2
 test: $(VENV)/.installed-test
-	$(PY) -m pytest -p no:cacheprovider
+	$(PY) -m pytest -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup
 
 test-imitation: $(IMITATION_VENV)/.installed
 	$(IMITATION_PY) -m pip freeze | grep -iE "^(imitation|gymnasium|stable.baselines3|torch)=="

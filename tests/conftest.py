@@ -17,6 +17,17 @@ from tests.helpers import INTERSECTION_EPOCHS, INTERSECTION_NETWORK, POLICY_FACT
 torch.set_num_threads(1)
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Under ``pytest -n N --dist loadgroup`` (``make test``), keep each test file on one
+    worker, so that its module and session fixtures (trained policies, demos) are built once,
+    and every test of the session's smoke reproduction (``quick_reproduction``) on one."""
+    for item in items:
+        uses_reproduction = "quick_reproduction" in getattr(item, "fixturenames", ())
+        group = "reproduction" if uses_reproduction else item.path.stem
+        item.add_marker(pytest.mark.xdist_group(group))
+
+
 @pytest.fixture(scope="session")
 def intersection_env() -> gym.Env:
     return gym.make(INTERSECTION_ID)
