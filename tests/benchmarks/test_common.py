@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+import shlex
 import subprocess
 import sys
 from dataclasses import asdict
@@ -47,7 +48,7 @@ def test_new_cells_carry_provenance(tmp_path):
     assert stored["cell"] == asdict(CELLS[0]) and stored["value"] == 6
     assert stored["wall_seconds"] >= 0
     origin = stored["provenance"]
-    assert "pytest" in origin["command"]
+    assert origin["command"] == shlex.join(sys.orig_argv)  # this process's own command line
     if (BENCHMARKS.parent / ".git").exists():
         assert re.fullmatch("[0-9a-f]{40}", origin["git_commit"])
         assert isinstance(origin["git_dirty"], bool)
