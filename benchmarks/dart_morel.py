@@ -271,20 +271,29 @@ Paired per seed (same demos, same evaluation episodes), method minus BC, case 1 
   0.43 / 1.00, so only the MOReL-vs-BC and the DART-vs-BC case-2 differences, positive on all
   three seeds, are more than noise.
 
-## Findings (MetaWorld drawer-close-v3, DART)
+## Findings (MetaWorld, DART and MOReL, seed 0)
 
-- DART ties BC at every mix-noise level (4237 vs 4239 clean, 3600 vs 3583 at 0.03; both
-  collapse at 0.1) with the same 4000 labels, at ~4x the training time (4 retrainings).
-- It hardly injected noise: the scripted MetaWorld expert is deterministic and smooth, so even
-  the held-out error of BC trained on 2 demos was tr Sigma ~1e-5; only the last round ran
-  with tr Sigma 0.16. Where the learner's error on expert states is ~0, DART has nothing to
-  inject; at level 0.1 (a tenth of every observation and action replaced by a random draw)
-  both policies fail, and DART's data did not change that.
-- Not run: DART on button-press-topdown and coffee-pull, DART under the full noise protocol
-  of `metaworld_noise` (10 mix levels and the Gaussian sweep), more seeds, and MOReL on
-  MetaWorld (a 39-dim state with 500-step episodes and contact dynamics is a much harder model
-  than Intersection's; with 8 demos the USAD would halt almost everywhere, and PPO's budget
-  would have to grow by orders of magnitude; not attempted).
+- **DART ties BC on all three tasks** with the same 4000 labels, at ~4-7x the training time (4
+  retrainings; 479-1203 s on a shared machine). Clean / mix 0.03: drawer-close 4237 / 3600 vs
+  BC 4239 / 3583; button-press-topdown 3547 / 3504 vs 3597 / 3463; coffee-pull 3152 / 152 vs
+  2834 / 42 (coffee-pull's +318 clean is 0.83 vs 0.67 success over 30 episodes, one seed: not
+  more than noise). Both collapse at 0.1 wherever BC does.
+- **DART hardly injects noise on MetaWorld**: the scripted expert is deterministic and smooth,
+  so even the held-out error of BC trained on 2 demos gives tr Sigma ~1e-5 in the first
+  rounds (0.16-0.82 only in the last). Where the learner's error on expert states is ~0, DART
+  has nothing to inject, and its data is BC's.
+- **MOReL runs on MetaWorld (2-6 min of training) but does not work there with the defaults
+  that work on Intersection**, and we did not tune it. Clean return (success): drawer-close
+  4124 (0.73) vs BC 4239 (1.00); button-press-topdown 948 (0.03) vs 3597 (0.90); coffee-pull
+  179 (0.07) vs 2834 (0.67). Why: USAD never halts. The largest ensemble disagreement on
+  the demos is 3e-4 to 5e-4 (normalized units; 0.04 on
+  Intersection), and PPO's episodes in the pessimistic MDP ended in HALT 0% of the time, so
+  there is no pessimism and PPO (20480 steps from the BC initialization) follows the learned
+  model's errors away from the demos. Fitting the models and the BC initialization for 6000
+  steps (BC's budget; MOReL-fit6000, drawer-close only) made it worse (491, 0.17): a tighter
+  ensemble (threshold 4e-5) still never halted.
+- Not run: more seeds, DART and MOReL under the Gaussian sweep of `robustness`, and MOReL
+  with a tuned threshold or PPO budget on MetaWorld.
 """
 
 
