@@ -88,6 +88,29 @@ def build(method: str, env: gym.Env, seed: int, quick: bool) -> Any:
     }[method]()
 
 
+def train_dart(
+    policy: DART,
+    initial: Demos,
+    make_env: Any,
+    expert: Any,
+    rounds: tuple[int, int],
+    seed: int,
+    n_epochs: int | None,
+) -> list[dict[str, Any]]:
+    """DART's iteration 0 on the ``initial`` demos, then ``rounds`` = (iterations, episodes per
+    iteration) of noise-injected expert rollouts; returns its per-iteration history."""
+    policy.learn_from_demos(initial, n_epochs=n_epochs)
+    n_iterations, per_round = rounds
+    return policy.learn_from_expert(
+        make_env,
+        expert,
+        n_iterations=n_iterations,
+        episodes_per_iteration=per_round,
+        seed=seed,
+        n_epochs=n_epochs,
+    )
+
+
 def run_cell(cell: Cell, quick: bool) -> dict[str, Any]:
     """Train ``cell.method`` on seed ``cell.seed``'s demos (module docstring) and evaluate it."""
     env = gym.make(INTERSECTION_ID)
@@ -102,14 +125,14 @@ def run_cell(cell: Cell, quick: bool) -> dict[str, Any]:
     else:
         policy = build(cell.method, env, cell.seed, quick)
         if isinstance(policy, DART):
-            policy.learn_from_demos(demos.select_episodes(range(DART_INITIAL)), n_epochs=n_epochs)
-            info["dart_history"] = policy.learn_from_expert(
+            info["dart_history"] = train_dart(
+                policy,
+                demos.select_episodes(range(DART_INITIAL)),
                 lambda seed: gym.make(INTERSECTION_ID),
                 IntersectionExpert(),
-                n_iterations=rounds,
-                episodes_per_iteration=per_round,
-                seed=cell.seed,
-                n_epochs=n_epochs,
+                (rounds, per_round),
+                cell.seed,
+                n_epochs,
             )
             labels = len(policy.data)
         else:
@@ -149,14 +172,14 @@ def run_metaworld_cell(cell: Cell, quick: bool, data_dir: Path) -> dict[str, Any
     if cell.method == "DART":
         policy: Any = DART(*spaces, seed=cell.seed, **OPTIMIZER)  # 6000 steps per retraining
         rounds, per_round = (1, 1) if quick else (METAWORLD_ROUNDS, 2)
-        policy.learn_from_demos(train.select_episodes(range(2)), n_epochs=n_epochs)
-        info["dart_history"] = policy.learn_from_expert(
+        info["dart_history"] = train_dart(
+            policy,
+            train.select_episodes(range(2)),
             functools.partial(make_metaworld_env, cell.task),
             metaworld_expert(cell.task),
-            n_iterations=rounds,
-            episodes_per_iteration=per_round,
-            seed=cell.seed,
-            n_epochs=n_epochs,
+            (rounds, per_round),
+            cell.seed,
+            n_epochs,
         )
         labels = len(policy.data)
     else:
