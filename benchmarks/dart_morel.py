@@ -74,7 +74,8 @@ METAWORLD_CELLS = RESULTS / "metaworld_noise" / "cells"
 
 
 def build(method: str, env: gym.Env, seed: int, quick: bool) -> Any:
-    """The untrained policy of ``method`` (package defaults; quick: one PPO update)."""
+    """The untrained policy of ``method`` (package defaults; MOReL-fit6000: ``fit_steps=6000``;
+    quick: one PPO update)."""
     spaces = (env.observation_space, env.action_space)
     rl = {"rl_steps": 2048} if quick else {}
     return {
@@ -84,6 +85,7 @@ def build(method: str, env: gym.Env, seed: int, quick: bool) -> Any:
         "DART-alpha2": lambda: DART(*spaces, seed=seed, alpha=2.0),  # tr Sigma = 2 / 20
         "DART-DeCIL": lambda: DART(*spaces, seed=seed, learner="DeCIL"),
         "MOReL": lambda: MOReL(*spaces, seed=seed, **rl),
+        "MOReL-fit6000": lambda: MOReL(*spaces, seed=seed, fit_steps=6000, **rl),
         "MOReL-known-reward": lambda: MOReL(*spaces, seed=seed, reward="intersection", **rl),
     }[method]()
 
@@ -165,12 +167,15 @@ def run_metaworld_cell(cell: Cell, quick: bool, data_dir: Path) -> dict[str, Any
     train, _ = cell_demos(Cell(cell.task, "BC", cell.normalization, cell.seed), quick, data_dir)
     env = make_metaworld_env(cell.task, seed=cell.seed)
     spaces = (env.observation_space, env.action_space)
+    if cell.method == "DART":
+        policy: Any = DART(*spaces, seed=cell.seed, **OPTIMIZER)  # 6000 steps per retraining
+    else:
+        policy = build(cell.method, env, cell.seed, quick)
     env.close()
     n_epochs = 20 if quick else None  # None: each method's default budget
     info: dict[str, Any] = {}
     start = time.perf_counter()
     if cell.method == "DART":
-        policy: Any = DART(*spaces, seed=cell.seed, **OPTIMIZER)  # 6000 steps per retraining
         rounds, per_round = (1, 1) if quick else (METAWORLD_ROUNDS, 2)
         info["dart_history"] = train_dart(
             policy,
@@ -183,8 +188,6 @@ def run_metaworld_cell(cell: Cell, quick: bool, data_dir: Path) -> dict[str, Any
         )
         labels = len(policy.data)
     else:
-        fit = {"fit_steps": 6000} if cell.method == "MOReL-fit6000" else {}
-        policy = MOReL(*spaces, seed=cell.seed, **fit, **({"rl_steps": 2048} if quick else {}))
         policy.learn_from_demos(train, n_epochs=n_epochs)
         info["morel"] = policy.training_info
         labels = len(train)

@@ -292,7 +292,7 @@ def train(
                         f"the training loss became {entry['loss']} in epoch {epoch + 1}; the "
                         f"model keeps the weights of epoch {epoch} (lower the learning rate?)"
                     )
-                last_finite = _LastFinite(model)
+                last_finite.refresh()
                 if val_data is not None and (
                     (epoch + 1) % val_interval == 0 or epoch + 1 == n_epochs or stop
                 ):

@@ -10,6 +10,7 @@ import pytest
 
 from benchmarks import dart_morel
 from benchmarks.common import BENCHMARKS, RESULTS
+from tests.helpers import run_module
 
 
 def test_dart_morel_quick_run_and_report(tmp_path):
@@ -45,13 +46,11 @@ def test_committed_report_lists_every_method():
 def test_metaworld_quick_cell_of_morel(tmp_path):
     pytest.importorskip("metaworld")
     out = tmp_path / "cells"
-    command = [sys.executable, "-m", "benchmarks.dart_morel", "run", "--quick", "--out", str(out)]
-    command += ["--metaworld", "drawer-close-v3", "--methods", "MOReL"]
-    command += ["--data-dir", str(tmp_path / "demos")]
-    result = subprocess.run(
-        command, capture_output=True, text=True, timeout=600, cwd=BENCHMARKS.parent
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_module(
+        "benchmarks.dart_morel", "run", "--quick", "--out", str(out),
+        "--metaworld", "drawer-close-v3", "--methods", "MOReL",
+        "--data-dir", str(tmp_path / "demos"),
+    )  # fmt: skip
     cells = {p.stem: json.loads(p.read_text()) for p in out.glob("*.json")}
     assert sorted(cells) == ["drawer-close-v3__MOReL__standard__s0"]
     morel = cells["drawer-close-v3__MOReL__standard__s0"]
