@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import os
 import platform
 import resource
@@ -251,8 +252,16 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
     def filter_step() -> None:
         _, state[0] = policies["DeCIL filter"].predict(obs, state=state[0])
 
+    z = torch.zeros(1, bc.act_dim)  # a normalized action
+
+    def normalizers() -> Any:
+        with torch.inference_mode():
+            return bc.obs_normalizer(x), bc.action_normalizer.unnormalize(z)
+
     fns: dict[str, Callable[[], Any]] = {
         "raw BC": raw_bc,
+        "BC input checks": lambda: bc._check_observation(obs),
+        "BC normalizers": normalizers,
         "raw DeCIL": raw_decil,
         "DeCIL batch 8": lambda: decil.predict(obs8, deterministic=True),
         "DeCIL filter": filter_step,
@@ -265,10 +274,27 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
         _row("BC predict, one obs", t["BC"], "raw MLP forward", t["raw BC"], 1.3),
         _row("DeCIL predict, one obs", t["DeCIL"], "raw f then d", t["raw DeCIL"], 1.3),
         _row("DeCIL predict, batch of 8", t["DeCIL batch 8"], "one obs", t["DeCIL"], 1.2),
+        *_breakdown_rows(t),
     ]
     for name in ("DeCIL filter", "NoisyBC", "JointBC", "StableBC", "DiffusionPolicy"):
         rows.append(_row(f"{name} predict, one obs", t[name], "BC predict", t["BC"], None))
     return rows
+
+
+def _breakdown_rows(t: dict[str, float]) -> list[dict]:
+    """Where BC predict's time beyond the raw forward goes: its input checks (dtype, shape,
+    float32 cast, finiteness), the two normalizers, and the rest (``inference_mode``, numpy <->
+    torch, the clip to the action bounds, module calls), each as a share of the raw forward."""
+    rest = t["BC"] - t["raw BC"] - t["BC input checks"] - t["BC normalizers"]
+    parts = (
+        ("input checks", t["BC input checks"]),
+        ("normalize + unnormalize", t["BC normalizers"]),
+        ("the rest (inference_mode, numpy <-> torch, clip, module calls)", rest),
+    )
+    return [
+        _row(f"BC predict overhead: {what}", seconds, "raw MLP forward", t["raw BC"], None)
+        for what, seconds in parts
+    ]
 
 
 def evaluation_rows(demos: Any, spaces: tuple[Any, Any], quick: bool) -> list[dict]:
@@ -312,10 +338,11 @@ def evaluation_rows(demos: Any, spaces: tuple[Any, Any], quick: bool) -> list[di
 
 
 def rss_rows(quick: bool) -> list[dict]:
-    """Peak RSS of a fresh process that imports everything, and of one that also trains DeCIL
-    on the 4000 transitions (``--rss-child``)."""
+    """Peak RSS of a fresh process that imports everything, of one that also trains DeCIL on
+    the 4000 transitions, and of one that does what a MetaWorld study cell does (that
+    training, then evaluation on 10 envs at two noise levels) (``--rss-child``)."""
     peaks = {}
-    for what in ("import", "train"):
+    for what in RSS_CHILDREN:
         done = subprocess.run(
             [sys.executable, "-m", "benchmarks.speed", "--rss-child", what]
             + (["--quick"] if quick else []),
@@ -332,19 +359,115 @@ def rss_rows(quick: bool) -> list[dict]:
             "floor": f"imports alone {peaks['import']:.0f} MiB",
             "ratio": f"+{peaks['train'] - peaks['import']:.1f} MiB",
             "goal": "reported",
-        }
+        },
+        {
+            "what": "peak RSS of a MetaWorld study cell's process (that training, then "
+            "evaluation on 10 envs)",
+            "ours": f"{peaks['cell']:.0f} MiB",
+            "floor": f"imports alone {peaks['import']:.0f} MiB",
+            "ratio": f"+{peaks['cell'] - peaks['import']:.1f} MiB",
+            "goal": "reported (a study on N workers: N such processes and a driver)",
+        },
     ]
 
 
+RSS_CHILDREN = ("import", "train", "cell")
+
+
 def rss_child(what: str, quick: bool) -> None:
+    import functools
+
     from sb3_decil import DeCIL
+    from sb3_decil.envs.metaworld import make_metaworld_env
+    from sb3_decil.evaluation import evaluate_under_noise
 
     single_thread()
     demos = metaworld_demos()
     spaces = metaworld_spaces()
-    if what == "train":
-        DeCIL(*spaces, seed=0).learn_from_demos(demos, n_epochs=2 if quick else 20)
+    if what in ("train", "cell"):
+        policy = DeCIL(*spaces, seed=0)
+        policy.learn_from_demos(demos, n_epochs=2 if quick else 20)
+    if what == "cell":
+        env = functools.partial(make_metaworld_env, TASK)
+        evaluate_under_noise(policy, env, (0.0, 1e-2), n_episodes=10, n_envs=10)
     print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+
+
+def reproduction_plans() -> dict[str, list[Any]]:
+    """The cells that ``make reproduce`` runs, per pooled study (each study's default plan)."""
+    from benchmarks import ablation, intersection_tables, metaworld_noise
+
+    return {
+        "metaworld_noise": metaworld_noise.plan(metaworld_noise.TASKS, (0, 1, 2), sigma_sweep=True),
+        "intersection_tables": intersection_tables.plan(
+            intersection_tables.DEMO_COUNTS, intersection_tables.METHODS
+        ),
+        "ablation": ablation.plan(ablation.TASKS, 3),
+    }
+
+
+def reproduction_rows() -> list[dict]:
+    """Process time of ``make reproduce``'s cells: stored cells by their ``wall_seconds``
+    (training seconds for cells that predate it: a lower bound), missing ones estimated by
+    the mean of the stored cells of the same method (in the same study, else in any)."""
+    from benchmarks.common import cell_path
+
+    plans = reproduction_plans()
+    stored = {
+        module: {
+            cell: json.loads(cell_path(RESULTS / module / "cells", cell).read_text())
+            for cell in cells
+            if cell_path(RESULTS / module / "cells", cell).exists()
+        }
+        for module, cells in plans.items()
+    }
+
+    def seconds(result: dict[str, Any]) -> float:
+        if result.get("wall_seconds"):
+            return float(result["wall_seconds"])
+        if "train_seconds" in result:
+            return float(result["train_seconds"])
+        return float(sum(run.get("train_seconds", 0.0) for run in result.get("runs", ())))
+
+    by_method: dict[tuple[str, str], list[float]] = {}
+    for module, results in stored.items():
+        for cell, result in results.items():
+            by_method.setdefault((module, cell.method), []).append(seconds(result))
+            by_method.setdefault(("*", cell.method), []).append(seconds(result))
+    every = [t for (module, _), times in by_method.items() if module == "*" for t in times]
+    rows, total = [], 0.0
+    for module, cells in plans.items():
+        known = sum(seconds(result) for result in stored[module].values())
+        estimate = 0.0
+        for cell in cells:
+            if cell not in stored[module]:
+                times = by_method.get((module, cell.method)) or by_method.get(
+                    ("*", cell.method), every
+                )
+                estimate += float(np.mean(times))
+        total += known + estimate
+        rows.append(
+            {
+                "what": f"`make reproduce`, {module}: {len(cells)} cells",
+                "ours": f"{(known + estimate) / 3600:.1f} process-h",
+                "floor": f"{len(stored[module])} stored ({known / 3600:.1f} h), "
+                f"{len(cells) - len(stored[module])} estimated ({estimate / 3600:.1f} h)",
+                "ratio": "–",
+                "goal": "–",
+            }
+        )
+    wall = total / 2
+    rows.append(
+        {
+            "what": "`make reproduce` on 2 cores (process time / 2: perfect packing, a lower "
+            "bound; Fig. 1 and Fig. 2 add minutes)",
+            "ours": f"{wall / 3600:.1f} h wall",
+            "floor": f"{total / 3600:.1f} process-h",
+            "ratio": "–",
+            "goal": f"< 2 h ({'met' if wall < 7200 else 'not met'})",
+        }
+    )
+    return rows
 
 
 def batched_rows(
@@ -402,7 +525,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="few repeats and epochs (~1 min)")
     parser.add_argument("--out", type=Path, default=None, help="default: results/, not --quick")
-    parser.add_argument("--rss-child", choices=("import", "train"), help=argparse.SUPPRESS)
+    parser.add_argument("--rss-child", choices=RSS_CHILDREN, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.rss_child:
         rss_child(args.rss_child, args.quick)
@@ -417,6 +540,7 @@ def main() -> None:
     rows += predict_rows(demos, spaces, repeats, number)
     rows += evaluation_rows(demos, spaces, args.quick)
     rows += rss_rows(args.quick)
+    rows += reproduction_rows()
     k = 4 if args.quick else 10
     runs, *intersection = intersection_runs(k)
     rows += batched_rows(
@@ -450,6 +574,11 @@ def main() -> None:
         "",
         *md_head("what", "ours", "floor in the same run", "ratio", "goal"),
         *(md_row(r["what"], r["ours"], r["floor"], r["ratio"], r["goal"]) for r in rows),
+        "",
+        "GPU: not measured. No device machine was lent to this issue, so the goal of the "
+        "whole reproduction in < 20 min on one GPU machine is open; `device=\"auto\"` runs "
+        "training and evaluation on CUDA when present (data moved once, losses summed on the "
+        "device).",
         "",
         f"imitation's BC: {'measured above' if importlib.util.find_spec('imitation') else 'not installed here, row skipped'}.",
         "",
