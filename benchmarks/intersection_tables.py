@@ -16,9 +16,10 @@ every supervised method, every other setting the package default (6000 gradient 
 StableBC model-free with ``controlled_dims=(0, 1)`` as the paper; DeCIL as the paper writes it
 (``state_only``) and as the authors ran it (``joint``); MOReL with its package defaults (it
 also sees the demos' rewards). DART gets the same number of expert labels as the others: the
-first ``max(1, n // 5)`` demos, then up to 4 rounds of noise-injected expert episodes. BC and
-DeCIL train their 10 runs as one batched model (``sb3_decil.batched.learn_many``), the other
-methods one run after another. The ``Expert`` cell evaluates the demonstrator on
+first ``max(1, n // 5)`` demos, then up to 4 rounds of noise-injected expert episodes. BC,
+NoisyBC, JointBC and DeCIL train their 10 runs as one batched model
+(``sb3_decil.batched.learn_many``, bit-identical to training each alone), the other methods one
+run after another. The ``Expert`` cell evaluates the demonstrator on
 ``EXPERT_EPISODES`` episodes per case, both as the package runs it (the gym env) and as the
 original code computes it (``benchmarks.reference.intersection``, one candidate at a time).
 

@@ -14,7 +14,8 @@ bit for bit (``tests/test_batched.py``).
     policies = [BC(obs_space, act_space, seed=s) for s in range(10)]
     logs = learn_many(policies, [demos_for(s) for s in range(10)], n_epochs=300)
 
-Supported: :class:`~sb3_decil.policies.bc.BC` and :class:`~sb3_decil.policies.decil.DeCIL`.
+Supported: :class:`~sb3_decil.policies.bc.BC`, :class:`~sb3_decil.policies.noisy_bc.NoisyBC`,
+:class:`~sb3_decil.policies.joint_bc.JointBC` and :class:`~sb3_decil.policies.decil.DeCIL`.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ from sb3_decil.nn import BatchedSkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.bc import BC
 from sb3_decil.policies.decil import DeCIL
+from sb3_decil.policies.joint_bc import JointBC
+from sb3_decil.policies.noisy_bc import NoisyBC
 from sb3_decil.training import train
 
 
@@ -126,6 +129,42 @@ class _BatchedBC(_Batched):
             self.actor.export_model(k, policy.actor)
 
 
+class _BatchedNoisyBC(_BatchedBC):
+    def run_losses(
+        self, batch: StackedBatch, generators: list[torch.Generator]
+    ) -> dict[str, torch.Tensor]:
+        # NoisyBC.compute_loss per run: run k's noise from its own generator
+        pairs = enumerate(zip(self.policies, generators, strict=True))
+        noisy = torch.stack([policy._noisy(batch.obs[k], g) for k, (policy, g) in pairs])
+        predicted = self.actor(noisy)
+        losses = [F.mse_loss(predicted[k], batch.act[k]) for k in range(len(generators))]
+        return {"loss": torch.stack(losses)}
+
+
+class _BatchedJointBC(_Batched):
+    def __init__(self, policies: Sequence[JointBC]) -> None:
+        super().__init__(policies)
+        self.model = BatchedSkipSumMLP.stack([p.model for p in policies])
+
+    def run_losses(
+        self, batch: StackedBatch, generators: list[torch.Generator]
+    ) -> dict[str, torch.Tensor]:
+        out = self.model(batch.obs)
+        act_dim, w = self.policies[0].act_dim, self.policies[0].action_loss_weight
+        # JointBC.compute_loss per run
+        action = torch.stack(
+            [F.mse_loss(out[k, :, :act_dim], batch.act[k]) for k in range(len(generators))]
+        )
+        state = torch.stack(
+            [batch.run(k).next_state_mse(out[k, :, act_dim:]) for k in range(len(generators))]
+        )
+        return {"loss": w * action + (1 - w) * state, "action_loss": action, "state_loss": state}
+
+    def export(self) -> None:
+        for k, policy in enumerate(self.policies):
+            self.model.export_model(k, policy.model)
+
+
 class _BatchedDeCIL(_Batched):
     def __init__(self, policies: Sequence[DeCIL]) -> None:
         super().__init__(policies)
@@ -175,7 +214,12 @@ class _BatchedDeCIL(_Batched):
             self.denoiser.export_model(k, policy.denoiser)
 
 
-BATCHED: dict[type[ImitationPolicy], type[_Batched]] = {BC: _BatchedBC, DeCIL: _BatchedDeCIL}
+BATCHED: dict[type[ImitationPolicy], type[_Batched]] = {
+    BC: _BatchedBC,
+    NoisyBC: _BatchedNoisyBC,
+    JointBC: _BatchedJointBC,
+    DeCIL: _BatchedDeCIL,
+}
 """The policy classes :func:`learn_many` can batch (exact class, not subclasses)."""
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from sb3_decil import BC, DeCIL, Demos, NoisyBC
+from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, JointBC, NoisyBC
 from sb3_decil.batched import learn_many
 from sb3_decil.nn import BatchedSkipSumMLP, SkipSumMLP
 
@@ -54,11 +54,13 @@ def test_batched_mlp_matches_each_mlp_bit_for_bit() -> None:
     ("cls", "kwargs", "executed"),
     [
         (BC, {}, False),
+        (NoisyBC, {"noise_std": 0.3}, False),
+        (JointBC, {}, True),
         (DeCIL, {}, False),
         (DeCIL, {"noise_std_max": 0.6, "context_noise_std": 0.1}, True),
         (DeCIL, {"variant": "joint", "residual": "next_state"}, False),
     ],
-    ids=["BC", "DeCIL", "DeCIL-noise-range-executed", "DeCIL-joint"],
+    ids=["BC", "NoisyBC", "JointBC-executed", "DeCIL", "DeCIL-noise-range-executed", "DeCIL-joint"],
 )
 def test_each_run_equals_training_it_alone(cls: type, kwargs: dict, executed: bool) -> None:
     """Bit-identical on CPU: same init (the policy's seed), same batch order and noise (its own
@@ -98,8 +100,8 @@ def test_learn_many_refuses_mismatched_runs() -> None:
             [BC(obs_space, act_space, hidden_dim=8), BC(obs_space, act_space, hidden_dim=16)],
             [_demos(0), _demos(1)],
         )
-    with pytest.raises(TypeError, match="NoisyBC"):
-        learn_many([NoisyBC(obs_space, act_space, **SETTINGS)], [_demos(0)])
+    with pytest.raises(TypeError, match="DiffusionPolicy"):
+        learn_many([DiffusionPolicy(obs_space, act_space, **SETTINGS)], [_demos(0)])
     with pytest.raises(ValueError, match="one demo set per policy"):
         learn_many([BC(obs_space, act_space, **SETTINGS)], [_demos(0), _demos(1)])
     short = Demos.from_arrays(
