@@ -171,7 +171,8 @@ class DeCIL(ImitationPolicy):
         return context, target + noise * scale
 
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
-        return self._denoise(obs, self.dynamics(obs))[:, : self.act_dim]
+        # the action block of _denoise, without the state block's residual (not needed here)
+        return self.denoiser(torch.cat([obs, self.dynamics(obs)], dim=1))[:, : self.act_dim]
 
     def _denoise(self, obs: torch.Tensor, corrupted: torch.Tensor) -> torch.Tensor:
         """d: (B, obs_dim) x_t and (B, target_dim) corrupted y -> (B, act_dim + obs_dim)
