@@ -18,9 +18,10 @@ StableBC model-free with ``controlled_dims=(0, 1)`` as the paper; DeCIL as the p
 also sees the demos' rewards). DART gets the same number of expert labels as the others: the
 first ``max(1, n // 5)`` demos, then up to 4 rounds of noise-injected expert episodes. BC,
 NoisyBC, JointBC and DeCIL train their 10 runs as one batched model
-(``sb3_decil.batched.learn_many``, bit-identical to training each alone), the other methods one
-run after another. The ``Expert`` cell evaluates the demonstrator on
-``EXPERT_EPISODES`` episodes per case, both as the package runs it (the gym env) and as the
+(``sb3_decil.batched.learn_many``, bit-identical to training each alone); DART's 10 runs go in
+lockstep, each round's 10 learners batched (``sb3_decil.algorithms.dart.learn_many_from_expert``,
+also bit-identical); the other methods train one run after another. The ``Expert`` cell
+evaluates the demonstrator on ``EXPERT_EPISODES`` episodes per case, both as the package runs it (the gym env) and as the
 original code computes it (``benchmarks.reference.intersection``, one candidate at a time).
 
     python -m benchmarks.intersection_tables run [--demos 10 2 ...] [--methods ...] [--workers 2]
@@ -65,6 +66,7 @@ from sb3_decil import (
     NoisyBC,
     StableBC,
 )
+from sb3_decil.algorithms.dart import learn_many_from_demos, learn_many_from_expert
 from sb3_decil.batched import BATCHED, learn_many
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.envs.intersection import intersection_step_cost
@@ -151,26 +153,28 @@ def _train(
         for run in range(len(demos))
     ]
     n_epochs = 3 if quick else None  # None: each method's default budget
+    k, start = len(policies), time.perf_counter()
     if type(policies[0]) in BATCHED:
-        start = time.perf_counter()
         learn_many(policies, list(demos), n_epochs=n_epochs)
-        return policies, [(time.perf_counter() - start) / len(policies)] * len(policies), True
+        return policies, [(time.perf_counter() - start) / k] * k, True
+    if variant.policy is DART:  # the runs in lockstep, each round's learners batched
+        initial, rounds, per_round = dart_schedule(_n_demos(cell.task))
+        first = [data.select_episodes(range(initial)) for data in demos]
+        learn_many_from_demos(policies, first, n_epochs=n_epochs)
+        learn_many_from_expert(
+            policies,
+            lambda seed: gym.make(INTERSECTION_ID),
+            [IntersectionExpert() for _ in policies],
+            n_iterations=rounds,
+            episodes_per_iteration=per_round,
+            seeds=[1000 * run + 500 for run in range(k)],
+            n_epochs=n_epochs,
+        )
+        return policies, [(time.perf_counter() - start) / k] * k, True
     seconds = []
-    for run, (policy, data) in enumerate(zip(policies, demos, strict=True)):
+    for policy, data in zip(policies, demos, strict=True):
         start = time.perf_counter()
-        if isinstance(policy, DART):
-            initial, rounds, per_round = dart_schedule(_n_demos(cell.task))
-            policy.learn_from_demos(data.select_episodes(range(initial)), n_epochs=n_epochs)
-            policy.learn_from_expert(
-                lambda seed: gym.make(INTERSECTION_ID),
-                IntersectionExpert(),
-                n_iterations=rounds,
-                episodes_per_iteration=per_round,
-                seed=1000 * run + 500,
-                n_epochs=n_epochs,
-            )
-        else:
-            policy.learn_from_demos(data, n_epochs=n_epochs)
+        policy.learn_from_demos(data, n_epochs=n_epochs)
         seconds.append(time.perf_counter() - start)
     return policies, seconds, False
 

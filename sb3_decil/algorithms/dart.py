@@ -24,7 +24,7 @@ Measured on Intersection: ``benchmarks/results/dart_morel.md``.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,6 +34,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
+from sb3_decil.batched import BATCHED, learn_many
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.collect import derived_seed
 from sb3_decil.data.demos import Demos, as_demos
@@ -244,13 +245,11 @@ class DART(ImitationPolicy):
         return self.learner._predict(observation, deterministic)
 
     # ------------------------------------------------------------------ training
-    def _retrain(self, **train_kwargs: Any) -> list[dict[str, float]]:
-        """Train a fresh learner (same seed) on all data; DART's normalizers copy its own."""
-        self.learner = self._new_learner()
-        log = self.learner.learn_from_demos(self.data, **train_kwargs)
-        self.obs_normalizer.load_state_dict(self.learner.obs_normalizer.state_dict())
-        self.action_normalizer.load_state_dict(self.learner.action_normalizer.state_dict())
-        return log
+    def _adopt(self, learner: ImitationPolicy) -> None:
+        """Make the freshly trained ``learner`` DART's; DART's normalizers copy its own."""
+        self.learner = learner
+        self.obs_normalizer.load_state_dict(learner.obs_normalizer.state_dict())
+        self.action_normalizer.load_state_dict(learner.action_normalizer.state_dict())
 
     def estimate_noise(self, demos: Demos) -> np.ndarray:
         """The paper's Sigma_hat (act_dim, act_dim), raw action units squared: per episode of
@@ -300,14 +299,27 @@ class DART(ImitationPolicy):
         )
 
     def _add_and_retrain(self, new: Demos, **train_kwargs: Any) -> list[dict[str, float]]:
-        """Aggregate ``new``, retrain, and set Sigma from the errors on ``new`` of the learner
-        before (``noise_estimate="heldout"``, once a learner is trained) or after retraining."""
+        """Aggregate ``new``, retrain a fresh learner (same seed) on all data, and set Sigma
+        (:meth:`_aggregate`, :meth:`_finish_round`)."""
+        sigma = self._aggregate(new)
+        learner = self._new_learner()
+        log = learner.learn_from_demos(self.data, **train_kwargs)
+        self._finish_round(learner, new, sigma)
+        return log
+
+    def _aggregate(self, new: Demos) -> np.ndarray | None:
+        """Add ``new`` to the data; returns Sigma from the errors on ``new`` of the learner
+        before retraining (``noise_estimate="heldout"``, once a learner is trained), else None
+        (Sigma then comes from the retrained learner)."""
         heldout = self.noise_estimate == "heldout" and bool(self.obs_normalizer.fitted)
         sigma = self.estimate_noise(new) if heldout else None
         self.data = new if self.data is None else concatenate_demos(self.data, new)
-        log = self._retrain(**train_kwargs)
+        return sigma
+
+    def _finish_round(self, learner: ImitationPolicy, new: Demos, sigma: np.ndarray | None) -> None:
+        """Adopt the retrained ``learner`` and set Sigma (``sigma``, else its errors on ``new``)."""
+        self._adopt(learner)
         self._set_noise(self.estimate_noise(new) if sigma is None else sigma)
-        return log
 
     def learn_from_expert(
         self,
@@ -341,37 +353,127 @@ class DART(ImitationPolicy):
             ``expert_return`` (mean return of the noisy episodes), ``train_loss`` (the
             learner's last-epoch loss) and ``next_noise_trace`` (tr Sigma_{k+1}).
         """
-        if n_iterations < 1 or episodes_per_iteration < 1:
-            raise ValueError(
-                f"n_iterations and episodes_per_iteration must be >= 1, got {n_iterations}, "
-                f"{episodes_per_iteration}"
-            )
-        seed = (self.seed or 0) if seed is None else int(seed)
+        return learn_many_from_expert(
+            [self],
+            make_env,
+            [expert],
+            n_iterations,
+            episodes_per_iteration,
+            seeds=[seed],
+            n_epochs=n_epochs,
+            batch_size=batch_size,
+            progress_bar=progress_bar,
+        )[0]
+
+
+def _retrain_many(
+    policies: Sequence[DART],
+    new: Sequence[Demos],
+    n_epochs: int | None,
+    batch_size: int,
+    seeds: Sequence[int],
+) -> list[list[dict[str, float]]]:
+    """Each DART's ``_add_and_retrain(new[k], seed=seeds[k])``; the K fresh learners train as
+    one batched model (:func:`sb3_decil.batched.learn_many`, bit-identical on CPU) when there
+    are several, their class is batchable and their aggregated data have equal sizes."""
+    sigmas = [policy._aggregate(data) for policy, data in zip(policies, new, strict=True)]
+    learners = [policy._new_learner() for policy in policies]
+    data = [policy.data for policy in policies]
+    if (
+        len(policies) > 1
+        and type(learners[0]) in BATCHED
+        and len({type(learner) for learner in learners}) == 1
+        and len({len(d) for d in data}) == 1
+    ):
+        logs = learn_many(learners, data, n_epochs=n_epochs, batch_size=batch_size, seeds=seeds)
+    else:
+        logs = [
+            learner.learn_from_demos(d, n_epochs=n_epochs, batch_size=batch_size, seed=seed)
+            for learner, d, seed in zip(learners, data, seeds, strict=True)
+        ]
+    for policy, learner, data_k, sigma in zip(policies, learners, new, sigmas, strict=True):
+        policy._finish_round(learner, data_k, sigma)
+    return logs
+
+
+def learn_many_from_demos(
+    policies: Sequence[DART],
+    demos: Sequence[Demos | Any],
+    n_epochs: int | None = None,
+    batch_size: int = 1024,
+) -> list[list[dict[str, float]]]:
+    """``policies[k].learn_from_demos(demos[k], n_epochs, batch_size)`` for K DART runs, their
+    learners trained together where :func:`_retrain_many` can batch them; returns K logs."""
+    if len(policies) != len(demos) or not policies:
+        raise ValueError(f"need one demo set per DART run, got {len(policies)} and {len(demos)}")
+    demos = [as_demos(d) for d in demos]
+    for policy, data in zip(policies, demos, strict=True):
+        data.check_spaces(policy.observation_space, policy.action_space)
+    return _retrain_many(policies, demos, n_epochs, batch_size, [p.seed for p in policies])
+
+
+def learn_many_from_expert(
+    policies: Sequence[DART],
+    make_env: Callable[[int], Any],
+    experts: Sequence[ExpertLike],
+    n_iterations: int = 5,
+    episodes_per_iteration: int = 2,
+    seeds: Sequence[int | None] | None = None,
+    n_epochs: int | None = None,
+    batch_size: int = 1024,
+    progress_bar: bool = False,
+) -> list[list[dict[str, float]]]:
+    """:meth:`DART.learn_from_expert` of K runs in lockstep, each with its own expert
+    (``experts[k]``, seeded with its run's seed) and seed (None: the policy's, else 0); each
+    iteration's K retrainings go through :func:`_retrain_many`. Every run ends as its own
+    ``learn_from_expert`` would leave it. Returns each run's new history entries."""
+    if n_iterations < 1 or episodes_per_iteration < 1:
+        raise ValueError(
+            f"n_iterations and episodes_per_iteration must be >= 1, got {n_iterations}, "
+            f"{episodes_per_iteration}"
+        )
+    seeds = [None] * len(policies) if seeds is None else list(seeds)
+    if not policies or not len(policies) == len(experts) == len(seeds):
+        raise ValueError(
+            f"need one expert and one seed per DART run, got {len(policies)} runs, "
+            f"{len(experts)} experts and {len(seeds)} seeds"
+        )
+    if len({id(expert) for expert in experts}) != len(experts):
+        raise ValueError("each DART run needs its own expert object (experts may be seeded)")
+    seeds = [(p.seed or 0) if s is None else int(s) for p, s in zip(policies, seeds, strict=True)]
+    for expert, seed in zip(experts, seeds, strict=True):
         if hasattr(expert, "seed") and callable(expert.seed):
             expert.seed(seed)
-        rng = np.random.default_rng(derived_seed(seed, 2**31))
-        start = len(self.history)
-        for k in tqdm(range(n_iterations), desc="DART", unit="iter", disable=not progress_bar):
-            sigma = self.noise_covariance.cpu().numpy().astype(np.float64)
-            episodes = []
+    rngs = [np.random.default_rng(derived_seed(seed, 2**31)) for seed in seeds]
+    starts = [len(policy.history) for policy in policies]
+    for k in tqdm(range(n_iterations), desc="DART", unit="iter", disable=not progress_bar):
+        sigmas = [p.noise_covariance.cpu().numpy().astype(np.float64) for p in policies]
+        episodes: list[list[dict[str, np.ndarray]]] = []
+        for expert, sigma, rng, seed, start in zip(
+            experts, sigmas, rngs, seeds, starts, strict=True
+        ):
+            episodes.append([])
             for i in range(episodes_per_iteration):
                 env_seed = derived_seed(seed, (start + k) * episodes_per_iteration + i)
                 env = make_env(env_seed)
                 try:
-                    episodes.append(noisy_expert_episode(env, expert, sigma, rng, env_seed))
+                    episodes[-1].append(noisy_expert_episode(env, expert, sigma, rng, env_seed))
                 finally:
                     env.close()
-            log = self._add_and_retrain(
-                _labelled_demos(episodes), n_epochs=n_epochs, batch_size=batch_size, seed=seed
-            )
-            self.history.append(
+        logs = _retrain_many(
+            policies, [_labelled_demos(e) for e in episodes], n_epochs, batch_size, seeds
+        )
+        for policy, sigma, run_episodes, log, start in zip(
+            policies, sigmas, episodes, logs, starts, strict=True
+        ):
+            policy.history.append(
                 {
                     "iteration": start + k,
                     "noise_trace": float(np.trace(sigma)),
-                    "transitions": len(self.data),
-                    "expert_return": float(np.mean([e["rewards"].sum() for e in episodes])),
+                    "transitions": len(policy.data),
+                    "expert_return": float(np.mean([e["rewards"].sum() for e in run_episodes])),
                     "train_loss": float(log[-1]["loss"]),
-                    "next_noise_trace": float(self.noise_covariance.trace()),
+                    "next_noise_trace": float(policy.noise_covariance.trace()),
                 }
             )
-        return self.history[start:]
+    return [policy.history[start:] for policy, start in zip(policies, starts, strict=True)]

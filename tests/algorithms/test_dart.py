@@ -11,6 +11,9 @@ import torch
 
 from sb3_decil import BC, DeCIL, Demos, HyperparameterError, IntersectionExpert, load_policy
 from sb3_decil.algorithms import DART
+from sb3_decil.algorithms import dart as dart_module
+from sb3_decil.algorithms.dart import learn_many_from_demos, learn_many_from_expert
+from sb3_decil.batched import learn_many
 from sb3_decil.envs import IntersectionEnv
 from sb3_decil.envs.intersection import ROBOT_GOAL, clip_to_unit_norm
 from tests.helpers import TINY
@@ -234,3 +237,43 @@ def test_learn_from_expert_with_the_intersection_expert_records_its_history(inte
     assert history[1]["noise_trace"] == pytest.approx(history[0]["next_noise_trace"])
     with pytest.raises(ValueError, match="n_iterations"):
         dart.learn_from_expert(lambda seed: intersection_env, linear_expert, n_iterations=0)
+
+
+@pytest.mark.parametrize("learner", ["BC", "DeCIL"])
+def test_runs_in_lockstep_end_as_each_run_alone(
+    intersection_env, intersection_demos, learner, monkeypatch
+):
+    """learn_many_from_demos / learn_many_from_expert train the K learners of a round as one
+    batched model; each run must end exactly as its own learn_from_demos + learn_from_expert."""
+    settings = {"learner": learner, "n_epochs": 2}
+    make_env = lambda seed: gym.make("sb3_decil/Intersection-v0")  # noqa: E731
+    initial = [intersection_demos.select_episodes(range(k, k + 2)) for k in range(3)]
+    rounds = {"n_iterations": 2, "episodes_per_iteration": 2, "n_epochs": 3}
+
+    def run(seed: int) -> DART:
+        space = (intersection_env.observation_space, intersection_env.action_space)
+        return DART(*space, seed=seed, learner=settings["learner"], **TINY)
+
+    alone = [run(seed) for seed in (0, 5, 9)]
+    for policy, demos in zip(alone, initial, strict=True):
+        policy.learn_from_demos(demos, n_epochs=settings["n_epochs"])
+        policy.learn_from_expert(make_env, IntersectionExpert(), **rounds)
+    together = [run(seed) for seed in (0, 5, 9)]
+    batched_rounds = []
+
+    def counting_learn_many(*args, **kwargs):
+        batched_rounds.append(len(args[0]))
+        return learn_many(*args, **kwargs)
+
+    monkeypatch.setattr(dart_module, "learn_many", counting_learn_many)
+    learn_many_from_demos(together, initial, n_epochs=settings["n_epochs"])
+    learn_many_from_expert(together, make_env, [IntersectionExpert() for _ in together], **rounds)
+    for a, b in zip(alone, together, strict=True):
+        assert a.history == b.history
+        for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+            assert torch.equal(x, y), name
+    assert batched_rounds == [3, 3, 3]  # the initial fit and both rounds: one batched model
+    assert alone[0].history != alone[1].history  # the seeds matter
+    with pytest.raises(ValueError, match="own expert"):
+        expert = IntersectionExpert()
+        learn_many_from_expert(together[:2], make_env, [expert, expert], n_iterations=1)
