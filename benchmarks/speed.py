@@ -471,15 +471,22 @@ def reproduction_rows() -> list[dict]:
 
 
 def batched_rows(
-    name: str, runs: list[Any], spaces: tuple[Any, Any], settings: dict, epochs: int, repeats: int
+    name: str,
+    runs: list[Any],
+    spaces: tuple[Any, Any],
+    settings: dict,
+    epochs: int,
+    repeats: int,
+    classes: tuple[str, ...] = ("BC", "DeCIL"),
 ) -> list[dict]:
-    """K runs one after another (``learn_from_demos``) vs as one model (``learn_many``)."""
-    from sb3_decil import BC, DeCIL
+    """K runs one after another (``learn_from_demos``) vs as one model (``learn_many``), for
+    each policy class named in ``classes``."""
     from sb3_decil.batched import learn_many
+    from sb3_decil.policies import policy_class
 
     rows = []
     k = len(runs)
-    for cls in (BC, DeCIL):
+    for cls in map(policy_class, classes):
 
         def alone(cls: type = cls) -> None:
             for seed, demos in enumerate(runs):
@@ -503,6 +510,47 @@ def batched_rows(
             }
         )
     return rows
+
+
+def dart_rows(k: int, spaces: tuple[Any, Any], epochs: int) -> list[dict]:
+    """K DART runs (BC learner, 2x32 nets) on Intersection, 1 demo then 2 rounds of 2 noisy
+    expert episodes, one after another vs in lockstep (``learn_many_from_expert``)."""
+    import gymnasium as gym
+
+    from sb3_decil import IntersectionExpert
+    from sb3_decil.algorithms import DART
+    from sb3_decil.algorithms.dart import learn_many_from_demos, learn_many_from_expert
+    from sb3_decil.envs import INTERSECTION_ID
+
+    initial, _, _ = intersection_runs(k)
+    initial = [demos.select_episodes(range(1)) for demos in initial]
+    rounds = {"n_iterations": 2, "episodes_per_iteration": 2, "n_epochs": epochs}
+
+    def make_env(seed: int) -> Any:
+        return gym.make(INTERSECTION_ID)
+
+    def alone() -> None:
+        for seed, demos in enumerate(initial):
+            dart = DART(*spaces, seed=seed, **TINY)
+            dart.learn_from_demos(demos, n_epochs=epochs)
+            dart.learn_from_expert(make_env, IntersectionExpert(), **rounds)
+
+    def together() -> None:
+        darts = [DART(*spaces, seed=seed, **TINY) for seed in range(k)]
+        learn_many_from_demos(darts, initial, n_epochs=epochs)
+        learn_many_from_expert(darts, make_env, [IntersectionExpert() for _ in darts], **rounds)
+
+    t = median_times({"alone": alone, "together": together}, 1, 1)
+    return [
+        {
+            "what": f"{k} DART runs (BC learner), Intersection 1 demo + 2 rounds of 2 episodes, "
+            f"2x32 nets, {epochs} epochs per round",
+            "ours": f"{t['together']:.2f} s in lockstep",
+            "floor": f"{t['alone']:.2f} s one after another",
+            "ratio": f"{t['together'] / t['alone']:.2f} (speed-up {t['alone'] / t['together']:.1f}x)",
+            "goal": "> 1x speed-up" + (" (met)" if t["together"] < t["alone"] else " (not met)"),
+        }
+    ]
 
 
 def _row(what: str, ours: float, floor_name: str, floor: float, goal: float | None) -> dict:
@@ -550,7 +598,9 @@ def main() -> None:
         TINY,
         20 if args.quick else 200,
         max(1, repeats // 3),
+        ("BC", "NoisyBC", "JointBC", "DeCIL"),
     )
+    rows += dart_rows(k, tuple(intersection), 20 if args.quick else 200)
     big = [metaworld_demos() for _ in range(2 if args.quick else 4)]
     rows += batched_rows(
         "MetaWorld 4000 transitions, 4x256 nets",
@@ -576,7 +626,7 @@ def main() -> None:
         *(md_row(r["what"], r["ours"], r["floor"], r["ratio"], r["goal"]) for r in rows),
         "",
         "GPU: not measured. No device machine was lent to this issue, so the goal of the "
-        "whole reproduction in < 20 min on one GPU machine is open; `device=\"auto\"` runs "
+        'whole reproduction in < 20 min on one GPU machine is open; `device="auto"` runs '
         "training and evaluation on CUDA when present (data moved once, losses summed on the "
         "device).",
         "",
