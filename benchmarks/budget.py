@@ -149,9 +149,11 @@ def points(cells: Sequence[dict[str, Any]]) -> dict[tuple[str, str, str, int], P
     }
 
 
-def smallest_sufficient(curve: dict[int, Point], full_steps: int) -> int | None:
+def smallest_sufficient(curve: dict[int, Point], full_steps: int | None = None) -> int | None:
     """The fewest steps whose mean return is at most one SE (of the difference) below the
-    return at ``full_steps``, the paper's budget; None without that point."""
+    return at ``full_steps`` (default: the curve's last point, the method's full budget); None
+    without that point."""
+    full_steps = max(curve, default=None) if full_steps is None else full_steps
     if full_steps not in curve:
         return None
     full_mean, full_se, _ = curve[full_steps]
@@ -160,6 +162,27 @@ def smallest_sufficient(curve: dict[int, Point], full_steps: int) -> int | None:
         if mean >= full_mean - math.hypot(se, full_se):
             return steps
     return full_steps
+
+
+def summary_lines(
+    table: dict[tuple[str, str, str, int], Point], tasks: list[str], methods: list[str]
+) -> list[str]:
+    """Per method: the fewest steps that reach its full budget's clean return (within one SE)
+    on each task, and the most of those: a budget that is enough on every task measured."""
+    lines = ["## Summary (clean return)", ""]
+    lines += md_head("method", "sufficient steps per task", "on every task measured")
+    for method in methods:
+        found, budgets = {}, set()
+        for task in tasks:
+            curve = {k[3]: v for k, v in table.items() if k[:3] == (task, method, "clean")}
+            if curve:
+                found[task] = smallest_sufficient(curve)
+                budgets.add(max(curve))
+        if found:
+            per_task = ", ".join(f"{task} {steps}" for task, steps in found.items())
+            full = "/".join(str(b) for b in sorted(budgets))
+            lines.append(md_row(method, per_task, f"{max(found.values())} of {full}"))
+    return lines + [""]
 
 
 def write_report(out: Path) -> None:
@@ -176,10 +199,6 @@ def write_report(out: Path) -> None:
     methods = [m for m in METHODS if any(k[1] == m for k in table)]
     methods += sorted({k[1] for k in table} - set(methods))
     all_steps = sorted({k[3] for k in table})
-    full_steps = next(
-        (c["steps"] for cell in cells for c in cell["checkpoints"] if c["epoch"] == FULL_EPOCHS),
-        None,
-    )
     lines = [
         "# Return vs training budget (MetaWorld)",
         "",
@@ -189,10 +208,12 @@ def write_report(out: Path) -> None:
         "study), clean and under Gaussian noise of "
         f"{NOISY_FRACTION:g} x each dim's demo std on observations and actions. Entry: mean "
         "return over seeds ± its SE (from the episode SEMs), then (seeds). 4 gradient steps "
-        "per epoch; the paper's budget is 6000 steps. **bold**: the fewest steps within one "
-        "SE of the return at 6000 steps.",
+        "per epoch; the paper's budget is 6000 steps (DiffusionPolicy-3x: 18000). **bold**: the "
+        "fewest steps within one SE (of the difference) of the return at the method's full "
+        "budget.",
         "",
     ]
+    lines += summary_lines(table, tasks, methods)
     for evaluation in EVALUATIONS:
         for task in tasks:
             lines += [f"## {task}, {evaluation}", ""]
@@ -201,7 +222,7 @@ def write_report(out: Path) -> None:
                 curve = {k[3]: v for k, v in table.items() if k[:3] == (task, method, evaluation)}
                 if not curve:
                     continue
-                best = None if full_steps is None else smallest_sufficient(curve, full_steps)
+                best = smallest_sufficient(curve)
                 row = []
                 for steps in all_steps:
                     if steps not in curve:

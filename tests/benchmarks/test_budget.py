@@ -66,6 +66,7 @@ def test_smallest_sufficient_budget_is_the_first_within_one_se_of_the_full_budge
     curve[1500] = (95.0, 4.0, 3)
     assert budget.smallest_sufficient(curve, 6000) == 1500
     assert budget.smallest_sufficient(curve, 12000) is None
+    assert budget.smallest_sufficient(curve) == 1500  # default: the last point, 6000
 
 
 def test_points_average_seeds_and_combine_their_sems():
