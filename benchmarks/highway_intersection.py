@@ -277,7 +277,12 @@ def _csv(table: dict[Key, Entry], crashes: dict[Key, float]) -> list[str]:
     ]
 
 
+NOTES = "highway_intersection_notes.md"
+
+
 def write_report(out: Path) -> None:
+    """highway_intersection.md/.csv/.png beside ``out`` from the cells in ``out/cells``, with
+    the findings of ``NOTES`` (beside ``out``) when present."""
     cells = load_cells(out / "cells")
     table, crashes = aggregate(cells), crash_table(cells)
     seeds = sorted({c["cell"]["seed"] for c in cells})
@@ -294,6 +299,9 @@ def write_report(out: Path) -> None:
         f"Cells: {len(cells)} of {len(METHODS) * 3} (seeds {seeds}).",
         "",
     ]
+    notes = out.parent / NOTES
+    if notes.exists():  # the hand-written findings
+        lines += [*notes.read_text().splitlines(), "", f"(Findings: `{NOTES}`.)", ""]
     for block, levels in blocks.items():
         lines += [f"## {block}", "", *md_head("method", *(f"k = {x:g}" for x in levels))]
         for method in methods:
