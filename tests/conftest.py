@@ -21,11 +21,16 @@ torch.set_num_threads(1)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Under ``pytest -n N --dist loadgroup`` (``make test``), keep each test file on one
     worker, so that its module and session fixtures (trained policies, demos) are built once,
-    and every test of the session's smoke reproduction (``quick_reproduction``) on one."""
+    and every test of the session's smoke reproduction (``quick_reproduction``) on one. That
+    group, the longest (minutes), is collected first so that a worker starts it at once."""
+    reproduction = set()
     for item in items:
         uses_reproduction = "quick_reproduction" in getattr(item, "fixturenames", ())
         group = "reproduction" if uses_reproduction else item.path.stem
         item.add_marker(pytest.mark.xdist_group(group))
+        if uses_reproduction:
+            reproduction.add(item.nodeid)
+    items.sort(key=lambda item: item.nodeid not in reproduction)  # stable: order kept otherwise
 
 
 @pytest.fixture(scope="session")
