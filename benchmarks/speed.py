@@ -351,7 +351,7 @@ def rss_rows(quick: bool) -> list[dict]:
             check=True,
             cwd=Path(__file__).resolve().parent.parent,
         )
-        peaks[what] = int(done.stdout.split()[-1]) / 1024  # ru_maxrss: KiB on Linux
+        peaks[what] = int(done.stdout.split()[-1]) / 1024  # KiB
     return [
         {
             "what": "peak RSS of a MetaWorld DeCIL training (4000 transitions)",
@@ -390,7 +390,19 @@ def rss_child(what: str, quick: bool) -> None:
     if what == "cell":
         env = functools.partial(make_metaworld_env, TASK)
         evaluate_under_noise(policy, env, (0.0, 1e-2), n_episodes=10, n_envs=10)
-    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    print(peak_rss_kib())
+
+
+def peak_rss_kib() -> int:
+    """This process's peak resident set in KiB: ``VmHWM`` of ``/proc/self/status`` where it
+    exists. ``ru_maxrss`` (the fallback) is no use for a child on Linux: it keeps the high-water
+    mark of the forked copy of its parent from before ``exec``."""
+    status = Path("/proc/self/status")
+    if status.exists():
+        for line in status.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 
 
 def reproduction_plans() -> dict[str, list[Any]]:

@@ -48,3 +48,14 @@ def test_reproduction_time_sums_stored_cells_and_estimates_missing_ones(tmp_path
     assert len(metaworld) > 0 and rows["`make reproduce` on 2 cores (process time / 2"][
         "goal"
     ].endswith("(not met)")
+
+
+def test_peak_rss_sees_a_new_allocation():
+    import numpy as np
+
+    before = speed.peak_rss_kib()
+    # an array as large as the peak so far plus 40 MiB (ones: its pages are touched), so the new
+    # peak is at least 40 MiB above the old one whatever else the process holds
+    block = np.ones((before * 1024 + 40 * 2**20) // 8)
+    assert speed.peak_rss_kib() - before > 30 * 1024
+    del block
