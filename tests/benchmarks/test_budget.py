@@ -1,5 +1,6 @@
-"""The budget study: a checkpoint is the run of that budget, the sufficiency rule, the quick run
-and the committed report."""
+"""The budget study: a checkpoint is the run of that budget, the sufficiency rule, and the
+committed report regenerated from the committed cells (its run path is the shared runner's and
+``metaworld_setup``'s, tested with the MetaWorld study; ``run --quick`` is its ~1 min smoke)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 from benchmarks import budget
 from benchmarks.common import RESULTS
 from sb3_decil import BC, DeCIL, Demos
-from tests.helpers import TINY, box_space, run_module
+from tests.helpers import TINY, box_space
 
 
 def _demos(n: int = 96) -> Demos:
@@ -87,19 +88,6 @@ def test_points_average_seeds_and_combine_their_sems():
     ]
     table = budget.points(cells)
     assert table[("t", "BC", "clean", 4)] == pytest.approx((15.0, np.sqrt(18) / 2, 2))
-
-
-@pytest.mark.slow
-def test_quick_run_writes_the_report_and_resumes(tmp_path):
-    pytest.importorskip("metaworld")
-    first = run_module("benchmarks.budget", "run", "--quick", "--out", str(tmp_path))
-    assert "1 to run" in first.stdout
-    report = (tmp_path / "budget.md").read_text()
-    assert "## drawer-close-v3, clean" in report and "| BC |" in report
-    assert "| 5 steps | 10 steps |" in report  # 2 train demos, 1000 transitions: 1 batch
-    assert (tmp_path / "budget.png").stat().st_size > 0
-    second = run_module("benchmarks.budget", "run", "--quick", "--out", str(tmp_path))
-    assert "1 done, 0 to run" in second.stdout
 
 
 def test_committed_report_is_what_the_committed_cells_give(tmp_path):
