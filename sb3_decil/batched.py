@@ -119,10 +119,14 @@ class _BatchedBC(_Batched):
     def run_losses(
         self, batch: StackedBatch, generators: list[torch.Generator]
     ) -> dict[str, torch.Tensor]:
-        predicted = self.actor(batch.obs)
+        predicted = self.actor(self._inputs(batch, generators))
         # one F.mse_loss per run: the same reduction and backward kernel as BC alone
         losses = [F.mse_loss(predicted[k], batch.act[k]) for k in range(len(generators))]
         return {"loss": torch.stack(losses)}
+
+    def _inputs(self, batch: StackedBatch, generators: list[torch.Generator]) -> torch.Tensor:
+        """The actor's (K, B, obs_dim) inputs: the observations."""
+        return batch.obs
 
     def export(self) -> None:
         for k, policy in enumerate(self.policies):
@@ -130,15 +134,10 @@ class _BatchedBC(_Batched):
 
 
 class _BatchedNoisyBC(_BatchedBC):
-    def run_losses(
-        self, batch: StackedBatch, generators: list[torch.Generator]
-    ) -> dict[str, torch.Tensor]:
-        # NoisyBC.compute_loss per run: run k's noise from its own generator
+    def _inputs(self, batch: StackedBatch, generators: list[torch.Generator]) -> torch.Tensor:
+        """NoisyBC's noisy observations, run k's noise from its own generator."""
         pairs = enumerate(zip(self.policies, generators, strict=True))
-        noisy = torch.stack([policy._noisy(batch.obs[k], g) for k, (policy, g) in pairs])
-        predicted = self.actor(noisy)
-        losses = [F.mse_loss(predicted[k], batch.act[k]) for k in range(len(generators))]
-        return {"loss": torch.stack(losses)}
+        return torch.stack([policy._noisy(batch.obs[k], g) for k, (policy, g) in pairs])
 
 
 class _BatchedJointBC(_Batched):
