@@ -23,6 +23,7 @@ Measured on Intersection: ``benchmarks/results/dart_morel.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -245,12 +246,6 @@ class DART(ImitationPolicy):
         return self.learner._predict(observation, deterministic)
 
     # ------------------------------------------------------------------ training
-    def _adopt(self, learner: ImitationPolicy) -> None:
-        """Make the freshly trained ``learner`` DART's; DART's normalizers copy its own."""
-        self.learner = learner
-        self.obs_normalizer.load_state_dict(learner.obs_normalizer.state_dict())
-        self.action_normalizer.load_state_dict(learner.action_normalizer.state_dict())
-
     def estimate_noise(self, demos: Demos) -> np.ndarray:
         """The paper's Sigma_hat (act_dim, act_dim), raw action units squared: per episode of
         ``demos``, the mean over its steps of e e^T with e = label - predict(x) (actions
@@ -317,8 +312,11 @@ class DART(ImitationPolicy):
         return sigma
 
     def _finish_round(self, learner: ImitationPolicy, new: Demos, sigma: np.ndarray | None) -> None:
-        """Adopt the retrained ``learner`` and set Sigma (``sigma``, else its errors on ``new``)."""
-        self._adopt(learner)
+        """Adopt the retrained ``learner`` (DART's normalizers copy its own) and set Sigma
+        (``sigma``, else its errors on ``new``)."""
+        self.learner = learner
+        self.obs_normalizer.load_state_dict(learner.obs_normalizer.state_dict())
+        self.action_normalizer.load_state_dict(learner.action_normalizer.state_dict())
         self._set_noise(self.estimate_noise(new) if sigma is None else sigma)
 
     def learn_from_expert(
@@ -375,14 +373,16 @@ def _retrain_many(
 ) -> list[list[dict[str, float]]]:
     """Each DART's ``_add_and_retrain(new[k], seed=seeds[k])``; the K fresh learners train as
     one batched model (:func:`sb3_decil.batched.learn_many`, bit-identical on CPU) when there
-    are several, their class is batchable and their aggregated data have equal sizes."""
+    are several of one batchable class and settings (seeds aside) and their aggregated data
+    have equal sizes; otherwise one after another."""
     sigmas = [policy._aggregate(data) for policy, data in zip(policies, new, strict=True)]
     learners = [policy._new_learner() for policy in policies]
     data = [policy.data for policy in policies]
     if (
         len(policies) > 1
         and type(learners[0]) in BATCHED
-        and len({type(learner) for learner in learners}) == 1
+        and len({(type(x), dataclasses.replace(x.hyperparameters, seed=None)) for x in learners})
+        == 1
         and len({len(d) for d in data}) == 1
     ):
         logs = learn_many(learners, data, n_epochs=n_epochs, batch_size=batch_size, seeds=seeds)
