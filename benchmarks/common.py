@@ -147,10 +147,16 @@ def run_cells_from_args(cells: Sequence[Cell], run: RunCell, cell_dir: Path, arg
     run_cells(cells, run, cell_dir, args.workers, executor=args.executor, address=args.address)
 
 
-def _compute_cell(job: tuple[RunCell, Cell, dict[str, Any]]) -> tuple[Cell, bytes, float]:
+def _compute_cell(
+    job: tuple[RunCell, Cell, dict[str, Any], Path | None],
+) -> tuple[Cell, bytes | None, float]:
     """(cell, its JSON result with its wall seconds and provenance, the wall seconds): what a
-    worker sends back."""
-    run, cell, origin = job
+    worker sends back; (cell, None, 0) when the cell's file in the job's ``cell_dir`` appeared
+    after the todo list was made (another runner on the same disk stored it; Ray jobs carry no
+    ``cell_dir``: a remote node's disk is not the driver's)."""
+    run, cell, origin, cell_dir = job
+    if cell_dir is not None and cell_path(cell_dir, cell).exists():
+        return cell, None, 0.0
     single_thread()
     start = time.perf_counter()
     result = run(cell)
@@ -159,17 +165,21 @@ def _compute_cell(job: tuple[RunCell, Cell, dict[str, Any]]) -> tuple[Cell, byte
     return cell, json.dumps(result, indent=1).encode(), seconds
 
 
-def _store(cell_dir: Path, finished: tuple[Cell, bytes, float]) -> None:
-    """Write a finished cell atomically (by the driver, so remote workers need no shared disk)."""
+def _store(cell_dir: Path, finished: tuple[Cell, bytes | None, float]) -> None:
+    """Write a finished cell atomically (by the driver, so remote workers need no shared disk);
+    a cell skipped by :func:`_compute_cell` keeps the file another runner wrote."""
     from sb3_decil.checkpoint import atomic_write
 
     cell, text, seconds = finished
+    if text is None:
+        print(f"{cell.name}: stored meanwhile by another runner, skipped", flush=True)
+        return
     atomic_write(cell_path(cell_dir, cell), lambda handle: handle.write(text))
     print(f"{cell.name}: {seconds:.0f} s", flush=True)
 
 
 def _run_on_ray(
-    jobs: list[tuple[RunCell, Cell, dict[str, Any]]],
+    jobs: list[tuple[RunCell, Cell, dict[str, Any], Path | None]],
     cell_dir: Path,
     workers: int,
     address: str | None,
@@ -216,7 +226,9 @@ def run_cells(
     ``executor="local"``: in this process when ``workers`` is 1, else in a pool of ``workers``
     spawned processes; ``"ray"``: as Ray tasks (a local instance of ``workers`` CPUs, or the
     cluster at ``address``). Either way the driver writes each cell as it finishes, so the
-    cell files and the results are the same.
+    cell files and the results are the same. A local worker skips a cell whose file another
+    runner on the same disk stored after this one made its todo list, so runners over
+    overlapping cells (e.g. one per ``--methods``) duplicate only cells both have started.
     """
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
@@ -227,10 +239,11 @@ def run_cells(
     if not todo:
         return
     origin = provenance()
-    jobs = [(run, cell, origin) for cell in todo]
     if executor == "ray":
-        _run_on_ray(jobs, cell_dir, workers, address)
-    elif workers > 1:
+        _run_on_ray([(run, cell, origin, None) for cell in todo], cell_dir, workers, address)
+        return
+    jobs = [(run, cell, origin, cell_dir) for cell in todo]
+    if workers > 1:
         os.environ.setdefault("OMP_NUM_THREADS", "1")  # inherited by the spawned workers
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             for finished in pool.imap_unordered(_compute_cell, jobs):

@@ -51,14 +51,18 @@ def trained_bc(path: Path, hidden_dim: int = 8) -> Path:
     box = spaces.Box(-np.inf, np.inf, (4,), np.float32)
     act = spaces.Box(-1.0, 1.0, (2,), np.float32)
     rng = np.random.default_rng(0)
-    demos = Demos.from_arrays(rng.normal(size=(32, 4)), rng.uniform(-1, 1, (32, 2)), rng.normal(size=(32, 4)))
+    demos = Demos.from_arrays(
+        rng.normal(size=(32, 4)), rng.uniform(-1, 1, (32, 2)), rng.normal(size=(32, 4))
+    )
     policy = BC(box, act, hidden_dim=hidden_dim, n_layers=2, seed=0)
     policy.learn_from_demos(demos, n_epochs=2)
     policy.save(path)
     return path
 
 
-def _rewrite(valid: Path, target: Path, tensors: Callable[[dict], dict] | None = None, **header: Any) -> Path:
+def _rewrite(
+    valid: Path, target: Path, tensors: Callable[[dict], dict] | None = None, **header: Any
+) -> Path:
     """Copy ``valid`` with its header fields replaced (None removes one) and/or its tensors
     transformed; the checksum is recomputed, so only the intended defect remains."""
     data, meta = read_checkpoint(valid)
@@ -111,33 +115,98 @@ def hostile_checkpoints(valid: Path, folder: Path) -> dict[str, Path]:
         f("many.safetensors"), {**many, "__metadata__": {METADATA_KEY: json.dumps(meta)}}, b""
     )
     kwargs = meta["kwargs"]
-    files["hidden_dim 12000"] = _rewrite(valid, f("wide.safetensors"), kwargs={**kwargs, "hidden_dim": 12000})
-    files["n_layers 1e6"] = _rewrite(valid, f("deep.safetensors"), kwargs={**kwargs, "n_layers": 10**6})
-    files["unknown kwarg"] = _rewrite(valid, f("kwarg.safetensors"), kwargs={**kwargs, "payload": "x"})
-    files["NaN hyperparameter"] = _rewrite(valid, f("nan_kwarg.safetensors"), kwargs={**kwargs, "learning_rate": float("nan")})
+    files["hidden_dim 12000"] = _rewrite(
+        valid, f("wide.safetensors"), kwargs={**kwargs, "hidden_dim": 12000}
+    )
+    files["n_layers 1e6"] = _rewrite(
+        valid, f("deep.safetensors"), kwargs={**kwargs, "n_layers": 10**6}
+    )
+    files["unknown kwarg"] = _rewrite(
+        valid, f("kwarg.safetensors"), kwargs={**kwargs, "payload": "x"}
+    )
+    files["NaN hyperparameter"] = _rewrite(
+        valid, f("nan_kwarg.safetensors"), kwargs={**kwargs, "learning_rate": float("nan")}
+    )
     diffusion_kwargs = {"hidden_dim": 8, "n_layers": 2}
-    for name, extra in (("n_diffusion_steps 1e8", {"n_diffusion_steps": 10**8}), ("n_inference_steps 1e7", {"n_inference_steps": 10**7})):
+    for name, extra in (
+        ("n_diffusion_steps 1e8", {"n_diffusion_steps": 10**8}),
+        ("n_inference_steps 1e7", {"n_inference_steps": 10**7}),
+    ):
         files[f"DiffusionPolicy {name}"] = _rewrite(
-            valid, f(f"diffusion_{len(files)}.safetensors"), **{"class": "sb3_decil.DiffusionPolicy"}, kwargs={**diffusion_kwargs, **extra}
+            valid,
+            f(f"diffusion_{len(files)}.safetensors"),
+            **{"class": "sb3_decil.DiffusionPolicy"},
+            kwargs={**diffusion_kwargs, **extra},
         )
-    files["int64 tensors"] = _rewrite(valid, f("int64.safetensors"), tensors=lambda t: {k: v.to(torch.int64) for k, v in t.items()})
-    files["NaN weights"] = _rewrite(valid, f("nan.safetensors"), tensors=lambda t: {k: v.fill_(float("nan")) if v.is_floating_point() else v for k, v in t.items()})
-    files["zero normalizer scale"] = _rewrite(valid, f("scale0.safetensors"), tensors=lambda t: {**t, "obs_normalizer.scale": torch.zeros_like(t["obs_normalizer.scale"])})
-    files["infinite normalizer mean"] = _rewrite(valid, f("meaninf.safetensors"), tensors=lambda t: {**t, "obs_normalizer.mean": torch.full_like(t["obs_normalizer.mean"], float("inf"))})
+    files["int64 tensors"] = _rewrite(
+        valid,
+        f("int64.safetensors"),
+        tensors=lambda t: {k: v.to(torch.int64) for k, v in t.items()},
+    )
+    files["NaN weights"] = _rewrite(
+        valid,
+        f("nan.safetensors"),
+        tensors=lambda t: {
+            k: v.fill_(float("nan")) if v.is_floating_point() else v for k, v in t.items()
+        },
+    )
+    files["zero normalizer scale"] = _rewrite(
+        valid,
+        f("scale0.safetensors"),
+        tensors=lambda t: {
+            **t,
+            "obs_normalizer.scale": torch.zeros_like(t["obs_normalizer.scale"]),
+        },
+    )
+    files["infinite normalizer mean"] = _rewrite(
+        valid,
+        f("meaninf.safetensors"),
+        tensors=lambda t: {
+            **t,
+            "obs_normalizer.mean": torch.full_like(t["obs_normalizer.mean"], float("inf")),
+        },
+    )
     flipped = bytearray(valid.read_bytes())
     flipped[-7] ^= 0x10  # inside the last tensor's bytes
     f("bitflip.safetensors").write_bytes(bytes(flipped))
     files["bit flip in a weight"] = f("bitflip.safetensors")
-    for name, value in (("list", ["BC"]), ("int", 3), ("missing", None), ("unknown", "GAIL"), ("long", "X" * 100_000)):
+    for name, value in (
+        ("list", ["BC"]),
+        ("int", 3),
+        ("missing", None),
+        ("unknown", "GAIL"),
+        ("long", "X" * 100_000),
+    ):
         files[f"class {name}"] = _rewrite(valid, f(f"class_{name}.safetensors"), **{"class": value})
-    for name, value in (("string", "Box"), ("list", [1, 2]), ("int", 4), ("int64 inf bounds", {**space, "dtype": "int64"}), ("huge shape", {**space, "shape": [10**9]}), ("low > high", {**space, "low": [1.0] * 4, "high": [0.0] * 4})):
-        files[f"observation_space {name}"] = _rewrite(valid, f(f"space_{len(files)}.safetensors"), observation_space=value)
-    files["observation_space null"] = _rewrite(valid, f("space_null.safetensors"), observation_space=None)
+    for name, value in (
+        ("string", "Box"),
+        ("list", [1, 2]),
+        ("int", 4),
+        ("int64 inf bounds", {**space, "dtype": "int64"}),
+        ("huge shape", {**space, "shape": [10**9]}),
+        ("low > high", {**space, "low": [1.0] * 4, "high": [0.0] * 4}),
+    ):
+        files[f"observation_space {name}"] = _rewrite(
+            valid, f(f"space_{len(files)}.safetensors"), observation_space=value
+        )
+    files["observation_space null"] = _rewrite(
+        valid, f("space_null.safetensors"), observation_space=None
+    )
     files["kwargs a list"] = _rewrite(valid, f("kwargs_list.safetensors"), kwargs=[1, 2])
     for name, value in (("true", True), ("1.0", 1.0), ('"1"', "1"), ("999", 999)):
-        files[f"format_version {name}"] = _rewrite(valid, f(f"version_{len(files)}.safetensors"), format_version=value)
-    files["wrong tensor shapes"] = _rewrite(valid, f("shapes.safetensors"), tensors=lambda t: {k: torch.zeros(3, 3) if k.endswith("weight") else v for k, v in t.items()})
-    files["missing tensor"] = _rewrite(valid, f("missing.safetensors"), tensors=lambda t: dict(list(t.items())[1:]))
+        files[f"format_version {name}"] = _rewrite(
+            valid, f(f"version_{len(files)}.safetensors"), format_version=value
+        )
+    files["wrong tensor shapes"] = _rewrite(
+        valid,
+        f("shapes.safetensors"),
+        tensors=lambda t: {
+            k: torch.zeros(3, 3) if k.endswith("weight") else v for k, v in t.items()
+        },
+    )
+    files["missing tensor"] = _rewrite(
+        valid, f("missing.safetensors"), tensors=lambda t: dict(list(t.items())[1:])
+    )
     return files  # fmt: skip
 
 
@@ -180,11 +249,15 @@ def fuzz_predict(policy: Any, n: int, seed: int = 0) -> dict[str, int]:
     dim = policy.obs_dim
     for _ in range(n):
         kind = rng.integers(6)
-        shape = [(dim,), (int(rng.integers(1, 5)), dim), (dim + 1,), (2, 2, dim), ()][rng.integers(5)]
+        shape = [(dim,), (int(rng.integers(1, 5)), dim), (dim + 1,), (2, 2, dim), ()][
+            rng.integers(5)
+        ]
         if kind == 0:
             x = rng.normal(size=shape) * 10.0 ** rng.integers(-3, 45)
         elif kind == 1:
-            x = rng.normal(size=shape).astype(rng.choice(["float16", "float32", "float64", "int64", "int8", "bool"]))
+            x = rng.normal(size=shape).astype(
+                rng.choice(["float16", "float32", "float64", "int64", "int8", "bool"])
+            )
         elif kind == 2:
             x = rng.normal(size=shape)
             if x.size:

@@ -155,10 +155,22 @@ MUTATIONS = (
 
 
 def _copy_tree(target: Path) -> None:
-    for name in ("sb3_decil", "tests", "benchmarks", "pyproject.toml", "README.md", "Makefile", "setup.cfg"):
+    for name in (
+        "sb3_decil",
+        "tests",
+        "benchmarks",
+        "pyproject.toml",
+        "README.md",
+        "Makefile",
+        "setup.cfg",
+    ):
         source = ROOT / name
         if source.is_dir():
-            shutil.copytree(source, target / name, ignore=shutil.ignore_patterns("__pycache__", "results", "data"))
+            shutil.copytree(
+                source,
+                target / name,
+                ignore=shutil.ignore_patterns("__pycache__", "results", "data"),
+            )
         else:
             shutil.copy2(source, target / name)  # fmt: skip
 
@@ -220,7 +232,9 @@ def main() -> None:
         result = check(mutation)
         print(f"{result['status']:>10}  {mutation.name} ({result['seconds']:.0f} s)", flush=True)
         tests = "<br>".join(f"`{t}`" for t in mutation.tests)
-        rows[mutation.name] = f"| {mutation.name} | `{mutation.path}` | {tests} | {result['status']} | {result['seconds']:.0f} |"
+        rows[mutation.name] = (
+            f"| {mutation.name} | `{mutation.path}` | {tests} | {result['status']} | {result['seconds']:.0f} |"
+        )
     rows = [rows[m.name] for m in MUTATIONS if m.name in rows]
     caught = sum("| caught |" in row for row in rows)
     total = sum(float(row.rsplit("|", 2)[1]) for row in rows)

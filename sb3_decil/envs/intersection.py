@@ -371,7 +371,9 @@ class IntersectionExpert(ScriptedExpert):
         n_candidates: candidate displacements per decision (the paper: 100).
     """
 
-    def __init__(self, seed: int | None = None, beta: float = 20.0, n_candidates: int = 100) -> None:
+    def __init__(
+        self, seed: int | None = None, beta: float = 20.0, n_candidates: int = 100
+    ) -> None:
         self.observation_space, self.action_space = intersection_spaces()
         self.beta = float(beta)
         self.n_candidates = int(n_candidates)

@@ -195,7 +195,8 @@ class MetaWorldWrapper(gym.ObservationWrapper):
 
 
 def make_metaworld_env(
-    task: str, seed: int = 0, max_episode_steps: int = MAX_EPISODE_STEPS) -> gym.Env:
+    task: str, seed: int = 0, max_episode_steps: int = MAX_EPISODE_STEPS
+) -> gym.Env:
     """Make the MetaWorld v3 task ``task`` (e.g. ``"drawer-close-v3"``) seeded with ``seed``.
 
     Args:
@@ -325,7 +326,9 @@ class MetaWorldExpert(ScriptedExpert):
     def __call__(self, obs: Any) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
         if obs.ndim not in (1, 2) or obs.shape[-1] != OBS_DIM:
-            raise ValueError(f"expected obs of shape ({OBS_DIM},) or (B, {OBS_DIM}), got {obs.shape}")
+            raise ValueError(
+                f"expected obs of shape ({OBS_DIM},) or (B, {OBS_DIM}), got {obs.shape}"
+            )
         actions = self.act(np.atleast_2d(obs))
         return actions[0] if obs.ndim == 1 else actions
 

@@ -114,3 +114,18 @@ def test_ray_executor_without_ray_names_the_extra(tmp_path, monkeypatch):
         run_cells(CELLS, fake_run, tmp_path, executor="ray")
     with pytest.raises(ValueError, match="executor must be one of"):
         run_cells(CELLS, fake_run, tmp_path, executor="dask")
+
+
+def test_a_cell_stored_by_another_runner_meanwhile_is_skipped(tmp_path, capsys):
+    calls = []
+
+    def run(cell: Cell) -> dict:
+        calls.append(cell)
+        # another runner stores the second cell while this one computes the first
+        cell_path(tmp_path, CELLS[1]).write_text('{"cell": "the other runner"}')
+        return fake_run(cell)
+
+    run_cells(CELLS, run, tmp_path)
+    assert calls == [CELLS[0]]
+    assert cell_path(tmp_path, CELLS[1]).read_text() == '{"cell": "the other runner"}'
+    assert "task-b__BC__standard__s0: stored meanwhile by another runner" in capsys.readouterr().out

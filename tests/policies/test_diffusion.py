@@ -159,7 +159,9 @@ def test_modes_follow_the_observation():
     test_obs = np.linspace(-0.9, 0.9, 300, dtype=np.float32)[:, None]
     torch.manual_seed(0)
     sampled = policy.predict(test_obs, deterministic=False)[0]
-    distance = np.minimum(np.abs(sampled - (2 * test_obs + 0.5)), np.abs(sampled - (2 * test_obs - 0.5)))
+    distance = np.minimum(
+        np.abs(sampled - (2 * test_obs + 0.5)), np.abs(sampled - (2 * test_obs - 0.5))
+    )
     # Measured: 0.50 here, 0.14 for the same policy with the observation zeroed in the denoiser.
     assert np.mean(distance < 0.2) > 0.35, np.mean(distance < 0.2)
 
