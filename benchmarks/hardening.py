@@ -343,6 +343,8 @@ def cli_cases(files: dict[str, str]) -> dict[str, tuple[list[str], int, str]]:
         "unknown method": ([*train, "--method", "ppo"], 2, "unknown method 'ppo'"),
         "zero epochs": (["train", d, "--out", out, "--n-epochs", "0"], 2, "must be an integer >= 1"),
         "zero batch": (["train", d, "--out", out, "--batch-size", "0"], 2, "must be an integer >= 1"),
+        "zero gradient steps": (["train", d, "--out", out, "--gradient-steps", "0"], 2, "must be an integer >= 1"),
+        "epochs and gradient steps": ([*train, "--gradient-steps", "5"], 2, "not allowed with argument"),
         "zero episodes": (["eval", p, "--episodes", "0"], 2, "must be an integer >= 1"),
         "negative episodes": (["eval", p, "--episodes", "-3"], 2, "must be an integer >= 1"),
         "bogus device": (["eval", p, "--device", "bogus"], 2, "unknown device 'bogus'"),

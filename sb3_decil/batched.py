@@ -258,13 +258,14 @@ def learn_many(
     batch_size: int = 1024,
     seeds: Sequence[int | None] | None = None,
     progress_bar: bool = False,
+    gradient_steps: int | None = None,
 ) -> list[list[dict[str, float]]]:
     """Train K policies on their own demos at once; each as ``learn_from_demos`` would.
 
     Args:
         policies: K policies of one class in :data:`BATCHED` with equal settings but ``seed``.
         demos: K demo sets (Demos or imitation data) with the same number of transitions.
-        n_epochs, batch_size: as in ``learn_from_demos`` (shared by the runs).
+        n_epochs, batch_size, gradient_steps: as in ``learn_from_demos`` (shared by the runs).
         seeds: K training seeds (None entries: that policy's seed, else fresh entropy).
         progress_bar: one tqdm bar for all runs.
 
@@ -294,6 +295,7 @@ def learn_many(
             [optimizer],
             StackedBatch.stack([train_data for train_data, _, _ in prepared]),
             n_epochs=n_epochs,
+            gradient_steps=gradient_steps,
             batch_size=batch_size,
             seed=[seed for _, _, seed in prepared],
             progress_bar=progress_bar,

@@ -183,6 +183,7 @@ def cmd_train(args: argparse.Namespace) -> None:
         batch_size=args.batch_size,
         val_demos=val_demos,
         progress_bar=not args.no_progress,
+        gradient_steps=args.gradient_steps,
     )
     if isinstance(policy, DART) and args.dart_iterations:
         _run_dart(policy, args)
@@ -208,6 +209,7 @@ def _run_dart(policy: DART, args: argparse.Namespace) -> None:
         n_epochs=args.n_epochs,
         batch_size=args.batch_size,
         progress_bar=not args.no_progress,
+        gradient_steps=args.gradient_steps,
     )
     for entry in history:
         print(
@@ -338,7 +340,17 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="policy arguments"
     )
-    train.add_argument("--n-epochs", type=_positive_int, default=None)
+    budget = train.add_mutually_exclusive_group()
+    budget.add_argument(
+        "--n-epochs", type=_positive_int, default=None, help="default: 6000 gradient steps"
+    )
+    budget.add_argument(
+        "--gradient-steps",
+        type=_positive_int,
+        default=None,
+        help="the budget in gradient steps instead (750 matched 6000 on MetaWorld: "
+        "benchmarks/results/budget.md)",
+    )
     train.add_argument("--batch-size", type=_positive_int, default=1024)
     train.add_argument("--val-episodes", type=_nonnegative_int, default=0)
     train.add_argument("--seed", type=int, default=0)

@@ -100,6 +100,18 @@ def _positive_int(name: str, value: Any) -> int:
     return int(value)
 
 
+def check_budget(n_epochs: Any, gradient_steps: Any) -> None:
+    """``ValueError`` unless at most one of ``n_epochs`` and ``gradient_steps`` is given and it
+    is an integer >= 1 (callers check before they change any state)."""
+    if n_epochs is not None and gradient_steps is not None:
+        raise ValueError(
+            f"give n_epochs or gradient_steps, not both (got {n_epochs} and {gradient_steps})"
+        )
+    for name, value in (("n_epochs", n_epochs), ("gradient_steps", gradient_steps)):
+        if value is not None:
+            _positive_int(name, value)
+
+
 class _LastFinite:
     """The weights to fall back to if training diverges: a copy of ``model``'s state, refreshed
     in place after each finite epoch (one ``copy_`` per tensor, no state-dict walk: on tiny
@@ -199,6 +211,7 @@ def train(
     val_data: TransitionBatch | None = None,
     *,
     n_epochs: int | None = None,
+    gradient_steps: int | None = None,
     batch_size: int = 1024,
     seed: int | Sequence[int] = 0,
     progress_bar: bool = False,
@@ -213,6 +226,8 @@ def train(
         optimizers: stepped after each backward pass, in order.
         train_data, val_data: normalized transitions on the model's device.
         n_epochs: passes over the data (default :func:`default_epochs`).
+        gradient_steps: the budget in gradient steps instead (the last epoch may be partial);
+            give ``n_epochs`` or ``gradient_steps``, not both.
         batch_size: rows per gradient step (capped at the data size).
         seed: seeds the one generator of batch order and noise; K seeds (a batched model of
             K runs, :mod:`sb3_decil.batched`) give K generators, (K, b) batch rows and a list
@@ -231,9 +246,14 @@ def train(
         raise ValueError("train_data is empty")
     batch_size = min(_positive_int("batch_size", batch_size), n)
     steps_per_epoch = math.ceil(n / batch_size)
-    if n_epochs is None:
+    check_budget(n_epochs, gradient_steps)
+    if gradient_steps is not None:
+        gradient_steps = int(gradient_steps)
+        n_epochs = math.ceil(gradient_steps / steps_per_epoch)
+    elif n_epochs is None:
         n_epochs = default_epochs(n, batch_size)
     n_epochs = _positive_int("n_epochs", n_epochs)
+    total_steps = n_epochs * steps_per_epoch if gradient_steps is None else gradient_steps
     hooks = as_hooks(callback)
     device = train_data.obs.device
     val_interval = max(1, n_epochs // MAX_VALIDATIONS)
@@ -255,7 +275,7 @@ def train(
                 {
                     "n_epochs": n_epochs,
                     "steps_per_epoch": steps_per_epoch,
-                    "total_steps": n_epochs * steps_per_epoch,
+                    "total_steps": total_steps,
                     "batch_size": batch_size,
                     "n_transitions": n,
                 }
@@ -284,6 +304,8 @@ def train(
                             model.train(True)
                         if stop:
                             break
+                    if steps == total_steps:  # the budget ends within the last epoch
+                        break
                 entry: dict[str, Any] = {"epoch": epoch + 1, "steps": steps}
                 entry.update({key: _epoch_mean(value, epoch_steps) for key, value in sums.items()})
                 if not math.isfinite(entry.get("loss", 0.0)):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -68,15 +70,17 @@ def test_each_run_equals_training_it_alone(cls: type, kwargs: dict, executed: bo
     obs_space, act_space = _spaces()
     seeds = [3, 11, 7]
     demos = [_demos(s, executed) for s in seeds]
+    budget = 2 * math.ceil(len(demos[0]) / 64) + 1  # the third epoch stops after one step
     alone = [cls(obs_space, act_space, seed=s, **SETTINGS, **kwargs) for s in seeds]
     logs_alone = [
-        p.learn_from_demos(d, n_epochs=3, batch_size=64) for p, d in zip(alone, demos, strict=True)
+        p.learn_from_demos(d, gradient_steps=budget, batch_size=64)
+        for p, d in zip(alone, demos, strict=True)
     ]
     together = [cls(obs_space, act_space, seed=s, **SETTINGS, **kwargs) for s in seeds]
-    logs = learn_many(together, demos, n_epochs=3, batch_size=64, seeds=[None, 11, None])
+    logs = learn_many(together, demos, gradient_steps=budget, batch_size=64, seeds=[None, 11, None])
     for a, b, log_a, log_b, d in zip(alone, together, logs_alone, logs, demos, strict=True):
         _assert_same_weights(a, b)
-        assert log_a == log_b
+        assert log_a == log_b and log_b[-1]["steps"] == budget
         obs = d.observations[:4]
         np.testing.assert_array_equal(a.predict(obs)[0], b.predict(obs)[0])
         assert not b.training

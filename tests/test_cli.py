@@ -71,6 +71,9 @@ def test_collect_train_eval_round_trip(tmp_path, capsys):
     assert "trained BC" in printed and "val_loss" in printed
     assert "BC on sb3_decil/Intersection-v0 (mix noise" in printed
     assert "| 0 | " in printed
+    argv = ["train", str(demos), "--method", "BC", "--out", str(policy), "--no-progress"]
+    assert main([*argv, "--gradient-steps", "5", "--batch-size", "32"]) == 0
+    assert "'epoch': 2, 'steps': 5" in capsys.readouterr().out  # 4 demos: 3 steps per epoch
 
 
 @pytest.fixture

@@ -181,3 +181,17 @@ def test_counts_must_be_integers():
     train(
         model, loss_fn, optimizers, random_batch(n=8), n_epochs=np.int64(1), batch_size=np.int32(4)
     )
+
+
+def test_a_gradient_budget_of_whole_epochs_trains_as_those_epochs():
+    runs = []
+    data = random_batch(n=64)
+    for budget in ({"n_epochs": 3}, {"gradient_steps": 3 * 4}):
+        model, loss_fn = _regression()
+        optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+        log = train(model, loss_fn, [optimizer], data, batch_size=16, seed=0, **budget)
+        runs.append((log, model.state_dict()))
+    (epochs_log, epochs_weights), (steps_log, steps_weights) = runs
+    assert epochs_log == steps_log and [e["steps"] for e in steps_log] == [4, 8, 12]
+    for name, tensor in epochs_weights.items():
+        assert torch.equal(tensor, steps_weights[name]), name

@@ -43,7 +43,7 @@ from sb3_decil.data.rollout import ExpertLike, action_function
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.policies.base import ImitationPolicy, policy_class
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
-from sb3_decil.training import EpochCallback, TrainingHooks
+from sb3_decil.training import EpochCallback, TrainingHooks, check_budget
 
 ALGORITHMS_PACKAGE = "sb3_decil.algorithms"
 SHARED_NAMES = Hyperparameters.names()
@@ -276,6 +276,7 @@ class DART(ImitationPolicy):
         seed: int | None = None,
         progress_bar: bool = False,
         callback: EpochCallback | BaseCallback | list[BaseCallback] | TrainingHooks | None = None,
+        gradient_steps: int | None = None,
     ) -> list[dict[str, float]]:
         """Add ``demos`` (expert episodes: Demos or imitation data) to the data, retrain the
         learner from scratch on all data, and set Sigma from the errors on ``demos`` (see
@@ -283,6 +284,7 @@ class DART(ImitationPolicy):
         the learner's training log."""
         demos = as_demos(demos)
         demos.check_spaces(self.observation_space, self.action_space)
+        check_budget(n_epochs, gradient_steps)  # before the demos join the data
         return self._add_and_retrain(
             demos,
             n_epochs=n_epochs,
@@ -291,6 +293,7 @@ class DART(ImitationPolicy):
             seed=self.seed if seed is None else seed,
             progress_bar=progress_bar,
             callback=callback,
+            gradient_steps=gradient_steps,
         )
 
     def _add_and_retrain(self, new: Demos, **train_kwargs: Any) -> list[dict[str, float]]:
@@ -329,6 +332,7 @@ class DART(ImitationPolicy):
         n_epochs: int | None = None,
         batch_size: int = 1024,
         progress_bar: bool = False,
+        gradient_steps: int | None = None,
     ) -> list[dict[str, float]]:
         """Run ``n_iterations`` DART iterations with an interactive ``expert``.
 
@@ -341,8 +345,8 @@ class DART(ImitationPolicy):
             episodes_per_iteration: noisy expert episodes per round; the run queries
                 ``n_iterations * episodes_per_iteration`` episodes of expert labels.
             seed: seeds episodes, noise and training (default: the policy's seed, else 0).
-            n_epochs, batch_size: the learner's training budget per round (default: 6000
-                gradient steps, as ``learn_from_demos``).
+            n_epochs, batch_size, gradient_steps: the learner's training budget per round
+                (default: 6000 gradient steps, as ``learn_from_demos``).
             progress_bar: a bar over iterations.
 
         Returns:
@@ -361,17 +365,18 @@ class DART(ImitationPolicy):
             n_epochs=n_epochs,
             batch_size=batch_size,
             progress_bar=progress_bar,
+            gradient_steps=gradient_steps,
         )[0]
 
 
 def _retrain_many(
     policies: Sequence[DART],
     new: Sequence[Demos],
-    n_epochs: int | None,
-    batch_size: int,
+    budget: dict[str, Any],
     seeds: Sequence[int],
 ) -> list[list[dict[str, float]]]:
-    """Each DART's ``_add_and_retrain(new[k], seed=seeds[k])``; the K fresh learners train as
+    """Each DART's ``_add_and_retrain(new[k], seed=seeds[k], **budget)`` (``budget``:
+    ``n_epochs``, ``gradient_steps``, ``batch_size``); the K fresh learners train as
     one batched model (:func:`sb3_decil.batched.learn_many`, bit-identical on CPU) when there
     are several of one batchable class and settings (seeds aside) and their aggregated data
     have equal sizes; otherwise one after another."""
@@ -385,10 +390,10 @@ def _retrain_many(
         == 1
         and len({len(d) for d in data}) == 1
     ):
-        logs = learn_many(learners, data, n_epochs=n_epochs, batch_size=batch_size, seeds=seeds)
+        logs = learn_many(learners, data, seeds=seeds, **budget)
     else:
         logs = [
-            learner.learn_from_demos(d, n_epochs=n_epochs, batch_size=batch_size, seed=seed)
+            learner.learn_from_demos(d, seed=seed, **budget)
             for learner, d, seed in zip(learners, data, seeds, strict=True)
         ]
     for policy, learner, data_k, sigma in zip(policies, learners, new, sigmas, strict=True):
@@ -401,15 +406,19 @@ def learn_many_from_demos(
     demos: Sequence[Demos | Any],
     n_epochs: int | None = None,
     batch_size: int = 1024,
+    gradient_steps: int | None = None,
 ) -> list[list[dict[str, float]]]:
-    """``policies[k].learn_from_demos(demos[k], n_epochs, batch_size)`` for K DART runs, their
-    learners trained together where :func:`_retrain_many` can batch them; returns K logs."""
+    """``policies[k].learn_from_demos(demos[k], n_epochs, batch_size, gradient_steps=)`` for K
+    DART runs, their learners trained together where :func:`_retrain_many` can batch them;
+    returns K logs."""
     if len(policies) != len(demos) or not policies:
         raise ValueError(f"need one demo set per DART run, got {len(policies)} and {len(demos)}")
     demos = [as_demos(d) for d in demos]
     for policy, data in zip(policies, demos, strict=True):
         data.check_spaces(policy.observation_space, policy.action_space)
-    return _retrain_many(policies, demos, n_epochs, batch_size, [p.seed for p in policies])
+    check_budget(n_epochs, gradient_steps)
+    budget = {"n_epochs": n_epochs, "gradient_steps": gradient_steps, "batch_size": batch_size}
+    return _retrain_many(policies, demos, budget, [p.seed for p in policies])
 
 
 def learn_many_from_expert(
@@ -422,6 +431,7 @@ def learn_many_from_expert(
     n_epochs: int | None = None,
     batch_size: int = 1024,
     progress_bar: bool = False,
+    gradient_steps: int | None = None,
 ) -> list[list[dict[str, float]]]:
     """:meth:`DART.learn_from_expert` of K runs in lockstep, each with its own expert
     (``experts[k]``, seeded with its run's seed) and seed (None: the policy's, else 0); each
@@ -440,6 +450,8 @@ def learn_many_from_expert(
         )
     if len({id(expert) for expert in experts}) != len(experts):
         raise ValueError("each DART run needs its own expert object (experts may be seeded)")
+    check_budget(n_epochs, gradient_steps)
+    budget = {"n_epochs": n_epochs, "gradient_steps": gradient_steps, "batch_size": batch_size}
     seeds = [(p.seed or 0) if s is None else int(s) for p, s in zip(policies, seeds, strict=True)]
     for expert, seed in zip(experts, seeds, strict=True):
         if hasattr(expert, "seed") and callable(expert.seed):
@@ -460,9 +472,7 @@ def learn_many_from_expert(
                     episodes[-1].append(noisy_expert_episode(env, expert, sigma, rng, env_seed))
                 finally:
                     env.close()
-        logs = _retrain_many(
-            policies, [_labelled_demos(e) for e in episodes], n_epochs, batch_size, seeds
-        )
+        logs = _retrain_many(policies, [_labelled_demos(e) for e in episodes], budget, seeds)
         for policy, sigma, run_episodes, log, start in zip(
             policies, sigmas, episodes, logs, starts, strict=True
         ):

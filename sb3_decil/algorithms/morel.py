@@ -47,7 +47,7 @@ from sb3_decil.errors import DemosError, HyperparameterError
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
-from sb3_decil.training import EpochCallback, TrainingHooks, train
+from sb3_decil.training import EpochCallback, TrainingHooks, check_budget, train
 
 RewardFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """(observations (B, obs_dim), actions (B, act_dim), next observations (B, obs_dim)) -> (B,)
@@ -460,18 +460,20 @@ class MOReL(ImitationPolicy):
         progress_bar: bool = False,
         callback: EpochCallback | BaseCallback | list[BaseCallback] | TrainingHooks | None = None,
         reward_fn: RewardFunction | None = None,
+        gradient_steps: int | None = None,
     ) -> list[dict[str, float]]:
         """Fit the models, the USAD threshold, the BC initialization and PPO (see the module
         docstring).
 
-        Arguments as in :meth:`ImitationPolicy.learn_from_demos`; ``n_epochs``,
-        ``batch_size``, ``val_demos`` and ``callback`` apply to the model fit (``n_epochs``
-        and ``batch_size`` to the BC initialization too). ``reward_fn`` overrides the reward
-        in the pessimistic MDP (a :data:`RewardFunction`). Returns the model fit's log.
+        Arguments as in :meth:`ImitationPolicy.learn_from_demos`; ``n_epochs`` (or
+        ``gradient_steps``), ``batch_size``, ``val_demos`` and ``callback`` apply to the model
+        fit (the budget and ``batch_size`` to the BC initialization too). ``reward_fn``
+        overrides the reward in the pessimistic MDP (a :data:`RewardFunction`). Returns the model fit's log.
         A second call continues from the current weights (normalizers kept) and resets the
         threshold from the new demos.
         """
         demos = as_demos(demos)
+        check_budget(n_epochs, gradient_steps)
         if self.reward == "learned" and demos.rewards is None and reward_fn is None:
             raise DemosError(
                 "MOReL with reward='learned' needs demos with rewards; these have none (pass "
@@ -483,7 +485,7 @@ class MOReL(ImitationPolicy):
                 if self.seed is not None
                 else int(np.random.SeedSequence().entropy % 2**31)
             )
-        if n_epochs is None:
+        if n_epochs is None and gradient_steps is None:
             n_epochs = max(1, math.ceil(self.fit_steps / math.ceil(len(demos) / batch_size)))
         if not bool(self.obs_normalizer.fitted) and self.reward_model is not None:
             self.reward_mean.fill_(float(demos.rewards.mean()))
@@ -496,19 +498,25 @@ class MOReL(ImitationPolicy):
             seed=seed,
             progress_bar=progress_bar,
             callback=callback,
+            gradient_steps=gradient_steps,
         )
         rows = slice(None) if demos.action_executed is None else demos.action_executed
         disagreement = self.disagreement(demos.observations[rows], demos.actions[rows])
         self.threshold.fill_(float(disagreement.max()) * self.threshold_scale)
         if self.bc_init:
-            self._behaviour_clone(demos, n_epochs, batch_size, seed)
+            self._behaviour_clone(demos, n_epochs, gradient_steps, batch_size, seed)
         if self.rl_steps > 0:
             self._train_rl(demos, seed, reward_fn)
         self.training_info["threshold"] = self.usad_threshold
         return log
 
     def _behaviour_clone(
-        self, demos: Demos, n_epochs: int | None, batch_size: int, seed: int
+        self,
+        demos: Demos,
+        n_epochs: int | None,
+        gradient_steps: int | None,
+        batch_size: int,
+        seed: int,
     ) -> list[dict[str, float]]:
         """Fit PPO's actor mean to the demo actions (MSE in normalized action units)."""
         data = super().to_batch(demos)
@@ -527,6 +535,7 @@ class MOReL(ImitationPolicy):
             [optimizer],
             data,
             n_epochs=n_epochs,
+            gradient_steps=gradient_steps,
             batch_size=batch_size,
             seed=seed + 1,
             description="MOReL BC init",

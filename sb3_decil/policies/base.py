@@ -28,7 +28,7 @@ from sb3_decil.data.demos import Demos, as_demos
 from sb3_decil.errors import CheckpointError, HyperparameterError, SpaceMismatchError
 from sb3_decil.nn import Normalizer
 from sb3_decil.policies.hyperparameters import Hyperparameters
-from sb3_decil.training import EpochCallback, TrainingHooks, train
+from sb3_decil.training import EpochCallback, TrainingHooks, check_budget, train
 
 PolicyT = TypeVar("PolicyT", bound="ImitationPolicy")
 
@@ -194,6 +194,7 @@ class ImitationPolicy(BasePolicy):
         seed: int | None = None,
         progress_bar: bool = False,
         callback: EpochCallback | BaseCallback | list[BaseCallback] | TrainingHooks | None = None,
+        gradient_steps: int | None = None,
     ) -> list[dict[str, float]]:
         """Fit the normalizers (first call only) and train on ``demos``.
 
@@ -209,12 +210,16 @@ class ImitationPolicy(BasePolicy):
                 ``CallbackList``, ...; see :mod:`sb3_decil.callbacks`: ``num_timesteps`` counts
                 gradient steps) or a list of them, or a function called with each epoch's log
                 entry (returning False stops training), or :class:`TrainingHooks`.
+            gradient_steps: the budget in gradient steps instead of ``n_epochs`` (not both);
+                e.g. 750 reached the 6000-step return on three MetaWorld tasks
+                (``benchmarks/results/budget.md``).
 
         Returns:
             One dict per epoch: ``epoch``, ``steps``, training losses, and ``val_*`` losses on
             the epochs where validation ran.
         """
         hooks = as_training_hooks(callback, self)  # a wrong type fails before any fitting
+        check_budget(n_epochs, gradient_steps)
         train_data, val_data, seed = self.prepare_training(demos, val_demos, seed)
         return train(
             self,
@@ -223,6 +228,7 @@ class ImitationPolicy(BasePolicy):
             train_data,
             val_data,
             n_epochs=n_epochs,
+            gradient_steps=gradient_steps,
             batch_size=batch_size,
             seed=seed,
             progress_bar=progress_bar,

@@ -189,6 +189,16 @@ def test_learn_from_demos_alone_is_bc_on_the_demos(intersection_env, intersectio
     assert float(dart.noise_covariance.trace()) > 0
 
 
+def test_a_bad_budget_is_refused_before_the_demos_join_the_data(
+    intersection_env, intersection_demos
+):
+    dart = _dart(intersection_env)
+    dart.learn_from_demos(intersection_demos, gradient_steps=3, batch_size=64)
+    with pytest.raises(ValueError, match="not both"):
+        dart.learn_from_demos(intersection_demos, n_epochs=1, gradient_steps=3)
+    assert len(dart.data) == len(intersection_demos)
+
+
 def test_decil_learner_with_options_saves_and_loads_as_dart(
     intersection_env, intersection_demos, tmp_path
 ):

@@ -153,6 +153,20 @@ def test_training_log_and_validation(name, intersection_env, intersection_demos)
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_gradient_steps_is_the_exact_budget(name, intersection_env, intersection_demos):
+    policy = _tiny(name, intersection_env)
+    steps_per_epoch = int(np.ceil(len(intersection_demos) / 64))
+    log = policy.learn_from_demos(intersection_demos, batch_size=64, gradient_steps=6)
+    assert steps_per_epoch < 6 < 2 * steps_per_epoch  # the second epoch stops part-way
+    assert [entry["epoch"] for entry in log] == [1, 2]
+    assert [entry["steps"] for entry in log] == [steps_per_epoch, 6]
+    with pytest.raises(ValueError, match="n_epochs or gradient_steps, not both"):
+        policy.learn_from_demos(intersection_demos, n_epochs=2, gradient_steps=6)
+    with pytest.raises(ValueError, match="gradient_steps must be an integer >= 1"):
+        policy.learn_from_demos(intersection_demos, gradient_steps=0)
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_ctrl_c_keeps_the_weights_trained_so_far(name, intersection_env, intersection_demos):
     policy = _tiny(name, intersection_env)
 
