@@ -348,8 +348,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--gradient-steps",
         type=_positive_int,
         default=None,
-        help="the budget in gradient steps instead (750 matched 6000 on MetaWorld: "
-        "benchmarks/results/budget.md)",
+        help="the budget in gradient steps instead (1500 matched 6000 for BC, NoisyBC and "
+        "DeCIL on MetaWorld: benchmarks/results/budget.md)",
     )
     train.add_argument("--batch-size", type=_positive_int, default=1024)
     train.add_argument("--val-episodes", type=_nonnegative_int, default=0)

@@ -211,8 +211,8 @@ class ImitationPolicy(BasePolicy):
                 gradient steps) or a list of them, or a function called with each epoch's log
                 entry (returning False stops training), or :class:`TrainingHooks`.
             gradient_steps: the budget in gradient steps instead of ``n_epochs`` (not both);
-                e.g. 750 reached the 6000-step return on three MetaWorld tasks
-                (``benchmarks/results/budget.md``).
+                e.g. 1500 reached the 6000-step return of BC, NoisyBC and DeCIL on three
+                MetaWorld tasks (``benchmarks/results/budget.md``).
 
         Returns:
             One dict per epoch: ``epoch``, ``steps``, training losses, and ``val_*`` losses on
