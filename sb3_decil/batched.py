@@ -36,7 +36,7 @@ from sb3_decil.policies.bc import BC
 from sb3_decil.policies.decil import DeCIL
 from sb3_decil.policies.joint_bc import JointBC
 from sb3_decil.policies.noisy_bc import NoisyBC
-from sb3_decil.training import train
+from sb3_decil.training import check_budget, train
 
 
 @dataclass(frozen=True)
@@ -273,6 +273,7 @@ def learn_many(
         K training logs, as ``learn_from_demos`` returns them (no validation losses).
     """
     batched_cls = _check_runs(policies, demos)
+    check_budget(n_epochs, gradient_steps)  # before any normalizer is fitted
     seeds = [None] * len(policies) if seeds is None else list(seeds)
     if len(seeds) != len(policies):
         raise ValueError(f"got {len(seeds)} seeds for {len(policies)} policies")

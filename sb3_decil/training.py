@@ -248,12 +248,11 @@ def train(
     steps_per_epoch = math.ceil(n / batch_size)
     check_budget(n_epochs, gradient_steps)
     if gradient_steps is not None:
-        gradient_steps = int(gradient_steps)
-        n_epochs = math.ceil(gradient_steps / steps_per_epoch)
-    elif n_epochs is None:
-        n_epochs = default_epochs(n, batch_size)
-    n_epochs = _positive_int("n_epochs", n_epochs)
-    total_steps = n_epochs * steps_per_epoch if gradient_steps is None else gradient_steps
+        total_steps = int(gradient_steps)
+        n_epochs = math.ceil(total_steps / steps_per_epoch)
+    else:
+        n_epochs = default_epochs(n, batch_size) if n_epochs is None else int(n_epochs)
+        total_steps = n_epochs * steps_per_epoch
     hooks = as_hooks(callback)
     device = train_data.obs.device
     val_interval = max(1, n_epochs // MAX_VALIDATIONS)

@@ -468,9 +468,9 @@ class MOReL(ImitationPolicy):
         Arguments as in :meth:`ImitationPolicy.learn_from_demos`; ``n_epochs`` (or
         ``gradient_steps``), ``batch_size``, ``val_demos`` and ``callback`` apply to the model
         fit (the budget and ``batch_size`` to the BC initialization too). ``reward_fn``
-        overrides the reward in the pessimistic MDP (a :data:`RewardFunction`). Returns the model fit's log.
-        A second call continues from the current weights (normalizers kept) and resets the
-        threshold from the new demos.
+        overrides the reward in the pessimistic MDP (a :data:`RewardFunction`). Returns the
+        model fit's log. A second call continues from the current weights (normalizers kept)
+        and resets the threshold from the new demos.
         """
         demos = as_demos(demos)
         check_budget(n_epochs, gradient_steps)
