@@ -55,7 +55,8 @@ BLOCKS = {
     "actuator": (0.0, 0.25, 0.5, 1.0, 2.0, 4.0),
     "mix": (0.0, 2e-3, 1e-2, 3e-2, 1e-1),
 }
-"""Noise levels of each block: std multipliers (sensor, actuator) or mix fractions."""
+"""Noise levels of each block: std multipliers (sensor, actuator) or mix fractions; each block
+starts with the clean level 0, evaluated once per cell."""
 
 VARIANTS = {
     variant.name: variant
@@ -153,17 +154,21 @@ def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
         "mix": {"obs_mode": "mix", "act_mode": "mix"},
     }
     n_episodes = (3 if quick else 200) if cell.task == INTERSECTION else (2 if quick else 30)
-    evaluations = {}
+    evaluations: dict[str, list[dict[str, Any]]] = {}
     for block, levels in BLOCKS.items():
+        levels = levels[:2] if quick else levels
+        # Level 0 is the same evaluation in every block (no noise, the same seeded episodes):
+        # the first block runs it, the others reuse its row.
+        clean = next(iter(evaluations.values()), [])[:1]
         rows = evaluate_under_noise(
             policy,
             _make_env(cell.task),
-            levels[:2] if quick else levels,
+            levels[len(clean) :],
             n_episodes=n_episodes,
             seed=100_000 + 1_000 * cell.seed,
             **noise[block],
         )
-        evaluations[block] = [row.__dict__ for row in rows]
+        evaluations[block] = clean + [row.__dict__ for row in rows]
     return {"cell": cell.__dict__, "train_seconds": train_seconds, "evaluations": evaluations}
 
 

@@ -6,7 +6,9 @@ import subprocess
 import sys
 
 from benchmarks import robustness
+from benchmarks.common import Cell
 from benchmarks.report import Entry, Key
+from sb3_decil.evaluation import evaluate_under_noise
 
 
 def test_quick_run_writes_cells_and_a_report_and_resumes(tmp_path):
@@ -19,6 +21,24 @@ def test_quick_run_writes_cells_and_a_report_and_resumes(tmp_path):
     assert "## intersection" in report and "### sensor" in report and "DeCIL-filter" in report
     second = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert f"{len(robustness.METHODS)} done, 0 to run" in second.stdout
+
+
+def test_a_cell_evaluates_the_clean_level_once_for_all_blocks(monkeypatch):
+    evaluated = []
+
+    def recording(policy, make_env, levels, **kwargs):
+        evaluated.extend(levels)
+        return evaluate_under_noise(policy, make_env, levels, **kwargs)
+
+    monkeypatch.setattr(robustness, "evaluate_under_noise", recording)
+    cell = Cell(robustness.INTERSECTION, "BC", "standard", 0)
+    evaluations = robustness.run_cell(cell, quick=True)["evaluations"]
+    assert evaluated.count(0.0) == 1
+    assert evaluated == [0.0] + [levels[1] for levels in robustness.BLOCKS.values()]
+    clean = evaluations["sensor"][0]
+    assert clean["level"] == 0.0
+    assert all(rows[0] == clean and len(rows) == 2 for rows in evaluations.values())
+    assert evaluations["sensor"][1]["mean_return"] != evaluations["actuator"][1]["mean_return"]
 
 
 def _entry(mean: float, sem: float) -> Entry:
