@@ -17,7 +17,7 @@ import torch
 from sb3_decil.algorithms import DART
 from sb3_decil.data import Demos, collect_demos
 from sb3_decil.envs import ENVS, INTERSECTION_ID, IntersectionExpert, make_expert, metaworld_env_id
-from sb3_decil.errors import UsageError
+from sb3_decil.errors import UsageError, missing_extra
 from sb3_decil.evaluation import EvalResult, evaluate, evaluate_under_noise, format_table
 from sb3_decil.policies import BC, DeCIL, ImitationPolicy, load_policy, policy_class
 from sb3_decil.policies.base import builtin_policy_names
@@ -78,7 +78,7 @@ def plot_results(results: dict[str, dict[str, EvalResult]], path: Path) -> bool:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
-        print("matplotlib is not installed (pip install 'sb3-decil[bench]'): no plot written")
+        print(missing_extra("matplotlib", "bench", "matplotlib>=3.5") + ": no plot written")
         return False
     methods = list(results)
     cases = list(results[methods[0]])

@@ -34,3 +34,12 @@ class TrainingDivergedError(RuntimeError):
 
 class UsageError(ValueError):
     """A command-line argument is wrong (the CLI prints it on one line and exits with 2)."""
+
+
+def missing_extra(what: str, extra: str, requirement: str) -> str:
+    """The message for an optional dependency that is not installed: ``what`` comes with the
+    package's ``extra`` (installed from a clone; sb3-decil is not on PyPI) or as ``requirement``."""
+    return (
+        f'{what} is not installed; install it with pip install -e ".[{extra}]" in a clone of '
+        f'sb3-decil, or on its own: pip install "{requirement}"'
+    )

@@ -338,7 +338,7 @@ class Demos:
     @classmethod
     def from_minari(cls, dataset: Any) -> Demos:
         """Build from a Minari dataset (a ``MinariDataset`` or the id of a local one), one
-        episode per Minari episode; needs ``pip install "sb3-decil[minari]"``. See
+        episode per Minari episode; needs the ``[minari]`` extra. See
         :func:`sb3_decil.integrations.minari.demos_from_minari`."""
         from sb3_decil.integrations.minari import demos_from_minari
 

@@ -1,6 +1,6 @@
 """highway-env's four-way intersection as an sb3_decil benchmark, with a scripted expert.
 
-Needs the ``[highway]`` extra (``pip install 'sb3-decil[highway]'``, highway-env 1.12.1);
+Needs the ``[highway]`` extra (``pip install -e ".[highway]"``, highway-env 1.12.1);
 ``import sb3_decil`` works without it, this module does not.
 
 ``sb3_decil/HighwayIntersection-v0`` (:class:`HighwayIntersectionEnv`) is highway-env's
@@ -52,6 +52,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_decil.envs.experts import ScriptedExpert
+from sb3_decil.errors import missing_extra
 
 try:  # highway-env registers its own ids on import
     from highway_env import utils as highway_utils
@@ -62,9 +63,7 @@ try:  # highway-env registers its own ids on import
     from highway_env.vehicle.controller import ControlledVehicle
     from highway_env.vehicle.kinematics import Vehicle
 except ImportError as error:  # pragma: no cover - depends on the environment
-    raise ImportError(
-        "highway-env is not installed; install it with: pip install 'sb3-decil[highway]'"
-    ) from error
+    raise ImportError(missing_extra("highway-env", "highway", "highway-env==1.12.1")) from error
 
 __all__ = [
     "DEFAULT_CONFIG",

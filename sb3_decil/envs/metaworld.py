@@ -1,6 +1,6 @@
 """MetaWorld v3 tasks as Gymnasium / SB3 environments, their scripted experts and demos.
 
-MetaWorld is an optional dependency (``pip install 'sb3-decil[metaworld]'``): this module
+MetaWorld is an optional dependency (``pip install -e ".[metaworld]"``): this module
 imports without it and only imports ``metaworld`` inside the functions that need it.
 
 Facts about MetaWorld v3 (3.1.1) that shape this module:
@@ -44,6 +44,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from sb3_decil.data.collect import collect_demos, default_data_dir
 from sb3_decil.data.demos import Demos
 from sb3_decil.envs.experts import ScriptedExpert
+from sb3_decil.errors import missing_extra
 
 __all__ = [
     "MetaWorldExpert",
@@ -114,7 +115,7 @@ MT50_TASKS = (
 """The 50 MT50 task names of metaworld 3.1.1 (the pinned version), known without importing it,
 so that their env ids can be registered; a test checks them against the installed MetaWorld."""
 
-_INSTALL_HINT = "MetaWorld is not installed; install it with: pip install 'sb3-decil[metaworld]'"
+_INSTALL_HINT = missing_extra("MetaWorld", "metaworld", "metaworld==3.1.1")
 
 
 def _import_metaworld() -> Any:

@@ -1,4 +1,4 @@
-"""Minari datasets as :class:`~sb3_decil.data.demos.Demos` (``pip install "sb3-decil[minari]"``).
+"""Minari datasets as :class:`~sb3_decil.data.demos.Demos` (``pip install -e ".[minari]"``).
 
 ``demos_from_minari(dataset)`` (also ``Demos.from_minari``) takes a ``MinariDataset`` or the id
 of a dataset on this machine (under ``$MINARI_DATASETS_PATH``, default ``~/.minari/datasets``;
@@ -12,17 +12,15 @@ from typing import Any
 import numpy as np
 
 from sb3_decil.data.demos import Demos
-from sb3_decil.errors import DemosError
+from sb3_decil.errors import DemosError, missing_extra
 
 
 def _import_minari() -> Any:
     try:
         import minari
     except ImportError as error:
-        raise ImportError(
-            'Demos.from_minari needs minari: pip install "sb3-decil[minari]" (or '
-            f'pip install "minari[hdf5]"). Import failed with: {error}'
-        ) from error
+        message = missing_extra("minari (for Demos.from_minari)", "minari", "minari[hdf5]>=0.5.4")
+        raise ImportError(f"{message}. Import failed with: {error}") from error
     return minari
 
 

@@ -201,4 +201,5 @@ def test_sb3_decil_imports_without_highway_env_and_names_the_extra():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert "pip install 'sb3-decil[highway]'" in done.stdout
+    assert 'pip install -e ".[highway]"' in done.stdout
+    assert 'pip install "highway-env==1.12.1"' in done.stdout

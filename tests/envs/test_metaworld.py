@@ -241,7 +241,8 @@ def test_module_imports_without_metaworld():
         "try:\n"
         "    mw.make_metaworld_env('drawer-close-v3', 0)\n"
         "except ImportError as error:\n"
-        "    assert \"pip install 'sb3-decil[metaworld]'\" in str(error), error\n"
+        "    assert 'pip install -e \".[metaworld]\"' in str(error), error\n"
+        "    assert 'pip install \"metaworld==3.1.1\"' in str(error), error\n"
         "else:\n"
         "    raise SystemExit('no ImportError')\n"
     )

@@ -93,5 +93,5 @@ def test_from_minari_refuses_what_is_not_a_dataset(local_datasets):
 
 @pytest.mark.skipif(HAS_MINARI, reason="minari is installed")
 def test_without_minari_the_error_says_how_to_install():
-    with pytest.raises(ImportError, match=r"pip install \"sb3-decil\[minari\]\""):
+    with pytest.raises(ImportError, match=r"pip install -e \"\.\[minari\]\""):
         Demos.from_minari("anything")
