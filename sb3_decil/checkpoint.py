@@ -15,6 +15,7 @@ import math
 import os
 import secrets
 import time
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
@@ -237,7 +238,23 @@ TensorLayout = dict[str, tuple[tuple[int, ...], str]]
 """Tensor name -> (shape, dtype name) as declared in a file, read without loading any tensor."""
 
 
+def starts_like_safetensors(path: str | os.PathLike) -> bool:
+    """Whether the file at ``path`` begins as a safetensors file (what policies' ``save``
+    writes): an 8-byte little-endian header length, then the header's JSON object."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(9)
+    except OSError:
+        return False
+    return len(head) == 9 and head[8:] == b"{" and int.from_bytes(head[:8], "little") > 1
+
+
 def _unreadable(path: Path, error: Exception) -> CheckpointError:
+    if zipfile.is_zipfile(path):
+        return CheckpointError(
+            f"{path} is not a readable sb3_decil checkpoint: it is a zip archive (demos from "
+            "Demos.save, or a torch.save file?), not the safetensors file a policy's save writes"
+        )
     return CheckpointError(
         f"{path} is not a readable sb3_decil checkpoint (corrupt, truncated or another format): "
         f"{_short(str(error), 200)}"

@@ -85,7 +85,8 @@ class NoiseEvalRow:
     """Result of one noise level: returns (mean, SEM over episodes) and success rates.
 
     ``success_any``: fraction of episodes with ``info["success"]`` at any step;
-    ``success_final``: fraction successful at the last step (the paper's definition).
+    ``success_final``: fraction successful at the last step (the paper's definition); both NaN
+    (shown as n/a) for an env that reports no success.
     """
 
     level: float
@@ -128,7 +129,8 @@ def run_episodes(
 
     Sub-env ``i`` contributes ``(n_episodes + i) // n_envs`` episodes (as SB3's
     ``evaluate_policy``), so no env's short episodes are over-represented. Returns arrays of
-    per-episode ``returns``, ``lengths``, ``success_any`` and ``success_final``.
+    per-episode ``returns``, ``lengths``, ``success_any`` and ``success_final`` (NaN where the env
+    never reports ``info["success"]``, as Intersection).
     """
     n_envs = venv.num_envs
     targets = np.array([(n_episodes + i) // n_envs for i in range(n_envs)])
@@ -145,6 +147,7 @@ def run_episodes(
     observations = venv.reset()
     states = None  # a recurrent policy's state, passed back as SB3's evaluate_policy does
     episode_starts = np.ones(n_envs, dtype=bool)
+    reports_success = False
     while (counts < targets).any():
         actions, states = policy.predict(
             observations, state=states, episode_start=episode_starts, deterministic=deterministic
@@ -154,6 +157,7 @@ def run_episodes(
         running_return += rewards
         running_length += 1
         for i in range(n_envs):
+            reports_success |= "success" in infos[i]
             success = bool(infos[i].get("success", False))
             running_success[i] |= success
             if dones[i]:
@@ -164,7 +168,11 @@ def run_episodes(
                     results["success_final"].append(success)
                     counts[i] += 1
                 running_return[i], running_length[i], running_success[i] = 0.0, 0, False
-    return {key: np.asarray(value) for key, value in results.items()}
+    episodes = {key: np.asarray(value) for key, value in results.items()}
+    if not reports_success:
+        for key in ("success_any", "success_final"):
+            episodes[key] = np.full(len(episodes[key]), np.nan)
+    return episodes
 
 
 def evaluate_under_noise(
@@ -256,8 +264,11 @@ def format_table(rows: Sequence[NoiseEvalRow]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for row in rows:
+        success_any, success_final = (
+            "n/a" if np.isnan(x) else f"{x:.2f}" for x in (row.success_any, row.success_final)
+        )
         lines.append(
-            f"| {row.level:g} | {row.mean_return:.2f} ± {row.sem_return:.2f} | {row.success_any:.2f} | "
-            f"{row.success_final:.2f} | {row.n_episodes} | {row.episodes_per_s:.1f} |"
+            f"| {row.level:g} | {row.mean_return:.2f} ± {row.sem_return:.2f} | {success_any} | "
+            f"{success_final} | {row.n_episodes} | {row.episodes_per_s:.1f} |"
         )
     return "\n".join(lines)

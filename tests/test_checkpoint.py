@@ -189,6 +189,13 @@ def test_truncated_checkpoint(tmp_path, saved_bc, reader):
         reader(path)
 
 
+def test_demos_file_read_as_a_checkpoint_says_what_it_is(tmp_path):
+    path = tmp_path / "demos.npz"
+    small_demos().save(path)
+    with pytest.raises(CheckpointError, match="zip archive .demos from Demos.save"):
+        load_policy(path)
+
+
 def test_torch_pickle_file_is_refused(tmp_path):
     path = tmp_path / "model.pt"
     torch.save({"w": torch.zeros(2)}, path)

@@ -52,7 +52,8 @@ def test_evaluate_under_noise_matches_hand_written_loop(level):
     assert row.level == level and row.n_episodes == 7
     np.testing.assert_allclose(row.mean_return, expected.mean(), rtol=1e-6)
     np.testing.assert_allclose(row.sem_return, expected.std(ddof=1) / np.sqrt(7), rtol=1e-6)
-    assert row.success_any == 0.0 and row.success_final == 0.0  # Intersection reports no success
+    # Intersection reports no success: unknown, not 0
+    assert np.isnan(row.success_any) and np.isnan(row.success_final)
     assert row.episodes_per_s > 0
 
 
@@ -95,6 +96,7 @@ def test_gaussian_mode_and_table():
     np.testing.assert_allclose(rows[1].mean_return, expected.mean(), rtol=1e-6)
     table = format_table(rows)
     assert table.count("\n") == 3 and "| 0.3 |" in table
+    assert "| n/a | n/a |" in table  # Intersection reports no success
 
 
 def test_success_flags_are_read_from_info():
@@ -112,6 +114,7 @@ def test_success_flags_are_read_from_info():
         TowardsGoal(), lambda s: SucceedsAtStep3(make_env(s)), [0.0], n_episodes=4, n_envs=2
     )
     assert rows[0].success_any == 1.0 and rows[0].success_final == 0.0
+    assert "| 1.00 | 0.00 |" in format_table(rows)
 
 
 def test_run_episodes_distributes_episodes_over_envs():

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from sb3_decil.checkpoint import atomic_write
+from sb3_decil.checkpoint import atomic_write, starts_like_safetensors
 from sb3_decil.data.rollout import ExpertLike, rollout_episode
 from sb3_decil.errors import DemosError, SpaceMismatchError
 
@@ -463,11 +463,19 @@ class Demos:
     def load(cls, path: str | os.PathLike) -> Demos:
         """Read a file written by :meth:`save`; no pickle is executed, and an array whose
         declared size exceeds what the file holds is refused before anything is allocated."""
+        if os.path.isfile(path) and not zipfile.is_zipfile(path):
+            checkpoint = starts_like_safetensors(path)
+            raise DemosError(
+                f"could not read demos from {path}: not an .npz archive, or a truncated one"
+                + (
+                    "; it looks like a policy checkpoint (read those with load_policy)"
+                    if checkpoint
+                    else ""
+                )
+            )
         try:
             _check_declared_sizes(path)
             data = np.load(path, allow_pickle=False)
-            if not isinstance(data, np.lib.npyio.NpzFile):
-                raise DemosError(f"{path} is not an sb3_decil demos file: not an .npz archive")
             with data:
                 missing = [n for n in _ARRAY_FIELDS[:4] if n not in data.files]
                 if missing:
@@ -486,8 +494,6 @@ MAX_EXPANSION = 1000
 def _check_declared_sizes(path: str | os.PathLike) -> None:
     """Raise :class:`DemosError` when an ``.npy`` member of the archive at ``path`` declares
     more bytes than the member holds (a lying header, or a zip bomb)."""
-    if not zipfile.is_zipfile(path):
-        return  # np.load reports what it is
     with zipfile.ZipFile(path) as archive:
         for member in archive.infolist():
             if member.file_size > MAX_EXPANSION * member.compress_size + 2**20:
@@ -532,9 +538,12 @@ def _executed_flags(infos: Any, actions: Any) -> np.ndarray | None:
 
 def as_demos(data: Any) -> Demos:
     """``data`` as :class:`Demos`: Demos as they are; imitation's Trajectory sequences and
-    Transitions through :meth:`Demos.from_imitation`; ``TypeError`` for anything else."""
+    Transitions through :meth:`Demos.from_imitation`; :class:`DemosError` for an empty sequence,
+    ``TypeError`` for anything else."""
     if isinstance(data, Demos):
         return data
+    if isinstance(data, Sequence) and not isinstance(data, str) and len(data) == 0:
+        raise DemosError(f"demos are empty: got an empty {type(data).__name__}")
     looks_like_imitation = (hasattr(data, "next_obs") and hasattr(data, "dones")) or (
         isinstance(data, Sequence)
         and len(data) > 0

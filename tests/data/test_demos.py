@@ -383,7 +383,19 @@ def test_load_npz_that_is_not_demos(tmp_path):
 def test_load_garbage_file(tmp_path):
     path = tmp_path / "garbage.npz"
     path.write_bytes(np.random.default_rng(0).bytes(300))
-    with pytest.raises(DemosError, match="could not read demos"):
+    with pytest.raises(DemosError, match="could not read demos .* not an .npz archive, or a trunc"):
+        Demos.load(path)
+
+
+def test_load_policy_checkpoint_as_demos_names_load_policy(tmp_path):
+    path = tmp_path / "bc.safetensors"
+    demos = Demos.from_episodes([make_episode(0, 10), make_episode(1, 10)])
+    policy = BC(box(OBS_DIM), box(ACT_DIM), hidden_dim=8, n_layers=1, seed=0)
+    policy.learn_from_demos(demos, n_epochs=1)
+    policy.save(path)
+    with pytest.raises(
+        DemosError, match="looks like a policy checkpoint .read those with load_policy"
+    ):
         Demos.load(path)
 
 
@@ -615,5 +627,5 @@ def test_learn_from_demos_needs_demos():
     policy = BC(box(OBS_DIM), box(ACT_DIM), hidden_dim=16, n_layers=2, seed=0)
     with pytest.raises(TypeError, match="demos must be a sb3_decil.Demos"):
         policy.learn_from_demos([make_episode(0, 3)], n_epochs=1)
-    with pytest.raises(TypeError, match="Demos.from_episodes"):
+    with pytest.raises(DemosError, match="demos are empty: got an empty list"):
         policy.learn_from_demos([], n_epochs=1)
