@@ -297,7 +297,11 @@ for _type, _name in ((_positive_int, "positive integer"), (_nonnegative_int, "in
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="sb3-decil", description=__doc__)
+    parser = _Parser(
+        prog="sb3-decil",
+        description="Collect expert demos, train a policy on them, evaluate it under noise "
+        "(also: python -m sb3_decil).",
+    )
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -333,7 +337,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train a policy on a demos file and save it")
     train.add_argument("demos", help=".npz written by `collect` or Demos.save")
-    train.add_argument("--method", default="DeCIL", help=f"one of {builtin_policy_names()}")
+    train.add_argument(
+        "--method", default="DeCIL", help=f"one of {builtin_policy_names()} (default: DeCIL)"
+    )
     train.add_argument("--out", required=True, help="checkpoint path (.safetensors)")
     train.add_argument("--env", default=INTERSECTION_ID, help="gives the spaces")
     train.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
