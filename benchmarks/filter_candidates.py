@@ -1,0 +1,275 @@
+"""Candidates for DeCIL's filter mode, measured on Intersection under sensor noise.
+
+Each cell is one seed: it trains DeCIL as the README's sensor-noise setting (``inference=
+"filter", context_noise_std=0.2``) on 10 Intersection demos once, derives every candidate from
+that one training, and evaluates each on the sensor block of :mod:`benchmarks.robustness` (the
+same 200 seeded episodes per level), so candidates are paired within a seed. The candidates and
+the reason to try each:
+
+- ``filter``: the trained filter as it is, x_hat_t = d_state(x_hat_{t-1}, o_t) (the reference).
+- ``unrolled``: the filter fine-tuned through its own recursion, on 8-step demo windows seen
+  through Gaussian noise of a random level (log-uniform in 0.05-4 x each dim's demo std, 15 %
+  clean windows): at run time d's context is its own last estimate, whose error is not the
+  i.i.d. context noise it was trained with.
+- ``gate``: a learned per-dim gate between f's prediction and d's update, x_hat_t = p + g *
+  (d_state(x_hat_{t-1}, o_t) - p) with p = f(x_hat_{t-1}) and g = sigmoid(w), w fitted on the
+  same windows with every network weight frozen: lean on the model in the dims whose sensor is
+  noisier than d was trained for.
+- ``iterate2``: a second correction each step, d_state(x_hat_{t-1}, d_state(x_hat_{t-1}, o_t)):
+  d was trained on noise far smaller than the test levels, so one pass leaves some of it.
+
+The executed action is not a candidate here: the state-only f(x_t) has no action input.
+
+    python -m benchmarks.filter_candidates run [--seeds 3] [--workers 2]
+    python -m benchmarks.filter_candidates run --quick --out /tmp/candidates   # smoke (~1 min)
+    python -m benchmarks.filter_candidates report
+
+Results: ``benchmarks/results/filter_candidates.md`` (+ CSV); cells under
+``benchmarks/results/filter_candidates/cells/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import functools
+import time
+import types
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from benchmarks.common import (
+    RESULTS,
+    Cell,
+    add_executor_arguments,
+    load_cells,
+    run_cells_from_args,
+)
+from benchmarks.report import md_head, md_row
+from benchmarks.robustness import BLOCKS, INTERSECTION
+from sb3_decil import DeCIL, Demos, IntersectionExpert
+from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.evaluation import evaluate_under_noise
+
+DEFAULT_OUT = RESULTS / "filter_candidates"
+CANDIDATES = ("filter", "unrolled", "gate", "iterate2")
+WINDOW = 8
+"""Steps of each demo window the filter is unrolled over."""
+NOISE_RANGE = (0.05, 4.0)
+"""Log-uniform range of a window's noise level, x each dim's demo std (the test levels' range)."""
+CLEAN_FRACTION = 0.15
+"""Share of windows seen without noise."""
+TUNING_STEPS = 1500
+"""Adam steps (64 windows each) of the unrolled fine-tuning and of the gate fit."""
+
+FilterStep = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def _with_filter_step(policy: DeCIL, step: Callable[[DeCIL, torch.Tensor, torch.Tensor], Any]):
+    """A copy of ``policy`` whose filter update is ``step(policy, x_hat_prev, o)`` (normalized)."""
+    variant = copy.deepcopy(policy)
+    variant.filter_step = types.MethodType(step, variant)
+    return variant
+
+
+def _iterate2(policy: DeCIL, estimate: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+    return DeCIL.filter_step(policy, estimate, DeCIL.filter_step(policy, estimate, obs))
+
+
+def _gated(gate_logits: torch.Tensor):
+    def step(policy: DeCIL, estimate: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        prediction = policy.dynamics(estimate)[:, -policy.obs_dim :]
+        update = DeCIL.filter_step(policy, estimate, obs)
+        return prediction + torch.sigmoid(gate_logits) * (update - prediction)
+
+    return step
+
+
+def _unrolled_loss(
+    policy: DeCIL,
+    step: FilterStep,
+    states: torch.Tensor,
+    actions: torch.Tensor,
+    noisy: torch.Tensor,
+) -> torch.Tensor:
+    """Mean over a window's steps of the estimate's and the action's MSE (normalized units), the
+    filter started at the first noisy observation as at run time; inputs (B, WINDOW, dim) raw."""
+    clean = policy.obs_normalizer(states)
+    target_actions = policy.action_normalizer(actions)
+    observed = policy.obs_normalizer(noisy)
+    estimate, loss = observed[:, 0], torch.zeros(())
+    for t in range(states.shape[1]):
+        if t > 0:
+            estimate = step(estimate, observed[:, t])
+        state_error = (estimate - clean[:, t]).square().mean()
+        action_error = (policy._act(estimate) - target_actions[:, t]).square().mean()
+        loss = loss + 0.5 * state_error + 0.5 * action_error
+    return loss / states.shape[1]
+
+
+def _tune(
+    policy: DeCIL, step: FilterStep, parameters: list[torch.Tensor], demos: Demos, steps: int,
+    seed: int,
+) -> None:  # fmt: skip
+    """Adam (lr 1e-4) on ``parameters`` through the unrolled filter, on random demo windows."""
+    episode = demos.episode_index
+    starts = np.flatnonzero(episode[: len(episode) - WINDOW + 1] == episode[WINDOW - 1 :])
+    states = torch.as_tensor(demos.observations, dtype=torch.float32)
+    actions = torch.as_tensor(demos.actions, dtype=torch.float32)
+    spread = torch.as_tensor(demos.states().std(axis=0), dtype=torch.float32)
+    generator = torch.Generator().manual_seed(seed)
+    optimizer = torch.optim.Adam(parameters, lr=1e-4)
+    low, high = np.log(NOISE_RANGE[0]), np.log(NOISE_RANGE[1])
+    for _ in range(steps):
+        pick = torch.randint(len(starts), (64,), generator=generator)
+        rows = torch.as_tensor(starts)[pick][:, None] + torch.arange(WINDOW)
+        level = torch.empty(64, 1, 1).uniform_(low, high, generator=generator).exp()
+        level = level * (torch.rand(64, 1, 1, generator=generator) >= CLEAN_FRACTION)
+        noisy = states[rows] + level * spread * torch.randn(states[rows].shape, generator=generator)
+        loss = _unrolled_loss(policy, step, states[rows], actions[rows], noisy)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+
+def candidates(base: DeCIL, demos: Demos, steps: int, seed: int) -> dict[str, DeCIL]:
+    """Every candidate of :data:`CANDIDATES`, derived from the trained filter ``base``."""
+    unrolled = copy.deepcopy(base)
+    unrolled.train(True)
+    _tune(unrolled, unrolled.filter_step, list(unrolled.parameters()), demos, steps, seed)
+    unrolled.train(False)
+    gate_logits = torch.full((base.obs_dim,), 4.0, requires_grad=True)  # starts near g = 1
+    frozen = copy.deepcopy(base).requires_grad_(False)
+    gated = functools.partial(_gated(gate_logits), frozen)
+    _tune(frozen, gated, [gate_logits], demos, steps, seed)
+    return {
+        "filter": base,
+        "unrolled": unrolled,
+        "gate": _with_filter_step(base, _gated(gate_logits.detach())),
+        "iterate2": _with_filter_step(base, _iterate2),
+    }
+
+
+def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
+    """Train the filter on the seed's demos, derive the candidates, evaluate each."""
+    env = gym.make(INTERSECTION_ID)
+    demos = Demos.collect(env, IntersectionExpert(), 3 if quick else 10, seed=1_000 + cell.seed)
+    base = DeCIL(
+        env.observation_space, env.action_space, inference="filter", context_noise_std=0.2,
+        seed=cell.seed,
+    )  # fmt: skip
+    env.close()
+    start = time.perf_counter()
+    base.learn_from_demos(demos, n_epochs=20 if quick else None)
+    with torch.enable_grad():
+        variants = candidates(base, demos, 20 if quick else TUNING_STEPS, cell.seed)
+    train_seconds = time.perf_counter() - start
+    levels = BLOCKS["sensor"][:2] if quick else BLOCKS["sensor"]
+    obs_std = demos.states().std(axis=0)
+    evaluations = {
+        name: [
+            row.__dict__
+            for row in evaluate_under_noise(
+                policy,
+                lambda seed: gym.make(INTERSECTION_ID),
+                levels,
+                n_episodes=3 if quick else 200,
+                seed=100_000 + 1_000 * cell.seed,
+                obs_mode="gaussian",
+                act_mode="gaussian",
+                obs_std=obs_std,
+                act_std=np.zeros(demos.act_dim),
+            )  # fmt: skip
+        ]
+        for name, policy in variants.items()
+    }
+    return {"cell": cell.__dict__, "train_seconds": train_seconds, "evaluations": evaluations}
+
+
+def plan(seeds: int) -> list[Cell]:
+    return [Cell(INTERSECTION, "DeCIL-filter", "standard", seed) for seed in range(seeds)]
+
+
+# ---------------------------------------------------------------------- report
+def _mean_sem(values: np.ndarray) -> str:
+    if len(values) < 2:
+        return f"{values.mean():+.2f}"
+    return f"{values.mean():+.2f} ± {values.std(ddof=1) / np.sqrt(len(values)):.2f}"
+
+
+def write_report(out: Path) -> None:
+    cells = sorted(load_cells(out / "cells"), key=lambda c: c["cell"]["seed"])
+    rows = cells[0]["evaluations"]["filter"] if cells else []
+    levels, n_episodes = [row["level"] for row in rows], rows[0]["n_episodes"] if rows else 0
+
+    def returns(name: str) -> np.ndarray:  # (seeds, levels)
+        return np.array([[r["mean_return"] for r in c["evaluations"][name]] for c in cells])
+
+    lines = [
+        "# DeCIL filter candidates (Intersection, sensor noise)",
+        "",
+        "Generated by `python -m benchmarks.filter_candidates report` from the cells under",
+        "`benchmarks/results/filter_candidates/cells/`; the candidates and why each is tried are",
+        f"in the module's docstring. Sensor noise: k x each dim's demo std, {n_episodes} episodes",
+        f"per level, {len(cells)} seed(s); every candidate comes from the same trained filter.",
+        "",
+        "## Return (mean over seeds ± SEM over seeds)",
+        "",
+        *md_head("candidate", *(f"k = {x:g}" for x in levels)),
+    ]
+    csv = ["candidate,level,mean_return,minus_filter_mean,n_seeds"]
+    for name in CANDIDATES:
+        values = returns(name)
+        lines.append(
+            md_row(name, *(_mean_sem(values[:, j]).lstrip("+") for j in range(len(levels))))
+        )
+    lines += ["", "## Paired against the filter (candidate − filter, mean ± SEM over seeds)", ""]
+    lines += md_head("candidate", *(f"k = {x:g}" for x in levels))
+    for name in CANDIDATES:
+        values, difference = returns(name), returns(name) - returns("filter")
+        if name != "filter":
+            lines.append(md_row(name, *(_mean_sem(difference[:, j]) for j in range(len(levels)))))
+        for j, level in enumerate(levels):
+            csv.append(
+                f"{name},{level:g},{values[:, j].mean():.4f},{difference[:, j].mean():.4f},"
+                f"{len(values)}"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    (out.parent / "filter_candidates.md").write_text("\n".join(lines) + "\n")
+    (out.parent / "filter_candidates.csv").write_text("\n".join(csv) + "\n")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m benchmarks.filter_candidates", description=__doc__
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run")
+    run.add_argument("--seeds", type=int, default=3)
+    add_executor_arguments(run)
+    run.add_argument("--quick", action="store_true", help="3 demos, 20 epochs, 2 levels")
+    run.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    report = sub.add_parser("report")
+    report.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    args = parser.parse_args()
+    if args.command == "run":
+        if args.seeds < 1 or args.workers < 1:
+            parser.error("--seeds and --workers must be >= 1")
+        (args.out / "cells").mkdir(parents=True, exist_ok=True)
+        run_cells_from_args(
+            plan(1 if args.quick else args.seeds),
+            functools.partial(run_cell, quick=args.quick),
+            args.out / "cells",
+            args,
+        )
+    write_report(args.out)
+    print(f"wrote {args.out.parent / 'filter_candidates.md'}")
+
+
+if __name__ == "__main__":
+    main()
