@@ -66,6 +66,12 @@ CLEAN_FRACTION = 0.15
 """Share of windows seen without noise."""
 TUNING_STEPS = 1500
 """Adam steps (64 windows each) of the unrolled fine-tuning and of the gate fit."""
+LEARNING_RATES = {"unrolled": 1e-4, "gate": 1e-2}
+"""Adam's step size: the networks' fine-tuning rate, and a larger one for the gate's obs_dim
+logits (at 1e-4 they would move by at most ~0.15 in 1500 steps)."""
+
+GATE_START = 4.0
+"""The gate's starting logit (g = 0.98: close to the plain filter)."""
 
 FilterStep = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -113,17 +119,18 @@ def _unrolled_loss(
 
 
 def _tune(
-    policy: DeCIL, step: FilterStep, parameters: list[torch.Tensor], demos: Demos, steps: int,
-    seed: int,
+    policy: DeCIL, step: FilterStep, parameters: list[torch.Tensor], lr: float, demos: Demos,
+    steps: int, seed: int,
 ) -> None:  # fmt: skip
-    """Adam (lr 1e-4) on ``parameters`` through the unrolled filter, on random demo windows."""
+    """Adam (step size ``lr``) on ``parameters`` through the unrolled filter, on random demo
+    windows."""
     episode = demos.episode_index
     starts = np.flatnonzero(episode[: len(episode) - WINDOW + 1] == episode[WINDOW - 1 :])
     states = torch.as_tensor(demos.observations, dtype=torch.float32)
     actions = torch.as_tensor(demos.actions, dtype=torch.float32)
     spread = torch.as_tensor(demos.states().std(axis=0), dtype=torch.float32)
     generator = torch.Generator().manual_seed(seed)
-    optimizer = torch.optim.Adam(parameters, lr=1e-4)
+    optimizer = torch.optim.Adam(parameters, lr=lr)
     low, high = np.log(NOISE_RANGE[0]), np.log(NOISE_RANGE[1])
     for _ in range(steps):
         pick = torch.randint(len(starts), (64,), generator=generator)
@@ -141,12 +148,13 @@ def candidates(base: DeCIL, demos: Demos, steps: int, seed: int) -> dict[str, De
     """Every candidate of :data:`CANDIDATES`, derived from the trained filter ``base``."""
     unrolled = copy.deepcopy(base)
     unrolled.train(True)
-    _tune(unrolled, unrolled.filter_step, list(unrolled.parameters()), demos, steps, seed)
+    networks = list(unrolled.parameters())
+    _tune(unrolled, unrolled.filter_step, networks, LEARNING_RATES["unrolled"], demos, steps, seed)
     unrolled.train(False)
-    gate_logits = torch.full((base.obs_dim,), 4.0, requires_grad=True)  # starts near g = 1
+    gate_logits = torch.full((base.obs_dim,), GATE_START, requires_grad=True)
     frozen = copy.deepcopy(base).requires_grad_(False)
     gated = functools.partial(_gated(gate_logits), frozen)
-    _tune(frozen, gated, [gate_logits], demos, steps, seed)
+    _tune(frozen, gated, [gate_logits], LEARNING_RATES["gate"], demos, steps, seed)
     return {
         "filter": base,
         "unrolled": unrolled,

@@ -62,9 +62,10 @@ def test_iterating_corrects_twice(trained_filter):
     assert not np.allclose(twice_estimates[1:], once_estimates[1:], atol=1e-4)
 
 
-def test_tuning_through_the_recursion_lowers_its_loss(trained_filter):
+def test_tuning_through_the_recursion_lowers_its_loss_and_moves_the_gate(trained_filter):
     policy, demos = trained_filter
-    tuned = filter_candidates.candidates(policy, demos, steps=60, seed=0)["unrolled"]
+    variants = filter_candidates.candidates(policy, demos, steps=60, seed=0)
+    tuned = variants["unrolled"]
     generator = torch.Generator().manual_seed(5)
     rows = torch.arange(filter_candidates.WINDOW)[None] + torch.tensor([[0], [20], [40]])
     states = torch.as_tensor(demos.observations, dtype=torch.float32)[rows]
@@ -76,6 +77,11 @@ def test_tuning_through_the_recursion_lowers_its_loss(trained_filter):
         )
         after = filter_candidates._unrolled_loss(tuned, tuned.filter_step, states, actions, noisy)
     assert after < before
+    noisy_obs = demos.observations[:8] + np.random.default_rng(2).normal(0, 1, (8, demos.obs_dim))
+    start = torch.full((demos.obs_dim,), filter_candidates.GATE_START)
+    untuned = filter_candidates._with_filter_step(policy, filter_candidates._gated(start))
+    gate_shift = np.abs(_estimates(variants["gate"], noisy_obs) - _estimates(untuned, noisy_obs))
+    assert gate_shift.max() > 0.05  # the fit moved the gate away from where it started
 
 
 def test_quick_run_writes_a_cell_and_a_report_and_resumes(tmp_path):
