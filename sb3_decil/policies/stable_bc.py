@@ -52,9 +52,23 @@ def batched_jacobian(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor
     return vmap(jacrev(lambda row: fn(row.unsqueeze(0)).squeeze(0)))(x)
 
 
+def _positive_real_sum(eigenvalues: torch.Tensor) -> torch.Tensor:
+    return torch.relu(eigenvalues.real).sum(dim=-1)
+
+
 def positive_eigen_mass(jacobian: torch.Tensor) -> torch.Tensor:
-    """``sum_i ReLU(Re eig(J_b))`` of square matrices (B, n, n) -> (B,)."""
-    return torch.relu(torch.linalg.eigvals(jacobian).real).sum(dim=-1)
+    """``sum_i ReLU(Re eig(J_b))`` of square matrices (B, n, n) -> (B,).
+
+    The eigenvalues' gradient solves with J_b's eigenvector matrix, which is singular for a
+    defective J_b (a repeated eigenvalue with one eigenvector, e.g. [[0, 1], [-1, 2]]; a ReLU
+    network's piecewise-linear Jacobian can be exactly that): such a row keeps its value but
+    gets no gradient, instead of the backward pass failing."""
+    values, vectors = torch.linalg.eig(jacobian)
+    invertible = torch.linalg.inv_ex(vectors.detach()).info == 0
+    if bool(invertible.all()):
+        return _positive_real_sum(values)
+    rows = _positive_real_sum(torch.linalg.eigvals(jacobian[invertible]))
+    return _positive_real_sum(values.detach()).index_put((invertible,), rows)
 
 
 @dataclass(frozen=True)

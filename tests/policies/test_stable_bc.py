@@ -39,6 +39,20 @@ def test_positive_eigen_mass_of_non_symmetric_matrices_and_its_gradient():
     assert torch.autograd.gradcheck(positive_eigen_mass, (matrices,))
 
 
+def test_a_defective_jacobian_keeps_its_value_without_failing_the_backward_pass():
+    # [[0, 1], [-1, 2]]: eigenvalue 1 twice with one eigenvector (a singular eigenvector
+    # matrix, on which torch's eigvals backward raises); the other row is ordinary.
+    matrices = torch.tensor([[[0.0, 1.0], [-1.0, 2.0]], [[0.5, 0.2], [0.1, -0.3]]])
+    matrices.requires_grad_()
+    mass = positive_eigen_mass(matrices)
+    mass.sum().backward()
+    torch.testing.assert_close(mass[0], torch.tensor(2.0), atol=1e-5, rtol=0)
+    ordinary = matrices[1:].detach().clone().requires_grad_()
+    torch.relu(torch.linalg.eigvals(ordinary).real).sum().backward()
+    torch.testing.assert_close(matrices.grad[1:], ordinary.grad)
+    assert torch.equal(matrices.grad[0], torch.zeros(2, 2))
+
+
 def test_stable_bc_penalty_is_differentiable_and_changes_weights():
     policy = StableBC(box_space(4), box_space(2), controlled_dims=[0, 1], seed=0, **TINY)
     obs = torch.randn(256, 4, generator=torch.Generator().manual_seed(0))
