@@ -15,8 +15,9 @@ import shlex
 import subprocess
 import sys
 import time
+import traceback
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -129,6 +130,10 @@ RunCell = Callable[[Cell], dict[str, Any]]
 """Trains and evaluates one cell and returns its JSON-able result (picklable for ``workers > 1``)."""
 
 
+class CellsFailedError(RuntimeError):
+    """Some cells of a run raised; every other cell was stored."""
+
+
 EXECUTORS = ("local", "ray")
 """Where cells run: ``local`` (this process, or a process pool of ``workers``) or ``ray`` (one
 Ray task with one CPU per cell; the optional ``[distributed]`` extra)."""
@@ -147,50 +152,69 @@ def run_cells_from_args(cells: Sequence[Cell], run: RunCell, cell_dir: Path, arg
     run_cells(cells, run, cell_dir, args.workers, executor=args.executor, address=args.address)
 
 
-def _compute_cell(
-    job: tuple[RunCell, Cell, dict[str, Any], Path | None],
-) -> tuple[Cell, bytes | None, float]:
-    """(cell, its JSON result with its wall seconds and provenance, the wall seconds): what a
-    worker sends back; (cell, None, 0) when the cell's file in the job's ``cell_dir`` appeared
-    after the todo list was made (another runner on the same disk stored it; Ray jobs carry no
-    ``cell_dir``: a remote node's disk is not the driver's)."""
+@dataclass(frozen=True)
+class Finished:
+    """What a worker sends back for one cell: its JSON result (with its wall seconds and
+    provenance), or the traceback of the exception it raised, or neither when the cell's file
+    appeared after the todo list was made (another runner on the same disk stored it)."""
+
+    cell: Cell
+    seconds: float
+    text: bytes | None = None
+    failure: str | None = None
+
+
+def _compute_cell(job: tuple[RunCell, Cell, dict[str, Any], Path | None]) -> Finished:
+    """Run one cell unless the job's ``cell_dir`` has its file by now (Ray jobs carry no
+    ``cell_dir``: a remote node's disk is not the driver's); an exception becomes a failure."""
     run, cell, origin, cell_dir = job
     if cell_dir is not None and cell_path(cell_dir, cell).exists():
-        return cell, None, 0.0
+        return Finished(cell, 0.0)
     single_thread()
     start = time.perf_counter()
-    result = run(cell)
+    try:
+        result = run(cell)
+    except Exception:  # noqa: BLE001 - reported by the driver, the other cells go on
+        return Finished(cell, time.perf_counter() - start, failure=traceback.format_exc())
     seconds = time.perf_counter() - start
     result = {**result, "wall_seconds": seconds, "provenance": origin}
-    return cell, json.dumps(result, indent=1).encode(), seconds
+    return Finished(cell, seconds, text=json.dumps(result, indent=1).encode())
 
 
-def _store(cell_dir: Path, finished: tuple[Cell, bytes | None, float]) -> None:
+def _store(cell_dir: Path, finished: Finished) -> bool:
     """Write a finished cell atomically (by the driver, so remote workers need no shared disk);
-    a cell skipped by :func:`_compute_cell` keeps the file another runner wrote."""
+    a skipped cell keeps the file another runner wrote; a failed one prints its traceback and
+    stores nothing (False), so the next run retries it."""
     from sb3_decil.checkpoint import atomic_write
 
-    cell, text, seconds = finished
-    if text is None:
-        print(f"{cell.name}: stored meanwhile by another runner, skipped", flush=True)
-        return
-    atomic_write(cell_path(cell_dir, cell), lambda handle: handle.write(text))
-    print(f"{cell.name}: {seconds:.0f} s", flush=True)
+    name = finished.cell.name
+    if finished.failure is not None:
+        print(f"{name}: FAILED after {finished.seconds:.0f} s", flush=True)
+        print(f"{name}: {finished.failure}", file=sys.stderr, flush=True)
+        return False
+    if finished.text is None:
+        print(f"{name}: stored meanwhile by another runner, skipped", flush=True)
+        return True
+    text = finished.text
+    atomic_write(cell_path(cell_dir, finished.cell), lambda handle: handle.write(text))
+    print(f"{name}: {finished.seconds:.0f} s", flush=True)
+    return True
 
 
 def _run_on_ray(
     jobs: list[tuple[RunCell, Cell, dict[str, Any], Path | None]],
-    cell_dir: Path,
     workers: int,
     address: str | None,
-) -> None:
+) -> Iterator[Finished]:
     """Each job as a Ray task with one CPU, on a local instance of ``workers`` CPUs or on the
-    cluster at ``address`` (e.g. ``"auto"``); cells are stored as their tasks finish."""
+    cluster at ``address`` (e.g. ``"auto"``), yielded as the tasks finish."""
+    from sb3_decil.errors import missing_extra
+
     try:
         import ray
     except ImportError as error:
         raise RuntimeError(
-            "executor 'ray' needs Ray: pip install 'sb3-decil[distributed]'"
+            "executor 'ray' needs " + missing_extra("Ray", "distributed", "ray>=2.9")
         ) from error
     env_vars = {"OMP_NUM_THREADS": "1", "PYTHONPATH": str(BENCHMARKS.parent)}
     started_here = not ray.is_initialized()
@@ -207,7 +231,7 @@ def _run_on_ray(
         pending = [task.remote(job) for job in jobs]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            _store(cell_dir, ray.get(done[0]))
+            yield ray.get(done[0])
     finally:
         if started_here:
             ray.shutdown()
@@ -229,6 +253,8 @@ def run_cells(
     cell files and the results are the same. A local worker skips a cell whose file another
     runner on the same disk stored after this one made its todo list, so runners over
     overlapping cells (e.g. one per ``--methods``) duplicate only cells both have started.
+    A cell that raises prints its traceback and is not stored; the others go on, and then
+    :class:`CellsFailedError` names the failed cells (a rerun retries them).
     """
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
@@ -239,15 +265,36 @@ def run_cells(
     if not todo:
         return
     origin = provenance()
+    failed = [
+        finished.cell.name
+        for finished in _finish(todo, run, cell_dir, origin, workers, executor, address)
+        if not _store(cell_dir, finished)
+    ]
+    if failed:
+        raise CellsFailedError(
+            f"{len(failed)} of {len(todo)} cells failed (tracebacks above; the rest are stored, "
+            f"and a rerun retries only these): {', '.join(failed)}"
+        )
+
+
+def _finish(
+    todo: list[Cell],
+    run: RunCell,
+    cell_dir: Path,
+    origin: dict[str, Any],
+    workers: int,
+    executor: str,
+    address: str | None,
+) -> Iterator[Finished]:
+    """Every cell of ``todo`` computed by ``executor``, yielded as it finishes."""
     if executor == "ray":
-        _run_on_ray([(run, cell, origin, None) for cell in todo], cell_dir, workers, address)
+        jobs = [(run, cell, origin, None) for cell in todo]
+        yield from _run_on_ray(jobs, workers, address)
         return
     jobs = [(run, cell, origin, cell_dir) for cell in todo]
     if workers > 1:
         os.environ.setdefault("OMP_NUM_THREADS", "1")  # inherited by the spawned workers
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            for finished in pool.imap_unordered(_compute_cell, jobs):
-                _store(cell_dir, finished)
+            yield from pool.imap_unordered(_compute_cell, jobs)
     else:
-        for job in jobs:
-            _store(cell_dir, _compute_cell(job))
+        yield from map(_compute_cell, jobs)

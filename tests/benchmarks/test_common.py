@@ -12,7 +12,15 @@ from dataclasses import asdict
 import pytest
 from gymnasium import spaces
 
-from benchmarks.common import BENCHMARKS, Cell, Variant, cell_path, load_cells, run_cells
+from benchmarks.common import (
+    BENCHMARKS,
+    Cell,
+    CellsFailedError,
+    Variant,
+    cell_path,
+    load_cells,
+    run_cells,
+)
 
 CELLS = [Cell("task-a", "BC", "standard", 0), Cell("task-b", "BC", "standard", 0)]
 
@@ -110,7 +118,7 @@ def test_ray_executor_stores_the_cells_of_the_local_executor(tmp_path):
 
 def test_ray_executor_without_ray_names_the_extra(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
-    with pytest.raises(RuntimeError, match=r"sb3-decil\[distributed\]"):
+    with pytest.raises(RuntimeError, match=r"pip install -e \"\.\[distributed\]\""):
         run_cells(CELLS, fake_run, tmp_path, executor="ray")
     with pytest.raises(ValueError, match="executor must be one of"):
         run_cells(CELLS, fake_run, tmp_path, executor="dask")
@@ -129,3 +137,24 @@ def test_a_cell_stored_by_another_runner_meanwhile_is_skipped(tmp_path, capsys):
     assert calls == [CELLS[0]]
     assert cell_path(tmp_path, CELLS[1]).read_text() == '{"cell": "the other runner"}'
     assert "task-b__BC__standard__s0: stored meanwhile by another runner" in capsys.readouterr().out
+
+
+def fails_on_task_a(cell: Cell) -> dict:
+    """A cell function whose first cell raises (module level: the pool pickles it by name)."""
+    if cell.task == "task-a":
+        raise FloatingPointError("the solver failed")
+    return fake_run(cell)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failing_cell_is_reported_after_the_others_are_stored(tmp_path, capsys, workers):
+    with pytest.raises(CellsFailedError, match=r"1 of 2 cells failed.*task-a__BC__standard__s0"):
+        run_cells(CELLS, fails_on_task_a, tmp_path, workers=workers)
+    assert not cell_path(tmp_path, CELLS[0]).exists()
+    assert json.loads(cell_path(tmp_path, CELLS[1]).read_text())["value"] == 6
+    out, err = capsys.readouterr()
+    assert "task-a__BC__standard__s0: FAILED after" in out
+    assert "FloatingPointError: the solver failed" in err
+    run_cells(CELLS, fake_run, tmp_path, workers=workers)  # the rerun retries the failed cell
+    assert "2 cells, 1 done, 1 to run" in capsys.readouterr().out
+    assert cell_path(tmp_path, CELLS[0]).exists()
