@@ -210,6 +210,20 @@ def _mean_sem(values: np.ndarray) -> str:
     return f"{values.mean():+.2f} ± {values.std(ddof=1) / np.sqrt(len(values)):.2f}"
 
 
+def _verdict(name: str, difference: np.ndarray, levels: list[float]) -> str:
+    """Where ``name`` beats or loses to the filter by more than 2 SEM over seeds."""
+    if len(difference) < 2:
+        return f"- {name}: one seed, no verdict"
+    mean = difference.mean(axis=0)
+    sem = difference.std(axis=0, ddof=1) / np.sqrt(len(difference))
+    better = [f"{x:g}" for x, m, e in zip(levels, mean, sem, strict=True) if m > 2 * e]
+    worse = [f"{x:g}" for x, m, e in zip(levels, mean, sem, strict=True) if m < -2 * e]
+    return (
+        f"- {name}: better than the filter by > 2 SEM at k = {', '.join(better) or 'none'}; "
+        f"worse at k = {', '.join(worse) or 'none'}"
+    )
+
+
 def write_report(out: Path) -> None:
     cells = sorted(load_cells(out / "cells"), key=lambda c: c["cell"]["seed"])
     rows = cells[0]["evaluations"]["filter"] if cells else []
@@ -247,6 +261,9 @@ def write_report(out: Path) -> None:
                 f"{name},{level:g},{values[:, j].mean():.4f},{difference[:, j].mean():.4f},"
                 f"{len(values)}"
             )
+    lines += ["", "## Verdict", ""]
+    for name in CANDIDATES[1:]:
+        lines.append(_verdict(name, returns(name) - returns("filter"), levels))
     out.mkdir(parents=True, exist_ok=True)
     (out.parent / "filter_candidates.md").write_text("\n".join(lines) + "\n")
     (out.parent / "filter_candidates.csv").write_text("\n".join(csv) + "\n")

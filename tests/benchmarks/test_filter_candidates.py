@@ -91,6 +91,6 @@ def test_quick_run_writes_a_cell_and_a_report_and_resumes(tmp_path):
     report = (tmp_path / "filter_candidates.md").read_text()
     for name in filter_candidates.CANDIDATES:
         assert f"| {name} |" in report
-    assert "3 episodes" in report
+    assert "3 episodes" in report and "- unrolled: one seed, no verdict" in report
     again = run_module("benchmarks.filter_candidates", "run", "--quick", "--out", str(out))
     assert "1 done, 0 to run" in again.stdout
