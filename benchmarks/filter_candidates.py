@@ -76,7 +76,9 @@ GATE_START = 4.0
 FilterStep = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
 
-def _with_filter_step(policy: DeCIL, step: Callable[[DeCIL, torch.Tensor, torch.Tensor], Any]):
+def _with_filter_step(
+    policy: DeCIL, step: Callable[[DeCIL, torch.Tensor, torch.Tensor], torch.Tensor]
+) -> DeCIL:
     """A copy of ``policy`` whose filter update is ``step(policy, x_hat_prev, o)`` (normalized)."""
     variant = copy.deepcopy(policy)
     variant.filter_step = types.MethodType(step, variant)
@@ -87,7 +89,11 @@ def _iterate2(policy: DeCIL, estimate: torch.Tensor, obs: torch.Tensor) -> torch
     return DeCIL.filter_step(policy, estimate, DeCIL.filter_step(policy, estimate, obs))
 
 
-def _gated(gate_logits: torch.Tensor):
+def _gated(
+    gate_logits: torch.Tensor,
+) -> Callable[[DeCIL, torch.Tensor, torch.Tensor], torch.Tensor]:
+    """The gated filter update with per-dim logits ``gate_logits`` (obs_dim,)."""
+
     def step(policy: DeCIL, estimate: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         prediction = policy.dynamics(estimate)[:, -policy.obs_dim :]
         update = DeCIL.filter_step(policy, estimate, obs)
@@ -192,7 +198,7 @@ def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
                 act_mode="gaussian",
                 obs_std=obs_std,
                 act_std=np.zeros(demos.act_dim),
-            )  # fmt: skip
+            )
         ]
         for name, policy in variants.items()
     }
