@@ -143,8 +143,9 @@ def _tune(
         rows = torch.as_tensor(starts)[pick][:, None] + torch.arange(WINDOW)
         level = torch.empty(64, 1, 1).uniform_(low, high, generator=generator).exp()
         level = level * (torch.rand(64, 1, 1, generator=generator) >= CLEAN_FRACTION)
-        noisy = states[rows] + level * spread * torch.randn(states[rows].shape, generator=generator)
-        loss = _unrolled_loss(policy, step, states[rows], actions[rows], noisy)
+        window = states[rows]
+        noisy = window + level * spread * torch.randn(window.shape, generator=generator)
+        loss = _unrolled_loss(policy, step, window, actions[rows], noisy)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
