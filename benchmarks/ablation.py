@@ -26,9 +26,11 @@ from benchmarks.common import (
     DATA_DIR,
     RESULTS,
     Cell,
-    add_executor_arguments,
+    RunCell,
     load_cells,
-    run_cells_from_args,
+    parse_study_args,
+    run_study,
+    study_parser,
 )
 from benchmarks.metaworld_noise import run_cell
 from benchmarks.report import (
@@ -112,34 +114,21 @@ def write_report(out: Path) -> None:
     (out.parent / "ablation.csv").write_text("\n".join(csv_lines(table)) + "\n")
 
 
+def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
+    tasks = args.tasks[:1] if args.quick else args.tasks
+    run = functools.partial(
+        run_cell, quick=args.quick, data_dir=args.data_dir, sweeps={"mix": LEVELS}
+    )
+    return plan(tasks, 1 if args.quick else args.seeds), run
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.ablation", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run")
+    parser, run = study_parser(
+        "ablation", __doc__, DEFAULT_OUT, "1 task, 1 seed, 20 epochs, 2 levels"
+    )
     run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
-    run.add_argument("--seeds", type=int, default=3)
-    add_executor_arguments(run)
-    run.add_argument("--quick", action="store_true", help="1 task, 1 seed, 20 epochs, 2 levels")
-    run.add_argument("--out", type=Path, default=DEFAULT_OUT)
     run.add_argument("--data-dir", type=Path, default=DATA_DIR)
-    report = sub.add_parser("report")
-    report.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    args = parser.parse_args(argv)
-    if args.command == "run":
-        if args.seeds < 1 or args.workers < 1:
-            parser.error("--seeds and --workers must be >= 1")
-        tasks = args.tasks[:1] if args.quick else args.tasks
-        (args.out / "cells").mkdir(parents=True, exist_ok=True)
-        run_cells_from_args(
-            plan(tasks, 1 if args.quick else args.seeds),
-            functools.partial(
-                run_cell, quick=args.quick, data_dir=args.data_dir, sweeps={"mix": LEVELS}
-            ),
-            args.out / "cells",
-            args,
-        )
-    write_report(args.out)
-    print(f"wrote {args.out.parent / 'ablation.md'}")
+    run_study(parse_study_args(parser, argv), _job, write_report, "ablation.md")
 
 
 if __name__ == "__main__":

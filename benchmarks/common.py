@@ -7,6 +7,7 @@ A study is a list of cells. :func:`run_cells` trains and evaluates each cell tha
 
 from __future__ import annotations
 
+import argparse
 import json
 import multiprocessing
 import os
@@ -150,6 +151,56 @@ def run_cells_from_args(cells: Sequence[Cell], run: RunCell, cell_dir: Path, arg
     """:func:`run_cells` with the ``--workers/--executor/--address`` of
     :func:`add_executor_arguments`."""
     run_cells(cells, run, cell_dir, args.workers, executor=args.executor, address=args.address)
+
+
+def study_parser(
+    module: str, description: str | None, default_out: Path, quick_help: str, seeds: bool = True
+) -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
+    """The command line that the pooled studies share, ``python -m benchmarks.<module>``:
+    ``run [--seeds 3] [--workers/--executor/--address] [--quick] [--out default_out]`` and
+    ``report [--out default_out]``. Returns the parser and its ``run`` subparser (for the
+    study's own options); parse with :func:`parse_study_args`."""
+    parser = argparse.ArgumentParser(prog=f"python -m benchmarks.{module}", description=description)
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run")
+    if seeds:
+        run.add_argument("--seeds", type=int, default=3)
+    add_executor_arguments(run)
+    run.add_argument("--quick", action="store_true", help=quick_help)
+    run.add_argument("--out", type=Path, default=default_out)
+    sub.add_parser("report").add_argument("--out", type=Path, default=default_out)
+    return parser, run
+
+
+def parse_study_args(
+    parser: argparse.ArgumentParser, argv: Sequence[str] | None = None
+) -> argparse.Namespace:
+    """Parse a :func:`study_parser` command line; ``--seeds`` or ``--workers`` below 1 exits
+    with a usage error."""
+    args = parser.parse_args(argv)
+    if args.command == "run":
+        for option in ("seeds", "workers"):
+            if getattr(args, option, 1) < 1:
+                parser.error(f"--{option} must be >= 1")
+    return args
+
+
+def run_study(
+    args: argparse.Namespace,
+    job: Callable[[argparse.Namespace], tuple[Sequence[Cell], RunCell]],
+    write_report: Callable[[Path], None],
+    report_name: str,
+) -> None:
+    """What ``run`` and ``report`` of a :func:`study_parser` study do: ``run`` computes the
+    missing cells of ``job(args)`` (the cells and the function that computes one) into
+    ``<out>/cells``; both then write the report from the stored cells and print where
+    (``<out>/../<report_name>``)."""
+    if args.command == "run":
+        cells, run = job(args)
+        (args.out / "cells").mkdir(parents=True, exist_ok=True)
+        run_cells_from_args(cells, run, args.out / "cells", args)
+    write_report(args.out)
+    print(f"wrote {args.out.parent / report_name}")
 
 
 @dataclass(frozen=True)

@@ -46,9 +46,11 @@ import torch
 from benchmarks.common import (
     RESULTS,
     Cell,
-    add_executor_arguments,
+    RunCell,
     load_cells,
-    run_cells_from_args,
+    parse_study_args,
+    run_study,
+    study_parser,
 )
 from benchmarks.report import md_head, md_row
 from benchmarks.robustness import BLOCKS, INTERSECTION
@@ -276,31 +278,15 @@ def write_report(out: Path) -> None:
     (out.parent / "filter_candidates.csv").write_text("\n".join(csv) + "\n")
 
 
+def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
+    return plan(1 if args.quick else args.seeds), functools.partial(run_cell, quick=args.quick)
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.filter_candidates", description=__doc__
+    parser, _ = study_parser(
+        "filter_candidates", __doc__, DEFAULT_OUT, "3 demos, 20 epochs, 2 levels"
     )
-    sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run")
-    run.add_argument("--seeds", type=int, default=3)
-    add_executor_arguments(run)
-    run.add_argument("--quick", action="store_true", help="3 demos, 20 epochs, 2 levels")
-    run.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    report = sub.add_parser("report")
-    report.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    args = parser.parse_args()
-    if args.command == "run":
-        if args.seeds < 1 or args.workers < 1:
-            parser.error("--seeds and --workers must be >= 1")
-        (args.out / "cells").mkdir(parents=True, exist_ok=True)
-        run_cells_from_args(
-            plan(1 if args.quick else args.seeds),
-            functools.partial(run_cell, quick=args.quick),
-            args.out / "cells",
-            args,
-        )
-    write_report(args.out)
-    print(f"wrote {args.out.parent / 'filter_candidates.md'}")
+    run_study(parse_study_args(parser), _job, write_report, "filter_candidates.md")
 
 
 if __name__ == "__main__":

@@ -47,10 +47,12 @@ import numpy as np
 from benchmarks.common import (
     RESULTS,
     Cell,
+    RunCell,
     Variant,
-    add_executor_arguments,
     load_cells,
-    run_cells_from_args,
+    parse_study_args,
+    run_study,
+    study_parser,
 )
 from benchmarks.reference.intersection import reference_rollout_demonstrators
 from benchmarks.report import md_head, md_row
@@ -425,33 +427,18 @@ def _plot(
     plt.close(figure)
 
 
+def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
+    demo_counts = args.demos[:1] if args.quick else args.demos
+    return plan(demo_counts, args.methods), functools.partial(run_cell, quick=args.quick)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m benchmarks.intersection_tables", description=__doc__
+    parser, run = study_parser(
+        "intersection_tables", __doc__, DEFAULT_OUT, "2 runs, 3 epochs, 10 episodes", seeds=False
     )
-    sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run")
     run.add_argument("--demos", nargs="+", type=int, default=list(DEMO_COUNTS), choices=DEMO_COUNTS)
     run.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    add_executor_arguments(run)
-    run.add_argument("--quick", action="store_true", help="2 runs, 3 epochs, 10 episodes")
-    run.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    report = sub.add_parser("report")
-    report.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    args = parser.parse_args(argv)
-    if args.command == "run":
-        if args.workers < 1:
-            parser.error("--workers must be >= 1")
-        demo_counts = args.demos[:1] if args.quick else args.demos
-        (args.out / "cells").mkdir(parents=True, exist_ok=True)
-        run_cells_from_args(
-            plan(demo_counts, args.methods),
-            functools.partial(run_cell, quick=args.quick),
-            args.out / "cells",
-            args,
-        )
-    write_report(args.out)
-    print(f"wrote {args.out.parent / 'intersection_tables.md'}")
+    run_study(parse_study_args(parser, argv), _job, write_report, "intersection_tables.md")
 
 
 if __name__ == "__main__":

@@ -29,10 +29,12 @@ from benchmarks.common import (
     DATA_DIR,
     RESULTS,
     Cell,
+    RunCell,
     Variant,
-    add_executor_arguments,
     load_cells,
-    run_cells_from_args,
+    parse_study_args,
+    run_study,
+    study_parser,
 )
 from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row
 from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, IntersectionExpert, NoisyBC
@@ -305,33 +307,17 @@ def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
     plt.close(figure)
 
 
+def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
+    tasks = tuple(args.tasks[:1]) if args.quick else tuple(args.tasks)
+    cells = plan(tasks, tuple(args.methods), 1 if args.quick else args.seeds)
+    return cells, functools.partial(run_cell, quick=args.quick)
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.robustness", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run")
+    parser, run = study_parser("robustness", __doc__, DEFAULT_OUT, "3 demos, 20 epochs, 2 levels")
     run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     run.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    run.add_argument("--seeds", type=int, default=3)
-    add_executor_arguments(run)
-    run.add_argument("--quick", action="store_true", help="3 demos, 20 epochs, 2 levels")
-    run.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    report = sub.add_parser("report")
-    report.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    args = parser.parse_args()
-    if args.command == "run":
-        if args.seeds < 1 or args.workers < 1:
-            parser.error("--seeds and --workers must be >= 1")
-        tasks = tuple(args.tasks[:1]) if args.quick else tuple(args.tasks)
-        cells = plan(tasks, tuple(args.methods), 1 if args.quick else args.seeds)
-        (args.out / "cells").mkdir(parents=True, exist_ok=True)
-        run_cells_from_args(
-            cells,
-            functools.partial(run_cell, quick=args.quick),
-            args.out / "cells",
-            args,
-        )
-    write_report(args.out)
-    print(f"wrote {args.out.parent / 'robustness.md'}")
+    run_study(parse_study_args(parser), _job, write_report, "robustness.md")
 
 
 if __name__ == "__main__":
