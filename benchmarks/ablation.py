@@ -71,7 +71,7 @@ def plan(tasks: Sequence[str], seeds: int) -> list[Cell]:
     ]
 
 
-def write_report(out: Path) -> None:
+def write_report(out: Path) -> Path:
     """``ablation.md`` (one table per task), the CSV, and ``ablation_<task>.png``."""
     table = aggregate(load_cells(out / "cells"))
     tasks = [task for task in TASKS if any(key.task == task for key in table)]
@@ -112,6 +112,7 @@ def write_report(out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     (out.parent / "ablation.md").write_text("\n".join(lines))
     (out.parent / "ablation.csv").write_text("\n".join(csv_lines(table)) + "\n")
+    return out.parent / "ablation.md"
 
 
 def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
@@ -128,7 +129,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     run.add_argument("--data-dir", type=Path, default=DATA_DIR)
-    run_study(parse_study_args(parser, argv), _job, write_report, "ablation.md")
+    run_study(parse_study_args(parser, argv), _job, write_report)
 
 
 if __name__ == "__main__":

@@ -32,9 +32,11 @@ from benchmarks.common import (
     DATA_DIR,
     RESULTS,
     Cell,
-    add_executor_arguments,
+    RunCell,
     load_cells,
-    run_cells_from_args,
+    parse_study_args,
+    run_study,
+    study_parser,
 )
 from benchmarks.metaworld_setup import METHODS as METAWORLD_METHODS
 from benchmarks.metaworld_setup import TASKS, VARIANTS, evaluate, prepare_cell, train
@@ -115,14 +117,11 @@ def plan(tasks: Sequence[str], methods: Sequence[str], seeds: int) -> list[Cell]
     ]
 
 
-def cmd_run(args: argparse.Namespace) -> None:
-    out = Path(args.out)
+def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
     tasks = TASKS[:1] if args.quick else tuple(args.tasks)
     methods = ("BC",) if args.quick else tuple(args.methods)
     cells = plan(tasks, methods, 1 if args.quick else args.seeds)
-    run = functools.partial(run_cell, quick=args.quick, data_dir=Path(args.data_dir))
-    run_cells_from_args(cells, run, out / "cells", args)
-    write_report(out)
+    return cells, functools.partial(run_cell, quick=args.quick, data_dir=args.data_dir)
 
 
 # ---------------------------------------------------------------------- report
@@ -185,14 +184,14 @@ def summary_lines(
     return lines + [""]
 
 
-def write_report(out: Path) -> None:
+def write_report(out: Path) -> Path | None:
     """budget.md/.csv/.png from the cells in ``out/cells``; into ``benchmarks/results/`` for
-    the default ``out``, else into ``out``."""
+    the default ``out``, else into ``out``. Returns budget.md's path (None: no cells yet)."""
     report_dir = RESULTS if out.resolve() == DEFAULT_OUT.resolve() else out
     cells = load_cells(out / "cells")
     if not cells:
         print("no finished cells yet")
-        return
+        return None
     table = points(cells)
     tasks = [t for t in (*TASKS, *sorted({k[0] for k in table})) if any(k[0] == t for k in table)]
     tasks = list(dict.fromkeys(tasks))
@@ -247,7 +246,7 @@ def write_report(out: Path) -> None:
     ]
     (report_dir / "budget.csv").write_text("\n".join(csv) + "\n")
     _plot(table, tasks, methods, report_dir / "budget.png")
-    print(f"wrote {report_dir / 'budget.md'} ({len(cells)} cells)")
+    return report_dir / "budget.md"
 
 
 def _plot(table: dict, tasks: list[str], methods: list[str], path: Path) -> None:
@@ -263,22 +262,11 @@ def _plot(table: dict, tasks: list[str], methods: list[str], path: Path) -> None
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run")
-    run.add_argument("--out", default=str(DEFAULT_OUT))
-    run.add_argument("--data-dir", default=str(DATA_DIR))
+    parser, run = study_parser("budget", __doc__, DEFAULT_OUT, "1 task, BC, 1 seed, 10 epochs")
+    run.add_argument("--data-dir", type=Path, default=DATA_DIR)
     run.add_argument("--tasks", nargs="*", default=list(TASKS), choices=TASKS)
     run.add_argument("--methods", nargs="*", default=list(METHODS), choices=METAWORLD_METHODS)
-    run.add_argument("--seeds", type=int, default=3)
-    run.add_argument("--quick", action="store_true", help="1 task, BC, 1 seed, 10 epochs")
-    add_executor_arguments(run)
-    run.set_defaults(func=cmd_run)
-    report = sub.add_parser("report")
-    report.add_argument("--out", default=str(DEFAULT_OUT))
-    report.set_defaults(func=lambda a: write_report(Path(a.out)))
-    args = parser.parse_args()
-    args.func(args)
+    run_study(parse_study_args(parser), _job, write_report)
 
 
 if __name__ == "__main__":

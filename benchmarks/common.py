@@ -140,19 +140,6 @@ EXECUTORS = ("local", "ray")
 Ray task with one CPU per cell; the optional ``[distributed]`` extra)."""
 
 
-def add_executor_arguments(parser: Any) -> None:
-    """``--workers``, ``--executor`` and ``--address`` on a study's ``run`` subcommand."""
-    parser.add_argument("--workers", type=int, default=1, help="processes or Ray CPUs")
-    parser.add_argument("--executor", choices=EXECUTORS, default="local")
-    parser.add_argument("--address", default=None, help="Ray cluster address, e.g. auto")
-
-
-def run_cells_from_args(cells: Sequence[Cell], run: RunCell, cell_dir: Path, args: Any) -> None:
-    """:func:`run_cells` with the ``--workers/--executor/--address`` of
-    :func:`add_executor_arguments`."""
-    run_cells(cells, run, cell_dir, args.workers, executor=args.executor, address=args.address)
-
-
 def study_parser(
     module: str, description: str | None, default_out: Path, quick_help: str, seeds: bool = True
 ) -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
@@ -165,7 +152,9 @@ def study_parser(
     run = sub.add_parser("run")
     if seeds:
         run.add_argument("--seeds", type=int, default=3)
-    add_executor_arguments(run)
+    run.add_argument("--workers", type=int, default=1, help="processes or Ray CPUs")
+    run.add_argument("--executor", choices=EXECUTORS, default="local")
+    run.add_argument("--address", default=None, help="Ray cluster address, e.g. auto")
     run.add_argument("--quick", action="store_true", help=quick_help)
     run.add_argument("--out", type=Path, default=default_out)
     sub.add_parser("report").add_argument("--out", type=Path, default=default_out)
@@ -188,19 +177,26 @@ def parse_study_args(
 def run_study(
     args: argparse.Namespace,
     job: Callable[[argparse.Namespace], tuple[Sequence[Cell], RunCell]],
-    write_report: Callable[[Path], None],
-    report_name: str,
+    write_report: Callable[[Path], Path | None],
 ) -> None:
     """What ``run`` and ``report`` of a :func:`study_parser` study do: ``run`` computes the
     missing cells of ``job(args)`` (the cells and the function that computes one) into
-    ``<out>/cells``; both then write the report from the stored cells and print where
-    (``<out>/../<report_name>``)."""
+    ``<out>/cells``; both then write the report from the stored cells and print the path
+    ``write_report`` returns (None: no cells yet)."""
     if args.command == "run":
         cells, run = job(args)
         (args.out / "cells").mkdir(parents=True, exist_ok=True)
-        run_cells_from_args(cells, run, args.out / "cells", args)
-    write_report(args.out)
-    print(f"wrote {args.out.parent / report_name}")
+        run_cells(
+            cells,
+            run,
+            args.out / "cells",
+            args.workers,
+            executor=args.executor,
+            address=args.address,
+        )
+    written = write_report(args.out)
+    if written is not None:
+        print(f"wrote {written}")
 
 
 @dataclass(frozen=True)

@@ -233,7 +233,7 @@ def _verdict(name: str, difference: np.ndarray, levels: list[float]) -> str:
     )
 
 
-def write_report(out: Path) -> None:
+def write_report(out: Path) -> Path:
     cells = sorted(load_cells(out / "cells"), key=lambda c: c["cell"]["seed"])
     rows = cells[0]["evaluations"]["filter"] if cells else []
     levels, n_episodes = [row["level"] for row in rows], rows[0]["n_episodes"] if rows else 0
@@ -276,6 +276,7 @@ def write_report(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out.parent / "filter_candidates.md").write_text("\n".join(lines) + "\n")
     (out.parent / "filter_candidates.csv").write_text("\n".join(csv) + "\n")
+    return out.parent / "filter_candidates.md"
 
 
 def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
@@ -286,7 +287,7 @@ def main() -> None:
     parser, _ = study_parser(
         "filter_candidates", __doc__, DEFAULT_OUT, "3 demos, 20 epochs, 2 levels"
     )
-    run_study(parse_study_args(parser), _job, write_report, "filter_candidates.md")
+    run_study(parse_study_args(parser), _job, write_report)
 
 
 if __name__ == "__main__":

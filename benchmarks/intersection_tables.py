@@ -262,7 +262,7 @@ def _fmt_runs(means: np.ndarray) -> str:
     return f"{means.mean():.2f} ± {std:.2f} [{std / np.sqrt(len(means)):.2f}]"
 
 
-def write_report(out: Path) -> None:
+def write_report(out: Path) -> Path:
     """The markdown tables (one per case), the CSV and the PNG from the stored cells."""
     cells = load_cells(out / "cells")
     by_key = {(c["cell"]["task"], c["cell"]["method"]): c for c in cells}
@@ -372,6 +372,7 @@ def write_report(out: Path) -> None:
     (out.parent / "intersection_tables.md").write_text("\n".join(lines))
     _write_csv(cells, out.parent / "intersection_tables.csv")
     _plot(by_key, counts, methods, out.parent / "intersection_tables.png")
+    return out.parent / "intersection_tables.md"
 
 
 def _write_csv(cells: list[dict[str, Any]], path: Path) -> None:
@@ -438,7 +439,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     run.add_argument("--demos", nargs="+", type=int, default=list(DEMO_COUNTS), choices=DEMO_COUNTS)
     run.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    run_study(parse_study_args(parser, argv), _job, write_report, "intersection_tables.md")
+    run_study(parse_study_args(parser, argv), _job, write_report)
 
 
 if __name__ == "__main__":

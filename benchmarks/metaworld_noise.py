@@ -29,9 +29,11 @@ from benchmarks.common import (
     DATA_DIR,
     RESULTS,
     Cell,
-    add_executor_arguments,
+    RunCell,
     load_cells,
-    run_cells_from_args,
+    parse_study_args,
+    run_study,
+    study_parser,
 )
 from benchmarks.metaworld_setup import (
     METHODS,
@@ -138,8 +140,7 @@ def run_cell(
     }
 
 
-def cmd_run(args: argparse.Namespace) -> None:
-    out = Path(args.out)
+def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
     cells = plan(
         TASKS[:1] if args.quick else tuple(args.tasks),
         (0,) if args.quick else tuple(range(args.seeds)),
@@ -147,10 +148,7 @@ def cmd_run(args: argparse.Namespace) -> None:
         methods=tuple(args.methods),
         normalizations=tuple(args.normalizations),
     )
-    run = functools.partial(run_cell, quick=args.quick, data_dir=Path(args.data_dir))
-    run_cells_from_args(cells, run, out / "cells", args)
-    if not args.no_report:
-        write_report(out)
+    return cells, functools.partial(run_cell, quick=args.quick, data_dir=args.data_dir)
 
 
 # ---------------------------------------------------------------------- report
@@ -320,14 +318,15 @@ def plot_task(table: Table, task: str, path: Path) -> None:
     plot_curves(path, [c for c in curves if c is not None], task, xlabel, ylabel)
 
 
-def write_report(out: Path) -> None:
+def write_report(out: Path) -> Path | None:
     """Write metaworld_noise.md/.csv and a reward-vs-noise PNG per task from the cells in
-    ``out/cells``; into ``benchmarks/results/`` for the default ``out``, else into ``out``."""
+    ``out/cells``; into ``benchmarks/results/`` for the default ``out``, else into ``out``.
+    Returns metaworld_noise.md's path (None: no cells yet)."""
     report_dir = RESULTS if out.resolve() == DEFAULT_OUT.resolve() else out
     cells = load_cells(out / "cells")
     if not cells:
         print("no finished cells yet")
-        return
+        return None
     table = aggregate(cells)
     tasks = sorted({k.task for k in table})
     lines = [
@@ -356,33 +355,21 @@ def write_report(out: Path) -> None:
         lines.append(f"- {method}: {np.mean(times):.0f} s mean over {len(times)} runs")
     (report_dir / "metaworld_noise.md").write_text("\n".join(lines) + "\n")
     (report_dir / "metaworld_noise.csv").write_text("\n".join(csv_lines(table)) + "\n")
-    print(f"wrote {report_dir / 'metaworld_noise.md'} ({len(cells)} cells)")
+    return report_dir / "metaworld_noise.md"
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run")
-    run.add_argument("--out", default=str(DEFAULT_OUT))
-    run.add_argument("--data-dir", default=str(DATA_DIR))
+    parser, run = study_parser(
+        "metaworld_noise", __doc__, DEFAULT_OUT, "1 task, 1 seed, 3 demos, 20 epochs, 3 episodes"
+    )
+    run.add_argument("--data-dir", type=Path, default=DATA_DIR)
     run.add_argument("--tasks", nargs="*", default=list(TASKS))
-    run.add_argument("--seeds", type=int, default=3)
     run.add_argument("--methods", nargs="*", default=["BC", "DeCIL"], choices=METHODS)
     run.add_argument(
         "--normalizations", nargs="*", default=list(NORMALIZATIONS), choices=NORMALIZATIONS
     )
-    add_executor_arguments(run)
-    run.add_argument(
-        "--quick", action="store_true", help="1 task, 1 seed, 3 demos, 20 epochs, 3 episodes"
-    )
     run.add_argument("--no-sigma-sweep", action="store_true")
-    run.add_argument("--no-report", action="store_true")
-    run.set_defaults(func=cmd_run)
-    report = sub.add_parser("report")
-    report.add_argument("--out", default=str(DEFAULT_OUT))
-    report.set_defaults(func=lambda a: write_report(Path(a.out)))
-    args = parser.parse_args()
-    args.func(args)
+    run_study(parse_study_args(parser), _job, write_report)
 
 
 if __name__ == "__main__":

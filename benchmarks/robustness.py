@@ -241,7 +241,7 @@ def goal_check(table: dict[Key, Entry], task: str, methods: list[str]) -> list[s
     return lines + summary
 
 
-def write_report(out: Path) -> None:
+def write_report(out: Path) -> Path:
     cells = load_cells(out / "cells")
     table = aggregate(cells)
     tasks = [t for t in TASKS if any(c["cell"]["task"] == t for c in cells)]
@@ -275,6 +275,7 @@ def write_report(out: Path) -> None:
     (out.parent / "robustness.md").write_text("\n".join(lines))
     (out.parent / "robustness.csv").write_text("\n".join(csv_lines(table)) + "\n")
     _plot(table, tasks, out.parent / "robustness.png")
+    return out.parent / "robustness.md"
 
 
 def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
@@ -317,7 +318,7 @@ def main() -> None:
     parser, run = study_parser("robustness", __doc__, DEFAULT_OUT, "3 demos, 20 epochs, 2 levels")
     run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     run.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    run_study(parse_study_args(parser), _job, write_report, "robustness.md")
+    run_study(parse_study_args(parser), _job, write_report)
 
 
 if __name__ == "__main__":
