@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 
 from benchmarks.common import DATA_DIR, RESULTS, Cell, Variant, load_cells, run_cells
-from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row
+from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row, pyplot
 from sb3_decil import BC, DeCIL, DiffusionPolicy, NoisyBC, StableBC, collect_demos
 from sb3_decil.data.demos import Demos
 from sb3_decil.envs import HIGHWAY_INTERSECTION_ID
@@ -322,12 +322,8 @@ def write_report(out: Path) -> None:
 
 
 def _plot(table: dict[Key, Entry], crashes: dict[Key, float], path: Path) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return
     figure, axes = plt.subplots(2, 2, figsize=(9, 6), squeeze=False)
     for column, block in enumerate(("sensor", "actuator")):

@@ -55,7 +55,7 @@ from benchmarks.common import (
     study_parser,
 )
 from benchmarks.reference.intersection import reference_rollout_demonstrators
-from benchmarks.report import md_head, md_row
+from benchmarks.report import md_head, md_row, pyplot
 from sb3_decil import (
     BC,
     DART,
@@ -393,12 +393,8 @@ def _write_csv(cells: list[dict[str, Any]], path: Path) -> None:
 def _plot(
     by_key: dict[tuple[str, str], dict[str, Any]], counts: list[int], methods: list[str], path: Path
 ) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return
     figure, axes = plt.subplots(1, len(CASES), figsize=(4.2 * len(CASES), 3.4), squeeze=False)
     for axis, case in zip(axes[0], CASES, strict=True):

@@ -153,14 +153,23 @@ def series_curve(table: Table, series: Series, label: str, linestyle: str) -> Cu
     )
 
 
-def plot_curves(path: Path, curves: Sequence[Curve], title: str, xlabel: str, ylabel: str) -> None:
-    """A 6 x 3.5 in, 110 dpi PNG of ``curves`` on a log x axis; nothing without matplotlib."""
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the file-only Agg backend, or None without matplotlib (the
+    reports then skip their figures)."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:
+        return None
+    return plt
+
+
+def plot_curves(path: Path, curves: Sequence[Curve], title: str, xlabel: str, ylabel: str) -> None:
+    """A 6 x 3.5 in, 110 dpi PNG of ``curves`` on a log x axis; nothing without matplotlib."""
+    plt = pyplot()
+    if plt is None:
         return
     figure, axis = plt.subplots(figsize=(6, 3.5))
     for curve in curves:

@@ -36,7 +36,7 @@ from benchmarks.common import (
     run_study,
     study_parser,
 )
-from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row
+from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row, pyplot
 from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, IntersectionExpert, NoisyBC
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.evaluation import evaluate_under_noise
@@ -279,12 +279,8 @@ def write_report(out: Path) -> Path:
 
 
 def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return
     figure, axes = plt.subplots(1, len(tasks), figsize=(4 * len(tasks), 3.3), squeeze=False)
     for axis, task in zip(axes[0], tasks, strict=True):

@@ -38,7 +38,7 @@ from benchmarks.common import (
     provenance,
     run_cells,
 )
-from benchmarks.report import md_head, md_row
+from benchmarks.report import md_head, md_row, pyplot
 from sb3_decil import DeCIL, Demos, IntersectionExpert, decil_sensitivity_ratio, sensitivity_ratio
 from sb3_decil.checkpoint import atomic_write
 
@@ -630,12 +630,8 @@ def task_section(task_cells: list[dict[str, Any]], quick: bool) -> list[str]:
 
 def plot(path: Path, curves: dict[str, dict[float, tuple[float, float, int]]]) -> None:
     """Our curves with their ±1 std bands beside the paper's (dashed)."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = pyplot()
+    if plt is None:
         return
     figure, axis = plt.subplots(figsize=(6.5, 3.8))
     axis.plot(SIGMAS, PAPER_RHO, "k--", marker="s", label="paper (read off its Fig. 2)")
