@@ -11,6 +11,7 @@ are stored and skipped, so an interrupted run picks up where it stopped):
 
     python -m benchmarks.reproduce [--workers 2]          # make reproduce
     python -m benchmarks.reproduce --quick --out DIR      # make reproduce QUICK=1 (minutes)
+    python -m benchmarks.reproduce --estimate             # the stored cells' time; runs nothing
 
 The full run writes under ``benchmarks/results/``; ``--quick`` runs every study's smoke mode
 into ``--out`` (default ``benchmarks/data/reproduce_quick``, not committed). Each step prints
@@ -20,14 +21,18 @@ its wall time and where its results were written.
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-from benchmarks.common import DATA_DIR, RESULTS
+import numpy as np
+
+from benchmarks.common import DATA_DIR, RESULTS, cell_path
 
 
 @dataclass(frozen=True)
@@ -91,12 +96,113 @@ def reproduce(results: Path, quick: bool, workers: int, steps: Sequence[Step] = 
     return total
 
 
+def reproduction_plans() -> dict[str, list[Any]]:
+    """The cells that ``make reproduce`` runs, per pooled study (each study's default plan)."""
+    from benchmarks import ablation, intersection_tables, metaworld_noise
+
+    return {
+        "metaworld_noise": metaworld_noise.plan(metaworld_noise.TASKS, (0, 1, 2), sigma_sweep=True),
+        "intersection_tables": intersection_tables.plan(
+            intersection_tables.DEMO_COUNTS, intersection_tables.METHODS
+        ),
+        "ablation": ablation.plan(ablation.TASKS, 3),
+    }
+
+
+ESTIMATED_FROM = {"ablation": "metaworld_noise"}
+"""A study whose cells are another's ``run_cell`` at other levels: its missing cells are
+estimated from that study's cells of the same method."""
+
+
+def _measured_seconds(result: dict[str, Any]) -> float | None:
+    """A stored cell's process seconds: its ``wall_seconds``, else (cells stored before the
+    runner recorded them) its training seconds plus the time of its evaluations where their
+    rows carry ``episodes_per_s``; None where the cell holds neither."""
+    if result.get("wall_seconds"):
+        return float(result["wall_seconds"])
+    rows = [row for block in result.get("evaluations", {}).values() for row in block]
+    if "train_seconds" in result and rows and all(row.get("episodes_per_s") for row in rows):
+        evaluating = sum(row["n_episodes"] / row["episodes_per_s"] for row in rows)
+        return float(result["train_seconds"]) + evaluating
+    return None
+
+
+def reproduction_rows() -> list[dict[str, str]]:
+    """Process time of ``make reproduce``'s cells, as rows of ``speed.md`` (keys ``what``,
+    ``ours``, ``floor``, ``ratio``, ``goal``) and of ``--estimate``.
+
+    A stored cell counts its measured seconds (:func:`_measured_seconds`). Any other cell (not
+    run yet, or stored without its time) is estimated by the mean of the measured cells of its
+    method in its study (or in the study of :data:`ESTIMATED_FROM`); a cell with no such
+    cell is left out and counted in its row. The wall time on 2 cores
+    is the process time / 2 (perfect packing of the cells on two workers: a lower bound)."""
+    plans = reproduction_plans()
+    measured_by_cell = {
+        module: {
+            cell: _measured_seconds(json.loads(path.read_text()))
+            for cell in cells
+            if (path := cell_path(RESULTS / module / "cells", cell)).exists()
+        }
+        for module, cells in plans.items()
+    }
+    by_method: dict[tuple[str, str], list[float]] = {}
+    for module, measured in measured_by_cell.items():
+        for cell, seconds in measured.items():
+            if seconds is not None:
+                by_method.setdefault((module, cell.method), []).append(seconds)
+
+    rows, total = [], 0.0
+    for module, cells in plans.items():
+        known = [t for t in measured_by_cell[module].values() if t is not None]
+        references = [
+            by_method.get((module, cell.method))
+            or by_method.get((ESTIMATED_FROM.get(module, module), cell.method))
+            for cell in cells
+            if measured_by_cell[module].get(cell) is None
+        ]
+        estimated = sum(float(np.mean(times)) for times in references if times)
+        unknown = sum(1 for times in references if not times)
+        total += sum(known) + estimated
+        rows.append(
+            {
+                "what": f"`make reproduce`, {module}: {len(cells)} cells",
+                "ours": f"{(sum(known) + estimated) / 3600:.1f} process-h",
+                "floor": f"{len(known)} measured ({sum(known) / 3600:.1f} h), "
+                f"{len(references) - unknown} estimated ({estimated / 3600:.1f} h)"
+                + (f", {unknown} without a time to go by (not counted)" if unknown else ""),
+                "ratio": "–",
+                "goal": "–",
+            }
+        )
+    wall = total / 2
+    rows.append(
+        {
+            "what": "`make reproduce` on 2 cores (process time / 2: perfect packing, a lower "
+            "bound; Fig. 1 and Fig. 2 add minutes)",
+            "ours": f"{wall / 3600:.1f} h wall",
+            "floor": f"{total / 3600:.1f} process-h",
+            "ratio": "–",
+            "goal": f"< 2 h ({'met' if wall < 7200 else 'not met'})",
+        }
+    )
+    return rows
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.reproduce", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="every study's smoke mode")
     parser.add_argument("--workers", type=int, default=2, help="processes per pooled study")
     parser.add_argument("--out", type=Path, default=None, help="results folder")
+    parser.add_argument(
+        "--estimate",
+        action="store_true",
+        help="print the process time of the stored cells and an estimate of the rest; run nothing",
+    )
     args = parser.parse_args(argv)
+    if args.estimate:
+        for row in reproduction_rows():
+            print(f"{row['what']}: {row['ours']} ({row['floor']})")
+        return
     if args.workers < 1:
         parser.error("--workers must be >= 1")
     results = args.out or (QUICK_OUT if args.quick else RESULTS)

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import os
 import platform
 import resource
@@ -34,6 +33,7 @@ from torch import nn
 
 from benchmarks.common import DATA_DIR, RESULTS, single_thread
 from benchmarks.report import md_head, md_row
+from benchmarks.reproduce import reproduction_rows
 
 TASK = "drawer-close-v3"
 N_TRANSITIONS = 4000  # the paper's 8 train demos x 500 steps
@@ -403,83 +403,6 @@ def peak_rss_kib() -> int:
             if line.startswith("VmHWM:"):
                 return int(line.split()[1])
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-
-
-def reproduction_plans() -> dict[str, list[Any]]:
-    """The cells that ``make reproduce`` runs, per pooled study (each study's default plan)."""
-    from benchmarks import ablation, intersection_tables, metaworld_noise
-
-    return {
-        "metaworld_noise": metaworld_noise.plan(metaworld_noise.TASKS, (0, 1, 2), sigma_sweep=True),
-        "intersection_tables": intersection_tables.plan(
-            intersection_tables.DEMO_COUNTS, intersection_tables.METHODS
-        ),
-        "ablation": ablation.plan(ablation.TASKS, 3),
-    }
-
-
-def reproduction_rows() -> list[dict]:
-    """Process time of ``make reproduce``'s cells: stored cells by their ``wall_seconds``
-    (training seconds for cells that predate it: a lower bound), missing ones estimated by
-    the mean of the stored cells of the same method (in the same study, else in any)."""
-    from benchmarks.common import cell_path
-
-    plans = reproduction_plans()
-    stored = {
-        module: {
-            cell: json.loads(cell_path(RESULTS / module / "cells", cell).read_text())
-            for cell in cells
-            if cell_path(RESULTS / module / "cells", cell).exists()
-        }
-        for module, cells in plans.items()
-    }
-
-    def seconds(result: dict[str, Any]) -> float:
-        if result.get("wall_seconds"):
-            return float(result["wall_seconds"])
-        if "train_seconds" in result:
-            return float(result["train_seconds"])
-        return float(sum(run.get("train_seconds", 0.0) for run in result.get("runs", ())))
-
-    by_method: dict[tuple[str, str], list[float]] = {}
-    for module, results in stored.items():
-        for cell, result in results.items():
-            by_method.setdefault((module, cell.method), []).append(seconds(result))
-            by_method.setdefault(("*", cell.method), []).append(seconds(result))
-    every = [t for (module, _), times in by_method.items() if module == "*" for t in times]
-    rows, total = [], 0.0
-    for module, cells in plans.items():
-        known = sum(seconds(result) for result in stored[module].values())
-        estimate = 0.0
-        for cell in cells:
-            if cell not in stored[module]:
-                times = by_method.get((module, cell.method)) or by_method.get(
-                    ("*", cell.method), every
-                )
-                estimate += float(np.mean(times))
-        total += known + estimate
-        rows.append(
-            {
-                "what": f"`make reproduce`, {module}: {len(cells)} cells",
-                "ours": f"{(known + estimate) / 3600:.1f} process-h",
-                "floor": f"{len(stored[module])} stored ({known / 3600:.1f} h), "
-                f"{len(cells) - len(stored[module])} estimated ({estimate / 3600:.1f} h)",
-                "ratio": "–",
-                "goal": "–",
-            }
-        )
-    wall = total / 2
-    rows.append(
-        {
-            "what": "`make reproduce` on 2 cores (process time / 2: perfect packing, a lower "
-            "bound; Fig. 1 and Fig. 2 add minutes)",
-            "ours": f"{wall / 3600:.1f} h wall",
-            "floor": f"{total / 3600:.1f} process-h",
-            "ratio": "–",
-            "goal": f"< 2 h ({'met' if wall < 7200 else 'not met'})",
-        }
-    )
-    return rows
 
 
 def batched_rows(

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 
 import pytest
 
 from benchmarks import intersection_tables, reproduce
-from benchmarks.common import BENCHMARKS
+from benchmarks.common import BENCHMARKS, cell_path
 
 
 def test_make_target_runs_the_reproduce_module_and_passes_quick():
@@ -46,3 +47,56 @@ def test_quick_reproduction_writes_every_result(quick_reproduction):
     assert csv[0].startswith("n_demos,method,run,case,mean_return")
     trained = 4  # the smoke run's BC, DeCIL-joint, MOReL and DART
     assert len(csv) == 1 + trained * 2 * len(intersection_tables.CASES)  # 2 quick runs each
+
+
+def _store(results, module, cell, result):
+    path = cell_path(results / module / "cells", cell)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result))
+
+
+def test_reproduction_time_sums_measured_cells_and_estimates_the_rest(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setattr(reproduce, "RESULTS", tmp_path)
+    plans = reproduce.reproduction_plans()
+    metaworld = plans["metaworld_noise"]
+    bc = [c for c in metaworld if c.method == "BC"]
+    decil = [c for c in metaworld if c.method == "DeCIL"]
+    _store(tmp_path, "metaworld_noise", bc[0], {"wall_seconds": 360.0})
+    # stored before wall seconds: training plus its evaluations (30 episodes at 0.5 / s)
+    rows = [{"n_episodes": 30, "episodes_per_s": 0.5}]
+    _store(
+        tmp_path, "metaworld_noise", decil[0], {"train_seconds": 60.0, "evaluations": {"a": rows}}
+    )
+    ablation = plans["ablation"]
+    joint = [c for c in ablation if c.method == "JointBC"]
+    _store(tmp_path, "ablation", joint[0], {"wall_seconds": 100.0})
+    tables = plans["intersection_tables"][1]  # a cell of runs without its time: estimated
+    _store(tmp_path, "intersection_tables", tables, {"runs": [{"train_seconds": 30.0}]})
+    by_study = {r["what"].split(":")[0]: r for r in reproduce.reproduction_rows()}
+
+    # every BC cell costs 360 s, every DeCIL cell 60 + 60 s; the rest have no time to go by
+    row = by_study["`make reproduce`, metaworld_noise"]
+    assert row["ours"] == f"{(360.0 * len(bc) + 120.0 * len(decil)) / 3600:.1f} process-h"
+    others = len(metaworld) - len(bc) - len(decil)
+    assert row["floor"] == (
+        f"2 measured (0.1 h), {len(metaworld) - 2 - others} estimated "
+        f"({(360.0 * (len(bc) - 1) + 120.0 * (len(decil) - 1)) / 3600:.1f} h)"
+        + (f", {others} without a time to go by (not counted)" if others else "")
+    )
+    # the ablation's DeCIL cells borrow the MetaWorld study's; its JointBC cells its own
+    row = by_study["`make reproduce`, ablation"]
+    n_decil = sum(c.method == "DeCIL" for c in ablation)
+    expected = (100.0 * len(joint) + 120.0 * n_decil) / 3600
+    assert row["ours"] == f"{expected:.1f} process-h"
+    assert "without a time" not in row["floor"]
+    assert by_study["`make reproduce`, intersection_tables"]["floor"].startswith("0 measured")
+    total = by_study["`make reproduce` on 2 cores (process time / 2"]
+    parts = sum(float(by_study[f"`make reproduce`, {m}"]["ours"].split()[0]) for m in plans)
+    assert float(total["floor"].split()[0]) == pytest.approx(parts, abs=0.15)
+    assert float(total["ours"].split()[0]) == pytest.approx(parts / 2, abs=0.15)
+
+    reproduce.main(["--estimate"])
+    printed = capsys.readouterr().out
+    assert "`make reproduce`, ablation: 24 cells" in printed and "h wall" in printed
