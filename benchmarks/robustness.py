@@ -199,46 +199,83 @@ def _fmt(entry: Entry | None, with_success: bool) -> str:
     return f"{entry.mean_return:.2f} ± {_spread(entry):.2f}{success}"
 
 
-def goal_check(table: dict[Key, Entry], task: str, methods: list[str]) -> list[str]:
-    """The goal of the study on the sensor block of ``task`` for each DeCIL configuration
-    separately (one configuration for all tasks, not the best per level), one line per level:
-    is it within 1 SEM of the best other method, > 2 SEM above BC where BC lost a quarter of its
-    clean return, and (clean) within 2% of BC? Then one line per configuration: levels met."""
+def goal_verdicts(
+    table: dict[Key, Entry], task: str, methods: list[str]
+) -> dict[str, list[tuple[float, bool, str]]]:
+    """The study's goal on the sensor block of ``task``, for each DeCIL configuration on its
+    own (one configuration for all tasks, not the best per level): ``{configuration:
+    [(level, met, verdict text), ...]}``. Clean (k = 0): within 2% of BC's return. Each noisy
+    level: at least the best other method within 1 SEM, and > 2 SEM above BC where BC lost a
+    quarter of its clean return. Levels without BC or another method are left out."""
 
     def at(method: str, level: float) -> Entry | None:
         return table.get(Key(task, method, "standard", None, "sensor", level))
 
     others = [m for m in methods if not m.startswith("DeCIL") and m != EXPERT]
     bc_clean = at("BC", 0.0)
-    lines, summary = [], []
+    verdicts: dict[str, list[tuple[float, bool, str]]] = {}
     for mode in (m for m in methods if m.startswith("DeCIL")):
-        met = checked = 0
+        rows = verdicts.setdefault(mode, [])
         for level in BLOCKS["sensor"]:
             ours, bc = at(mode, level), at("BC", level)
             rivals = [(m, at(m, level)) for m in others if at(m, level) is not None]
             if ours is None or not rivals or bc is None or bc_clean is None:
                 continue
-            rival, best = max(rivals, key=lambda x: x[1].mean_return)
-            tied = ours.mean_return >= best.mean_return - _spread(ours)
-            verdicts = [
-                f"{mode} {ours.mean_return:.2f}, best other {rival} {best.mean_return:.2f}",
-                "at least the best other within 1 SEM: " + ("yes" if tied else "**no**"),
-            ]
-            passed = tied
             if level == 0.0:
-                near = ours.mean_return >= 0.98 * bc.mean_return
-                verdicts.append("clean within 2% of BC: " + ("yes" if near else "**no**"))
-                passed = passed and near
-            elif bc.mean_return < 0.75 * bc_clean.mean_return:
+                met = ours.mean_return >= 0.98 * bc.mean_return
+                text = (
+                    f"{mode} {ours.mean_return:.2f}, BC {bc.mean_return:.2f}; "
+                    "clean within 2% of BC: " + ("yes" if met else "**no**")
+                )
+                rows.append((level, met, text))
+                continue
+            rival, best = max(rivals, key=lambda x: x[1].mean_return)
+            met = ours.mean_return >= best.mean_return - _spread(ours)
+            parts = [
+                f"{mode} {ours.mean_return:.2f}, best other {rival} {best.mean_return:.2f}",
+                "at least the best other within 1 SEM: " + ("yes" if met else "**no**"),
+            ]
+            if bc.mean_return < 0.75 * bc_clean.mean_return:
                 beats = (ours.mean_return - bc.mean_return) / max(_spread(ours), 1e-9) > 2
-                verdicts.append(
+                parts.append(
                     "BC lost > 25%; DeCIL beats BC by > 2 SEM: " + ("yes" if beats else "**no**")
                 )
-                passed = passed and beats
-            met, checked = met + passed, checked + 1
-            lines.append(f"- k = {level:g}: " + "; ".join(verdicts))
-        summary.append(f"- **{mode}: goal met at {met} of {checked} sensor levels**")
+                met = met and beats
+            rows.append((level, met, "; ".join(parts)))
+    return verdicts
+
+
+def goal_check(table: dict[Key, Entry], task: str, methods: list[str]) -> list[str]:
+    """:func:`goal_verdicts` as report lines: one per configuration and level, then one per
+    configuration with the levels met."""
+    verdicts = goal_verdicts(table, task, methods)
+    lines = [f"- k = {level:g}: {text}" for rows in verdicts.values() for level, _, text in rows]
+    summary = [
+        f"- **{mode}: goal met at {sum(met for _, met, _ in rows)} of {len(rows)} sensor levels**"
+        for mode, rows in verdicts.items()
+    ]
     return lines + summary
+
+
+def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
+    """One line per DeCIL configuration over every task of ``tasks``: the (task, level) pairs
+    where the goal is met, and those where it is not."""
+    failed: dict[str, list[str]] = {}
+    counts: dict[str, list[int]] = {}
+    for task in tasks:
+        methods = [m for m in METHODS if any(k.task == task and k.method == m for k in table)]
+        for mode, rows in goal_verdicts(table, task, methods).items():
+            count = counts.setdefault(mode, [0, 0])
+            count[0] += sum(met for _, met, _ in rows)
+            count[1] += len(rows)
+            failed.setdefault(mode, []).extend(
+                f"{task} k={level:g}" for level, met, _ in rows if not met
+            )
+    return [
+        f"- **{mode}**: met at {met} of {checked} (task, level) pairs"
+        + (f"; not met at {', '.join(failed[mode])}" if failed[mode] else "")
+        for mode, (met, checked) in counts.items()
+    ]
 
 
 def write_report(out: Path) -> Path:
@@ -253,6 +290,15 @@ def write_report(out: Path) -> Path:
         "commit and versions). Return: mean over seeds ± its SEM (episode SEM with one seed);",
         "MetaWorld cells add the final-step success rate in brackets. Sensor / actuator levels are",
         "multiples of each dim's demo std; mix levels are the paper's mixing fractions.",
+        "",
+        "## The goal (sensor block, every task)",
+        "",
+        "Each DeCIL configuration on its own, with the same settings on every task: clean",
+        "return within 2% of BC's; at each noisy level at least the best other method within",
+        "1 SEM, and more than 2 SEM above BC where BC lost a quarter of its clean return (the",
+        "per-task sections below give each verdict).",
+        "",
+        *goal_overview(table, tasks),
         "",
     ]
     for task in tasks:

@@ -49,18 +49,31 @@ def test_goal_check_states_each_criterion():
     table = {}
     for method, values in {
         "BC": (10.0, 5.0),
-        "NoisyBC": (10.0, 8.0),
-        "DeCIL-filter": (9.95, 9.0),
+        "NoisyBC": (10.5, 8.0),
+        "DeCIL-filter": (9.85, 9.0),
     }.items():
         for level, value in zip((0.0, 1.0), values, strict=True):
             table[Key("t", method, "standard", None, "sensor", level)] = _entry(value, 0.1)
-    lines = robustness.goal_check(table, "t", ["BC", "NoisyBC", "DeCIL-filter"])
-    assert "clean within 2% of BC: yes" in lines[0] and "within 1 SEM: yes" in lines[0]
-    assert "DeCIL beats BC by > 2 SEM: yes" in lines[1]
+    methods = ["BC", "NoisyBC", "DeCIL-filter"]
+    lines = robustness.goal_check(table, "t", methods)
+    # clean: only the 2% of BC counts (NoisyBC's better clean return does not)
+    assert "clean within 2% of BC: yes" in lines[0] and "best other" not in lines[0]
+    assert "within 1 SEM: yes" in lines[1] and "DeCIL beats BC by > 2 SEM: yes" in lines[1]
     assert lines[-1] == "- **DeCIL-filter: goal met at 2 of 2 sensor levels**"
     table[Key("t", "NoisyBC", "standard", None, "sensor", 1.0)] = _entry(9.5, 0.1)
     table[Key("t", "DeCIL-filter", "standard", None, "sensor", 1.0)] = _entry(9.3, 0.1)
-    assert (
-        "within 1 SEM: **no**"
-        in robustness.goal_check(table, "t", ["BC", "NoisyBC", "DeCIL-filter"])[1]
-    )
+    table[Key("t", "DeCIL-filter", "standard", None, "sensor", 0.0)] = _entry(9.7, 0.1)
+    lines = robustness.goal_check(table, "t", methods)
+    assert "clean within 2% of BC: **no**" in lines[0] and "within 1 SEM: **no**" in lines[1]
+    assert lines[-1] == "- **DeCIL-filter: goal met at 0 of 2 sensor levels**"
+
+
+def test_goal_overview_names_every_task_and_level_that_fails():
+    table = {}
+    for task, decil in (("a", 9.0), ("b", 7.0)):
+        for method, value in (("BC", 5.0), ("NoisyBC", 8.0), ("DeCIL-filter", decil)):
+            table[Key(task, method, "standard", None, "sensor", 1.0)] = _entry(value, 0.1)
+            table[Key(task, method, "standard", None, "sensor", 0.0)] = _entry(10.0, 0.1)
+    assert robustness.goal_overview(table, ["a", "b"]) == [
+        "- **DeCIL-filter**: met at 3 of 4 (task, level) pairs; not met at b k=1"
+    ]
