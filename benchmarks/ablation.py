@@ -41,12 +41,15 @@ from benchmarks.report import (
     labels,
     md_head,
     md_row,
+    notes_lines,
     plot_curves,
     series_curve,
     series_row,
 )
 
 DEFAULT_OUT = RESULTS / "ablation"
+NOTES = "ablation_notes.md"
+"""The hand-written findings beside the report, included in it."""
 TASKS = ("button-press-topdown-v3", "drawer-close-v3")
 METHODS = ("JointBC", "DeCIL")
 NORMALIZATIONS = ("paper-jittered", "standard")
@@ -84,6 +87,7 @@ def write_report(out: Path) -> Path:
         "levels; mean return ± std over seeds (final-step success; n = seeds). The paper's rows",
         "are its figure's data (its v2 tasks, its own runs).",
         "",
+        *notes_lines(out.parent / NOTES),
     ]
     for task in tasks:
         lines += [f"## {task}", "", *md_head("method", *labels(LEVELS))]

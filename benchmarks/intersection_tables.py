@@ -55,7 +55,7 @@ from benchmarks.common import (
     study_parser,
 )
 from benchmarks.reference.intersection import reference_rollout_demonstrators
-from benchmarks.report import md_head, md_row, pyplot
+from benchmarks.report import md_head, md_row, notes_lines, pyplot
 from sb3_decil import (
     BC,
     DART,
@@ -280,9 +280,7 @@ def write_report(out: Path) -> Path:
         "(its 10 runs); the paper's DeCIL is what the authors ran, our DeCIL-joint.",
         "",
     ]
-    notes = out.parent / NOTES
-    if notes.exists():
-        lines += [notes.read_text().strip(), ""]
+    lines += notes_lines(out.parent / NOTES)
     if expert is not None:
         lines += [
             "Expert (the demonstrator as the robot; mean ± SEM over episodes): package env vs "

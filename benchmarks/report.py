@@ -153,6 +153,12 @@ def series_curve(table: Table, series: Series, label: str, linestyle: str) -> Cu
     )
 
 
+def notes_lines(path: Path) -> list[str]:
+    """The hand-written findings in ``path`` (markdown, headed ``##``) followed by a blank line,
+    for a generated report to include; none when the file does not exist."""
+    return [path.read_text().strip(), ""] if path.exists() else []
+
+
 def pyplot() -> Any:
     """``matplotlib.pyplot`` on the file-only Agg backend, or None without matplotlib (the
     reports then skip their figures)."""
