@@ -28,7 +28,6 @@ from benchmarks.common import (
     Cell,
     RunCell,
     load_cells,
-    parse_study_args,
     run_study,
     study_parser,
 )
@@ -133,7 +132,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     run.add_argument("--data-dir", type=Path, default=DATA_DIR)
-    run_study(parse_study_args(parser, argv), _job, write_report)
+    run_study(parser, _job, write_report, argv)
 
 
 if __name__ == "__main__":

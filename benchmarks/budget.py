@@ -34,7 +34,6 @@ from benchmarks.common import (
     Cell,
     RunCell,
     load_cells,
-    parse_study_args,
     run_study,
     study_parser,
 )
@@ -266,7 +265,7 @@ def main() -> None:
     run.add_argument("--data-dir", type=Path, default=DATA_DIR)
     run.add_argument("--tasks", nargs="*", default=list(TASKS), choices=TASKS)
     run.add_argument("--methods", nargs="*", default=list(METHODS), choices=METAWORLD_METHODS)
-    run_study(parse_study_args(parser), _job, write_report)
+    run_study(parser, _job, write_report)
 
 
 if __name__ == "__main__":

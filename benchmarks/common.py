@@ -146,7 +146,7 @@ def study_parser(
     """The command line that the pooled studies share, ``python -m benchmarks.<module>``:
     ``run [--seeds 3] [--workers/--executor/--address] [--quick] [--out default_out]`` and
     ``report [--out default_out]``. Returns the parser and its ``run`` subparser (for the
-    study's own options); parse with :func:`parse_study_args`."""
+    study's own options); :func:`run_study` parses and runs it."""
     parser = argparse.ArgumentParser(prog=f"python -m benchmarks.{module}", description=description)
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run")
@@ -161,29 +161,22 @@ def study_parser(
     return parser, run
 
 
-def parse_study_args(
-    parser: argparse.ArgumentParser, argv: Sequence[str] | None = None
-) -> argparse.Namespace:
-    """Parse a :func:`study_parser` command line; ``--seeds`` or ``--workers`` below 1 exits
-    with a usage error."""
+def run_study(
+    parser: argparse.ArgumentParser,
+    job: Callable[[argparse.Namespace], tuple[Sequence[Cell], RunCell]],
+    write_report: Callable[[Path], Path | None],
+    argv: Sequence[str] | None = None,
+) -> None:
+    """Parse a :func:`study_parser` command line (``--seeds`` or ``--workers`` below 1 exit
+    with a usage error) and do what it says: ``run`` computes the missing cells of
+    ``job(args)`` (the cells and the function that computes one) into ``<out>/cells``; both
+    ``run`` and ``report`` then write the report from the stored cells and print the path
+    ``write_report`` returns (None: no cells yet)."""
     args = parser.parse_args(argv)
     if args.command == "run":
         for option in ("seeds", "workers"):
             if getattr(args, option, 1) < 1:
                 parser.error(f"--{option} must be >= 1")
-    return args
-
-
-def run_study(
-    args: argparse.Namespace,
-    job: Callable[[argparse.Namespace], tuple[Sequence[Cell], RunCell]],
-    write_report: Callable[[Path], Path | None],
-) -> None:
-    """What ``run`` and ``report`` of a :func:`study_parser` study do: ``run`` computes the
-    missing cells of ``job(args)`` (the cells and the function that computes one) into
-    ``<out>/cells``; both then write the report from the stored cells and print the path
-    ``write_report`` returns (None: no cells yet)."""
-    if args.command == "run":
         cells, run = job(args)
         (args.out / "cells").mkdir(parents=True, exist_ok=True)
         run_cells(

@@ -48,7 +48,6 @@ from benchmarks.common import (
     Cell,
     RunCell,
     load_cells,
-    parse_study_args,
     run_study,
     study_parser,
 )
@@ -287,7 +286,7 @@ def main() -> None:
     parser, _ = study_parser(
         "filter_candidates", __doc__, DEFAULT_OUT, "3 demos, 20 epochs, 2 levels"
     )
-    run_study(parse_study_args(parser), _job, write_report)
+    run_study(parser, _job, write_report)
 
 
 if __name__ == "__main__":

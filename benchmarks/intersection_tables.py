@@ -50,7 +50,6 @@ from benchmarks.common import (
     RunCell,
     Variant,
     load_cells,
-    parse_study_args,
     run_study,
     study_parser,
 )
@@ -433,7 +432,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     run.add_argument("--demos", nargs="+", type=int, default=list(DEMO_COUNTS), choices=DEMO_COUNTS)
     run.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    run_study(parse_study_args(parser, argv), _job, write_report)
+    run_study(parser, _job, write_report, argv)
 
 
 if __name__ == "__main__":

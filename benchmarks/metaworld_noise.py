@@ -31,7 +31,6 @@ from benchmarks.common import (
     Cell,
     RunCell,
     load_cells,
-    parse_study_args,
     run_study,
     study_parser,
 )
@@ -369,7 +368,7 @@ def main() -> None:
         "--normalizations", nargs="*", default=list(NORMALIZATIONS), choices=NORMALIZATIONS
     )
     run.add_argument("--no-sigma-sweep", action="store_true")
-    run_study(parse_study_args(parser), _job, write_report)
+    run_study(parser, _job, write_report)
 
 
 if __name__ == "__main__":

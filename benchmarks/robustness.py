@@ -32,7 +32,6 @@ from benchmarks.common import (
     RunCell,
     Variant,
     load_cells,
-    parse_study_args,
     run_study,
     study_parser,
 )
@@ -360,7 +359,7 @@ def main() -> None:
     parser, run = study_parser("robustness", __doc__, DEFAULT_OUT, "3 demos, 20 epochs, 2 levels")
     run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     run.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    run_study(parse_study_args(parser), _job, write_report)
+    run_study(parser, _job, write_report)
 
 
 if __name__ == "__main__":
