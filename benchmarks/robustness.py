@@ -323,29 +323,58 @@ def write_report(out: Path) -> Path:
     return out.parent / "robustness.md"
 
 
+PLOTTED = (
+    ("sensor", "return"),
+    ("sensor", "success"),
+    ("actuator", "return"),
+    ("actuator", "success"),
+)
+"""The PNG's columns: (block, quantity); a row per task (success: final-step rate, MetaWorld)."""
+
+
 def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
+    """robustness.png: return and final success vs sensor and actuator noise, a row per task."""
     plt = pyplot()
     if plt is None:
         return
-    figure, axes = plt.subplots(1, len(tasks), figsize=(4 * len(tasks), 3.3), squeeze=False)
-    for axis, task in zip(axes[0], tasks, strict=True):
-        for method in METHODS:
-            points = sorted(
-                (k.level, v) for k, v in table.items()
-                if k.task == task and k.method == method and k.mode == "sensor"
-            )  # fmt: skip
-            if points:
-                axis.errorbar(
-                    [p[0] for p in points], [p[1].mean_return for p in points],
-                    yerr=[_spread(p[1]) for p in points], marker="o", capsize=2, label=method,
-                    linestyle="--" if method == EXPERT else "-",
+    figure, axes = plt.subplots(
+        len(tasks), len(PLOTTED), figsize=(3.6 * len(PLOTTED), 2.8 * len(tasks)), squeeze=False
+    )
+    for row, task in zip(axes, tasks, strict=True):
+        for axis, (block, quantity) in zip(row, PLOTTED, strict=True):
+            if quantity == "success" and task == INTERSECTION:
+                axis.axis("off")
+                axis.text(0.5, 0.5, f"{task}: no success signal", ha="center", fontsize=8)
+                continue
+            for method in METHODS:
+                points = sorted(
+                    (k.level, v) for k, v in table.items()
+                    if k.task == task and k.method == method and k.mode == block
                 )  # fmt: skip
-        axis.set_title(task, fontsize=9)
-        axis.set_xlabel("sensor noise (x demo std)")
-    axes[0][0].set_ylabel("return")
-    axes[0][-1].legend(fontsize=6)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
+                if not points:
+                    continue
+                levels = [level for level, _ in points]
+                if quantity == "return":
+                    values = [entry.mean_return for _, entry in points]
+                    errors = [_spread(entry) for _, entry in points]
+                else:
+                    values, errors = [entry.success_final for _, entry in points], None
+                axis.errorbar(
+                    levels, values, yerr=errors, marker="o", markersize=3, capsize=2,
+                    label=method, linestyle="--" if method == EXPERT else "-",
+                    color=f"C{METHODS.index(method) % 10}",
+                )  # fmt: skip
+            axis.set_title(f"{task}: {quantity}, {block} noise", fontsize=8)
+            axis.set_xlabel(f"{block} noise (x demo std)", fontsize=8)
+    legend = {}  # one entry per method over every panel, in METHODS order
+    for axis in axes.flat:
+        legend.update(zip(*reversed(axis.get_legend_handles_labels()), strict=True))
+    names = [m for m in METHODS if m in legend]
+    figure.legend(
+        [legend[m] for m in names], names, loc="lower center", ncol=len(names), fontsize=7
+    )
+    figure.tight_layout(rect=(0, 0.03, 1, 1))
+    figure.savefig(path, dpi=90)
     plt.close(figure)
 
 

@@ -19,6 +19,9 @@ def test_quick_run_writes_cells_and_a_report_and_resumes(tmp_path):
     assert len(list((out / "cells").glob("*.json"))) == len(robustness.METHODS)
     report = (tmp_path / "robustness.md").read_text()
     assert "## intersection" in report and "### sensor" in report and "DeCIL-filter" in report
+    assert "## The goal (sensor block, every task)" in report
+    assert (tmp_path / "robustness.png").stat().st_size > 10_000
+    assert (tmp_path / "robustness.csv").read_text().startswith("task,method,")
     second = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert f"{len(robustness.METHODS)} done, 0 to run" in second.stdout
 
