@@ -300,7 +300,8 @@ Paired per seed (same demos, same evaluation episodes), method minus BC, case 1 
 ## Findings (MetaWorld, DART and MOReL, seed 0)
 
 - **DART ties BC on all three tasks** with the same 4000 labels, at ~4-7x the training time (4
-  retrainings; 479-1203 s on a shared machine). Clean / mix 0.03: drawer-close 4237 / 3600 vs
+  retrainings; 479-857 s of training, up to 1203 s per cell with its evaluations, on a shared
+  machine). Clean / mix 0.03: drawer-close 4237 / 3600 vs
   BC 4239 / 3583; button-press-topdown 3547 / 3504 vs 3597 / 3463; coffee-pull 3152 / 152 vs
   2834 / 42 (coffee-pull's +318 clean is 0.83 vs 0.67 success over 30 episodes, one seed: not
   more than noise). Both collapse at 0.1 wherever BC does.
