@@ -33,7 +33,17 @@ import gymnasium as gym
 import numpy as np
 
 from benchmarks.common import DATA_DIR, RESULTS, Cell, Variant, load_cells, run_cells
-from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row, pyplot
+from benchmarks.report import (
+    Entry,
+    Key,
+    Series,
+    aggregate,
+    csv_lines,
+    md_head,
+    md_row,
+    notes_lines,
+    pyplot,
+)
 from sb3_decil import BC, DeCIL, DiffusionPolicy, NoisyBC, StableBC, collect_demos
 from sb3_decil.data.demos import Demos
 from sb3_decil.envs import HIGHWAY_INTERSECTION_ID
@@ -299,9 +309,7 @@ def write_report(out: Path) -> None:
         f"Cells: {len(cells)} of {len(METHODS) * 3} (seeds {seeds}).",
         "",
     ]
-    notes = out.parent / NOTES
-    if notes.exists():  # the hand-written findings
-        lines += [*notes.read_text().splitlines(), "", f"(Findings: `{NOTES}`.)", ""]
+    lines += notes_lines(out.parent / NOTES)
     for block, levels in blocks.items():
         lines += [f"## {block}", "", *md_head("method", *(f"k = {x:g}" for x in levels))]
         for method in methods:

@@ -154,9 +154,11 @@ def series_curve(table: Table, series: Series, label: str, linestyle: str) -> Cu
 
 
 def notes_lines(path: Path) -> list[str]:
-    """The hand-written findings in ``path`` (markdown, headed ``##``) followed by a blank line,
-    for a generated report to include; none when the file does not exist."""
-    return [path.read_text().strip(), ""] if path.exists() else []
+    """The hand-written findings in ``path`` (markdown, headed ``##``) and a line naming their
+    file, for a generated report to include; none when the file does not exist."""
+    if not path.exists():
+        return []
+    return [path.read_text().strip(), "", f"(Findings: `{path.name}`.)", ""]
 
 
 def pyplot() -> Any:
