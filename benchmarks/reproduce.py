@@ -134,8 +134,8 @@ def reproduction_rows() -> list[dict[str, str]]:
     A stored cell counts its measured seconds (:func:`_measured_seconds`). Any other cell (not
     run yet, or stored without its time) is estimated by the mean of the measured cells of its
     method in its study (or in the study of :data:`ESTIMATED_FROM`); a cell with no such
-    cell is left out and counted in its row. The wall time on 2 cores
-    is the process time / 2 (perfect packing of the cells on two workers: a lower bound)."""
+    cell is left out and counted in its row. The wall time on 2 cores is the process time / 2
+    (perfect packing of the cells on two workers: a lower bound)."""
     plans = reproduction_plans()
     measured_by_cell = {
         module: {
