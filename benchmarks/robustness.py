@@ -278,6 +278,9 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
 
 
 def write_report(out: Path) -> Path:
+    """robustness.md (the goal overview, then a table per task and block with its goal check),
+    robustness.csv and robustness.png beside ``out`` from the cells in ``out/cells``; returns
+    the markdown's path."""
     cells = load_cells(out / "cells")
     table = aggregate(cells)
     tasks = [t for t in TASKS if any(c["cell"]["task"] == t for c in cells)]
