@@ -9,7 +9,8 @@ equal size, fits each policy's normalizers on its own demos, then trains all K i
 keeps its own generator (batch order, noise), and the summed loss gives each run exactly its
 own gradient. Afterwards every policy holds its trained weights and is an ordinary policy
 (``predict``, ``save``). On CPU each run equals ``policy.learn_from_demos`` with the same seed
-bit for bit (``tests/test_batched.py``).
+up to float rounding: bit for bit where the BLAS sums batched and single matmuls alike (the
+Intel CPUs it was first measured on), ~1e-8 apart on an AMD EPYC (``tests/test_batched.py``).
 
     policies = [BC(obs_space, act_space, seed=s) for s in range(10)]
     logs = learn_many(policies, [demos_for(s) for s in range(10)], n_epochs=300)

@@ -101,7 +101,8 @@ class Normalizer(nn.Module):
 SMALL_GEMM = 8192
 """Below this many multiply-adds per model (rows x in x out), or with one output, torch's CPU
 ``addmm`` (``nn.Linear``) leaves the BLAS gemm that ``baddbmm`` runs, measured up to 384 with
-torch 2.13; :class:`BatchedSkipSumMLP` then runs ``F.linear`` per model to stay bit-identical."""
+torch 2.13 on an Intel CPU; :class:`BatchedSkipSumMLP` then runs ``F.linear`` per model to stay
+bit-identical there (other CPUs' kernels may differ in the last bits)."""
 
 
 class BatchedSkipSumMLP(nn.Module):

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 from gymnasium import spaces
 
@@ -90,3 +91,29 @@ def run_module(*args: str, timeout: int = 600) -> subprocess.CompletedProcess:
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     return done
+
+
+ROUNDING = {"rtol": 1e-5, "atol": 1e-6}
+"""How far two float32 trainings that differ only in the BLAS kernels' summation order (one
+batched model vs each run alone) may drift in a few steps: bit-identical where mm and bmm sum
+alike (the Intel machines these tests were first run on), ~1e-8 apart on an AMD EPYC (AVX2);
+a wrong seed, batch order or loss is off by ~1e-1."""
+
+
+def assert_same_training(a: torch.nn.Module, b: torch.nn.Module) -> None:
+    """Every tensor of ``a``'s state dict equals ``b``'s up to :data:`ROUNDING`."""
+    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
+        if x.dtype.is_floating_point:
+            torch.testing.assert_close(x, y, **ROUNDING, msg=name)
+        else:
+            assert torch.equal(x, y), name
+
+
+def assert_same_logs(a: list[dict[str, float]], b: list[dict[str, float]]) -> None:
+    """Two training logs (or histories) with the same entries and keys, values equal up to
+    :data:`ROUNDING`."""
+    assert len(a) == len(b)
+    for entry_a, entry_b in zip(a, b, strict=True):
+        assert entry_a.keys() == entry_b.keys()
+        for key, value in entry_a.items():
+            assert entry_b[key] == pytest.approx(value, rel=1e-5, abs=1e-6), key

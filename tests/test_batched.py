@@ -12,6 +12,7 @@ from gymnasium import spaces
 from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, JointBC, NoisyBC
 from sb3_decil.batched import learn_many
 from sb3_decil.nn import BatchedSkipSumMLP, SkipSumMLP
+from tests.helpers import ROUNDING, assert_same_logs, assert_same_training
 
 OBS, ACT, N = 5, 2, 131  # batch 64: a last batch of 3 rows (the per-model path)
 SETTINGS = {"hidden_dim": 16, "n_layers": 2}
@@ -35,11 +36,6 @@ def _demos(seed: int, executed: bool = False) -> Demos:
     )
 
 
-def _assert_same_weights(a: torch.nn.Module, b: torch.nn.Module) -> None:
-    for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
-        assert torch.equal(x, y), name
-
-
 def test_batched_mlp_matches_each_mlp_bit_for_bit() -> None:
     torch.manual_seed(0)
     mlps = [SkipSumMLP(OBS, ACT, 16, 3) for _ in range(3)]
@@ -49,7 +45,10 @@ def test_batched_mlp_matches_each_mlp_bit_for_bit() -> None:
     for k, mlp in enumerate(mlps):
         assert torch.equal(out[k], mlp(x[k]))
     exported = batched.export_model(1, SkipSumMLP(OBS, ACT, 16, 3))
-    _assert_same_weights(exported, mlps[1])
+    for (name, x), (_, y) in zip(
+        exported.state_dict().items(), mlps[1].state_dict().items(), strict=True
+    ):
+        assert torch.equal(x, y), name
 
 
 @pytest.mark.parametrize(
@@ -65,8 +64,9 @@ def test_batched_mlp_matches_each_mlp_bit_for_bit() -> None:
     ids=["BC", "NoisyBC", "JointBC-executed", "DeCIL", "DeCIL-noise-range-executed", "DeCIL-joint"],
 )
 def test_each_run_equals_training_it_alone(cls: type, kwargs: dict, executed: bool) -> None:
-    """Bit-identical on CPU: same init (the policy's seed), same batch order and noise (its own
-    generator), its own gradient (the summed loss), elementwise Adam."""
+    """Equal up to float rounding (``tests.helpers.ROUNDING``): same init (the policy's seed),
+    same batch order and noise (its own generator), its own gradient (the summed loss),
+    elementwise Adam."""
     obs_space, act_space = _spaces()
     seeds = [3, 11, 7]
     demos = [_demos(s, executed) for s in seeds]
@@ -79,10 +79,11 @@ def test_each_run_equals_training_it_alone(cls: type, kwargs: dict, executed: bo
     together = [cls(obs_space, act_space, seed=s, **SETTINGS, **kwargs) for s in seeds]
     logs = learn_many(together, demos, gradient_steps=budget, batch_size=64, seeds=[None, 11, None])
     for a, b, log_a, log_b, d in zip(alone, together, logs_alone, logs, demos, strict=True):
-        _assert_same_weights(a, b)
-        assert log_a == log_b and log_b[-1]["steps"] == budget
+        assert_same_training(a, b)
+        assert_same_logs(log_a, log_b)
+        assert log_b[-1]["steps"] == budget
         obs = d.observations[:4]
-        np.testing.assert_array_equal(a.predict(obs)[0], b.predict(obs)[0])
+        np.testing.assert_allclose(a.predict(obs)[0], b.predict(obs)[0], **ROUNDING)
         assert not b.training
 
 

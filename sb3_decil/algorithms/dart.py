@@ -376,10 +376,10 @@ def _retrain_many(
     seeds: Sequence[int],
 ) -> list[list[dict[str, float]]]:
     """Each DART's ``_add_and_retrain(new[k], seed=seeds[k], **budget)`` (``budget``:
-    ``n_epochs``, ``gradient_steps``, ``batch_size``); the K fresh learners train as
-    one batched model (:func:`sb3_decil.batched.learn_many`, bit-identical on CPU) when there
-    are several of one batchable class and settings (seeds aside) and their aggregated data
-    have equal sizes; otherwise one after another."""
+    ``n_epochs``, ``gradient_steps``, ``batch_size``); the K fresh learners train as one
+    batched model (:func:`sb3_decil.batched.learn_many`, equal up to float rounding on CPU)
+    when there are several of one batchable class and settings (seeds aside) and their
+    aggregated data have equal sizes; otherwise one after another."""
     sigmas = [policy._aggregate(data) for policy, data in zip(policies, new, strict=True)]
     learners = [policy._new_learner() for policy in policies]
     data = [policy.data for policy in policies]

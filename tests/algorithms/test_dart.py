@@ -16,7 +16,7 @@ from sb3_decil.algorithms.dart import learn_many_from_demos, learn_many_from_exp
 from sb3_decil.batched import learn_many
 from sb3_decil.envs import IntersectionEnv
 from sb3_decil.envs.intersection import ROBOT_GOAL, clip_to_unit_norm
-from tests.helpers import TINY
+from tests.helpers import TINY, assert_same_logs, assert_same_training
 
 
 def linear_expert(obs: np.ndarray) -> np.ndarray:
@@ -279,9 +279,8 @@ def test_runs_in_lockstep_end_as_each_run_alone(
     learn_many_from_demos(together, initial, n_epochs=settings["n_epochs"])
     learn_many_from_expert(together, make_env, [IntersectionExpert() for _ in together], **rounds)
     for a, b in zip(alone, together, strict=True):
-        assert a.history == b.history
-        for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
-            assert torch.equal(x, y), name
+        assert_same_logs(a.history, b.history)
+        assert_same_training(a, b)
     assert batched_rounds == [3, 3, 3]  # the initial fit and both rounds: one batched model
     assert alone[0].history != alone[1].history  # the seeds matter
     with pytest.raises(ValueError, match="own expert"):
