@@ -116,4 +116,6 @@ def assert_same_logs(a: list[dict[str, float]], b: list[dict[str, float]]) -> No
     for entry_a, entry_b in zip(a, b, strict=True):
         assert entry_a.keys() == entry_b.keys()
         for key, value in entry_a.items():
-            assert entry_b[key] == pytest.approx(value, rel=1e-5, abs=1e-6), key
+            assert entry_b[key] == pytest.approx(
+                value, rel=ROUNDING["rtol"], abs=ROUNDING["atol"]
+            ), key
