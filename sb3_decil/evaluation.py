@@ -194,7 +194,8 @@ def evaluate_under_noise(
 
     ``make_env(seed)`` returns a fresh env; sub-env ``i`` is made with ``seed + i`` (MetaWorld
     ignores reset seeds) and its noise wrappers are seeded with ``seed + i`` too, so every level
-    sees the same episodes and an evaluation repeats exactly. The same level perturbs
+    sees the same episodes and an evaluation repeats exactly; a policy with a ``seed`` method
+    (a stochastic expert) is reseeded with ``seed`` at each level too. The same level perturbs
     observations (``obs_mode``) and actions (``act_mode``), as in the paper; see
     :mod:`sb3_decil.wrappers` for the modes.
     """
@@ -232,6 +233,8 @@ def evaluate_under_noise(
             )
             try:
                 _check_policy_spaces(policy, venv)
+                if hasattr(policy, "seed") and callable(policy.seed):
+                    policy.seed(seed)
                 venv.seed(seed)
                 start = time.perf_counter()
                 episodes = run_episodes(policy, venv, n_episodes, deterministic)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
-from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.envs import INTERSECTION_ID, IntersectionExpert
 from sb3_decil.evaluation import evaluate, evaluate_under_noise, format_table, run_episodes
 from sb3_decil.wrappers import ActionNoise, ObservationNoise
 
@@ -79,6 +79,17 @@ def test_each_level_equals_a_fresh_evaluation_at_that_level():
     np.testing.assert_allclose(
         [r.mean_return for r in subproc], [r.mean_return for r in together], rtol=1e-6
     )
+
+
+def test_a_stochastic_expert_is_reseeded_at_every_level():
+    """IntersectionExpert samples its actions: unseeded (OS entropy) two evaluations would
+    differ; evaluate_under_noise seeds it, so they repeat and every level gets its stream."""
+    kwargs = {"n_episodes": 4, "seed": 1, "n_envs": 2}
+    first = evaluate_under_noise(IntersectionExpert(), make_env, [0.0, 0.0], **kwargs)
+    second = evaluate_under_noise(IntersectionExpert(), make_env, [0.0], **kwargs)
+    assert first[0].mean_return == first[1].mean_return == second[0].mean_return
+    other = evaluate_under_noise(IntersectionExpert(), make_env, [0.0], **{**kwargs, "seed": 2})
+    assert other[0].mean_return != first[0].mean_return
 
 
 def test_gaussian_mode_and_table():
