@@ -93,14 +93,15 @@ def _git(*args: str) -> str | None:
 
 def provenance() -> dict[str, Any]:
     """Where a cell's numbers come from: the command line, the git commit (None outside a
-    checkout) and whether the tree had uncommitted changes, package versions, the machine."""
+    checkout) and whether the code had uncommitted changes (results under ``benchmarks/results``
+    do not count: a study writes them as it runs), package versions, the machine."""
     import gymnasium
     import numpy
     import torch
 
     import sb3_decil
 
-    status = _git("status", "--porcelain")
+    status = _git("status", "--porcelain", "--", ":(top,exclude)benchmarks/results")
     return {
         "command": shlex.join(sys.orig_argv),
         "git_commit": _git("rev-parse", "HEAD"),
