@@ -84,6 +84,8 @@ default noise and with noise matched to k = 1, DiffusionPolicy, DeCIL as the pap
 EVAL_WRAPPERS = {"BC+EMA0.5": functools.partial(ObservationEMA, alpha=0.5)}
 FRAME_STACKS = {"BC-stack3": 3}
 """Methods trained on, and fed, stacked observations: name -> number of frames."""
+SUMMARY_LEVELS = (1.0, 2.0)
+"""Sensor levels the report shows side by side for every task, after the goal overview."""
 EXPERT = "Expert"
 METHODS = (EXPERT, *VARIANTS)
 
@@ -277,6 +279,25 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
     ]
 
 
+def level_summary(
+    table: dict[Key, Entry], tasks: list[str], seeds: dict[str, int], level: float
+) -> list[str]:
+    """Markdown table of the sensor block at ``level``: a row per method, a column per task
+    (headed with its number of seeds); "–" where a cell is missing."""
+    methods = [m for m in METHODS if any(k.method == m for k in table)]
+    lines = md_head("method", *(f"{task} ({seeds[task]} seed(s))" for task in tasks))
+    for method in methods:
+        entries = [
+            _fmt(
+                table.get(Key(task, method, "standard", None, "sensor", level)),
+                task != INTERSECTION,
+            )
+            for task in tasks
+        ]
+        lines.append(md_row(method, *entries))
+    return lines
+
+
 def write_report(out: Path) -> Path:
     """robustness.md (the goal overview, then a table per task and block with its goal check),
     robustness.csv and robustness.png beside ``out`` from the cells in ``out/cells``; returns
@@ -303,10 +324,17 @@ def write_report(out: Path) -> Path:
         *goal_overview(table, tasks),
         "",
     ]
+    seeds = {t: len({c["cell"]["seed"] for c in cells if c["cell"]["task"] == t}) for t in tasks}
+    for level in SUMMARY_LEVELS:
+        lines += [
+            f"## Sensor noise at k = {level:g}, every task",
+            "",
+            *level_summary(table, tasks, seeds, level),
+            "",
+        ]
     for task in tasks:
         methods = [m for m in METHODS if any(k.task == task and k.method == m for k in table)]
-        seeds = {c["cell"]["seed"] for c in cells if c["cell"]["task"] == task}
-        lines += [f"## {task} ({len(seeds)} seed(s))", ""]
+        lines += [f"## {task} ({seeds[task]} seed(s))", ""]
         for block, levels in BLOCKS.items():
             lines += [f"### {block}", "", *md_head("method", *(f"{x:g}" for x in levels))]
             for method in methods:
