@@ -94,7 +94,7 @@ def _git(*args: str) -> str | None:
 def provenance() -> dict[str, Any]:
     """Where a cell's numbers come from: the command line, the git commit (None outside a
     checkout) and whether the code had uncommitted changes (results under ``benchmarks/results``
-    do not count: a study writes them as it runs), package versions, the machine."""
+    do not count: a study writes them as it runs), package versions, the machine and CPU."""
     import gymnasium
     import numpy
     import torch
@@ -115,7 +115,21 @@ def provenance() -> dict[str, Any]:
         },
         "platform": platform.platform(),
         "machine": platform.machine(),
+        "cpu": _cpu_model(),
     }
+
+
+def _cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux, else ``platform.processor()``): float
+    rounding in training, and so a rerun's exact numbers, depend on it."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
 
 
 def cell_path(cell_dir: Path, cell: Cell) -> Path:

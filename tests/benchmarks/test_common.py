@@ -61,7 +61,7 @@ def test_new_cells_carry_provenance(tmp_path):
         assert re.fullmatch("[0-9a-f]{40}", origin["git_commit"])
         assert isinstance(origin["git_dirty"], bool)
     assert set(origin["versions"]) == {"sb3_decil", "torch", "numpy", "gymnasium", "python"}
-    assert origin["platform"] and origin["machine"]
+    assert origin["platform"] and origin["machine"] and isinstance(origin["cpu"], str)
 
 
 def test_process_pool_runs_every_missing_cell(tmp_path):
