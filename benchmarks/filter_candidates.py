@@ -18,7 +18,11 @@ the reason to try each:
 - ``iterate2``: a second correction each step, d_state(x_hat_{t-1}, d_state(x_hat_{t-1}, o_t)):
   d was trained on noise far smaller than the test levels, so one pass leaves some of it.
 
-The executed action is not a candidate here: the state-only f(x_t) has no action input.
+The executed action is not a candidate here. Under sensor noise alone the executed action is the
+policy's own output pi(x_hat_{t-1}), a function of d's context x_hat_{t-1}. d was trained on
+transitions driven by the expert's action at its context, which pi imitates, so the executed
+action tells d only pi's imitation error.
+Under actuator noise only the command is known, not the executed action.
 
     python -m benchmarks.filter_candidates run [--seeds 3] [--workers 2]
     python -m benchmarks.filter_candidates run --quick --out /tmp/candidates   # smoke (~1 min)
