@@ -20,9 +20,10 @@ first ``max(1, n // 5)`` demos, then up to 4 rounds of noise-injected expert epi
 NoisyBC, JointBC and DeCIL train their 10 runs as one batched model
 (``sb3_decil.batched.learn_many``, equal to training each alone up to float rounding); DART's
 10 runs go in lockstep, each round's 10 learners batched
-(``sb3_decil.algorithms.dart.learn_many_from_expert``, likewise); the other methods train one run after another. The ``Expert`` cell
-evaluates the demonstrator on ``EXPERT_EPISODES`` episodes per case, both as the package runs it (the gym env) and as the
-original code computes it (``benchmarks.reference.intersection``, one candidate at a time).
+(``sb3_decil.algorithms.dart.learn_many_from_expert``, likewise); the other methods train one
+run after another. The ``Expert`` cell evaluates the demonstrator on ``EXPERT_EPISODES``
+episodes per case, both as the package runs it (the gym env) and as the original code computes
+it (``benchmarks.reference.intersection``, one candidate at a time).
 
     python -m benchmarks.intersection_tables run [--demos 10 2 ...] [--methods ...] [--workers 2]
     python -m benchmarks.intersection_tables run --quick --out /tmp/tables   # smoke (~1 min)

@@ -43,6 +43,15 @@ def _check_policy_spaces(policy: Any, venv: VecEnv) -> None:
         )
 
 
+def _seed_run(policy: Any, venv: VecEnv, seed: int) -> None:
+    """Check the spaces, then seed ``venv`` (sub-env ``i`` with ``seed + i``) and a policy that
+    has a ``seed`` method (a stochastic expert) with ``seed``."""
+    _check_policy_spaces(policy, venv)
+    if hasattr(policy, "seed") and callable(policy.seed):
+        policy.seed(seed)
+    venv.seed(seed)
+
+
 def make_vec_env(make_env: Callable[[], gym.Env], n_envs: int) -> DummyVecEnv:
     """A DummyVecEnv of ``n_envs`` Monitor-wrapped envs that write no files."""
     return DummyVecEnv([lambda: Monitor(make_env()) for _ in range(n_envs)])
@@ -70,10 +79,7 @@ def evaluate(
         make_env = lambda: gym.make(env_id, **kwargs)  # noqa: E731
     venv = make_vec_env(make_env, min(n_envs, n_episodes))
     try:
-        _check_policy_spaces(policy, venv)
-        if hasattr(policy, "seed") and callable(policy.seed):
-            policy.seed(seed)
-        venv.seed(seed)
+        _seed_run(policy, venv, seed)
         returns = run_episodes(policy, venv, n_episodes, deterministic)["returns"]
     finally:
         venv.close()
@@ -232,10 +238,7 @@ def evaluate_under_noise(
                 vec_env_cls,
             )
             try:
-                _check_policy_spaces(policy, venv)
-                if hasattr(policy, "seed") and callable(policy.seed):
-                    policy.seed(seed)
-                venv.seed(seed)
+                _seed_run(policy, venv, seed)
                 start = time.perf_counter()
                 episodes = run_episodes(policy, venv, n_episodes, deterministic)
                 elapsed = time.perf_counter() - start

@@ -100,10 +100,11 @@ alike (the Intel machines these tests were first run on), ~1e-8 apart on an AMD 
 a wrong seed, batch order or loss is off by ~1e-1."""
 
 
-def assert_same_training(a: torch.nn.Module, b: torch.nn.Module) -> None:
-    """Every tensor of ``a``'s state dict equals ``b``'s up to :data:`ROUNDING`."""
+def assert_same_training(a: torch.nn.Module, b: torch.nn.Module, exact: bool = False) -> None:
+    """Every tensor of ``a``'s state dict equals ``b``'s up to :data:`ROUNDING` (bit for bit
+    with ``exact``)."""
     for (name, x), (_, y) in zip(a.state_dict().items(), b.state_dict().items(), strict=True):
-        if x.dtype.is_floating_point:
+        if x.dtype.is_floating_point and not exact:
             torch.testing.assert_close(x, y, **ROUNDING, msg=name)
         else:
             assert torch.equal(x, y), name

@@ -45,10 +45,7 @@ def test_batched_mlp_matches_each_mlp_bit_for_bit() -> None:
     for k, mlp in enumerate(mlps):
         assert torch.equal(out[k], mlp(x[k]))
     exported = batched.export_model(1, SkipSumMLP(OBS, ACT, 16, 3))
-    for (name, x), (_, y) in zip(
-        exported.state_dict().items(), mlps[1].state_dict().items(), strict=True
-    ):
-        assert torch.equal(x, y), name
+    assert_same_training(exported, mlps[1], exact=True)
 
 
 @pytest.mark.parametrize(
