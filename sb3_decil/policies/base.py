@@ -347,11 +347,17 @@ class ImitationPolicy(BasePolicy):
         return self._predict(observation, deterministic), state
 
     def _recurrent_inputs(
-        self, state: Any, episode_start: Any, n: int
-    ) -> tuple[torch.Tensor | None, torch.Tensor]:
-        """Validate a recurrent ``state`` (a 1-tuple of a (n, obs_dim) array, or None) and
-        ``episode_start`` ((n,) bools, None: no episode starts) -> (previous estimate as a
-        tensor or None, (n,) bool tensor)."""
+        self,
+        state: Any,
+        episode_start: Any,
+        n: int,
+        trailing_shapes: tuple[tuple[int, ...], ...] | None = None,
+    ) -> tuple[tuple[torch.Tensor, ...] | None, torch.Tensor]:
+        """Validate a recurrent ``state`` (the tuple ``predict`` returned, or None) and
+        ``episode_start`` ((n,) bools, None: no episode starts) -> (the state's arrays as
+        tensors or None, (n,) bool tensor). ``trailing_shapes``: each array's shape after its
+        (n,) rows (default: one (n, obs_dim) array)."""
+        shapes = ((self.obs_dim,),) if trailing_shapes is None else trailing_shapes
         starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start)
         if starts.shape not in ((n,), ()) or starts.dtype == object:
             raise ValueError(f"episode_start must have shape ({n},), got {starts.shape}")
@@ -360,18 +366,21 @@ class ImitationPolicy(BasePolicy):
         )
         if state is None:
             return None, starts
-        if not isinstance(state, tuple | list) or len(state) != 1:
+        if not isinstance(state, tuple | list) or len(state) != len(shapes):
             raise ValueError(
-                f"{type(self).__name__}'s state must be the 1-tuple returned by predict, got "
-                f"{type(state).__name__}"
+                f"{type(self).__name__}'s state must be the {len(shapes)}-tuple returned by "
+                f"predict, got {type(state).__name__}"
             )
-        previous = np.asarray(state[0], dtype=np.float32)
-        if previous.shape != (n, self.obs_dim) or not np.all(np.isfinite(previous)):
-            raise ValueError(
-                f"state must hold a finite array of shape ({n}, {self.obs_dim}) (one row per "
-                f"env), got shape {previous.shape}"
-            )
-        return torch.as_tensor(previous, device=self.device), starts
+        arrays = []
+        for array, shape in zip(state, shapes, strict=True):
+            array = np.asarray(array, dtype=np.float32)
+            if array.shape != (n, *shape) or not np.all(np.isfinite(array)):
+                raise ValueError(
+                    f"state must hold finite arrays of shape {(n, *shape)} (one row per env), "
+                    f"got shape {array.shape}"
+                )
+            arrays.append(torch.as_tensor(array, device=self.device))
+        return tuple(arrays), starts
 
     # ------------------------------------------------------------------ persistence
     def _get_constructor_parameters(self) -> dict[str, Any]:

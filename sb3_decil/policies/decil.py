@@ -14,6 +14,7 @@ normalized units; the noise is redrawn every batch.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -30,7 +31,10 @@ from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 VARIANTS = ("state_only", "joint")
 UNITS = ("normalized", "raw")
 RESIDUALS = ("next_state", "state", "none")
-INFERENCE_MODES = ("one_step", "filter")
+INFERENCE_MODES = ("one_step", "filter", "adaptive_filter")
+NOISE_MEMORY = 50
+"""Steps over which ``"adaptive_filter"`` averages its noise statistics (a running mean over
+an episode's first 50 updates, an exponential one with rate 1/50 after)."""
 
 
 @dataclass(frozen=True)
@@ -61,10 +65,13 @@ class DeCILHyperparameters(Hyperparameters):
             (``benchmarks/results/defaults.md``). Checkpoints storing True / False (before
             0.2) mean "next_state" / "none".
         inference: ``"one_step"`` (the paper: a_t = d(o_t, f(o_t)) on the current
-            observation) or ``"filter"`` (d as a learned state filter: x_hat_t =
+            observation), ``"filter"`` (d as a learned state filter: x_hat_t =
             d_state(x_hat_{t-1}, o_t), x_hat_0 = o_0, then a_t = d(x_hat_t, f(x_hat_t)); the
             estimate travels in ``predict``'s ``state`` as ``(x_hat,)``, (n_envs, obs_dim) in
-            raw units, and restarts at ``episode_start``).
+            raw units, and restarts at ``episode_start``) or ``"adaptive_filter"`` (the filter
+            with a per-dim gain from the noise it measures: x_hat_t = o_t + g_t * (
+            d_state(x_hat_{t-1}, o_t) - o_t), so 0 noise gives the one-step policy; see
+            :meth:`DeCIL.adaptive_filter_step`).
     """
 
     variant: str = hyperparameter("state_only", choices=VARIANTS)
@@ -88,8 +95,9 @@ class DeCILHyperparameters(Hyperparameters):
 
 class DeCIL(ImitationPolicy):
     """DeCIL policy (a Stable-Baselines3 ``BasePolicy``); hyperparameters in
-    :class:`DeCILHyperparameters`. With ``inference="filter"`` it is a recurrent policy in
-    SB3's sense: pass ``predict``'s returned ``state`` back, with ``episode_start``."""
+    :class:`DeCILHyperparameters`. With ``inference="filter"`` or ``"adaptive_filter"`` it is
+    a recurrent policy in SB3's sense: pass ``predict``'s returned ``state`` back, with
+    ``episode_start``."""
 
     Hyperparameters = DeCILHyperparameters
 
@@ -191,6 +199,43 @@ class DeCIL(ImitationPolicy):
             corrupted = torch.cat([self.dynamics(estimate)[:, : self.act_dim], obs], dim=1)
         return self._denoise(estimate, corrupted)[:, self.act_dim :]
 
+    def set_inference(self, inference: str) -> None:
+        """Switch a policy's run-time mode (one of :data:`INFERENCE_MODES`); the same trained
+        networks serve every mode and ``save`` records the new one. Raises
+        HyperparameterError for an unknown mode."""
+        self.hyperparameters = dataclasses.replace(self.hyperparameters, inference=inference)
+        self.inference = self.hyperparameters.inference
+
+    def adaptive_filter_step(
+        self, memory: tuple[torch.Tensor, ...], obs: torch.Tensor
+    ) -> tuple[torch.Tensor, ...]:
+        """One ``"adaptive_filter"`` update, all in normalized units: ``memory`` = (x_hat_{t-1},
+        o_{t-1}, o_{t-2}, noise_var, mismatch_var) (B, obs_dim) each and steps (B,) since the
+        episode began, and o_t (B, obs_dim) -> the same at t.
+
+        Per dim: noise_var estimates the sensor noise's variance from the observations' second
+        difference (i.i.d. noise of variance R gives o_t - 2 o_{t-1} + o_{t-2} variance 6 R; a
+        smooth true state adds little); mismatch_var is the mean of (d_state - o_t)^2, which
+        is R plus d's own error variance P when both are independent. The gain g = R / (R + P)
+        = noise_var / mismatch_var, in [0, 1], weights d's estimate against o_t as a Kalman
+        gain would: o_t where there is no noise or d strays, d where d agrees with o_t up to
+        the noise.
+        """
+        estimate, previous, before, noise_var, mismatch_var, steps = memory
+        steps = steps + 1
+        denoised = self.filter_step(estimate, obs)
+        rate = torch.clamp(1.0 / steps, min=1.0 / NOISE_MEMORY)[:, None]
+        mismatch_var = mismatch_var + rate * ((denoised - obs) ** 2 - mismatch_var)
+        # the second difference needs o_{t-2}: its k-th sample comes at step k + 1
+        curvature_rate = torch.where(
+            steps >= 2, torch.clamp(1.0 / (steps - 1), min=1.0 / NOISE_MEMORY), 0.0
+        )[:, None]
+        curvature = obs - 2 * previous + before
+        noise_var = noise_var + curvature_rate * (curvature**2 / 6 - noise_var)
+        gain = torch.clamp(noise_var / mismatch_var.clamp(min=1e-12), max=1.0)
+        estimate = obs + gain * (denoised - obs)
+        return estimate, obs, previous, noise_var, mismatch_var, steps
+
     def _predict_with_state(
         self,
         observation: torch.Tensor,
@@ -198,17 +243,33 @@ class DeCIL(ImitationPolicy):
         episode_start: np.ndarray | None,
         deterministic: bool,
     ) -> tuple[torch.Tensor, tuple[np.ndarray, ...] | None]:
+        """The filter modes' ``state``: ``(x_hat,)`` (n_envs, obs_dim), raw units, for
+        ``"filter"``; for ``"adaptive_filter"`` x_hat (raw units) followed by the rest of
+        :meth:`adaptive_filter_step`'s memory (normalized units, steps (n_envs,))."""
         if self.inference == "one_step":
             return self._predict(observation, deterministic), state
         obs = self.obs_normalizer(observation)
-        previous, starts = self._recurrent_inputs(state, episode_start, len(obs))
+        adaptive = self.inference == "adaptive_filter"
+        shapes = ((self.obs_dim,),) * (5 if adaptive else 1) + (((),) if adaptive else ())
+        previous, starts = self._recurrent_inputs(state, episode_start, len(obs), shapes)
+        zeros = torch.zeros_like(obs)
+        fresh = (obs, obs, obs, zeros, zeros, zeros[:, 0]) if adaptive else (obs,)
         if previous is None:
-            estimate = obs
+            memory = fresh
         else:
-            filtered = self.filter_step(self.obs_normalizer(previous), obs)
-            estimate = torch.where(starts[:, None], obs, filtered)
+            previous = (self.obs_normalizer(previous[0]), *previous[1:])
+            if adaptive:
+                updated = self.adaptive_filter_step(previous, obs)
+            else:
+                updated = (self.filter_step(previous[0], obs),)
+            memory = tuple(
+                torch.where(starts.view(-1, *[1] * (new.dim() - 1)), start, new)
+                for start, new in zip(fresh, updated, strict=True)
+            )
+        estimate = memory[0]
         actions = self.action_normalizer.unnormalize(self._act(estimate))
-        return actions, (self.obs_normalizer.unnormalize(estimate).cpu().numpy(),)
+        arrays = (self.obs_normalizer.unnormalize(estimate), *memory[1:])
+        return actions, tuple(array.cpu().numpy() for array in arrays)
 
     def denoise(
         self,

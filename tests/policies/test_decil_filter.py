@@ -1,12 +1,16 @@
-"""DeCIL as a learned state filter (``inference="filter"``): recurrent predict through SB3's API."""
+"""DeCIL as a learned state filter (``inference="filter"`` and ``"adaptive_filter"``): recurrent
+predict through SB3's API."""
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_decil import DeCIL, Demos, load_policy
+from sb3_decil.errors import HyperparameterError
 from sb3_decil.evaluation import run_episodes
 from tests.helpers import box_space
 
@@ -37,28 +41,44 @@ def linear_filter():
     return policy, demos
 
 
-def _run_filter(policy, states: np.ndarray, observations: np.ndarray) -> np.ndarray:
-    """Filter estimates along one episode of (T, dim) noisy observations."""
+@pytest.fixture(params=["filter", "adaptive_filter"])
+def filter_policy(request, linear_filter):
+    """The trained linear-system filter in each recurrent mode (a copy: the module's stays)."""
+    policy = copy.deepcopy(linear_filter[0])
+    policy.set_inference(request.param)
+    return policy
+
+
+def _run_filter(policy, observations: np.ndarray) -> tuple[np.ndarray, tuple]:
+    """Filter estimates along one episode of (T, dim) noisy observations, and the last state."""
     estimates, state = [], None
     for t, obs in enumerate(observations):
         _, state = policy.predict(obs, state=state, episode_start=np.array([t == 0]))
         estimates.append(state[0][0])
-    return np.asarray(estimates)
+    return np.asarray(estimates), state
+
+
+def _estimate_errors(policy, demos: Demos, k: float) -> tuple[float, float, np.ndarray]:
+    """Mean squared error of the raw observation and of the estimate over 20 held-out episodes
+    seen through Gaussian noise of k x each dim's demo std, and each episode's last state."""
+    held_out = _linear_demos(20, seed=1)
+    rng = np.random.default_rng(2)
+    std = demos.states().std(axis=0)
+    obs_errors, filter_errors, last_states = [], [], []
+    for episode in range(held_out.n_episodes):
+        states = held_out.observations[held_out.episode_index == episode]
+        noisy = states + k * std * rng.normal(size=states.shape)
+        estimates, last = _run_filter(policy, noisy.astype(np.float32))
+        obs_errors.append(np.mean((noisy[1:] - states[1:]) ** 2))
+        filter_errors.append(np.mean((estimates[1:] - states[1:]) ** 2))
+        last_states.append(last)
+    return float(np.mean(obs_errors)), float(np.mean(filter_errors)), last_states
 
 
 def test_filter_estimate_beats_the_raw_observation_on_a_linear_system(linear_filter):
     policy, demos = linear_filter
-    held_out = _linear_demos(20, seed=1)
-    rng = np.random.default_rng(2)
-    std = demos.states().std(axis=0)
-    obs_errors, filter_errors = [], []
-    for episode in range(held_out.n_episodes):
-        states = held_out.observations[held_out.episode_index == episode]
-        noisy = states + 0.5 * std * rng.normal(size=states.shape)
-        estimates = _run_filter(policy, states, noisy.astype(np.float32))
-        obs_errors.append(np.mean((noisy[1:] - states[1:]) ** 2))
-        filter_errors.append(np.mean((estimates[1:] - states[1:]) ** 2))
-    assert np.mean(filter_errors) < 0.5 * np.mean(obs_errors), (filter_errors, obs_errors)
+    obs_error, filter_error, _ = _estimate_errors(policy, demos, k=0.5)
+    assert filter_error < 0.5 * obs_error, (filter_error, obs_error)
     # The correction uses o_t (a Kalman-like gain of ~0.45 measured): a filter that only
     # propagates f(x_hat), what d learns without context noise, would ignore this change.
     _, state = policy.predict(np.ones(2, np.float32))
@@ -67,22 +87,46 @@ def test_filter_estimate_beats_the_raw_observation_on_a_linear_system(linear_fil
     assert np.all(high[0] - low[0] > 0.4), (low, high)
 
 
-def test_filter_state_restarts_at_episode_start(linear_filter):
-    policy, _ = linear_filter
+def test_adaptive_filter_measures_the_noise_and_passes_clean_observations(linear_filter):
+    """Its noise estimate is the true variance (k^2 in normalized units); with noise it filters
+    as well as the plain filter's bound, without it it keeps o_t where the plain filter strays."""
+    policy, demos = linear_filter
+    adaptive = copy.deepcopy(policy)
+    adaptive.set_inference("adaptive_filter")
+    obs_error, adaptive_error, last_states = _estimate_errors(adaptive, demos, k=0.5)
+    assert adaptive_error < 0.5 * obs_error, (adaptive_error, obs_error)
+    noise_var = np.mean([state[3][0] for state in last_states], axis=0)
+    np.testing.assert_allclose(noise_var, 0.25, rtol=0.25)
+    _, clean_error, _ = _estimate_errors(adaptive, demos, k=0.0)
+    _, plain_clean_error, _ = _estimate_errors(policy, demos, k=0.0)
+    assert clean_error < 0.05 * plain_clean_error, (clean_error, plain_clean_error)
+
+
+def test_set_inference_checks_the_mode(linear_filter):
+    policy = copy.deepcopy(linear_filter[0])
+    with pytest.raises(HyperparameterError, match="inference"):
+        policy.set_inference("kalman")
+    assert policy.inference == "filter" and policy.hyperparameters.inference == "filter"
+
+
+def test_filter_state_restarts_at_episode_start(filter_policy):
+    policy = filter_policy
     obs = np.array([[1.0, -2.0], [0.5, 0.5]], np.float32)
     fresh, fresh_state = policy.predict(obs)
     _, state = policy.predict(obs + 3.0)
     restarted, restarted_state = policy.predict(obs, state=state, episode_start=np.ones(2, bool))
     np.testing.assert_array_equal(restarted, fresh)
-    np.testing.assert_array_equal(restarted_state[0], fresh_state[0])
+    for restarted_array, fresh_array in zip(restarted_state, fresh_state, strict=True):
+        np.testing.assert_array_equal(restarted_array, fresh_array)
     np.testing.assert_allclose(fresh_state[0], obs, atol=1e-5)  # x_hat_0 = o_0
     carried, carried_state = policy.predict(obs, state=state, episode_start=np.array([True, False]))
     np.testing.assert_array_equal(carried[0], fresh[0])
-    assert not np.allclose(carried_state[0][1], obs[1])  # env 1 kept filtering
+    # env 1 kept filtering: its state is not a fresh one
+    assert not all(np.allclose(c[1], f[1]) for c, f in zip(carried_state, fresh_state, strict=True))
 
 
-def test_batched_predict_matches_each_env_run_alone(linear_filter):
-    policy, _ = linear_filter
+def test_batched_predict_matches_each_env_run_alone(filter_policy):
+    policy = filter_policy
     rng = np.random.default_rng(3)
     sequence = rng.normal(size=(6, 3, 2)).astype(np.float32)
     starts = np.zeros((6, 3), bool)
@@ -101,26 +145,30 @@ def test_batched_predict_matches_each_env_run_alone(linear_filter):
             np.testing.assert_allclose(action[0], batched[t][env], rtol=1e-5, atol=1e-6)
 
 
-def test_save_load_keeps_the_mode_and_the_actions(linear_filter, tmp_path):
-    policy, demos = linear_filter
+def test_save_load_keeps_the_mode_and_the_actions(filter_policy, tmp_path):
+    policy = filter_policy
     policy.save(tmp_path / "filter.safetensors")
     loaded = load_policy(tmp_path / "filter.safetensors")
-    assert loaded.inference == "filter"
+    assert loaded.inference == policy.inference
     held_out = _linear_demos(1, seed=4).observations
     np.testing.assert_array_equal(
-        _run_filter(loaded, held_out, held_out), _run_filter(policy, held_out, held_out)
+        _run_filter(loaded, held_out)[0], _run_filter(policy, held_out)[0]
     )
 
 
-def test_bad_state_is_refused(linear_filter):
-    policy, _ = linear_filter
+def test_bad_state_is_refused(filter_policy):
+    policy = filter_policy
     obs = np.zeros((2, 2), np.float32)
+    _, good = policy.predict(obs)
+    wrong_rows = (np.zeros((3, 2)), *good[1:])
     with pytest.raises(ValueError, match=r"shape \(2, 2\)"):
-        policy.predict(obs, state=(np.zeros((3, 2)),))
-    with pytest.raises(ValueError, match="1-tuple"):
+        policy.predict(obs, state=wrong_rows)
+    with pytest.raises(ValueError, match=f"{len(good)}-tuple"):
         policy.predict(obs, state=np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        policy.predict(obs, state=(*good[:-1], np.full_like(good[-1], np.nan)))
     with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
-        policy.predict(obs, state=(np.zeros((2, 2)),), episode_start=np.ones(5, bool))
+        policy.predict(obs, state=good, episode_start=np.ones(5, bool))
 
 
 def test_evaluation_passes_state_and_episode_starts(linear_filter, intersection_env):
