@@ -86,13 +86,13 @@ def test_level_summary_has_a_column_per_task_and_marks_missing_cells():
     table = {
         Key("intersection", "BC", "standard", None, "sensor", 1.0): _entry(9.0, 0.5),
         Key("door-open-v3", "BC", "standard", None, "sensor", 1.0): Entry(
-            1000.0, float("nan"), 20.0, 0.25, 0.0, 1
+            1000.0, float("nan"), 20.0, 0.25, 0.75, 1
         ),
         Key("door-open-v3", "DeCIL", "standard", None, "sensor", 2.0): _entry(5.0, 0.1),
     }
     seeds = {"intersection": 3, "door-open-v3": 1}
     lines = robustness.level_summary(table, ["intersection", "door-open-v3"], seeds, 1.0)
     assert lines[0] == "| method | intersection (3 seed(s)) | door-open-v3 (1 seed(s)) |"
-    # Intersection reports no success; MetaWorld adds the final-step success rate
-    assert lines[2] == "| BC | 9.00 ± 0.50 | 1000.00 ± 20.00 (0.25) |"
+    # Intersection reports no success; MetaWorld adds the final-step / any-step success rates
+    assert lines[2] == "| BC | 9.00 ± 0.50 | 1000.00 ± 20.00 (0.25 / 0.75) |"
     assert lines[3] == "| DeCIL | – | – |"
