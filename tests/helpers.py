@@ -33,6 +33,10 @@ POLICY_FACTORIES: dict[str, Callable[..., ImitationPolicy]] = {
     "DeCIL-joint": lambda obs_space, act_space, **kw: DeCIL(
         obs_space, act_space, variant="joint", **kw
     ),
+    # recurrent through predict's state: the harness's episodes pass it back
+    "DeCIL-adaptive": lambda obs_space, act_space, **kw: DeCIL(
+        obs_space, act_space, inference="adaptive_filter", context_noise_std=0.2, **kw
+    ),
     "DiffusionPolicy": lambda obs_space, act_space, **kw: DiffusionPolicy(
         obs_space, act_space, **kw
     ),
@@ -51,6 +55,8 @@ POLICY_FACTORIES: dict[str, Callable[..., ImitationPolicy]] = {
     "MOReL": lambda obs_space, act_space, **kw: MOReL(obs_space, act_space, rl_steps=2048, **kw),
 }
 """Every policy the shared harness runs; later methods add themselves here."""
+RECURRENT_POLICIES = ("DeCIL-adaptive",)
+"""Those of POLICY_FACTORIES whose ``predict`` returns a state to pass back."""
 
 SUPERVISED_POLICIES = (
     "BC",

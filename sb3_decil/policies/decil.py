@@ -70,7 +70,7 @@ class DeCILHyperparameters(Hyperparameters):
             estimate travels in ``predict``'s ``state`` as ``(x_hat,)``, (n_envs, obs_dim) in
             raw units, and restarts at ``episode_start``) or ``"adaptive_filter"`` (the filter
             with a per-dim gain from the noise it measures: x_hat_t = o_t + g_t * (
-            d_state(x_hat_{t-1}, o_t) - o_t), so 0 noise gives the one-step policy; see
+            d_state(x_hat_{t-1}, o_t) - o_t) that is ~0 without noise (the one-step policy); see
             :meth:`DeCIL.adaptive_filter_step`).
     """
 

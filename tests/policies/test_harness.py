@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_decil import IntersectionExpert, SpaceMismatchError, load_policy
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.evaluation import evaluate
-from tests.helpers import POLICY_FACTORIES
+from tests.helpers import POLICY_FACTORIES, RECURRENT_POLICIES
 
 NAMES = sorted(POLICY_FACTORIES)
 EVAL_EPISODES = 100
@@ -57,7 +57,8 @@ def test_predict_single_and_batched(name, trained_policy, intersection_env):
     policy = trained_policy(name)
     obs = np.array([-5.0, 2.0, 3.0, -4.0], dtype=np.float32)
     action, state = policy.predict(obs, deterministic=True)
-    assert action.shape == (2,) and action.dtype == np.float32 and state is None
+    assert action.shape == (2,) and action.dtype == np.float32
+    assert (state is not None) == (name in RECURRENT_POLICIES)
     batch = np.stack([obs + i for i in range(7)])
     actions, _ = policy.predict(batch, deterministic=True)
     assert actions.shape == (7, 2)
