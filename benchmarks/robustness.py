@@ -75,17 +75,15 @@ VARIANTS = {
             DeCIL,
             {"inference": "filter", "noise_std_max": 2.0, "context_noise_std": 0.5},
         ),
-        Variant(
-            "DeCIL-adaptive", DeCIL, {"inference": "adaptive_filter", "context_noise_std": 0.2}
-        ),
+        Variant("DeCIL-adaptive", DeCIL, {"inference": "adaptive_filter"}),
     )
 }
 """Trained methods: BC, BC behind a moving average of its observations, BC on its last 3
 observations (frame stack), NoisyBC with its
 default noise and with noise matched to k = 1, DiffusionPolicy, DeCIL as the paper runs it
-(one step), DeCIL as a learned state filter (two training-noise settings), and the filter with
-the gain it sets from the noise it measures (``inference="adaptive_filter"``, trained as
-DeCIL-filter)."""
+(one step), DeCIL as a learned state filter (two training-noise settings), and DeCIL trained as
+the paper trains it, run as the filter with the gain it sets from the noise it measures
+(``inference="adaptive_filter"``: without noise it acts as the one-step policy does)."""
 EVAL_WRAPPERS = {"BC+EMA0.5": functools.partial(ObservationEMA, alpha=0.5)}
 FRAME_STACKS = {"BC-stack3": 3}
 """Methods trained on, and fed, stacked observations: name -> number of frames."""
