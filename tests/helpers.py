@@ -35,7 +35,7 @@ POLICY_FACTORIES: dict[str, Callable[..., ImitationPolicy]] = {
     ),
     # recurrent through predict's state: the harness's episodes pass it back
     "DeCIL-adaptive": lambda obs_space, act_space, **kw: DeCIL(
-        obs_space, act_space, inference="adaptive_filter", context_noise_std=0.2, **kw
+        obs_space, act_space, inference="adaptive_filter", **kw
     ),
     "DiffusionPolicy": lambda obs_space, act_space, **kw: DiffusionPolicy(
         obs_space, act_space, **kw
