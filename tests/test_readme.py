@@ -37,6 +37,22 @@ def test_quickstart_runs_as_written(tmp_path, monkeypatch, capsys):
     assert mean > 10.0, printed  # the expert scores ~15, a policy that does not move ~ -0.5
 
 
+@pytest.mark.slow
+def test_sensor_noise_example_runs_and_the_adaptive_filter_helps(monkeypatch, capsys):
+    """Clean, the adaptive filter acts as the one-step policy; at 2x noise it beats it."""
+    text = README.read_text().split("## Sensor noise", 1)[1]
+    code = re.search(r"```python\n(.*?)```", text, flags=re.S).group(1)
+    exec(compile(code, "README sensor noise", "exec"), {"__name__": "__readme__"})
+    returns = {
+        line.split()[0]: [float(x) for x in re.findall(r"k=[\d.]+: (-?[\d.]+)", line)]
+        for line in capsys.readouterr().out.splitlines()
+    }
+    one_step, adaptive = returns["one_step"], returns["adaptive_filter"]
+    assert len(one_step) == len(adaptive) == 3, returns
+    assert abs(adaptive[0] - one_step[0]) < 0.1 and one_step[0] > 10.0, returns
+    assert adaptive[2] > one_step[2] + 0.5, returns
+
+
 def test_two_commands_are_the_make_targets():
     text = README.read_text()
     makefile = (README.parent / "Makefile").read_text()
