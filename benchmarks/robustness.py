@@ -76,6 +76,11 @@ VARIANTS = {
             {"inference": "filter", "noise_std_max": 2.0, "context_noise_std": 0.5},
         ),
         Variant("DeCIL-adaptive", DeCIL, {"inference": "adaptive_filter"}),
+        Variant(
+            "DeCIL-adaptive-ctx0.2",
+            DeCIL,
+            {"inference": "adaptive_filter", "context_noise_std": 0.2},
+        ),
     )
 }
 """Trained methods: BC, BC behind a moving average of its observations, BC on its last 3
@@ -83,7 +88,8 @@ observations (frame stack), NoisyBC with its
 default noise and with noise matched to k = 1, DiffusionPolicy, DeCIL as the paper runs it
 (one step), DeCIL as a learned state filter (two training-noise settings), and DeCIL trained as
 the paper trains it, run as the filter with the gain it sets from the noise it measures
-(``inference="adaptive_filter"``: without noise it acts as the one-step policy does)."""
+(``inference="adaptive_filter"``: without noise it acts as the one-step policy does), also
+trained as DeCIL-filter (context noise 0.2)."""
 EVAL_WRAPPERS = {"BC+EMA0.5": functools.partial(ObservationEMA, alpha=0.5)}
 FRAME_STACKS = {"BC-stack3": 3}
 """Methods trained on, and fed, stacked observations: name -> number of frames."""
