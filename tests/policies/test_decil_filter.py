@@ -58,7 +58,7 @@ def _run_filter(policy, observations: np.ndarray) -> tuple[np.ndarray, tuple]:
     return np.asarray(estimates), state
 
 
-def _estimate_errors(policy, demos: Demos, k: float) -> tuple[float, float, np.ndarray]:
+def _estimate_errors(policy, demos: Demos, k: float) -> tuple[float, float, list[tuple]]:
     """Mean squared error of the raw observation and of the estimate over 20 held-out episodes
     seen through Gaussian noise of k x each dim's demo std, and each episode's last state."""
     held_out = _linear_demos(20, seed=1)
@@ -88,8 +88,9 @@ def test_filter_estimate_beats_the_raw_observation_on_a_linear_system(linear_fil
 
 
 def test_adaptive_filter_measures_the_noise_and_passes_clean_observations(linear_filter):
-    """Its noise estimate is the true variance (k^2 in normalized units); with noise it filters
-    as well as the plain filter's bound, without it it keeps o_t where the plain filter strays."""
+    """Its noise estimate is the true variance (k^2 in normalized units); with noise its error
+    is below half the raw observation's, without noise it keeps o_t where the plain filter
+    strays."""
     policy, demos = linear_filter
     adaptive = copy.deepcopy(policy)
     adaptive.set_inference("adaptive_filter")
