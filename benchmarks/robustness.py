@@ -375,6 +375,10 @@ PLOTTED = (
 since door-open's final-step rate is 0 for every method, the expert included)."""
 
 
+_COLORS = (*(f"C{i}" for i in range(10)), "black", "lime")
+"""A color per method in METHODS order (matplotlib's ten, then two more)."""
+
+
 def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
     """robustness.png: return and any-step success vs sensor and actuator noise, a row per task."""
     plt = pyplot()
@@ -405,7 +409,7 @@ def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
                 axis.errorbar(
                     levels, values, yerr=errors, marker="o", markersize=3, capsize=2,
                     label=method, linestyle="--" if method == EXPERT else "-",
-                    color=f"C{METHODS.index(method) % 10}",
+                    color=_COLORS[METHODS.index(method) % len(_COLORS)],
                 )  # fmt: skip
             name = "success (any step)" if quantity == "success" else quantity
             axis.set_title(f"{task}: {name}, {block} noise", fontsize=8)
