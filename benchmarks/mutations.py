@@ -63,9 +63,30 @@ MUTATIONS = (
     Mutation(
         "DeCIL's filter never filters (estimate = observation)",
         "sb3_decil/policies/decil.py",
-        "            estimate = torch.where(starts[:, None], obs, filtered)",
-        "            estimate = obs",
+        "                updated = (self.filter_step(previous[0], obs),)",
+        "                updated = (obs,)",
         ("tests/policies/test_decil_filter.py::test_filter_estimate_beats_the_raw_observation_on_a_linear_system",),
+    ),
+    Mutation(
+        "DeCIL's adaptive filter always trusts d (gain 1: the plain filter)",
+        "sb3_decil/policies/decil.py",
+        "        gain = torch.clamp(noise_var / mismatch_var.clamp(min=1e-12), max=1.0)",
+        "        gain = torch.ones_like(noise_var)",
+        ("tests/policies/test_decil_filter.py::test_adaptive_filter_measures_the_noise_and_passes_clean_observations",),
+    ),
+    Mutation(
+        "DeCIL's adaptive filter never trusts d (gain 0: the one-step policy)",
+        "sb3_decil/policies/decil.py",
+        "        gain = torch.clamp(noise_var / mismatch_var.clamp(min=1e-12), max=1.0)",
+        "        gain = torch.zeros_like(noise_var)",
+        ("tests/policies/test_decil_filter.py::test_adaptive_filter_measures_the_noise_and_passes_clean_observations",),
+    ),
+    Mutation(
+        "DeCIL's adaptive noise estimate without the second difference's factor 6",
+        "sb3_decil/policies/decil.py",
+        "        noise_var = noise_var + curvature_rate * (curvature**2 / 6 - noise_var)",
+        "        noise_var = noise_var + curvature_rate * (curvature**2 - noise_var)",
+        ("tests/policies/test_decil_filter.py::test_adaptive_filter_measures_the_noise_and_passes_clean_observations",),
     ),
     Mutation(
         "training seed ignored (generator always seeded with 0)",
