@@ -38,7 +38,7 @@ def test_quickstart_runs_as_written(tmp_path, monkeypatch, capsys):
 
 
 @pytest.mark.slow
-def test_sensor_noise_example_runs_and_the_adaptive_filter_helps(monkeypatch, capsys):
+def test_sensor_noise_example_runs_and_the_adaptive_filter_helps(capsys):
     """Clean, the adaptive filter acts as the one-step policy; at 2x noise it beats it."""
     text = README.read_text().split("## Sensor noise", 1)[1]
     code = re.search(r"```python\n(.*?)```", text, flags=re.S).group(1)

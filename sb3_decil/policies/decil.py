@@ -250,10 +250,13 @@ class DeCIL(ImitationPolicy):
             return self._predict(observation, deterministic), state
         obs = self.obs_normalizer(observation)
         adaptive = self.inference == "adaptive_filter"
-        shapes = ((self.obs_dim,),) * (5 if adaptive else 1) + (((),) if adaptive else ())
+        if adaptive:  # the memory of adaptive_filter_step, as at an episode's start
+            zeros = torch.zeros_like(obs)
+            shapes = ((self.obs_dim,),) * 5 + ((),)
+            fresh = (obs, obs, obs, zeros, zeros, zeros[:, 0])
+        else:
+            shapes, fresh = ((self.obs_dim,),), (obs,)
         previous, starts = self._recurrent_inputs(state, episode_start, len(obs), shapes)
-        zeros = torch.zeros_like(obs)
-        fresh = (obs, obs, obs, zeros, zeros, zeros[:, 0]) if adaptive else (obs,)
         if previous is None:
             memory = fresh
         else:
