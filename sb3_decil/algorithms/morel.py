@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -583,6 +584,8 @@ class MOReL(ImitationPolicy):
                 verbose=0,
             )
             agent.policy.load_state_dict(self.actor.state_dict())
+            # SB3's default logger makes an empty /tmp/SB3-<time> folder on every learn()
+            agent.set_logger(Logger(folder=None, output_formats=[]))
             try:
                 agent.learn(total_timesteps=self.rl_steps)
             except KeyboardInterrupt:

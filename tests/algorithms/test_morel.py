@@ -4,6 +4,7 @@ the SB3 actor in our checkpoint format."""
 from __future__ import annotations
 
 import json
+import tempfile
 
 import gymnasium as gym
 import numpy as np
@@ -158,6 +159,19 @@ def test_training_leaves_the_global_generators_alone(intersection_env, intersect
     policy.learn_from_demos(intersection_demos, n_epochs=2)
     np.testing.assert_array_equal(np.random.get_state()[1], expected[0])  # noqa: NPY002
     assert torch.equal(torch.get_rng_state(), expected[1])
+
+
+def test_training_makes_no_sb3_log_folder(
+    intersection_env, intersection_demos, tmp_path, monkeypatch
+):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    policy = MOReL(
+        intersection_env.observation_space, intersection_env.action_space, seed=0, rl_steps=64
+    )
+    policy.learn_from_demos(intersection_demos, n_epochs=1)
+    assert policy.training_info["rl_steps"] > 0
+    assert list(tmp_path.glob("SB3-*")) == []
 
 
 def test_a_learned_reward_needs_demo_rewards(intersection_env, intersection_demos):
