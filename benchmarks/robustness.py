@@ -288,13 +288,25 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
     ]
 
 
+def seeds_label(cells: list[dict[str, Any]], task: str) -> str:
+    """How many seeds ``task``'s methods have: "3 seeds", or "1-2 seeds per method" while some
+    methods have fewer stored seeds than others (their rows then average different seeds)."""
+    per_method: dict[str, set[int]] = {}
+    for cell in (c["cell"] for c in cells if c["cell"]["task"] == task):
+        per_method.setdefault(cell["method"], set()).add(cell["seed"])
+    counts = sorted({len(seeds) for seeds in per_method.values()})
+    if len(counts) == 1:
+        return f"{counts[0]} seed" + ("s" if counts[0] > 1 else "")
+    return f"{counts[0]}-{counts[-1]} seeds per method"
+
+
 def level_summary(
-    table: dict[Key, Entry], tasks: list[str], seeds: dict[str, int], level: float
+    table: dict[Key, Entry], tasks: list[str], seeds: dict[str, str], level: float
 ) -> list[str]:
     """Markdown table of the sensor block at ``level``: a row per method, a column per task
-    (headed with its number of seeds); "–" where a cell is missing."""
+    (headed with ``seeds[task]``, its :func:`seeds_label`); "–" where a cell is missing."""
     methods = [m for m in METHODS if any(k.method == m for k in table)]
-    lines = md_head("method", *(f"{task} ({seeds[task]} seed(s))" for task in tasks))
+    lines = md_head("method", *(f"{task} ({seeds[task]})" for task in tasks))
     for method in methods:
         entries = [
             _fmt(
@@ -335,7 +347,7 @@ def write_report(out: Path) -> Path:
         *goal_overview(table, tasks),
         "",
     ]
-    seeds = {t: len({c["cell"]["seed"] for c in cells if c["cell"]["task"] == t}) for t in tasks}
+    seeds = {task: seeds_label(cells, task) for task in tasks}
     for level in SUMMARY_LEVELS:
         lines += [
             f"## Sensor noise at k = {level:g}, every task",
@@ -345,7 +357,7 @@ def write_report(out: Path) -> Path:
         ]
     for task in tasks:
         methods = [m for m in METHODS if any(k.task == task and k.method == m for k in table)]
-        lines += [f"## {task} ({seeds[task]} seed(s))", ""]
+        lines += [f"## {task} ({seeds[task]})", ""]
         for block, levels in BLOCKS.items():
             lines += [f"### {block}", "", *md_head("method", *(f"{x:g}" for x in levels))]
             for method in methods:

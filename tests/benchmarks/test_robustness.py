@@ -82,6 +82,16 @@ def test_goal_overview_names_every_task_and_level_that_fails():
     ]
 
 
+def test_seeds_label_says_when_methods_have_different_seeds():
+    def cells(*method_seeds):
+        return [{"cell": {"task": "t", "method": m, "seed": s}} for m, s in method_seeds]
+
+    assert robustness.seeds_label(cells(("BC", 0), ("DeCIL", 0)), "t") == "1 seed"
+    both = cells(("BC", 0), ("BC", 1), ("DeCIL", 0), ("DeCIL", 1))
+    assert robustness.seeds_label(both, "t") == "2 seeds"
+    assert robustness.seeds_label(both[:3], "t") == "1-2 seeds per method"
+
+
 def test_level_summary_has_a_column_per_task_and_marks_missing_cells():
     table = {
         Key("intersection", "BC", "standard", None, "sensor", 1.0): _entry(9.0, 0.5),
@@ -90,9 +100,9 @@ def test_level_summary_has_a_column_per_task_and_marks_missing_cells():
         ),
         Key("door-open-v3", "DeCIL", "standard", None, "sensor", 2.0): _entry(5.0, 0.1),
     }
-    seeds = {"intersection": 3, "door-open-v3": 1}
+    seeds = {"intersection": "3 seeds", "door-open-v3": "1 seed"}
     lines = robustness.level_summary(table, ["intersection", "door-open-v3"], seeds, 1.0)
-    assert lines[0] == "| method | intersection (3 seed(s)) | door-open-v3 (1 seed(s)) |"
+    assert lines[0] == "| method | intersection (3 seeds) | door-open-v3 (1 seed) |"
     # Intersection reports no success; MetaWorld adds the final-step / any-step success rates
     assert lines[2] == "| BC | 9.00 ± 0.50 | 1000.00 ± 20.00 (0.25 / 0.75) |"
     assert lines[3] == "| DeCIL | – | – |"
