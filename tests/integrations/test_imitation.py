@@ -290,6 +290,30 @@ def test_every_policy_trains_in_the_trainer_and_rolls_out(tmp_path, trajectories
         assert len(trajs[0]) == 20, name
 
 
+def test_imitation_rollouts_carry_a_filter_state_and_restart_it(trajectories):
+    """rollout.rollout passes predict's state back and its dones as episode_start, so a DeCIL
+    filter runs in imitation exactly as per-episode sequential predict calls."""
+    policy = DeCIL(*spaces(), inference="filter", seed=0, **TINY)
+    policy.learn_from_demos(trajectories, n_epochs=50)
+    trajs = rollout.rollout(
+        policy,
+        rollout_venv(7, n_envs=2),
+        rollout.make_sample_until(min_episodes=3),
+        rng=np.random.default_rng(0),
+        deterministic_policy=True,
+    )
+    gap = 0.0
+    for traj in trajs:
+        state, actions, stateless = None, [], []
+        for t, obs in enumerate(traj.obs[:-1]):
+            action, state = policy.predict(obs, state, episode_start=np.array(t == 0))
+            actions.append(action)
+            stateless.append(policy.predict(obs)[0])
+        np.testing.assert_allclose(traj.acts, actions, rtol=1e-5, atol=1e-6)
+        gap = max(gap, float(np.abs(np.subtract(actions, stateless)).max()))
+    assert gap > 1e-3  # the filter's memory changes the actions, so the check above can fail
+
+
 def test_demonstrations_in_every_form_imitation_accepts(trajectories):
     transitions = rollout.flatten_trajectories(trajectories)
     loader = make_data_loader(transitions, 32)
