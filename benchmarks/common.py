@@ -91,6 +91,18 @@ def _git(*args: str) -> str | None:
     return done.stdout.strip()
 
 
+def _code_is_dirty() -> bool | None:
+    """Whether the checkout has uncommitted changes outside ``benchmarks/results`` (None
+    outside a checkout)."""
+    status = _git("status", "--porcelain", "--", ":(top,exclude)benchmarks/results")
+    return None if status is None else bool(status)
+
+
+def clean_commit() -> str | None:
+    """The checkout's git commit when its code has no uncommitted changes, else None."""
+    return _git("rev-parse", "HEAD") if _code_is_dirty() is False else None
+
+
 def provenance() -> dict[str, Any]:
     """Where a cell's numbers come from: the command line, the git commit (None outside a
     checkout) and whether the code had uncommitted changes (results under ``benchmarks/results``
@@ -101,11 +113,11 @@ def provenance() -> dict[str, Any]:
 
     import sb3_decil
 
-    status = _git("status", "--porcelain", "--", ":(top,exclude)benchmarks/results")
+    dirty = _code_is_dirty()
     return {
         "command": shlex.join(sys.orig_argv),
         "git_commit": _git("rev-parse", "HEAD"),
-        "git_dirty": None if status is None else bool(status),
+        "git_dirty": dirty,
         "versions": {
             "sb3_decil": sb3_decil.__version__,
             "torch": torch.__version__,

@@ -13,12 +13,19 @@ weights under three noise blocks, the expert under the same noise as the referen
 
 Intersection (case 1, both cars' positions observed with noise) is evaluated on 200 episodes per
 level, MetaWorld tasks on 30. Results: ``benchmarks/results/robustness.md`` + CSV + PNG.
+
+Methods that differ only at run time train the same weights (BC+EMA0.5 is BC's training,
+DeCIL-adaptive DeCIL's, DeCIL-adaptive-ctx0.2 DeCIL-filter's): run from a clean git checkout,
+the first of them stores its weights under ``<out>/trained/`` (not committed) and the others
+load them; each cell's ``trained_by`` names the method whose cell trained its weights.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import hashlib
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -31,12 +38,13 @@ from benchmarks.common import (
     Cell,
     RunCell,
     Variant,
+    clean_commit,
     load_cells,
     run_study,
     study_parser,
 )
 from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row, pyplot
-from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, IntersectionExpert, NoisyBC
+from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, IntersectionExpert, NoisyBC, load_policy
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.evaluation import evaluate_under_noise
 from sb3_decil.smoothing import FrameStack, ObservationEMA, stack_frames, stacked_space
@@ -123,27 +131,73 @@ def _demos_and_expert(task: str, seed: int, quick: bool) -> tuple[Demos, Any]:
     return demos, metaworld_expert(task)
 
 
-def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
-    """Train ``cell.method`` on the cell's demos (none for the expert), evaluate every block."""
+def training_key(cell: Cell, quick: bool) -> str:
+    """A name for what ``cell``'s training depends on: task, seed, policy class, keyword
+    arguments but ``inference`` (DeCIL's run-time mode), frame stack and ``quick``. Cells with
+    the same key train the same weights: BC+EMA0.5 is BC's training, DeCIL-adaptive DeCIL's,
+    DeCIL-adaptive-ctx0.2 DeCIL-filter's."""
+    variant = VARIANTS[cell.method]
+    kwargs = {k: v for k, v in variant.kwargs.items() if k != "inference"}
+    spec = [
+        variant.policy.__name__,
+        kwargs,
+        variant.task_kwargs.get(cell.task, {}),
+        variant.epoch_factor,
+        FRAME_STACKS.get(cell.method),
+        quick,
+    ]
+    digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+    return f"{cell.task}__s{cell.seed}__{digest}"
+
+
+def _train(
+    cell: Cell, demos: Demos, env: Any, quick: bool, trained_dir: Path | None
+) -> tuple[Any, float, str]:
+    """``cell``'s trained policy, the seconds its training took and the method whose cell
+    trained it (``cell.method`` unless reused). With ``trained_dir``, the
+    weights of an earlier cell with the same :func:`training_key`, trained at the same clean git
+    commit, are loaded instead of trained again; new weights are stored there."""
+    n_frames = FRAME_STACKS.get(cell.method)
+    observation_space = env.observation_space
+    if n_frames is not None:
+        observation_space = stacked_space(env.observation_space, n_frames)
+    variant = VARIANTS[cell.method]
+    policy = variant.build(cell, observation_space, env.action_space, seed=cell.seed)
+    commit = clean_commit()
+    stored = None if trained_dir is None else trained_dir / training_key(cell, quick)
+    if stored is not None and commit is not None:
+        meta_path = stored.with_suffix(".json")
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        if meta.get("git_commit") == commit:
+            policy = load_policy(stored.with_suffix(".safetensors"))
+            if isinstance(policy, DeCIL):
+                policy.set_inference(variant.kwargs.get("inference", "one_step"))
+            return policy, meta["train_seconds"], meta["method"]
+    start = time.perf_counter()
+    policy.learn_from_demos(
+        demos if n_frames is None else stack_frames(demos, n_frames),
+        n_epochs=20 if quick else None,
+    )
+    train_seconds = time.perf_counter() - start
+    if stored is not None and commit is not None:
+        stored.parent.mkdir(parents=True, exist_ok=True)
+        policy.save(stored.with_suffix(".safetensors"))
+        meta = {"git_commit": commit, "train_seconds": train_seconds, "method": cell.method}
+        stored.with_suffix(".json").write_text(json.dumps(meta))
+    return policy, train_seconds, cell.method
+
+
+def run_cell(cell: Cell, quick: bool = False, trained_dir: Path | None = None) -> dict[str, Any]:
+    """Train ``cell.method`` on the cell's demos (none for the expert; with ``trained_dir``,
+    shared trainings are reused: :func:`_train`), evaluate every block."""
     demos, expert = _demos_and_expert(cell.task, cell.seed, quick)
     env = _make_env(cell.task)(0)
-    train_seconds = 0.0
+    train_seconds, trained_by = 0.0, None
     if cell.method == EXPERT:
         policy = expert
     else:
+        policy, train_seconds, trained_by = _train(cell, demos, env, quick, trained_dir)
         n_frames = FRAME_STACKS.get(cell.method)
-        observation_space = env.observation_space
-        if n_frames is not None:
-            observation_space = stacked_space(env.observation_space, n_frames)
-        policy = VARIANTS[cell.method].build(
-            cell, observation_space, env.action_space, seed=cell.seed
-        )
-        start = time.perf_counter()
-        policy.learn_from_demos(
-            demos if n_frames is None else stack_frames(demos, n_frames),
-            n_epochs=20 if quick else None,
-        )
-        train_seconds = time.perf_counter() - start
         if n_frames is not None:
             policy = FrameStack(policy, n_frames, env.observation_space)
         policy = EVAL_WRAPPERS.get(cell.method, lambda p: p)(policy)
@@ -181,7 +235,12 @@ def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
             **noise[block],
         )
         evaluations[block] = clean + [row.__dict__ for row in rows]
-    return {"cell": cell.__dict__, "train_seconds": train_seconds, "evaluations": evaluations}
+    return {
+        "cell": cell.__dict__,
+        "train_seconds": train_seconds,
+        "trained_by": trained_by,
+        "evaluations": evaluations,
+    }
 
 
 def plan(tasks: tuple[str, ...], methods: tuple[str, ...], seeds: int) -> list[Cell]:
@@ -441,7 +500,7 @@ def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
 def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
     tasks = tuple(args.tasks[:1]) if args.quick else tuple(args.tasks)
     cells = plan(tasks, tuple(args.methods), 1 if args.quick else args.seeds)
-    return cells, functools.partial(run_cell, quick=args.quick)
+    return cells, functools.partial(run_cell, quick=args.quick, trained_dir=args.out / "trained")
 
 
 def main() -> None:

@@ -5,9 +5,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from benchmarks import robustness
 from benchmarks.common import Cell
 from benchmarks.report import Entry, Key
+from sb3_decil import DeCIL
 from sb3_decil.evaluation import evaluate_under_noise
 
 
@@ -24,6 +27,39 @@ def test_quick_run_writes_cells_and_a_report_and_resumes(tmp_path):
     assert (tmp_path / "robustness.csv").read_text().startswith("task,method,")
     second = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert f"{len(robustness.METHODS)} done, 0 to run" in second.stdout
+
+
+def test_cells_with_the_same_training_share_its_weights(tmp_path, monkeypatch):
+    def cell(method: str) -> Cell:
+        return Cell(robustness.INTERSECTION, method, "standard", 0)
+
+    def key(method: str) -> str:
+        return robustness.training_key(cell(method), quick=True)
+
+    assert key("BC") == key("BC+EMA0.5") and key("DeCIL") == key("DeCIL-adaptive")
+    assert key("DeCIL-filter") == key("DeCIL-adaptive-ctx0.2")
+    trainings = ("BC", "BC-stack3", "NoisyBC", "DeCIL", "DeCIL-filter", "DeCIL-filter-range")
+    assert len({key(method) for method in trainings}) == len(trainings)
+
+    monkeypatch.setattr(robustness, "clean_commit", lambda: "commit-1")
+    fresh = robustness.run_cell(cell("DeCIL-adaptive"), quick=True)
+    one_step = robustness.run_cell(cell("DeCIL"), quick=True, trained_dir=tmp_path)
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("trained again")
+
+    monkeypatch.setattr(DeCIL, "learn_from_demos", no_training)
+    shared = robustness.run_cell(cell("DeCIL-adaptive"), quick=True, trained_dir=tmp_path)
+    returns = [
+        [(row["level"], row["mean_return"]) for rows in c["evaluations"].values() for row in rows]
+        for c in (shared, fresh, one_step)
+    ]
+    assert returns[0] == returns[1] != returns[2]
+    assert shared["train_seconds"] == one_step["train_seconds"]
+    assert (shared["trained_by"], fresh["trained_by"]) == ("DeCIL", "DeCIL-adaptive")
+    monkeypatch.setattr(robustness, "clean_commit", lambda: "commit-2")  # other code: retrain
+    with pytest.raises(AssertionError, match="trained again"):
+        robustness.run_cell(cell("DeCIL-adaptive"), quick=True, trained_dir=tmp_path)
 
 
 def test_a_cell_evaluates_the_clean_level_once_for_all_blocks(monkeypatch):
