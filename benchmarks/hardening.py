@@ -29,7 +29,7 @@ import torch
 from safetensors.torch import save_file
 
 from benchmarks.common import RESULTS
-from sb3_decil import BC, CheckpointError, load_policy
+from sb3_decil import BC, CheckpointError, Demos, load_policy
 from sb3_decil.checkpoint import METADATA_KEY, read_checkpoint, tensor_checksum
 
 MARKER_ENV = "SB3_DECIL_HOSTILE_MARKER"
@@ -324,7 +324,10 @@ def cli_files(folder: Path) -> dict[str, str]:
     assert cli(["collect", str(demos), "--n-episodes", "2"]) == 0
     train = ["train", str(demos), "--method", "BC", "--out", str(policy), "--n-epochs", "2"]
     assert cli([*train, "--no-progress", "--kwargs", "hidden_dim=8", "n_layers=1"]) == 0
-    return {"demos": str(demos), "policy": str(policy), "dir": str(folder)}
+    other = folder / "other_demos.npz"  # 3-dim observations, 1-dim actions: not Intersection's
+    rows = np.zeros((4, 3), np.float32)
+    Demos(rows, rows[:, :1], rows, np.zeros(4, np.int64)).save(other)
+    return {"demos": str(demos), "policy": str(policy), "dir": str(folder), "other": str(other)}
 
 
 def cli_cases(files: dict[str, str]) -> dict[str, tuple[list[str], int, str]]:
@@ -358,6 +361,12 @@ def cli_cases(files: dict[str, str]) -> dict[str, tuple[list[str], int, str]]:
         "not a checkpoint": (["eval", d], 2, "not a readable sb3_decil checkpoint"),
         "no expert for env": (["collect", out, "--env", "Pendulum-v1"], 2, "no scripted expert"),
         "unknown subcommand": (["fly"], 2, "invalid choice"),
+        "inference of a BC checkpoint": (["eval", p, "--inference", "filter"], 2, "--inference applies to DeCIL"),
+        "unknown inference": (["eval", p, "--inference", "kalman"], 2, "invalid choice: 'kalman'"),
+        "noise scale without gaussian": (["eval", p, "--noise-scale", d], 2, "add --noise-mode gaussian"),
+        "noise scale of other spaces": (["eval", p, "--noise-mode", "gaussian", "--noise-scale", files["other"]], 2, "have shape (3,)"),
+        "missing noise scale": (["eval", p, "--noise-mode", "gaussian", "--noise-scale", str(Path(files["dir"]) / "none.npz")], 2, "could not read demos"),
+        "unknown noise side": (["eval", p, "--noise-on", "wheels"], 2, "invalid choice: 'wheels'"),
         "unwritable out": ([*train, "--method", "BC", "--kwargs", "hidden_dim=8", "--out", "/proc/no/x.safetensors"], 1, "cannot save"),
     }  # fmt: skip
 

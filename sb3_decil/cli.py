@@ -21,6 +21,7 @@ from sb3_decil.errors import UsageError, missing_extra
 from sb3_decil.evaluation import EvalResult, evaluate, evaluate_under_noise, format_table
 from sb3_decil.policies import BC, DeCIL, ImitationPolicy, load_policy, policy_class
 from sb3_decil.policies.base import builtin_policy_names
+from sb3_decil.policies.decil import INFERENCE_MODES
 
 METAWORLD_PREFIX = "metaworld/"
 """Short spelling of the MetaWorld ids: ``metaworld/<task>`` is ``sb3_decil/MetaWorld-<task>``."""
@@ -228,13 +229,49 @@ def _env_factory(name: str, env_kwargs: dict[str, Any]) -> Callable[[int], gym.E
     return lambda seed: gym.make(env_id, **env_kwargs)
 
 
+NOISE_SIDES = {
+    "both": "observations and actions",
+    "observations": "observations",
+    "actions": "actions",
+}
+"""``eval --noise-on`` choices and what each perturbs."""
+
+
+def _noise_scales(path: Path, policy: Any) -> tuple[Any, Any]:
+    """Each observed dim's and each action dim's std over the demos at ``path`` (``eval
+    --noise-scale``), checked against the policy's spaces."""
+    demos = Demos.load(path)
+    obs_std, act_std = demos.states().std(axis=0), demos.actions.std(axis=0)
+    for name, std, space in (
+        ("observation", obs_std, policy.observation_space),
+        ("action", act_std, policy.action_space),
+    ):
+        if std.shape != space.shape:
+            raise UsageError(
+                f"--noise-scale {path}: its {name}s have shape {std.shape}, the policy's "
+                f"{name} space {space.shape}"
+            )
+    return obs_std, act_std
+
+
 def cmd_eval(args: argparse.Namespace) -> None:
+    if args.noise_scale is not None and args.noise_mode != "gaussian":
+        raise UsageError("--noise-scale scales Gaussian noise: add --noise-mode gaussian")
     make_env = _env_factory(args.env, _parse_kwargs(args.env_kwargs))
     probe = make_env(args.seed)  # checks the spaces before any episode runs
     try:
         policy = load_policy(args.policy, device=args.device, env=probe)
     finally:
         probe.close()
+    if args.inference is not None:
+        if not isinstance(policy, DeCIL):
+            raise UsageError(
+                f"--inference applies to DeCIL; {args.policy} holds {type(policy).__name__}"
+            )
+        policy.set_inference(args.inference)
+    obs_std = act_std = None
+    if args.noise_scale is not None:
+        obs_std, act_std = _noise_scales(args.noise_scale, policy)
     levels = args.noise_levels or [0.0]
     rows = evaluate_under_noise(
         policy,
@@ -242,12 +279,17 @@ def cmd_eval(args: argparse.Namespace) -> None:
         levels,
         n_episodes=args.episodes,
         seed=args.seed,
-        obs_mode=args.noise_mode,
-        act_mode=args.noise_mode,
+        obs_mode=args.noise_mode if args.noise_on != "actions" else None,
+        act_mode=args.noise_mode if args.noise_on != "observations" else None,
+        obs_std=obs_std,
+        act_std=act_std,
         progress_bar=len(levels) > 1,
     )
+    scale = " x each dim's demo std" if args.noise_scale is not None else ""
+    mode = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""
     print(
-        f"{type(policy).__name__} on {args.env} ({args.noise_mode} noise on observations and actions)"
+        f"{type(policy).__name__}{mode} on {args.env} "
+        f"({args.noise_mode} noise{scale} on {NOISE_SIDES[args.noise_on]})"
     )
     print(format_table(rows))
 
@@ -395,6 +437,27 @@ def build_parser() -> argparse.ArgumentParser:
         help="e.g. 0 1e-4 1e-3 (default: 0)",
     )
     evaluate_cmd.add_argument("--noise-mode", default="mix", choices=("mix", "gaussian"))
+    evaluate_cmd.add_argument(
+        "--noise-on",
+        default="both",
+        choices=tuple(NOISE_SIDES),
+        help="what the noise perturbs (default: both, as in the paper; observations: sensor "
+        "noise only)",
+    )
+    evaluate_cmd.add_argument(
+        "--noise-scale",
+        type=Path,
+        default=None,
+        metavar="DEMOS",
+        help="a demos .npz: Gaussian levels are multiples of each dim's std over these demos "
+        "(default: raw units)",
+    )
+    evaluate_cmd.add_argument(
+        "--inference",
+        choices=INFERENCE_MODES,
+        default=None,
+        help="DeCIL only: run the checkpoint's networks in this mode (default: its own)",
+    )
     evaluate_cmd.set_defaults(func=cmd_eval)
     return parser
 

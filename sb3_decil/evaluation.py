@@ -108,19 +108,24 @@ def _noisy_vec_env(
     make_base_env: Callable[[int], gym.Env],
     level: float,
     n_envs: int,
-    obs_mode: str,
-    act_mode: str,
+    obs_mode: str | None,
+    act_mode: str | None,
     obs_std: np.ndarray | None,
     act_std: np.ndarray | None,
     vec_env_cls: type[VecEnv],
 ) -> VecEnv:
-    """A VecEnv whose sub-env ``i`` is ``make_base_env(i)`` under fresh noise wrappers."""
+    """A VecEnv whose sub-env ``i`` is ``make_base_env(i)`` under fresh noise wrappers (none on
+    the side whose mode is None)."""
     from sb3_decil.wrappers import ActionNoise, ObservationNoise
 
     def factory(index: int) -> Callable[[], gym.Env]:
         def build() -> gym.Env:
-            env = ObservationNoise(make_base_env(index), level, mode=obs_mode, std=obs_std)
-            return Monitor(ActionNoise(env, level, mode=act_mode, std=act_std))
+            env = make_base_env(index)
+            if obs_mode is not None:
+                env = ObservationNoise(env, level, mode=obs_mode, std=obs_std)
+            if act_mode is not None:
+                env = ActionNoise(env, level, mode=act_mode, std=act_std)
+            return Monitor(env)
 
         return build
 
@@ -188,8 +193,8 @@ def evaluate_under_noise(
     n_episodes: int = 30,
     seed: int = 0,
     n_envs: int = 10,
-    obs_mode: str = "mix",
-    act_mode: str = "mix",
+    obs_mode: str | None = "mix",
+    act_mode: str | None = "mix",
     obs_std: np.ndarray | None = None,
     act_std: np.ndarray | None = None,
     deterministic: bool = True,
@@ -203,7 +208,8 @@ def evaluate_under_noise(
     sees the same episodes and an evaluation repeats exactly; a policy with a ``seed`` method
     (a stochastic expert) is reseeded with ``seed`` at each level too. The same level perturbs
     observations (``obs_mode``) and actions (``act_mode``), as in the paper; see
-    :mod:`sb3_decil.wrappers` for the modes.
+    :mod:`sb3_decil.wrappers` for the modes. A mode of None leaves that side clean (sensor
+    noise only: ``act_mode=None``).
     """
     if n_episodes < 1 or n_envs < 1:
         raise ValueError(f"n_episodes and n_envs must be >= 1, got {n_episodes}, {n_envs}")

@@ -5,9 +5,13 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import gymnasium as gym
 import pytest
 
-from sb3_decil.cli import main
+from sb3_decil import Demos, load_policy
+from sb3_decil.cli import EVAL_SEED, main
+from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.evaluation import evaluate_under_noise
 
 
 def test_demo_writes_checkpoints_table_and_plot(tmp_path, capsys):
@@ -117,6 +121,39 @@ def test_eval_with_noise_levels_prints_one_row_per_level(bc_checkpoint, capsys):
     assert "gaussian noise" in printed
     for level in ("| 0 |", "| 0.1 |", "| 0.5 |"):
         assert level in printed
+
+
+def test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise(tmp_path, capsys):
+    demos, policy = tmp_path / "demos.npz", tmp_path / "decil.safetensors"
+    assert main(["collect", str(demos), "--n-episodes", "3"]) == 0
+    train = ["train", str(demos), "--out", str(policy), "--n-epochs", "100", "--no-progress"]
+    assert main([*train, "--kwargs", "hidden_dim=32", "n_layers=2"]) == 0
+    capsys.readouterr()
+    noise = ["--noise-levels", "0", "1", "--noise-mode", "gaussian", "--noise-on", "observations"]
+    argv = ["eval", str(policy), "--episodes", "4", *noise, "--noise-scale", str(demos)]
+    assert main([*argv, "--inference", "adaptive_filter"]) == 0
+    printed = capsys.readouterr().out
+    assert (
+        f"DeCIL, inference=adaptive_filter on {INTERSECTION_ID} (gaussian noise x each dim's "
+        "demo std on observations)"
+    ) in printed
+    # the numbers of the Python API's sensor-noise evaluation of the same checkpoint and mode
+    loaded = load_policy(policy)
+    loaded.set_inference("adaptive_filter")
+    rows = evaluate_under_noise(
+        loaded,
+        lambda seed: gym.make(INTERSECTION_ID),
+        [0.0, 1.0],
+        n_episodes=4,
+        seed=EVAL_SEED,
+        obs_mode="gaussian",
+        act_mode=None,
+        obs_std=Demos.load(demos).states().std(axis=0),
+    )
+    for row in rows:
+        assert f"| {row.level:g} | {row.mean_return:.2f} ± {row.sem_return:.2f} |" in printed
+    assert main([*argv, "--inference", "one_step"]) == 0  # another mode, other numbers
+    assert f"{rows[1].mean_return:.2f} ± {rows[1].sem_return:.2f}" not in capsys.readouterr().out
 
 
 def test_eval_of_a_file_that_is_not_a_checkpoint_fails_cleanly(tmp_path, capsys):

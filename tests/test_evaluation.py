@@ -26,11 +26,16 @@ def make_env(seed: int) -> gym.Env:
     return gym.make(INTERSECTION_ID)
 
 
-def hand_written_returns(level, n_episodes, n_envs, seed, mode="mix"):
-    """One env at a time: sub-env i runs (n_episodes + i) // n_envs episodes, seeded seed + i."""
+def hand_written_returns(
+    level, n_episodes, n_envs, seed, mode="mix", noisy_obs=True, noisy_act=True
+):
+    """One env at a time: sub-env i runs (n_episodes + i) // n_envs episodes, seeded seed + i;
+    ``noisy_obs`` / ``noisy_act`` False: no noise wrapper on that side."""
     policy, returns = TowardsGoal(), []
     for i in range(n_envs):
-        env = ActionNoise(ObservationNoise(make_env(seed + i), level, mode=mode), level, mode=mode)
+        env = make_env(seed + i)
+        env = ObservationNoise(env, level, mode=mode) if noisy_obs else env
+        env = ActionNoise(env, level, mode=mode) if noisy_act else env
         obs, _ = env.reset(seed=seed + i)
         for _ in range((n_episodes + i) // n_envs):
             total, done = 0.0, False
@@ -135,6 +140,28 @@ def test_run_episodes_distributes_episodes_over_envs():
     venv.seed(0)
     episodes = run_episodes(TowardsGoal(), venv, n_episodes=5)
     assert len(episodes["returns"]) == 5 and set(episodes["lengths"]) == {20}
+
+
+@pytest.mark.parametrize("side", ["observations", "actions"])
+def test_a_mode_of_none_leaves_that_side_clean(side):
+    kwargs = {"n_episodes": 4, "seed": 0, "n_envs": 2}
+    modes = {"obs_mode": "gaussian", "act_mode": None}
+    if side == "actions":
+        modes = {"obs_mode": None, "act_mode": "gaussian"}
+    row = evaluate_under_noise(TowardsGoal(), make_env, [0.3], **kwargs, **modes)[0]
+    noisy = {"noisy_obs": side == "observations", "noisy_act": side == "actions"}
+    expected = hand_written_returns(0.3, mode="gaussian", **noisy, **kwargs)
+    np.testing.assert_allclose(row.mean_return, expected.mean(), rtol=1e-6)
+    both = evaluate_under_noise(
+        TowardsGoal(), make_env, [0.3], obs_mode="gaussian", act_mode="gaussian", **kwargs
+    )[0]
+    assert row.mean_return != both.mean_return
+    # a clean side is the same as Gaussian noise of std 0 there
+    zero = {"obs_std": np.zeros(4)} if side == "actions" else {"act_std": np.zeros(2)}
+    zero_std = evaluate_under_noise(
+        TowardsGoal(), make_env, [0.3], obs_mode="gaussian", act_mode="gaussian", **zero, **kwargs
+    )[0]
+    assert zero_std.mean_return == row.mean_return
 
 
 def test_evaluate_matches_evaluate_under_noise_at_level_zero():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import shlex
 import sys
 import types
 from pathlib import Path
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from sb3_decil import HyperparameterError, load_policy
+from sb3_decil.cli import build_parser
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -83,3 +85,18 @@ def test_extending_example_defines_a_working_registered_method(
     np.testing.assert_array_equal(loaded.predict(obs)[0], policy.predict(obs)[0])
     with pytest.raises(HyperparameterError, match="delta must be > 0"):
         huber_bc(*spaces, delta=0.0)
+
+
+def test_command_line_section_parses():
+    """Every ``sb3-decil`` line under "## Command line" parses (optional [...] parts left out):
+    a renamed or removed option fails here."""
+    section = README.read_text().split("## Command line", 1)[1]
+    match = re.search(r"```bash\n(.*?)```", section, flags=re.S)
+    assert match, "README has no bash block under '## Command line'"
+    lines = [line for line in match.group(1).splitlines() if line.startswith("sb3-decil ")]
+    assert len(lines) >= 8
+    parser = build_parser()
+    for line in lines:
+        required = re.sub(r"\[[^\]]*\]", "", line.split("  #", 1)[0])
+        args = parser.parse_args(shlex.split(required)[1:])
+        assert callable(args.func), line
