@@ -367,6 +367,8 @@ def cli_cases(files: dict[str, str]) -> dict[str, tuple[list[str], int, str]]:
         "noise scale of other spaces": (["eval", p, "--noise-mode", "gaussian", "--noise-scale", files["other"]], 2, "have shape (3,)"),
         "missing noise scale": (["eval", p, "--noise-mode", "gaussian", "--noise-scale", str(Path(files["dir"]) / "none.npz")], 2, "could not read demos"),
         "unknown noise side": (["eval", p, "--noise-on", "wheels"], 2, "invalid choice: 'wheels'"),
+        "noise levels without a value": (["eval", p, "--noise-levels"], 2, "expected at least one argument"),
+        "demos of another env": ([*train, "--env", "Pendulum-v1"], 2, "--env Pendulum-v1 does not fit"),
         "unwritable out": ([*train, "--method", "BC", "--kwargs", "hidden_dim=8", "--out", "/proc/no/x.safetensors"], 1, "cannot save"),
     }  # fmt: skip
 

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,7 @@ import torch
 from sb3_decil.algorithms import DART
 from sb3_decil.data import Demos, collect_demos
 from sb3_decil.envs import ENVS, INTERSECTION_ID, IntersectionExpert, make_expert, metaworld_env_id
-from sb3_decil.errors import UsageError, missing_extra
+from sb3_decil.errors import SpaceMismatchError, UsageError, missing_extra
 from sb3_decil.evaluation import EvalResult, evaluate, evaluate_under_noise, format_table
 from sb3_decil.policies import BC, DeCIL, ImitationPolicy, load_policy, policy_class
 from sb3_decil.policies.base import builtin_policy_names
@@ -149,7 +150,8 @@ def cmd_collect(args: argparse.Namespace) -> None:
     env_kwargs = _parse_kwargs(args.env_kwargs)
     if env_id not in ENVS:
         raise UsageError(
-            f"no scripted expert for {args.env!r}; collect supports {INTERSECTION_ID} "
+            f"no scripted expert for {args.env!r}; collect supports "
+            f"{', '.join(sorted(e for e in ENVS if not e.startswith(metaworld_env_id(''))))} "
             f"and {METAWORLD_PREFIX}<task> (MetaWorld MT50 tasks)"
         )
     if env_id == INTERSECTION_ID:  # one env, episode i reset with seed + i (as Demos.collect)
@@ -167,9 +169,24 @@ def cmd_collect(args: argparse.Namespace) -> None:
     print(f"wrote {demos} to {args.out}")
 
 
+@contextlib.contextmanager
+def _naming_env(env: str) -> Iterator[None]:
+    """Re-raise a SpaceMismatchError naming the ``--env`` it was checked against first (the
+    one-line error cuts long space reprs)."""
+    try:
+        yield
+    except SpaceMismatchError as error:
+        default = " (the default)" if env == INTERSECTION_ID else ""
+        raise SpaceMismatchError(
+            f"--env {env}{default} does not fit (pass the env the policy or demos are for): {error}"
+        ) from error
+
+
 def cmd_train(args: argparse.Namespace) -> None:
     demos = Demos.load(args.demos)
     env = gym.make(_env_id(args.env), **_parse_kwargs(args.env_kwargs))
+    with _naming_env(args.env):
+        demos.check_spaces(env.observation_space, env.action_space)
     cls = _policy_class(args.method)
     kwargs = _parse_kwargs(args.kwargs)
     if "seed" in kwargs or "device" in kwargs:
@@ -260,7 +277,8 @@ def cmd_eval(args: argparse.Namespace) -> None:
     make_env = _env_factory(args.env, _parse_kwargs(args.env_kwargs))
     probe = make_env(args.seed)  # checks the spaces before any episode runs
     try:
-        policy = load_policy(args.policy, device=args.device, env=probe)
+        with _naming_env(args.env):
+            policy = load_policy(args.policy, device=args.device, env=probe)
     finally:
         probe.close()
     if args.inference is not None:
@@ -370,11 +388,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=cmd_demo)
 
     collect = sub.add_parser("collect", help="collect expert demos into an .npz file")
-    collect.add_argument("out")
-    collect.add_argument("--env", default=INTERSECTION_ID)
+    collect.add_argument("out", help="the .npz file to write")
+    collect.add_argument("--env", default=INTERSECTION_ID, help=f"default: {INTERSECTION_ID}")
     collect.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
-    collect.add_argument("--n-episodes", type=_positive_int, default=10)
-    collect.add_argument("--seed", type=int, default=0)
+    collect.add_argument("--n-episodes", type=_positive_int, default=10, help="default: 10")
+    collect.add_argument("--seed", type=int, default=0, help="episode i is seeded seed + i")
     collect.set_defaults(func=cmd_collect)
 
     train = sub.add_parser("train", help="train a policy on a demos file and save it")
@@ -383,7 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--method", default="DeCIL", help=f"one of {builtin_policy_names()} (default: DeCIL)"
     )
     train.add_argument("--out", required=True, help="checkpoint path (.safetensors)")
-    train.add_argument("--env", default=INTERSECTION_ID, help="gives the spaces")
+    train.add_argument(
+        "--env", default=INTERSECTION_ID, help=f"gives the spaces (default: {INTERSECTION_ID})"
+    )
     train.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
     train.add_argument(
         "--kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="policy arguments"
@@ -423,16 +443,19 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate_cmd.add_argument(
         "--env",
         default=INTERSECTION_ID,
-        help="a Gymnasium id, or metaworld/<task> (e.g. metaworld/drawer-close-v3)",
+        help="a Gymnasium id, or metaworld/<task> (e.g. metaworld/drawer-close-v3); default: "
+        f"{INTERSECTION_ID}",
     )
     evaluate_cmd.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
-    evaluate_cmd.add_argument("--episodes", type=_positive_int, default=100)
-    evaluate_cmd.add_argument("--seed", type=int, default=EVAL_SEED)
+    evaluate_cmd.add_argument("--episodes", type=_positive_int, default=100, help="default: 100")
+    evaluate_cmd.add_argument(
+        "--seed", type=int, default=EVAL_SEED, help=f"default: {EVAL_SEED} (not a demo seed)"
+    )
     evaluate_cmd.add_argument("--device", type=_device, default="auto")
     evaluate_cmd.add_argument(
         "--noise-levels",
         type=_noise_level,
-        nargs="*",
+        nargs="+",
         default=None,
         help="e.g. 0 1e-4 1e-3 (default: 0)",
     )

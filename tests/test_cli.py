@@ -166,7 +166,8 @@ def test_eval_of_a_file_that_is_not_a_checkpoint_fails_cleanly(tmp_path, capsys)
 def test_eval_on_env_with_other_spaces_fails_cleanly(bc_checkpoint, capsys):
     policy = bc_checkpoint
     assert main(["eval", str(policy), "--env", "Pendulum-v1", "--episodes", "1"]) == 2
-    assert "does not match" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--env Pendulum-v1 does not fit" in err and "does not match" in err
 
 
 def test_unknown_method_is_refused(tmp_path, capsys):
