@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import os
+import warnings
 from abc import abstractmethod
 from typing import Any, ClassVar, TypeVar
 
@@ -86,6 +87,19 @@ def _check_box(space: spaces.Space, what: str) -> int:
     return int(space.shape[0])
 
 
+def resolve_device(device: torch.device | str) -> torch.device:
+    """SB3's ``get_device`` ("auto": CUDA when available, else CPU), warning when CUDA was asked
+    for by name but is not available (SB3 falls back to the CPU silently)."""
+    resolved = get_device(device)
+    asked_for_cuda = device != "auto" and torch.device(device).type == "cuda"
+    if asked_for_cuda and resolved.type != "cuda":
+        warnings.warn(
+            f"device {str(device)!r} asked for, but CUDA is not available: using the CPU",
+            stacklevel=3,
+        )
+    return resolved
+
+
 class ImitationPolicy(BasePolicy):
     """Base class of sb3_decil policies: a Stable-Baselines3 ``BasePolicy`` trained from demos.
 
@@ -137,7 +151,7 @@ class ImitationPolicy(BasePolicy):
             if config.seed is not None:
                 torch.manual_seed(config.seed)
             self._build()
-        self.to(get_device(device))
+        self.to(resolve_device(device))
         self.set_training_mode(False)
 
     # ------------------------------------------------------------------ method hooks
@@ -414,7 +428,7 @@ class ImitationPolicy(BasePolicy):
         :class:`CheckpointError` for files that are not ours, corrupt or of another format
         version or class.
         """
-        device = get_device(device)
+        device = resolve_device(device)
         header, layout = checkpoint.read_header(path)
         class_name = header.get("class")
         try:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -11,10 +13,10 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_decil import IntersectionExpert, SpaceMismatchError, load_policy
+from sb3_decil import BC, IntersectionExpert, SpaceMismatchError, load_policy
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.evaluation import evaluate
-from tests.helpers import POLICY_FACTORIES, RECURRENT_POLICIES
+from tests.helpers import POLICY_FACTORIES, RECURRENT_POLICIES, TINY
 
 NAMES = sorted(POLICY_FACTORIES)
 EVAL_EPISODES = 100
@@ -224,3 +226,18 @@ def test_device_auto_uses_cpu_without_gpu(name, intersection_env):
     policy = _tiny(name, intersection_env)
     expected = "cuda" if torch.cuda.is_available() else "cpu"
     assert policy.device.type == expected
+
+
+def test_asking_for_cuda_without_it_warns_and_uses_the_cpu(intersection_env, monkeypatch, tmp_path):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    spaces_ = (intersection_env.observation_space, intersection_env.action_space)
+    with pytest.warns(UserWarning, match="'cuda' asked for, but CUDA is not available"):
+        policy = BC(*spaces_, device="cuda", **TINY)
+    assert policy.device.type == "cpu"
+    policy.save(tmp_path / "bc.safetensors")
+    with pytest.warns(UserWarning, match="'cuda:0' asked for"):
+        assert load_policy(tmp_path / "bc.safetensors", device="cuda:0").device.type == "cpu"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # "auto" and "cpu" are what they say: no warning
+        BC(*spaces_, device="auto", **TINY)
+        BC(*spaces_, device=torch.device("cpu"), **TINY)
