@@ -193,6 +193,8 @@ def hostile_checkpoints(valid: Path, folder: Path) -> dict[str, Path]:
         valid, f("space_null.safetensors"), observation_space=None
     )
     files["kwargs a list"] = _rewrite(valid, f("kwargs_list.safetensors"), kwargs=[1, 2])
+    for name, value in (("int", 5), ("empty", ""), ("long", "X" * 100_000)):
+        files[f"env_id {name}"] = _rewrite(valid, f(f"env_id_{name}.safetensors"), env_id=value)
     for name, value in (("true", True), ("1.0", 1.0), ('"1"', "1"), ("999", 999)):
         files[f"format_version {name}"] = _rewrite(
             valid, f(f"version_{len(files)}.safetensors"), format_version=value

@@ -16,6 +16,7 @@ import gymnasium as gym
 import torch
 
 from sb3_decil.algorithms import DART
+from sb3_decil.checkpoint import check_spaces_match
 from sb3_decil.data import Demos, collect_demos
 from sb3_decil.envs import ENVS, INTERSECTION_ID, IntersectionExpert, make_expert, metaworld_env_id
 from sb3_decil.errors import SpaceMismatchError, UsageError, missing_extra
@@ -170,22 +171,21 @@ def cmd_collect(args: argparse.Namespace) -> None:
 
 
 @contextlib.contextmanager
-def _naming_env(env: str) -> Iterator[None]:
-    """Re-raise a SpaceMismatchError naming the ``--env`` it was checked against first (the
-    one-line error cuts long space reprs)."""
+def _naming_env(env: str, source: str = "") -> Iterator[None]:
+    """Re-raise a SpaceMismatchError naming the env it was checked against (and ``source``,
+    where that env came from) first: the one-line error cuts long space reprs."""
     try:
         yield
     except SpaceMismatchError as error:
-        default = " (the default)" if env == INTERSECTION_ID else ""
         raise SpaceMismatchError(
-            f"--env {env}{default} does not fit (pass the env the policy or demos are for): {error}"
+            f"--env {env}{source} does not fit (pass the env the policy or demos are for): {error}"
         ) from error
 
 
 def cmd_train(args: argparse.Namespace) -> None:
     demos = Demos.load(args.demos)
     env = gym.make(_env_id(args.env), **_parse_kwargs(args.env_kwargs))
-    with _naming_env(args.env):
+    with _naming_env(args.env, " (the default)" if args.env == INTERSECTION_ID else ""):
         demos.check_spaces(env.observation_space, env.action_space)
     cls = _policy_class(args.method)
     kwargs = _parse_kwargs(args.kwargs)
@@ -205,6 +205,7 @@ def cmd_train(args: argparse.Namespace) -> None:
     )
     if isinstance(policy, DART) and args.dart_iterations:
         _run_dart(policy, args)
+    policy.env_id = _env_id(args.env)
     policy.save(args.out)
     last = {k: round(v, 6) for k, v in log[-1].items()} if log else {}
     print(f"trained {cls.__name__} on {demos}; last epoch: {last}; saved to {args.out}")
@@ -274,11 +275,22 @@ def _noise_scales(path: Path, policy: Any) -> tuple[Any, Any]:
 def cmd_eval(args: argparse.Namespace) -> None:
     if args.noise_scale is not None and args.noise_mode != "gaussian":
         raise UsageError("--noise-scale scales Gaussian noise: add --noise-mode gaussian")
-    make_env = _env_factory(args.env, _parse_kwargs(args.env_kwargs))
+    policy = load_policy(args.policy, device=args.device)
+    env_name, source = args.env, ""
+    if env_name is None:
+        env_name, source = INTERSECTION_ID, " (the default)"
+        if policy.env_id is not None:
+            env_name, source = policy.env_id, " (recorded in the checkpoint)"
+    make_env = _env_factory(env_name, _parse_kwargs(args.env_kwargs))
     probe = make_env(args.seed)  # checks the spaces before any episode runs
     try:
-        with _naming_env(args.env):
-            policy = load_policy(args.policy, device=args.device, env=probe)
+        with _naming_env(env_name, source):
+            check_spaces_match(
+                policy.observation_space,
+                policy.action_space,
+                probe.observation_space,
+                probe.action_space,
+            )
     finally:
         probe.close()
     if args.inference is not None:
@@ -306,7 +318,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
     scale = " x each dim's demo std" if args.noise_scale is not None else ""
     mode = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""
     print(
-        f"{type(policy).__name__}{mode} on {args.env} "
+        f"{type(policy).__name__}{mode} on {env_name} "
         f"({args.noise_mode} noise{scale} on {NOISE_SIDES[args.noise_on]})"
     )
     print(format_table(rows))
@@ -442,9 +454,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate_cmd.add_argument("policy", help="checkpoint path (.safetensors)")
     evaluate_cmd.add_argument(
         "--env",
-        default=INTERSECTION_ID,
-        help="a Gymnasium id, or metaworld/<task> (e.g. metaworld/drawer-close-v3); default: "
-        f"{INTERSECTION_ID}",
+        default=None,
+        help="a Gymnasium id, or metaworld/<task> (e.g. metaworld/drawer-close-v3); default: the "
+        f"env `train` recorded in the checkpoint, else {INTERSECTION_ID}",
     )
     evaluate_cmd.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
     evaluate_cmd.add_argument("--episodes", type=_positive_int, default=100, help="default: 100")

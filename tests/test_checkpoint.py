@@ -397,6 +397,18 @@ def test_metadata_content(saved_bc):
     assert checkpoint.spaces_equal(space_from_json(header["action_space"]), ACT_SPACE)
 
 
+def test_env_id_is_saved_when_set_and_checked_on_load(tmp_path, saved_bc):
+    assert "env_id" not in header_of(saved_bc) and load_policy(saved_bc).env_id is None
+    policy = load_policy(saved_bc)
+    policy.env_id = "Pendulum-v1"
+    policy.save(tmp_path / "with_env.safetensors")
+    assert load_policy(tmp_path / "with_env.safetensors").env_id == "Pendulum-v1"
+    for value in (5, "", "X" * 1000):
+        rewrite_header(saved_bc, tmp_path / "bad.safetensors", env_id=value)
+        with pytest.raises(CheckpointError, match=r"valid BC \(env id\): .not an env id"):
+            load_policy(tmp_path / "bad.safetensors")
+
+
 def test_decil_kwargs_round_trip(tmp_path):
     policy = DeCIL(
         OBS_SPACE,

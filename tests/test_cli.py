@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
 from sb3_decil import Demos, load_policy
@@ -154,6 +155,20 @@ def test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise(tmp_pat
         assert f"| {row.level:g} | {row.mean_return:.2f} ± {row.sem_return:.2f} |" in printed
     assert main([*argv, "--inference", "one_step"]) == 0  # another mode, other numbers
     assert f"{rows[1].mean_return:.2f} ± {rows[1].sem_return:.2f}" not in capsys.readouterr().out
+
+
+def test_eval_defaults_to_the_env_train_recorded(tmp_path, capsys):
+    rows = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32)
+    demos, policy = tmp_path / "pendulum.npz", tmp_path / "bc.safetensors"
+    Demos(rows, np.tanh(rows[:, :1]), rows, np.repeat(np.arange(2), 10)).save(demos)
+    train = ["train", str(demos), "--method", "BC", "--out", str(policy), "--n-epochs", "1"]
+    assert main([*train, "--env", "Pendulum-v1", "--no-progress"]) == 0
+    assert load_policy(policy).env_id == "Pendulum-v1"
+    capsys.readouterr()
+    assert main(["eval", str(policy), "--episodes", "1"]) == 0
+    assert "BC on Pendulum-v1 (mix noise" in capsys.readouterr().out
+    assert main(["eval", str(policy), "--episodes", "1", "--env", INTERSECTION_ID]) == 2
+    assert f"--env {INTERSECTION_ID} does not fit" in capsys.readouterr().err
 
 
 def test_eval_of_a_file_that_is_not_a_checkpoint_fails_cleanly(tmp_path, capsys):

@@ -145,6 +145,9 @@ class ImitationPolicy(BasePolicy):
         self.hyperparameters = config
         self.__dict__.update({name: getattr(config, name) for name in config.names()})
         self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.env_id: str | None = None
+        """Gymnasium id of the env the policy is for, when known (``sb3-decil train`` sets it;
+        ``save`` records it and ``sb3-decil eval`` defaults to it)."""
         self.obs_normalizer = Normalizer(obs_dim, config.normalization, config.std_floor)
         self.action_normalizer = Normalizer(act_dim, config.normalization, config.std_floor)
         with torch.random.fork_rng(devices=[]):
@@ -402,17 +405,17 @@ class ImitationPolicy(BasePolicy):
         return self.hyperparameters.to_dict()
 
     def save(self, path: str | os.PathLike) -> None:
-        """Write one atomic safetensors file (weights, normalizers, hyperparameters, spaces)."""
-        checkpoint.write_checkpoint(
-            path,
-            dict(self.state_dict()),
-            {
-                "class": self.registry_name,
-                "kwargs": self._get_constructor_parameters(),
-                "observation_space": checkpoint.space_to_json(self.observation_space),
-                "action_space": checkpoint.space_to_json(self.action_space),
-            },
-        )
+        """Write one atomic safetensors file (weights, normalizers, hyperparameters, spaces and
+        ``env_id`` when set)."""
+        header = {
+            "class": self.registry_name,
+            "kwargs": self._get_constructor_parameters(),
+            "observation_space": checkpoint.space_to_json(self.observation_space),
+            "action_space": checkpoint.space_to_json(self.action_space),
+        }
+        if self.env_id is not None:
+            header["env_id"] = self.env_id
+        checkpoint.write_checkpoint(path, dict(self.state_dict()), header)
 
     @classmethod
     def load(
@@ -451,6 +454,9 @@ class ImitationPolicy(BasePolicy):
                 f"{checkpoint._short(str(error), 300)}"
             )
 
+        env_id = header.get("env_id")
+        if env_id is not None and not (isinstance(env_id, str) and 0 < len(env_id) <= 200):
+            raise invalid("env id", ValueError(f"not an env id: {checkpoint._short(env_id)}"))
         kwargs = header.get("kwargs")
         if not isinstance(kwargs, dict):
             raise invalid("hyperparameters", TypeError("no hyperparameter object (kwargs)"))
@@ -485,6 +491,7 @@ class ImitationPolicy(BasePolicy):
         for normalizer in (policy.obs_normalizer, policy.action_normalizer):
             if bool(normalizer.fitted) and not bool((normalizer.scale > 0).all()):
                 raise invalid("contents", ValueError("a normalizer scale is <= 0"))
+        policy.env_id = env_id
         if env is not None:
             checkpoint.check_spaces_match(
                 policy.observation_space,
