@@ -154,9 +154,9 @@ def _train(
     cell: Cell, demos: Demos, env: Any, quick: bool, trained_dir: Path | None
 ) -> tuple[Any, float, str]:
     """``cell``'s trained policy, the seconds its training took and the method whose cell
-    trained it (``cell.method`` unless reused). With ``trained_dir``, the
-    weights of an earlier cell with the same :func:`training_key`, trained at the same clean git
-    commit, are loaded instead of trained again; new weights are stored there."""
+    trained it (``cell.method`` unless reused). With ``trained_dir``, the weights of an earlier
+    cell with the same :func:`training_key`, trained at the same clean git commit, are loaded
+    instead of trained again; new weights are stored there."""
     n_frames = FRAME_STACKS.get(cell.method)
     observation_space = env.observation_space
     if n_frames is not None:
