@@ -347,6 +347,61 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
     ]
 
 
+PAIRED = ("DeCIL-adaptive", "DeCIL")
+"""The pair the report compares seed by seed: the adaptive filter and the one-step policy run
+on the same trained networks (one training, :func:`training_key`) and the same episodes."""
+
+
+def paired_differences(
+    cells: list[dict[str, Any]], task: str, method: str, baseline: str
+) -> dict[float, tuple[float, float, int]]:
+    """Sensor level -> (mean over seeds of ``method``'s return minus ``baseline``'s on the same
+    seed, its SEM, number of seeds) for ``task``: the SEM over seeds of the per-seed differences
+    with two seeds or more, else ``method``'s episode SEM. Levels without a pair are left out."""
+    by_seed: dict[int, dict[str, dict[float, dict[str, Any]]]] = {}
+    for cell in cells:
+        c = cell["cell"]
+        if c["task"] == task and c["method"] in (method, baseline):
+            rows = {row["level"]: row for row in cell["evaluations"]["sensor"]}
+            by_seed.setdefault(c["seed"], {})[c["method"]] = rows
+    pairs = [runs for runs in by_seed.values() if len(runs) == 2]
+    differences = {}
+    for level in BLOCKS["sensor"]:
+        present = [runs for runs in pairs if level in runs[method] and level in runs[baseline]]
+        if not present:
+            continue
+        gaps = [
+            r[method][level]["mean_return"] - r[baseline][level]["mean_return"] for r in present
+        ]
+        if len(gaps) > 1:
+            sem = float(np.std(gaps, ddof=1) / np.sqrt(len(gaps)))
+        else:
+            sem = float(present[0][method][level]["sem_return"])
+        differences[level] = (float(np.mean(gaps)), sem, len(gaps))
+    return differences
+
+
+def paired_table(cells: list[dict[str, Any]], tasks: list[str]) -> list[str]:
+    """Markdown table of :func:`paired_differences` for :data:`PAIRED`: a row per task, a column
+    per sensor level, "difference ± SEM (difference / SEM)"."""
+    method, baseline = PAIRED
+    lines = md_head("task (seeds)", *(f"k = {level:g}" for level in BLOCKS["sensor"]))
+    for task in tasks:
+        differences = paired_differences(cells, task, method, baseline)
+        if not differences:
+            continue
+        n_seeds = max(n for _, _, n in differences.values())
+        entries = []
+        for level in BLOCKS["sensor"]:
+            if level not in differences:
+                entries.append("–")
+                continue
+            gap, sem, _ = differences[level]
+            entries.append(f"{gap:+.2f} ± {sem:.2f} ({gap / max(sem, 1e-9):+.1f})")
+        lines.append(md_row(f"{task} ({n_seeds})", *entries))
+    return lines
+
+
 def seeds_label(cells: list[dict[str, Any]], task: str) -> str:
     """How many seeds ``task``'s methods have: "3 seeds", or "1-2 seeds per method" while some
     methods have fewer stored seeds than others (their rows then average different seeds)."""
@@ -414,6 +469,16 @@ def write_report(out: Path) -> Path:
             *level_summary(table, tasks, seeds, level),
             "",
         ]
+    lines += [
+        f"## {PAIRED[0]} minus {PAIRED[1]}, seed by seed (sensor block)",
+        "",
+        "The same trained networks and the same episodes, run as the adaptive filter and as the",
+        "one-step policy: the mean over seeds of the per-seed return difference ± its SEM over",
+        "seeds (with one seed: the adaptive row's episode SEM), and the difference in SEMs.",
+        "",
+        *paired_table(cells, tasks),
+        "",
+    ]
     for task in tasks:
         methods = [m for m in METHODS if any(k.task == task and k.method == m for k in table)]
         lines += [f"## {task} ({seeds[task]})", ""]

@@ -118,6 +118,26 @@ def test_goal_overview_names_every_task_and_level_that_fails():
     ]
 
 
+def test_paired_differences_pair_each_seed_with_its_own_baseline():
+    def cell(method, seed, value, sem=0.5):
+        rows = [{"level": 0.0, "mean_return": 10.0, "sem_return": sem}]
+        rows.append({"level": 1.0, "mean_return": value, "sem_return": sem})
+        return {
+            "cell": {"task": "t", "method": method, "seed": seed},
+            "evaluations": {"sensor": rows},
+        }
+
+    cells = [cell("A", 0, 7.0), cell("B", 0, 5.0), cell("A", 1, 9.0), cell("B", 1, 3.0)]
+    cells.append(cell("A", 2, 100.0))  # no baseline on seed 2: left out
+    differences = robustness.paired_differences(cells, "t", "A", "B")
+    assert differences[0.0] == (0.0, 0.0, 2)
+    mean, sem, n = differences[1.0]  # per-seed gaps 2 and 6
+    assert (mean, n) == (4.0, 2) and sem == pytest.approx(2.0)  # std 2.83 / sqrt(2)
+    one_seed = robustness.paired_differences(cells[:2], "t", "A", "B")
+    assert one_seed[1.0] == (2.0, 0.5, 1)  # one seed: A's episode SEM
+    assert robustness.paired_differences(cells, "other", "A", "B") == {}
+
+
 def test_seeds_label_says_when_methods_have_different_seeds():
     def cells(*method_seeds):
         return [{"cell": {"task": "t", "method": m, "seed": s}} for m, s in method_seeds]
