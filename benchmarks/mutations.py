@@ -172,6 +172,41 @@ MUTATIONS = (
         "            average = batch",
         ("tests/test_smoothing.py",),
     ),
+    Mutation(
+        "eval CLI ignores --noise-on (noise on both sides)",
+        "sb3_decil/cli.py",
+        "        act_mode=args.noise_mode if args.noise_on != \"observations\" else None,",
+        "        act_mode=args.noise_mode,",
+        ("tests/test_cli.py::test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise",),
+    ),
+    Mutation(
+        "eval CLI ignores --inference",
+        "sb3_decil/cli.py",
+        "        policy.set_inference(args.inference)",
+        "        pass",
+        ("tests/test_cli.py::test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise",),
+    ),
+    Mutation(
+        "a loaded checkpoint forgets its env_id",
+        "sb3_decil/policies/base.py",
+        "        policy.env_id = env_id",
+        "        policy.env_id = None",
+        ("tests/test_checkpoint.py::test_env_id_is_saved_when_set_and_checked_on_load",),
+    ),
+    Mutation(
+        "MOReL's PPO keeps SB3's default logger (a /tmp folder per run)",
+        "sb3_decil/algorithms/morel.py",
+        "            agent.set_logger(Logger(folder=None, output_formats=[]))",
+        "            pass",
+        ("tests/algorithms/test_morel.py::test_training_makes_no_sb3_log_folder",),
+    ),
+    Mutation(
+        "a study cell reusing a training keeps the first cell's DeCIL mode",
+        "benchmarks/robustness.py",
+        "                policy.set_inference(variant.kwargs.get(\"inference\", \"one_step\"))",
+        "                pass",
+        ("tests/benchmarks/test_robustness.py::test_cells_with_the_same_training_share_its_weights",),
+    ),
 )  # fmt: skip
 
 
