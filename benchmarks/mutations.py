@@ -182,8 +182,8 @@ MUTATIONS = (
     Mutation(
         "eval CLI ignores --inference",
         "sb3_decil/cli.py",
-        "        policy.set_inference(args.inference)",
-        "        pass",
+        "            policy.set_inference(mode)",
+        "            pass",
         ("tests/test_cli.py::test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise",),
     ),
     Mutation(

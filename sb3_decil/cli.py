@@ -293,35 +293,39 @@ def cmd_eval(args: argparse.Namespace) -> None:
             )
     finally:
         probe.close()
+    modes: list[str | None] = [None]  # None: the policy as loaded
     if args.inference is not None:
         if not isinstance(policy, DeCIL):
             raise UsageError(
                 f"--inference applies to DeCIL; {args.policy} holds {type(policy).__name__}"
             )
-        policy.set_inference(args.inference)
+        modes = list(dict.fromkeys(args.inference))
     obs_std = act_std = None
     if args.noise_scale is not None:
         obs_std, act_std = _noise_scales(args.noise_scale, policy)
     levels = args.noise_levels or [0.0]
-    rows = evaluate_under_noise(
-        policy,
-        make_env,
-        levels,
-        n_episodes=args.episodes,
-        seed=args.seed,
-        obs_mode=args.noise_mode if args.noise_on != "actions" else None,
-        act_mode=args.noise_mode if args.noise_on != "observations" else None,
-        obs_std=obs_std,
-        act_std=act_std,
-        progress_bar=len(levels) > 1,
-    )
     scale = " x each dim's demo std" if args.noise_scale is not None else ""
-    mode = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""
-    print(
-        f"{type(policy).__name__}{mode} on {env_name} "
-        f"({args.noise_mode} noise{scale} on {NOISE_SIDES[args.noise_on]})"
-    )
-    print(format_table(rows))
+    for index, mode in enumerate(modes):
+        if mode is not None:
+            policy.set_inference(mode)
+        rows = evaluate_under_noise(
+            policy,
+            make_env,
+            levels,
+            n_episodes=args.episodes,
+            seed=args.seed,
+            obs_mode=args.noise_mode if args.noise_on != "actions" else None,
+            act_mode=args.noise_mode if args.noise_on != "observations" else None,
+            obs_std=obs_std,
+            act_std=act_std,
+            progress_bar=len(levels) > 1,
+        )
+        inference = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""
+        print(
+            ("\n" if index else "") + f"{type(policy).__name__}{inference} on {env_name} "
+            f"({args.noise_mode} noise{scale} on {NOISE_SIDES[args.noise_on]})"
+        )
+        print(format_table(rows))
 
 
 class _Parser(argparse.ArgumentParser):
@@ -490,8 +494,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate_cmd.add_argument(
         "--inference",
         choices=INFERENCE_MODES,
+        nargs="+",
         default=None,
-        help="DeCIL only: run the checkpoint's networks in this mode (default: its own)",
+        help="DeCIL only: run the checkpoint's networks in this mode, or in each of these modes "
+        "on the same episodes (default: its own)",
     )
     evaluate_cmd.set_defaults(func=cmd_eval)
     return parser

@@ -132,12 +132,13 @@ def test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise(tmp_pat
     capsys.readouterr()
     noise = ["--noise-levels", "0", "1", "--noise-mode", "gaussian", "--noise-on", "observations"]
     argv = ["eval", str(policy), "--episodes", "4", *noise, "--noise-scale", str(demos)]
-    assert main([*argv, "--inference", "adaptive_filter"]) == 0
-    printed = capsys.readouterr().out
-    assert (
+    assert main([*argv, "--inference", "adaptive_filter", "one_step"]) == 0
+    adaptive, one_step = capsys.readouterr().out.split("\n\n")
+    assert adaptive.startswith(
         f"DeCIL, inference=adaptive_filter on {INTERSECTION_ID} (gaussian noise x each dim's "
         "demo std on observations)"
-    ) in printed
+    )
+    assert one_step.startswith("DeCIL, inference=one_step on")
     # the numbers of the Python API's sensor-noise evaluation of the same checkpoint and mode
     loaded = load_policy(policy)
     loaded.set_inference("adaptive_filter")
@@ -152,9 +153,9 @@ def test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise(tmp_pat
         obs_std=Demos.load(demos).states().std(axis=0),
     )
     for row in rows:
-        assert f"| {row.level:g} | {row.mean_return:.2f} ± {row.sem_return:.2f} |" in printed
-    assert main([*argv, "--inference", "one_step"]) == 0  # another mode, other numbers
-    assert f"{rows[1].mean_return:.2f} ± {rows[1].sem_return:.2f}" not in capsys.readouterr().out
+        assert f"| {row.level:g} | {row.mean_return:.2f} ± {row.sem_return:.2f} |" in adaptive
+    # under noise the other mode gives other numbers
+    assert f"| 1 | {rows[1].mean_return:.2f} ± {rows[1].sem_return:.2f} |" not in one_step
 
 
 def test_eval_defaults_to_the_env_train_recorded(tmp_path, capsys):
