@@ -340,11 +340,22 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
             failed.setdefault(mode, []).extend(
                 f"{task} k={level:g}" for level, met, _ in rows if not met
             )
-    return [
+    lines = [
         f"- **{mode}**: met at {met} of {checked} (task, level) pairs"
         + (f"; not met at {', '.join(failed[mode])}" if failed[mode] else "")
         for mode, (met, checked) in counts.items()
     ]
+    if not counts:
+        return lines
+    best = max(counts, key=lambda mode: counts[mode][0] / max(counts[mode][1], 1))
+    winners = [mode for mode, (met, checked) in counts.items() if met == checked]
+    verdict = (
+        f"**The goal is met by {', '.join(winners)}** on every (task, level) pair stored."
+        if winners
+        else f"**The goal is not met by any configuration** on the cells stored; {best} meets "
+        f"it at the most pairs ({counts[best][0]} of {counts[best][1]})."
+    )
+    return [verdict, "", *lines]
 
 
 PAIRED = ("DeCIL-adaptive", "DeCIL")

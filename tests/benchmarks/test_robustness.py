@@ -114,8 +114,15 @@ def test_goal_overview_names_every_task_and_level_that_fails():
             table[Key(task, method, "standard", None, "sensor", 1.0)] = _entry(value, 0.1)
             table[Key(task, method, "standard", None, "sensor", 0.0)] = _entry(10.0, 0.1)
     assert robustness.goal_overview(table, ["a", "b"]) == [
-        "- **DeCIL-filter**: met at 3 of 4 (task, level) pairs; not met at b k=1"
+        "**The goal is not met by any configuration** on the cells stored; DeCIL-filter meets "
+        "it at the most pairs (3 of 4).",
+        "",
+        "- **DeCIL-filter**: met at 3 of 4 (task, level) pairs; not met at b k=1",
     ]
+    table[Key("b", "DeCIL-filter", "standard", None, "sensor", 1.0)] = _entry(8.5, 0.1)
+    assert robustness.goal_overview(table, ["a", "b"])[0] == (
+        "**The goal is met by DeCIL-filter** on every (task, level) pair stored."
+    )
 
 
 def test_paired_differences_pair_each_seed_with_its_own_baseline():
