@@ -272,17 +272,19 @@ def _noise_scales(path: Path, policy: Any) -> tuple[Any, Any]:
     return obs_std, act_std
 
 
-def cmd_eval(args: argparse.Namespace) -> None:
-    if args.noise_scale is not None and args.noise_mode != "gaussian":
-        raise UsageError("--noise-scale scales Gaussian noise: add --noise-mode gaussian")
-    policy = load_policy(args.policy, device=args.device)
+def _eval_env(
+    args: argparse.Namespace, policy: ImitationPolicy
+) -> tuple[str, Callable[[int], gym.Env]]:
+    """The env ``eval`` runs on (``--env``, else the one recorded in the checkpoint, else
+    Intersection) and its ``make_env(seed)``, checked against the policy's spaces before any
+    episode runs."""
     env_name, source = args.env, ""
     if env_name is None:
         env_name, source = INTERSECTION_ID, " (the default)"
         if policy.env_id is not None:
             env_name, source = policy.env_id, " (recorded in the checkpoint)"
     make_env = _env_factory(env_name, _parse_kwargs(args.env_kwargs))
-    probe = make_env(args.seed)  # checks the spaces before any episode runs
+    probe = make_env(args.seed)
     try:
         with _naming_env(env_name, source):
             check_spaces_match(
@@ -293,6 +295,14 @@ def cmd_eval(args: argparse.Namespace) -> None:
             )
     finally:
         probe.close()
+    return env_name, make_env
+
+
+def cmd_eval(args: argparse.Namespace) -> None:
+    if args.noise_scale is not None and args.noise_mode != "gaussian":
+        raise UsageError("--noise-scale scales Gaussian noise: add --noise-mode gaussian")
+    policy = load_policy(args.policy, device=args.device)
+    env_name, make_env = _eval_env(args, policy)
     modes: list[str | None] = [None]  # None: the policy as loaded
     if args.inference is not None:
         if not isinstance(policy, DeCIL):
