@@ -157,12 +157,7 @@ def _train(
     trained it (``cell.method`` unless reused). With ``trained_dir``, the weights of an earlier
     cell with the same :func:`training_key`, trained at the same clean git commit, are loaded
     instead of trained again; new weights are stored there."""
-    n_frames = FRAME_STACKS.get(cell.method)
-    observation_space = env.observation_space
-    if n_frames is not None:
-        observation_space = stacked_space(env.observation_space, n_frames)
     variant = VARIANTS[cell.method]
-    policy = variant.build(cell, observation_space, env.action_space, seed=cell.seed)
     commit = clean_commit()
     stored = None if trained_dir is None else trained_dir / training_key(cell, quick)
     if stored is not None and commit is not None:
@@ -173,6 +168,11 @@ def _train(
             if isinstance(policy, DeCIL):
                 policy.set_inference(variant.kwargs.get("inference", "one_step"))
             return policy, meta["train_seconds"], meta["method"]
+    n_frames = FRAME_STACKS.get(cell.method)
+    observation_space = env.observation_space
+    if n_frames is not None:
+        observation_space = stacked_space(env.observation_space, n_frames)
+    policy = variant.build(cell, observation_space, env.action_space, seed=cell.seed)
     start = time.perf_counter()
     policy.learn_from_demos(
         demos if n_frames is None else stack_frames(demos, n_frames),
