@@ -27,6 +27,7 @@ from sb3_decil.policies import (
     StableBC,
     load_policy,
 )
+from sb3_decil.selection import Selection, select_by_heldout_error
 from sb3_decil.version import __version__
 
 register_envs()
@@ -48,6 +49,7 @@ __all__ = [
     "JointBC",
     "MOReL",
     "NoisyBC",
+    "Selection",
     "SensitivityRatio",
     "SpaceMismatchError",
     "StableBC",
@@ -56,6 +58,7 @@ __all__ = [
     "collect_demos",
     "decil_sensitivity_ratio",
     "load_policy",
+    "select_by_heldout_error",
     "make_expert",
     "sensitivity_ratio",
 ]

@@ -1,0 +1,58 @@
+"""Choose between policy configurations from the demos alone, by held-out action error.
+
+No rollouts: each candidate is trained on all but ``val_episodes`` demo episodes and scored on
+the held-out ones. The robustness study uses it to choose DeCIL's context noise per task
+(``benchmarks/results/context_noise_selection.md``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sb3_decil.data import Demos
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The candidate with the lowest held-out action error, and every candidate's error."""
+
+    best: str
+    errors: dict[str, float]
+
+
+def heldout_action_error(policy: Any, demos: Demos, action_scale: np.ndarray) -> float:
+    """Mean squared error of ``policy.predict`` on ``demos``' observations against their actions,
+    each action dim divided by ``action_scale`` (act_dim,). Every observation is scored on its
+    own, without a recurrent state (a filter mode acts as its one-step policy)."""
+    actions, _ = policy.predict(demos.observations.astype(np.float32), deterministic=True)
+    return float((((actions - demos.actions) / action_scale) ** 2).mean())
+
+
+def select_by_heldout_error(
+    candidates: Mapping[str, Callable[[], Any]],
+    demos: Demos,
+    val_episodes: int = 2,
+    seed: int | None = None,
+    **learn_kwargs: Any,
+) -> Selection:
+    """Train ``candidates[name]()`` (an untrained policy) on ``demos`` less ``val_episodes``
+    episodes (drawn with ``seed``: :meth:`Demos.split`) and return the one with the lowest
+    :func:`heldout_action_error` on the held-out episodes, in units of each action dim's std
+    over the training episodes (1 where that std is 0). ``learn_kwargs`` go to every
+    ``learn_from_demos`` (e.g. ``n_epochs``). Raises ValueError without candidates and
+    DemosError when ``val_episodes`` leaves no episode to train on."""
+    if not candidates:
+        raise ValueError("select_by_heldout_error needs at least one candidate")
+    train, held_out = demos.split(val_episodes, seed=seed)
+    std = train.actions.std(axis=0)
+    scale = np.where(std > 0, std, 1.0)
+    errors = {}
+    for name, build in candidates.items():
+        policy = build()
+        policy.learn_from_demos(train, **learn_kwargs)
+        errors[name] = heldout_action_error(policy, held_out, scale)
+    return Selection(best=min(errors, key=errors.__getitem__), errors=errors)

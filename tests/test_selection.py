@@ -1,0 +1,52 @@
+"""select_by_heldout_error: trains each candidate on the split, scores the held-out episodes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sb3_decil import BC, Demos, DemosError
+from sb3_decil.selection import heldout_action_error, select_by_heldout_error
+from tests.helpers import INTERSECTION_NETWORK
+
+
+def _bc(env, learning_rate: float):
+    return lambda: BC(
+        env.observation_space, env.action_space, seed=0, learning_rate=learning_rate,
+        **INTERSECTION_NETWORK,
+    )  # fmt: skip
+
+
+def test_picks_the_trained_candidate_over_an_untrained_one(intersection_env, intersection_demos):
+    # the frozen candidate comes first: a selection that ignored the errors would return it
+    candidates = {"frozen": _bc(intersection_env, 1e-12), "trained": _bc(intersection_env, 1e-3)}
+    selection = select_by_heldout_error(candidates, intersection_demos, seed=3, n_epochs=300)
+    assert selection.best == "trained"
+    assert selection.errors["trained"] < 0.5 * selection.errors["frozen"]
+    # the errors are those of the policies trained on the split, on its held-out episodes
+    train, held_out = intersection_demos.split(2, seed=3)
+    policy = candidates["trained"]()
+    policy.learn_from_demos(train, n_epochs=300)
+    expected = heldout_action_error(policy, held_out, train.actions.std(axis=0))
+    assert selection.errors["trained"] == pytest.approx(expected, rel=1e-6)
+    assert expected != pytest.approx(
+        heldout_action_error(policy, train, train.actions.std(axis=0)), rel=1e-3
+    )
+
+
+def test_an_action_dim_without_spread_is_scored_in_raw_units(intersection_env, intersection_demos):
+    actions = intersection_demos.actions.copy()
+    actions[:, 1] = 0.25  # constant in the demos: its std is 0
+    demos = Demos(
+        intersection_demos.observations, actions, intersection_demos.next_observations,
+        intersection_demos.episode_index,
+    )  # fmt: skip
+    selection = select_by_heldout_error({"bc": _bc(intersection_env, 1e-3)}, demos, n_epochs=5)
+    assert np.isfinite(selection.errors["bc"])
+
+
+def test_bad_arguments_raise_named_errors(intersection_demos):
+    with pytest.raises(ValueError, match="at least one candidate"):
+        select_by_heldout_error({}, intersection_demos)
+    with pytest.raises(DemosError, match="val_episodes"):
+        select_by_heldout_error({"bc": lambda: None}, intersection_demos, val_episodes=10)
