@@ -31,12 +31,16 @@ from typing import Any
 
 from benchmarks.common import RESULTS, Cell, RunCell, load_cells, run_study, study_parser
 from benchmarks.report import md_head, md_row
-from benchmarks.robustness import TASKS, VARIANTS, _demos_and_expert, _make_env
+from benchmarks.robustness import (
+    SELECTION_CHOICES,
+    TASKS,
+    VARIANTS,
+    _demos_and_expert,
+    _make_env,
+)
 from sb3_decil.selection import select_by_heldout_error
 
 DEFAULT_OUT = RESULTS / "context_noise_selection"
-CHOICES = ("DeCIL-adaptive", "DeCIL-adaptive-ctx0.2")
-"""The robustness rows whose trainings are compared (context noise 0 and 0.2)."""
 VAL_EPISODES = 2
 """Demo episodes held out of the 10 (1 of 3 with ``--quick``)."""
 
@@ -49,7 +53,7 @@ def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
     env.close()
     candidates = {
         name: functools.partial(VARIANTS[name].build, cell, *spaces, seed=cell.seed)
-        for name in CHOICES
+        for name in SELECTION_CHOICES
     }
     start = time.perf_counter()
     selection = select_by_heldout_error(
@@ -71,11 +75,6 @@ def plan(tasks: tuple[str, ...], seeds: int) -> list[Cell]:
     return [Cell(task, "DeCIL-select", "standard", seed) for seed in range(seeds) for task in tasks]
 
 
-def choices(cell_dir: Path) -> dict[tuple[str, int], str]:
-    """``{(task, seed): chosen robustness row}`` of the cells stored in ``cell_dir``."""
-    return {(c["cell"]["task"], c["cell"]["seed"]): c["chosen"] for c in load_cells(cell_dir)}
-
-
 def write_report(out: Path) -> Path | None:
     cells = load_cells(out / "cells")
     if not cells:
@@ -87,10 +86,10 @@ def write_report(out: Path) -> Path | None:
         "docstring gives the protocol). Held-out action MSE in units of each action dim's std",
         f"over the training episodes; {VAL_EPISODES} of the 10 demo episodes held out.",
         "",
-        *md_head("task", "seed", *(f"error, {name}" for name in CHOICES), "chosen"),
+        *md_head("task", "seed", *(f"error, {name}" for name in SELECTION_CHOICES), "chosen"),
     ]
     for c in sorted(cells, key=lambda c: (TASKS.index(c["cell"]["task"]), c["cell"]["seed"])):
-        errors = (f"{c['errors'][name]:.4f}" for name in CHOICES)
+        errors = (f"{c['errors'][name]:.4f}" for name in SELECTION_CHOICES)
         lines.append(md_row(c["cell"]["task"], str(c["cell"]["seed"]), *errors, c["chosen"]))
     out.mkdir(parents=True, exist_ok=True)
     path = out.parent / "context_noise_selection.md"

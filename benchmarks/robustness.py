@@ -105,6 +105,13 @@ SUMMARY_LEVELS = (1.0, 2.0)
 """Sensor levels the report shows side by side for every task, after the goal overview."""
 EXPERT = "Expert"
 METHODS = (EXPERT, *VARIANTS)
+SELECTION_CHOICES = ("DeCIL-adaptive", "DeCIL-adaptive-ctx0.2")
+"""The rows whose trainings (context noise 0 and 0.2) the SELECTED row chooses between."""
+SELECTED = "DeCIL-adaptive-select"
+"""A row of the report only, not a trained method: for each (task, seed), the cell of the
+SELECTION_CHOICES row whose training :mod:`benchmarks.context_noise_selection`
+chose from held-out demos, no rollout (the same weights and episodes as that cell)."""
+REPORTED = (*METHODS, SELECTED)
 
 
 def _make_env(task: str):
@@ -332,7 +339,7 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
     failed: dict[str, list[str]] = {}
     counts: dict[str, list[int]] = {}
     for task in tasks:
-        methods = [m for m in METHODS if any(k.task == task and k.method == m for k in table)]
+        methods = [m for m in REPORTED if any(k.task == task and k.method == m for k in table)]
         for mode, rows in goal_verdicts(table, task, methods).items():
             count = counts.setdefault(mode, [0, 0])
             count[0] += sum(met for _, met, _ in rows)
@@ -430,7 +437,7 @@ def level_summary(
 ) -> list[str]:
     """Markdown table of the sensor block at ``level``: a row per method, a column per task
     (headed with ``seeds[task]``, its :func:`seeds_label`); "–" where a cell is missing."""
-    methods = [m for m in METHODS if any(k.method == m for k in table)]
+    methods = [m for m in REPORTED if any(k.method == m for k in table)]
     lines = md_head("method", *(f"{task} ({seeds[task]})" for task in tasks))
     for method in methods:
         entries = [
@@ -444,11 +451,32 @@ def level_summary(
     return lines
 
 
+def selected_cells(
+    cells: list[dict[str, Any]], chosen: dict[tuple[str, int], str]
+) -> list[dict[str, Any]]:
+    """The :data:`SELECTED` row's cells: for each ``(task, seed): method`` of ``chosen`` whose
+    cell is stored, a copy of that cell under the name SELECTED, with ``selected_from``."""
+    stored = {(c["cell"]["task"], c["cell"]["method"], c["cell"]["seed"]): c for c in cells}
+    return [
+        {
+            **stored[task, method, seed],
+            "cell": {**stored[task, method, seed]["cell"], "method": SELECTED},
+            "selected_from": method,
+        }
+        for (task, seed), method in sorted(chosen.items())
+        if (task, method, seed) in stored
+    ]
+
+
 def write_report(out: Path) -> Path:
     """robustness.md (the goal overview, then a table per task and block with its goal check),
-    robustness.csv and robustness.png beside ``out`` from the cells in ``out/cells``; returns
-    the markdown's path."""
+    robustness.csv and robustness.png beside ``out`` from the cells in ``out/cells`` (and the
+    :data:`SELECTED` row from the choices stored in ``out/../context_noise_selection/cells``);
+    returns the markdown's path."""
     cells = load_cells(out / "cells")
+    selections = load_cells(out.parent / "context_noise_selection" / "cells")
+    chosen = {(c["cell"]["task"], c["cell"]["seed"]): c["chosen"] for c in selections}
+    cells += selected_cells(cells, chosen)
     table = aggregate(cells)
     tasks = [t for t in TASKS if any(c["cell"]["task"] == t for c in cells)]
     lines = [
@@ -460,7 +488,9 @@ def write_report(out: Path) -> Path:
         "MetaWorld cells add the success rate in brackets, at the final step / at any step (on",
         "door-open the expert opens the door but does not hold it open at step 500: its final-step",
         "rate is 0 at a clean return of 4450). Sensor / actuator levels are multiples of each dim's",
-        "demo std; mix levels are the paper's mixing fractions.",
+        "demo std; mix levels are the paper's mixing fractions. Row DeCIL-adaptive-select is no",
+        "new training: per seed, the DeCIL-adaptive or DeCIL-adaptive-ctx0.2 cell whose context",
+        "noise the held-out demos chose (`benchmarks/results/context_noise_selection.md`).",
         "",
         "## The goal (sensor block, every task)",
         "",
@@ -491,7 +521,7 @@ def write_report(out: Path) -> Path:
         "",
     ]
     for task in tasks:
-        methods = [m for m in METHODS if any(k.task == task and k.method == m for k in table)]
+        methods = [m for m in REPORTED if any(k.task == task and k.method == m for k in table)]
         lines += [f"## {task} ({seeds[task]})", ""]
         for block, levels in BLOCKS.items():
             lines += [f"### {block}", "", *md_head("method", *(f"{x:g}" for x in levels))]
@@ -522,8 +552,8 @@ PLOTTED = (
 since door-open's final-step rate is 0 for every method, the expert included)."""
 
 
-_COLORS = (*(f"C{i}" for i in range(10)), "black", "lime")
-"""A color per method in METHODS order (matplotlib's ten, then two more)."""
+_COLORS = (*(f"C{i}" for i in range(10)), "black", "lime", "magenta")
+"""A color per method in REPORTED order (matplotlib's ten, then three more)."""
 
 
 def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
@@ -540,7 +570,7 @@ def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
                 axis.axis("off")
                 axis.text(0.5, 0.5, f"{task}: no success signal", ha="center", fontsize=8)
                 continue
-            for method in METHODS:
+            for method in REPORTED:
                 points = sorted(
                     (k.level, v) for k, v in table.items()
                     if k.task == task and k.method == method and k.mode == block
@@ -556,15 +586,15 @@ def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
                 axis.errorbar(
                     levels, values, yerr=errors, marker="o", markersize=3, capsize=2,
                     label=method, linestyle="--" if method == EXPERT else "-",
-                    color=_COLORS[METHODS.index(method) % len(_COLORS)],
+                    color=_COLORS[REPORTED.index(method) % len(_COLORS)],
                 )  # fmt: skip
             name = "success (any step)" if quantity == "success" else quantity
             axis.set_title(f"{task}: {name}, {block} noise", fontsize=8)
             axis.set_xlabel(f"{block} noise (x demo std)", fontsize=8)
-    legend = {}  # one entry per method over every panel, in METHODS order
+    legend = {}  # one entry per method over every panel, in REPORTED order
     for axis in axes.flat:
         legend.update(zip(*reversed(axis.get_legend_handles_labels()), strict=True))
-    names = [m for m in METHODS if m in legend]
+    names = [m for m in REPORTED if m in legend]
     figure.legend(
         [legend[m] for m in names], names, loc="lower center", ncol=len(names), fontsize=7
     )

@@ -169,3 +169,34 @@ def test_level_summary_has_a_column_per_task_and_marks_missing_cells():
     # Intersection reports no success; MetaWorld adds the final-step / any-step success rates
     assert lines[2] == "| BC | 9.00 ± 0.50 | 1000.00 ± 20.00 (0.25 / 0.75) |"
     assert lines[3] == "| DeCIL | – | – |"
+
+
+def test_the_select_row_copies_the_cell_of_the_row_chosen_per_seed(tmp_path):
+    def cell(method, seed, value):
+        rows = [{"level": 0.0, "mean_return": value, "sem_return": 0.5, "success_any": float("nan"),
+                 "success_final": float("nan"), "n_episodes": 3, "episodes_per_s": 1.0}]  # fmt: skip
+        return {"cell": {"task": "intersection", "method": method, "normalization": "standard",
+                         "seed": seed, "sigma": None}, "evaluations": {"sensor": rows}}  # fmt: skip
+
+    a, ctx = robustness.SELECTION_CHOICES
+    cells = [cell(a, 0, 1.0), cell(ctx, 0, 2.0), cell(a, 1, 3.0), cell(ctx, 1, 4.0)]
+    chosen = {("intersection", 0): ctx, ("intersection", 1): a, ("intersection", 2): a}
+    selected = robustness.selected_cells(cells, chosen)
+    assert [(c["cell"]["method"], c["cell"]["seed"], c["selected_from"]) for c in selected] == [
+        (robustness.SELECTED, 0, ctx),
+        (robustness.SELECTED, 1, a),
+    ]  # seed 2's chosen cell is not stored: left out
+    assert [c["evaluations"]["sensor"][0]["mean_return"] for c in selected] == [2.0, 3.0]
+    assert cells[1]["cell"]["method"] == ctx  # the stored cells are not renamed
+
+    import json
+
+    for directory, stored in (("robustness/cells", cells), ("context_noise_selection/cells", [])):
+        (tmp_path / directory).mkdir(parents=True)
+        for i, c in enumerate(stored):
+            (tmp_path / directory / f"{i}.json").write_text(json.dumps(c))
+    for (task, seed), method in chosen.items():
+        selection = {"cell": {"task": task, "seed": seed}, "chosen": method, "errors": {}}
+        (tmp_path / f"context_noise_selection/cells/{seed}.json").write_text(json.dumps(selection))
+    report = robustness.write_report(tmp_path / "robustness").read_text()
+    assert f"| {robustness.SELECTED} | 2.50 ± 0.50 |" in report  # seeds 0 and 1: (2 + 3) / 2
