@@ -55,6 +55,19 @@ def test_sensor_noise_example_runs_and_the_adaptive_filter_helps(capsys):
     assert adaptive[2] > one_step[2] + 0.5, returns
 
 
+def test_selection_example_runs_and_scores_both_candidates(capsys):
+    """The second block of "Sensor noise": both candidates trained and scored, the lower chosen."""
+    text = README.read_text().split("## Sensor noise", 1)[1].split("\n## ", 1)[0]
+    code = re.findall(r"```python\n(.*?)```", text, flags=re.S)[1]
+    namespace = {"__name__": "__readme__"}
+    exec(compile(code, "README selection", "exec"), namespace)
+    selection = namespace["selection"]
+    assert set(selection.errors) == {"context_noise_std=0.0", "context_noise_std=0.2"}
+    assert selection.best == min(selection.errors, key=selection.errors.get)
+    assert selection.errors["context_noise_std=0.0"] != selection.errors["context_noise_std=0.2"]
+    assert capsys.readouterr().out.startswith(selection.best)
+
+
 def test_two_commands_are_the_make_targets():
     text = README.read_text()
     makefile = (README.parent / "Makefile").read_text()
