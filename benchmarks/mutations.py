@@ -207,6 +207,20 @@ MUTATIONS = (
         "                pass",
         ("tests/benchmarks/test_robustness.py::test_cells_with_the_same_training_share_its_weights",),
     ),
+    Mutation(
+        "held-out selection returns the first candidate, whatever its error",
+        "sb3_decil/selection.py",
+        "    return Selection(best=min(errors, key=errors.__getitem__), errors=errors)",
+        "    return Selection(best=next(iter(errors)), errors=errors)",
+        ("tests/test_selection.py::test_picks_the_trained_candidate_over_an_untrained_one",),
+    ),
+    Mutation(
+        "held-out selection scores the candidates on their training episodes",
+        "sb3_decil/selection.py",
+        "        errors[name] = heldout_action_error(policy, held_out, scale)",
+        "        errors[name] = heldout_action_error(policy, train, scale)",
+        ("tests/test_selection.py::test_picks_the_trained_candidate_over_an_untrained_one",),
+    ),
 )  # fmt: skip
 
 
