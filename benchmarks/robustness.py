@@ -347,20 +347,24 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
             failed.setdefault(mode, []).extend(
                 f"{task} k={level:g}" for level, met, _ in rows if not met
             )
+    if not counts:
+        return []
+    pairs = max(checked for _, checked in counts.values())
     lines = [
         f"- **{mode}**: met at {met} of {checked} (task, level) pairs"
+        + (f" (it has cells at {checked} of the {pairs} pairs only)" if checked < pairs else "")
         + (f"; not met at {', '.join(failed[mode])}" if failed[mode] else "")
         for mode, (met, checked) in counts.items()
     ]
-    if not counts:
-        return lines
-    best = max(counts, key=lambda mode: counts[mode][0] / max(counts[mode][1], 1))
-    winners = [mode for mode, (met, checked) in counts.items() if met == checked]
+    # a configuration is judged only where it has cells at every pair: fewer cells, fewer fails
+    complete = {mode: met for mode, (met, checked) in counts.items() if checked == pairs}
+    best = max(complete, key=complete.__getitem__)
+    winners = [mode for mode, met in complete.items() if met == pairs]
     verdict = (
         f"**The goal is met by {', '.join(winners)}** on every (task, level) pair stored."
         if winners
-        else f"**The goal is not met by any configuration** on the cells stored; {best} meets "
-        f"it at the most pairs ({counts[best][0]} of {counts[best][1]})."
+        else "**The goal is not met by any configuration** with cells at every (task, level) "
+        f"pair; {best} meets it at the most pairs ({complete[best]} of {pairs})."
     )
     return [verdict, "", *lines]
 

@@ -114,14 +114,24 @@ def test_goal_overview_names_every_task_and_level_that_fails():
             table[Key(task, method, "standard", None, "sensor", 1.0)] = _entry(value, 0.1)
             table[Key(task, method, "standard", None, "sensor", 0.0)] = _entry(10.0, 0.1)
     assert robustness.goal_overview(table, ["a", "b"]) == [
-        "**The goal is not met by any configuration** on the cells stored; DeCIL-filter meets "
-        "it at the most pairs (3 of 4).",
+        "**The goal is not met by any configuration** with cells at every (task, level) pair; "
+        "DeCIL-filter meets it at the most pairs (3 of 4).",
         "",
         "- **DeCIL-filter**: met at 3 of 4 (task, level) pairs; not met at b k=1",
     ]
     table[Key("b", "DeCIL-filter", "standard", None, "sensor", 1.0)] = _entry(8.5, 0.1)
     assert robustness.goal_overview(table, ["a", "b"])[0] == (
         "**The goal is met by DeCIL-filter** on every (task, level) pair stored."
+    )
+    # a configuration with cells on task a only meets the goal there, and is not the verdict
+    for level in (0.0, 1.0):
+        table[Key("a", "DeCIL-adaptive", "standard", None, "sensor", level)] = _entry(10.0, 0.1)
+    table[Key("b", "DeCIL-filter", "standard", None, "sensor", 1.0)] = _entry(7.0, 0.1)
+    overview = robustness.goal_overview(table, ["a", "b"])
+    assert overview[0].startswith("**The goal is not met by any configuration** with cells")
+    assert overview[-1] == (
+        "- **DeCIL-adaptive**: met at 2 of 2 (task, level) pairs (it has cells at 2 of the 4 "
+        "pairs only)"
     )
 
 
