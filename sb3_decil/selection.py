@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from sb3_decil.data import Demos
+from sb3_decil.data.demos import as_demos
 
 
 @dataclass(frozen=True)
@@ -34,25 +35,32 @@ def heldout_action_error(policy: Any, demos: Demos, action_scale: np.ndarray) ->
 
 def select_by_heldout_error(
     candidates: Mapping[str, Callable[[], Any]],
-    demos: Demos,
+    demos: Demos | Any,
     val_episodes: int = 2,
     seed: int | None = None,
     **learn_kwargs: Any,
 ) -> Selection:
-    """Train ``candidates[name]()`` (an untrained policy) on ``demos`` less ``val_episodes``
+    """Train ``candidates[name]()`` (an untrained policy) on ``demos`` (Demos or imitation
+    data) less ``val_episodes``
     episodes (drawn with ``seed``: :meth:`Demos.split`) and return the one with the lowest
     :func:`heldout_action_error` on the held-out episodes, in units of each action dim's std
     over the training episodes (1 where that std is 0). ``learn_kwargs`` go to every
-    ``learn_from_demos`` (e.g. ``n_epochs``). Raises ValueError without candidates and
-    DemosError when ``val_episodes`` leaves no episode to train on."""
+    ``learn_from_demos`` (e.g. ``n_epochs``). Raises ValueError without candidates, DemosError
+    when ``val_episodes`` leaves no episode to train on, and TypeError for a candidate that
+    builds no policy (nothing with ``learn_from_demos`` and ``predict``)."""
     if not candidates:
         raise ValueError("select_by_heldout_error needs at least one candidate")
-    train, held_out = demos.split(val_episodes, seed=seed)
+    train, held_out = as_demos(demos).split(val_episodes, seed=seed)
     std = train.actions.std(axis=0)
     scale = np.where(std > 0, std, 1.0)
     errors = {}
     for name, build in candidates.items():
         policy = build()
+        if not (hasattr(policy, "learn_from_demos") and hasattr(policy, "predict")):
+            raise TypeError(
+                f"candidate {name!r} built a {type(policy).__name__}, not a policy with "
+                "learn_from_demos and predict (pass a function that returns an untrained policy)"
+            )
         policy.learn_from_demos(train, **learn_kwargs)
         errors[name] = heldout_action_error(policy, held_out, scale)
     return Selection(best=min(errors, key=errors.__getitem__), errors=errors)

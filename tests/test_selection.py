@@ -50,3 +50,7 @@ def test_bad_arguments_raise_named_errors(intersection_demos):
         select_by_heldout_error({}, intersection_demos)
     with pytest.raises(DemosError, match="val_episodes"):
         select_by_heldout_error({"bc": lambda: None}, intersection_demos, val_episodes=10)
+    with pytest.raises(TypeError, match="candidate 'bc' built a NoneType"):
+        select_by_heldout_error({"bc": lambda: None}, intersection_demos)
+    with pytest.raises(TypeError, match="demos must be"):
+        select_by_heldout_error({"bc": lambda: None}, {"obs": [1.0]})
