@@ -18,6 +18,9 @@ Methods that differ only at run time train the same weights (BC+EMA0.5 is BC's t
 DeCIL-adaptive DeCIL's, DeCIL-adaptive-ctx0.2 DeCIL-filter's): run from a clean git checkout,
 the first of them stores its weights under ``<out>/trained/`` (not committed) and the others
 load them; each cell's ``trained_by`` names the method whose cell trained its weights.
+
+The report adds the row DeCIL-adaptive-select (:data:`SELECTED`) from the choices that
+``python -m benchmarks.context_noise_selection run`` stores for the same tasks and seeds.
 """
 
 from __future__ import annotations
