@@ -61,6 +61,7 @@ def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
         demos,
         val_episodes=1 if quick else VAL_EPISODES,
         seed=cell.seed,
+        refit=False,  # the robustness cells hold the trainings on all 10 demos
         n_epochs=20 if quick else None,
     )
     return {

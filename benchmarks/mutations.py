@@ -210,8 +210,8 @@ MUTATIONS = (
     Mutation(
         "held-out selection returns the first candidate, whatever its error",
         "sb3_decil/selection.py",
-        "    return Selection(best=min(errors, key=errors.__getitem__), errors=errors)",
-        "    return Selection(best=next(iter(errors)), errors=errors)",
+        "    best = min(errors, key=errors.__getitem__)",
+        "    best = next(iter(errors))",
         ("tests/test_selection.py::test_picks_the_trained_candidate_over_an_untrained_one",),
     ),
     Mutation(

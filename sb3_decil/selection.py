@@ -19,10 +19,12 @@ from sb3_decil.data.demos import as_demos
 
 @dataclass(frozen=True)
 class Selection:
-    """The candidate with the lowest held-out action error, and every candidate's error."""
+    """The candidate with the lowest held-out action error, every candidate's error, and (with
+    ``refit``) the best candidate trained on all the demos, else None."""
 
     best: str
     errors: dict[str, float]
+    policy: Any = None
 
 
 def heldout_action_error(policy: Any, demos: Demos, action_scale: np.ndarray) -> float:
@@ -38,14 +40,16 @@ def select_by_heldout_error(
     demos: Demos | Any,
     val_episodes: int = 2,
     seed: int | None = None,
+    refit: bool = True,
     **learn_kwargs: Any,
 ) -> Selection:
     """Train ``candidates[name]()`` (an untrained policy) on ``demos`` (Demos or imitation
-    data) less ``val_episodes``
-    episodes (drawn with ``seed``: :meth:`Demos.split`) and return the one with the lowest
-    :func:`heldout_action_error` on the held-out episodes, in units of each action dim's std
-    over the training episodes (1 where that std is 0). ``learn_kwargs`` go to every
-    ``learn_from_demos`` (e.g. ``n_epochs``). Raises ValueError without candidates, DemosError
+    data) less ``val_episodes`` episodes (drawn with ``seed``: :meth:`Demos.split`) and choose
+    the one with the lowest :func:`heldout_action_error` on the held-out episodes, in units of
+    each action dim's std over the training episodes (1 where that std is 0). With ``refit``
+    (default) a fresh build of the chosen one is trained on all of ``demos`` and returned as
+    ``Selection.policy``. ``learn_kwargs`` go to every ``learn_from_demos`` (e.g.
+    ``n_epochs``). Raises ValueError without candidates, DemosError
     when ``val_episodes`` leaves no episode to train on, and TypeError for a candidate that
     builds no policy (nothing with ``learn_from_demos`` and ``predict``)."""
     if not candidates:
@@ -54,13 +58,23 @@ def select_by_heldout_error(
     std = train.actions.std(axis=0)
     scale = np.where(std > 0, std, 1.0)
     errors = {}
-    for name, build in candidates.items():
-        policy = build()
-        if not (hasattr(policy, "learn_from_demos") and hasattr(policy, "predict")):
-            raise TypeError(
-                f"candidate {name!r} built a {type(policy).__name__}, not a policy with "
-                "learn_from_demos and predict (pass a function that returns an untrained policy)"
-            )
-        policy.learn_from_demos(train, **learn_kwargs)
+    for name in candidates:
+        policy = _trained(candidates, name, train, learn_kwargs)
         errors[name] = heldout_action_error(policy, held_out, scale)
-    return Selection(best=min(errors, key=errors.__getitem__), errors=errors)
+    best = min(errors, key=errors.__getitem__)
+    policy = _trained(candidates, best, as_demos(demos), learn_kwargs) if refit else None
+    return Selection(best=best, errors=errors, policy=policy)
+
+
+def _trained(
+    candidates: Mapping[str, Callable[[], Any]], name: str, demos: Demos, learn_kwargs: Any
+) -> Any:
+    """A fresh build of ``candidates[name]`` trained on ``demos``; TypeError if it is no policy."""
+    policy = candidates[name]()
+    if not (hasattr(policy, "learn_from_demos") and hasattr(policy, "predict")):
+        raise TypeError(
+            f"candidate {name!r} built a {type(policy).__name__}, not a policy with "
+            "learn_from_demos and predict (pass a function that returns an untrained policy)"
+        )
+    policy.learn_from_demos(demos, **learn_kwargs)
+    return policy

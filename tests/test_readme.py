@@ -66,6 +66,9 @@ def test_selection_example_runs_and_scores_both_candidates(capsys):
     assert selection.best == min(selection.errors, key=selection.errors.get)
     assert selection.errors["context_noise_std=0.0"] != selection.errors["context_noise_std=0.2"]
     assert capsys.readouterr().out.startswith(selection.best)
+    chosen = float(selection.best.split("=")[1])
+    assert namespace["policy"].hyperparameters.context_noise_std == chosen
+    assert namespace["policy"].hyperparameters.inference == "adaptive_filter"
 
 
 def test_two_commands_are_the_make_targets():

@@ -7,7 +7,7 @@ import pytest
 
 from sb3_decil import BC, Demos, DemosError
 from sb3_decil.selection import heldout_action_error, select_by_heldout_error
-from tests.helpers import INTERSECTION_NETWORK
+from tests.helpers import INTERSECTION_NETWORK, assert_same_training
 
 
 def _bc(env, learning_rate: float):
@@ -22,6 +22,10 @@ def test_picks_the_trained_candidate_over_an_untrained_one(intersection_env, int
     candidates = {"frozen": _bc(intersection_env, 1e-12), "trained": _bc(intersection_env, 1e-3)}
     selection = select_by_heldout_error(candidates, intersection_demos, seed=3, n_epochs=300)
     assert selection.best == "trained"
+    # refit: a fresh build of the chosen candidate, trained on all the demos
+    on_all = candidates["trained"]()
+    on_all.learn_from_demos(intersection_demos, n_epochs=300)
+    assert_same_training(selection.policy, on_all)
     assert selection.errors["trained"] < 0.5 * selection.errors["frozen"]
     # the errors are those of the policies trained on the split, on its held-out episodes
     train, held_out = intersection_demos.split(2, seed=3)
@@ -41,8 +45,10 @@ def test_an_action_dim_without_spread_is_scored_in_raw_units(intersection_env, i
         intersection_demos.observations, actions, intersection_demos.next_observations,
         intersection_demos.episode_index,
     )  # fmt: skip
-    selection = select_by_heldout_error({"bc": _bc(intersection_env, 1e-3)}, demos, n_epochs=5)
-    assert np.isfinite(selection.errors["bc"])
+    selection = select_by_heldout_error(
+        {"bc": _bc(intersection_env, 1e-3)}, demos, refit=False, n_epochs=5
+    )
+    assert np.isfinite(selection.errors["bc"]) and selection.policy is None
 
 
 def test_bad_arguments_raise_named_errors(intersection_demos):
