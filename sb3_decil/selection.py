@@ -67,7 +67,10 @@ def select_by_heldout_error(
 
 
 def _trained(
-    candidates: Mapping[str, Callable[[], Any]], name: str, demos: Demos, learn_kwargs: Any
+    candidates: Mapping[str, Callable[[], Any]],
+    name: str,
+    demos: Demos,
+    learn_kwargs: Mapping[str, Any],
 ) -> Any:
     """A fresh build of ``candidates[name]`` trained on ``demos``; TypeError if it is no policy."""
     policy = candidates[name]()
