@@ -210,7 +210,7 @@ MUTATIONS = (
     Mutation(
         "held-out selection returns the first candidate, whatever its error",
         "sb3_decil/selection.py",
-        "    best = min(errors, key=errors.__getitem__)",
+        "    best = min(errors, key=lambda name: errors[name] if np.isfinite(errors[name]) else np.inf)",
         "    best = next(iter(errors))",
         ("tests/test_selection.py::test_picks_the_trained_candidate_over_an_untrained_one",),
     ),

@@ -353,21 +353,34 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
     if not counts:
         return []
     pairs = max(checked for _, checked in counts.values())
+    if pairs == 0:
+        return ["No (task, level) pair has BC's cells to check the goal against yet."]
     lines = [
-        f"- **{mode}**: met at {met} of {checked} (task, level) pairs"
+        f"- **{mode}**"
+        + (
+            " (chooses its training per task from the demos: not in the verdict)"
+            if mode == SELECTED
+            else ""
+        )
+        + f": met at {met} of {checked} (task, level) pairs"
         + (f" (it has cells at {checked} of the {pairs} pairs only)" if checked < pairs else "")
         + (f"; not met at {', '.join(failed[mode])}" if failed[mode] else "")
         for mode, (met, checked) in counts.items()
     ]
-    # a configuration is judged only where it has cells at every pair: fewer cells, fewer fails
-    complete = {mode: met for mode, (met, checked) in counts.items() if checked == pairs}
+    # a configuration is judged only where it has cells at every pair (fewer cells, fewer
+    # fails); SELECTED sets its training per task, so it is no fixed configuration
+    complete = {
+        mode: met
+        for mode, (met, checked) in counts.items()
+        if checked == pairs and mode != SELECTED
+    }
     best = max(complete, key=complete.__getitem__)
     winners = [mode for mode, met in complete.items() if met == pairs]
     verdict = (
         f"**The goal is met by {', '.join(winners)}** on every (task, level) pair stored."
         if winners
-        else "**The goal is not met by any configuration** with cells at every (task, level) "
-        f"pair; {best} meets it at the most pairs ({complete[best]} of {pairs})."
+        else "**The goal is not met by any fixed configuration** with cells at every (task, "
+        f"level) pair; {best} meets it at the most pairs ({complete[best]} of {pairs})."
     )
     return [verdict, "", *lines]
 
@@ -483,6 +496,9 @@ def write_report(out: Path) -> Path:
     cells = load_cells(out / "cells")
     selections = load_cells(out.parent / "context_noise_selection" / "cells")
     chosen = {(c["cell"]["task"], c["cell"]["seed"]): c["chosen"] for c in selections}
+    unknown = {key: method for key, method in chosen.items() if method not in SELECTION_CHOICES}
+    if unknown:
+        raise ValueError(f"selection cells chose rows outside {SELECTION_CHOICES}: {unknown}")
     cells += selected_cells(cells, chosen)
     table = aggregate(cells)
     tasks = [t for t in TASKS if any(c["cell"]["task"] == t for c in cells)]
@@ -497,7 +513,9 @@ def write_report(out: Path) -> Path:
         "rate is 0 at a clean return of 4450). Sensor / actuator levels are multiples of each dim's",
         "demo std; mix levels are the paper's mixing fractions. Row DeCIL-adaptive-select is no",
         "new training: per seed, the DeCIL-adaptive or DeCIL-adaptive-ctx0.2 cell whose context",
-        "noise the held-out demos chose (`benchmarks/results/context_noise_selection.md`).",
+        "noise the held-out demos chose (`benchmarks/results/context_noise_selection.md`). Its",
+        "rule was designed after seeing both rows on Intersection and on seed 1 of",
+        "button-press-topdown and coffee-pull (`benchmarks/results/robustness_notes.md`).",
         "",
         "## The goal (sensor block, every task)",
         "",
@@ -559,6 +577,8 @@ PLOTTED = (
 since door-open's final-step rate is 0 for every method, the expert included)."""
 
 
+LINE_STYLES = {EXPERT: "--", SELECTED: ":"}
+"""Dashed: the expert; dotted: the SELECTED row, drawn over the row it copies per seed."""
 _COLORS = (*(f"C{i}" for i in range(10)), "black", "lime", "magenta")
 """A color per method in REPORTED order (matplotlib's ten, then three more)."""
 
@@ -592,7 +612,7 @@ def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
                     values, errors = [entry.success_any for _, entry in points], None
                 axis.errorbar(
                     levels, values, yerr=errors, marker="o", markersize=3, capsize=2,
-                    label=method, linestyle="--" if method == EXPERT else "-",
+                    label=method, linestyle=LINE_STYLES.get(method, "-"),
                     color=_COLORS[REPORTED.index(method) % len(_COLORS)],
                 )  # fmt: skip
             name = "success (any step)" if quantity == "success" else quantity

@@ -29,8 +29,11 @@ class Selection:
 
 def heldout_action_error(policy: Any, demos: Demos, action_scale: np.ndarray) -> float:
     """Mean squared error of ``policy.predict`` on ``demos``' observations against their actions,
-    each action dim divided by ``action_scale`` (act_dim,). Every observation is scored on its
-    own, without a recurrent state (a filter mode acts as its one-step policy)."""
+    each action dim divided by ``action_scale`` (act_dim,) first: with the actions' std as the
+    scale, 1 is as far off as always predicting their mean. Every observation is scored on its
+    own, without a recurrent state: a DeCIL filter mode is scored as its one-step policy, so
+    this cannot tell run-time modes of one training apart. Predictions are clipped to the
+    action space, the demo actions are not."""
     actions, _ = policy.predict(demos.observations.astype(np.float32), deterministic=True)
     return float((((actions - demos.actions) / action_scale) ** 2).mean())
 
@@ -44,25 +47,28 @@ def select_by_heldout_error(
     **learn_kwargs: Any,
 ) -> Selection:
     """Train ``candidates[name]()`` (an untrained policy) on ``demos`` (Demos or imitation
-    data) less ``val_episodes`` episodes (drawn with ``seed``: :meth:`Demos.split`) and choose
-    the one with the lowest :func:`heldout_action_error` on the held-out episodes, in units of
-    each action dim's std over the training episodes (1 where that std is 0). With ``refit``
-    (default) a fresh build of the chosen one is trained on all of ``demos`` and returned as
-    ``Selection.policy``. ``learn_kwargs`` go to every ``learn_from_demos`` (e.g.
-    ``n_epochs``). Raises ValueError without candidates, DemosError
-    when ``val_episodes`` leaves no episode to train on, and TypeError for a candidate that
-    builds no policy (nothing with ``learn_from_demos`` and ``predict``)."""
+    data) less ``val_episodes`` held-out episodes and choose the one with the lowest
+    :func:`heldout_action_error` on those, scaled by each action dim's std over the training
+    episodes (1 where that std is 0). A non-finite error never wins; a tie goes to the first
+    candidate. ``seed`` draws the held-out episodes (None: the last ones, :meth:`Demos.split`);
+    each candidate's own ``seed`` sets its training. With ``refit`` (default) a fresh build of
+    the chosen one is trained on all of ``demos`` and returned as ``Selection.policy``.
+    ``learn_kwargs`` go to every ``learn_from_demos`` (e.g. ``n_epochs``). Raises ValueError
+    without candidates, DemosError unless 1 <= ``val_episodes`` < the number of episodes, and
+    TypeError for a candidate that builds no policy (nothing with ``learn_from_demos`` and
+    ``predict``)."""
     if not candidates:
         raise ValueError("select_by_heldout_error needs at least one candidate")
-    train, held_out = as_demos(demos).split(val_episodes, seed=seed)
+    demos = as_demos(demos)
+    train, held_out = demos.split(val_episodes, seed=seed)
     std = train.actions.std(axis=0)
     scale = np.where(std > 0, std, 1.0)
     errors = {}
     for name in candidates:
         policy = _trained(candidates, name, train, learn_kwargs)
         errors[name] = heldout_action_error(policy, held_out, scale)
-    best = min(errors, key=errors.__getitem__)
-    policy = _trained(candidates, best, as_demos(demos), learn_kwargs) if refit else None
+    best = min(errors, key=lambda name: errors[name] if np.isfinite(errors[name]) else np.inf)
+    policy = _trained(candidates, best, demos, learn_kwargs) if refit else None
     return Selection(best=best, errors=errors, policy=policy)
 
 

@@ -60,3 +60,18 @@ def test_bad_arguments_raise_named_errors(intersection_demos):
         select_by_heldout_error({"bc": lambda: None}, intersection_demos)
     with pytest.raises(TypeError, match="demos must be"):
         select_by_heldout_error({"bc": lambda: None}, {"obs": [1.0]})
+
+
+def test_a_candidate_whose_error_is_not_finite_is_never_chosen(
+    intersection_env, intersection_demos
+):
+    class Diverged:  # a policy whose training blew up: NaN actions
+        def learn_from_demos(self, demos, **kwargs):
+            pass
+
+        def predict(self, observation, deterministic=True):
+            return np.full((len(observation), 2), np.nan), None
+
+    candidates = {"diverged": Diverged, "trained": _bc(intersection_env, 1e-3)}
+    selection = select_by_heldout_error(candidates, intersection_demos, refit=False, n_epochs=50)
+    assert np.isnan(selection.errors["diverged"]) and selection.best == "trained"

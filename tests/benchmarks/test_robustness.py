@@ -114,8 +114,8 @@ def test_goal_overview_names_every_task_and_level_that_fails():
             table[Key(task, method, "standard", None, "sensor", 1.0)] = _entry(value, 0.1)
             table[Key(task, method, "standard", None, "sensor", 0.0)] = _entry(10.0, 0.1)
     assert robustness.goal_overview(table, ["a", "b"]) == [
-        "**The goal is not met by any configuration** with cells at every (task, level) pair; "
-        "DeCIL-filter meets it at the most pairs (3 of 4).",
+        "**The goal is not met by any fixed configuration** with cells at every (task, level) "
+        "pair; DeCIL-filter meets it at the most pairs (3 of 4).",
         "",
         "- **DeCIL-filter**: met at 3 of 4 (task, level) pairs; not met at b k=1",
     ]
@@ -128,7 +128,7 @@ def test_goal_overview_names_every_task_and_level_that_fails():
         table[Key("a", "DeCIL-adaptive", "standard", None, "sensor", level)] = _entry(10.0, 0.1)
     table[Key("b", "DeCIL-filter", "standard", None, "sensor", 1.0)] = _entry(7.0, 0.1)
     overview = robustness.goal_overview(table, ["a", "b"])
-    assert overview[0].startswith("**The goal is not met by any configuration** with cells")
+    assert overview[0].startswith("**The goal is not met by any fixed configuration** with")
     assert overview[-1] == (
         "- **DeCIL-adaptive**: met at 2 of 2 (task, level) pairs (it has cells at 2 of the 4 "
         "pairs only)"
@@ -190,6 +190,7 @@ def test_the_select_row_copies_the_cell_of_the_row_chosen_per_seed(tmp_path):
 
     a, ctx = robustness.SELECTION_CHOICES
     cells = [cell(a, 0, 1.0), cell(ctx, 0, 2.0), cell(a, 1, 3.0), cell(ctx, 1, 4.0)]
+    cells += [cell("BC", 0, 2.5), cell("BC", 1, 2.5)]
     chosen = {("intersection", 0): ctx, ("intersection", 1): a, ("intersection", 2): a}
     selected = robustness.selected_cells(cells, chosen)
     assert [(c["cell"]["method"], c["cell"]["seed"], c["selected_from"]) for c in selected] == [
@@ -210,3 +211,11 @@ def test_the_select_row_copies_the_cell_of_the_row_chosen_per_seed(tmp_path):
         (tmp_path / f"context_noise_selection/cells/{seed}.json").write_text(json.dumps(selection))
     report = robustness.write_report(tmp_path / "robustness").read_text()
     assert f"| {robustness.SELECTED} | 2.50 ± 0.50 |" in report  # seeds 0 and 1: (2 + 3) / 2
+    # clean within 2% of BC's 2.5: the ctx0.2 row (3.0) and the select row (2.5), not the
+    # default training's (2.0); the select row is no fixed setting, so not in the verdict
+    assert "**The goal is met by DeCIL-adaptive-ctx0.2** on every" in report
+    assert "not in the verdict): met at 1 of 1" in report
+    selection["chosen"] = "BC"
+    (tmp_path / "context_noise_selection/cells/2.json").write_text(json.dumps(selection))
+    with pytest.raises(ValueError, match="outside"):
+        robustness.write_report(tmp_path / "robustness")
