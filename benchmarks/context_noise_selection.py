@@ -1,10 +1,10 @@
 """Choose DeCIL's context noise per task from the demos alone, for the robustness study.
 
 Reason: context noise (0.2 x each dim's spread on d's context) helps on Intersection, even
-clean, and costs clean return on MetaWorld (``benchmarks/results/robustness.md``). On
-held-out demos the two trainings' action errors rank the same way (measured ad hoc:
-``benchmarks/results/robustness_notes.md``), so the choice can come from the demos, with no
-rollout.
+clean, and costs clean return on MetaWorld (``benchmarks/results/robustness.md``). On the
+held-out demos of the cells it was designed on, the two trainings' action errors ranked them as
+their returns did (``benchmarks/results/robustness_notes.md``); this study checks whether the
+choice can come from the demos, with no rollout (coffee-pull seed 0: it cannot).
 
 Each cell is one (task, seed) of :mod:`benchmarks.robustness`: on that cell's 10 demos,
 :func:`sb3_decil.selection.select_by_heldout_error` trains DeCIL as the study's DeCIL-adaptive
