@@ -7,6 +7,7 @@ the held-out ones. The robustness study uses it to choose DeCIL's context noise 
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -55,10 +56,13 @@ def select_by_heldout_error(
     the chosen one is trained on all of ``demos`` and returned as ``Selection.policy``.
     ``learn_kwargs`` go to every ``learn_from_demos`` (e.g. ``n_epochs``). Raises ValueError
     without candidates, DemosError unless 1 <= ``val_episodes`` < the number of episodes, and
-    TypeError for a candidate that builds no policy (nothing with ``learn_from_demos`` and
-    ``predict``)."""
+    TypeError, before any training, for a candidate that cannot be called without arguments
+    (a policy, or a class that needs its spaces), and later for one that builds no policy
+    (nothing with ``learn_from_demos`` and ``predict``)."""
     if not candidates:
         raise ValueError("select_by_heldout_error needs at least one candidate")
+    for name, build in candidates.items():
+        _check_callable_without_arguments(name, build)
     demos = as_demos(demos)
     train, held_out = demos.split(val_episodes, seed=seed)
     std = train.actions.std(axis=0)
@@ -70,6 +74,19 @@ def select_by_heldout_error(
     best = min(errors, key=lambda name: errors[name] if np.isfinite(errors[name]) else np.inf)
     policy = _trained(candidates, best, demos, learn_kwargs) if refit else None
     return Selection(best=best, errors=errors, policy=policy)
+
+
+def _check_callable_without_arguments(name: str, build: Any) -> None:
+    """TypeError unless ``build()`` is a valid call (a policy or ``DeCIL`` itself is not)."""
+    try:
+        inspect.signature(build).bind()
+    except (TypeError, ValueError) as error:  # ValueError: a callable without a signature
+        what = f"the class {build.__name__}" if isinstance(build, type) else type(build).__name__
+        raise TypeError(
+            f"candidate {name!r} is {what}, which cannot be called without arguments: pass "
+            "a function that returns an untrained policy, e.g. "
+            "functools.partial(DeCIL, obs_space, act_space)"
+        ) from error
 
 
 def _trained(

@@ -62,6 +62,23 @@ def test_bad_arguments_raise_named_errors(intersection_demos):
         select_by_heldout_error({"bc": lambda: None}, {"obs": [1.0]})
 
 
+def test_a_candidate_that_is_no_builder_is_rejected_before_any_training(
+    intersection_env, intersection_demos
+):
+    trained = []
+
+    def first():
+        trained.append("first")
+        return BC(intersection_env.observation_space, intersection_env.action_space)
+
+    built = BC(intersection_env.observation_space, intersection_env.action_space)
+    # the class itself needs its spaces; a built policy is no builder
+    for wrong, named in ((BC, "the class BC"), (built, "BC")):
+        with pytest.raises(TypeError, match=f"candidate 'wrong' is {named}, which cannot be call"):
+            select_by_heldout_error({"first": first, "wrong": wrong}, intersection_demos)
+    assert trained == []
+
+
 def test_a_candidate_whose_error_is_not_finite_is_never_chosen(
     intersection_env, intersection_demos
 ):
