@@ -355,6 +355,7 @@ def cli_cases(files: dict[str, str]) -> dict[str, tuple[list[str], int, str]]:
         "bogus device": (["eval", p, "--device", "bogus"], 2, "unknown device 'bogus'"),
         "negative noise": (["eval", p, "--noise-levels", "-1"], 2, "finite number >= 0"),
         "nan noise": (["eval", p, "--noise-levels", "nan"], 2, "finite number >= 0"),
+        "mix level above 1, last": (["eval", p, "--noise-levels", "0", "0.5", "2"], 2, "must be in [0, 1] for mode 'mix'"),
         "bad env kwargs": (["eval", p, "--env-kwargs", "human=robot"], 2, "human"),
         "discrete env": (["eval", p, "--env", "CartPole-v1"], 2, "does not match"),
         "StableBC without controlled_dims": ([*train, "--method", "StableBC", "--env", "Pendulum-v1"], 2, ""),

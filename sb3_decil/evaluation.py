@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+import numbers
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -104,6 +106,56 @@ class NoiseEvalRow:
     episodes_per_s: float
 
 
+def _check_noise_arguments(
+    policy: Any,
+    make_env: Callable[[int], gym.Env] | str,
+    levels: Sequence[float],
+    n_episodes: int,
+    n_envs: int,
+    obs_noise: tuple[str | None, np.ndarray | None],
+    act_noise: tuple[str | None, np.ndarray | None],
+) -> Callable[[int], gym.Env]:
+    """:func:`evaluate_under_noise`'s checks; returns ``make_env`` as a ``make_env(seed)``."""
+    from sb3_decil.wrappers import check_noise_level
+
+    if not callable(getattr(policy, "predict", None)):
+        raise TypeError(f"policy must have a predict method, got {type(policy).__name__}")
+    if isinstance(make_env, str):
+        env_id = make_env
+        make_env = lambda seed: gym.make(env_id)  # noqa: E731
+    if not callable(make_env):
+        raise TypeError(f"make_env must be a Gymnasium id or make_env(seed), got {make_env!r}")
+    try:
+        inspect.signature(make_env).bind(0)
+    except TypeError:
+        raise TypeError(
+            "make_env must take the sub-env's seed, make_env(seed) -> env (evaluate() takes a "
+            "function without arguments)"
+        ) from None
+    except ValueError:  # no signature to check (a builtin)
+        pass
+    for name, count in (("n_episodes", n_episodes), ("n_envs", n_envs)):
+        if not isinstance(count, numbers.Integral) or isinstance(count, bool):
+            raise TypeError(f"{name} must be an int, got {count!r}")
+        if count < 1:
+            raise ValueError(f"{name} must be >= 1, got {count}")
+    if isinstance(levels, str) or not isinstance(levels, Sequence | np.ndarray):
+        raise TypeError(f"levels must be a sequence of numbers, e.g. [0.0, 1.0], got {levels!r}")
+    if len(levels) == 0:
+        raise ValueError("levels is empty")
+    for side, (mode, std) in (("obs", obs_noise), ("act", act_noise)):
+        if mode is None:
+            continue
+        if std is not None and mode != "gaussian":
+            raise ValueError(
+                f"{side}_std scales Gaussian noise, but {side}_mode is {mode!r}, which ignores "
+                f"it: pass {side}_mode='gaussian'"
+            )
+        for level in levels:
+            check_noise_level(level, mode, f"{side}_mode={mode!r}")
+    return make_env
+
+
 def _noisy_vec_env(
     make_base_env: Callable[[int], gym.Env],
     level: float,
@@ -188,7 +240,7 @@ def run_episodes(
 
 def evaluate_under_noise(
     policy: Any,
-    make_env: Callable[[int], gym.Env],
+    make_env: Callable[[int], gym.Env] | str,
     levels: Sequence[float],
     n_episodes: int = 30,
     seed: int = 0,
@@ -203,18 +255,19 @@ def evaluate_under_noise(
 ) -> list[NoiseEvalRow]:
     """Evaluate ``policy`` with observation and action noise of each level in ``levels``.
 
-    ``make_env(seed)`` returns a fresh env; sub-env ``i`` is made with ``seed + i`` (MetaWorld
-    ignores reset seeds) and its noise wrappers are seeded with ``seed + i`` too, so every level
-    sees the same episodes and an evaluation repeats exactly; a policy with a ``seed`` method
-    (a stochastic expert) is reseeded with ``seed`` at each level too. The same level perturbs
-    observations (``obs_mode``) and actions (``act_mode``), as in the paper; see
-    :mod:`sb3_decil.wrappers` for the modes. A mode of None leaves that side clean (sensor
-    noise only: ``act_mode=None``).
+    ``make_env(seed)`` returns a fresh env (or give a Gymnasium id); sub-env ``i`` is made with
+    ``seed + i`` (MetaWorld ignores reset seeds) and its noise wrappers are seeded with
+    ``seed + i`` too, so every level sees the same episodes and an evaluation repeats exactly; a
+    policy with a ``seed`` method (a stochastic expert) is reseeded with ``seed`` at each level
+    too. The same level perturbs observations (``obs_mode``) and actions (``act_mode``), as in
+    the paper; see :mod:`sb3_decil.wrappers` for the modes. A mode of None leaves that side
+    clean (sensor noise only: ``act_mode=None``). ``obs_std`` / ``act_std`` scale mode
+    ``"gaussian"`` only. Every argument and level is checked before the first episode runs
+    (TypeError for a wrong type, ValueError for a wrong value).
     """
-    if n_episodes < 1 or n_envs < 1:
-        raise ValueError(f"n_episodes and n_envs must be >= 1, got {n_episodes}, {n_envs}")
-    if len(levels) == 0:
-        raise ValueError("levels is empty")
+    make_env = _check_noise_arguments(
+        policy, make_env, levels, n_episodes, n_envs, (obs_mode, obs_std), (act_mode, act_std)
+    )
     n_envs = min(n_envs, n_episodes)
     # In-process VecEnvs share one set of base envs over all levels (making a MetaWorld env
     # costs ~0.7 s); resetting with the seed gives every level the same episodes anyway.

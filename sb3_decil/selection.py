@@ -56,9 +56,16 @@ def select_by_heldout_error(
     the chosen one is trained on all of ``demos`` and returned as ``Selection.policy``.
     ``learn_kwargs`` go to every ``learn_from_demos`` (e.g. ``n_epochs``). Raises ValueError
     without candidates, DemosError unless 1 <= ``val_episodes`` < the number of episodes, and
-    TypeError, before any training, for a candidate that cannot be called without arguments
-    (a policy, or a class that needs its spaces), and later for one that builds no policy
-    (nothing with ``learn_from_demos`` and ``predict``)."""
+    TypeError, before any training, for candidates that are no mapping or a candidate that
+    cannot be called without arguments (a policy, or a class that needs its spaces); later
+    TypeError for one that builds no policy (nothing with ``learn_from_demos`` and
+    ``predict``) or one built or trained before (the same object twice, fitted normalizers),
+    and ValueError when no candidate's error is finite."""
+    if not isinstance(candidates, Mapping):
+        raise TypeError(
+            f"candidates must map names to builders, e.g. {{'bc': lambda: BC(...)}}, got "
+            f"{type(candidates).__name__}"
+        )
     if not candidates:
         raise ValueError("select_by_heldout_error needs at least one candidate")
     for name, build in candidates.items():
@@ -67,12 +74,14 @@ def select_by_heldout_error(
     train, held_out = demos.split(val_episodes, seed=seed)
     std = train.actions.std(axis=0)
     scale = np.where(std > 0, std, 1.0)
-    errors = {}
+    errors, built = {}, []
     for name in candidates:
-        policy = _trained(candidates, name, train, learn_kwargs)
+        policy = _trained(candidates, name, train, learn_kwargs, built)
         errors[name] = heldout_action_error(policy, held_out, scale)
+    if not any(np.isfinite(error) for error in errors.values()):
+        raise ValueError(f"no candidate has a finite held-out action error: {errors}")
     best = min(errors, key=lambda name: errors[name] if np.isfinite(errors[name]) else np.inf)
-    policy = _trained(candidates, best, demos, learn_kwargs) if refit else None
+    policy = _trained(candidates, best, demos, learn_kwargs, built) if refit else None
     return Selection(best=best, errors=errors, policy=policy)
 
 
@@ -94,13 +103,22 @@ def _trained(
     name: str,
     demos: Demos,
     learn_kwargs: Mapping[str, Any],
+    built: list[Any],
 ) -> Any:
-    """A fresh build of ``candidates[name]`` trained on ``demos``; TypeError if it is no policy."""
+    """A fresh build of ``candidates[name]`` trained on ``demos`` and appended to ``built`` (the
+    policies built so far); TypeError if it is no policy, or not fresh."""
     policy = candidates[name]()
     if not (hasattr(policy, "learn_from_demos") and hasattr(policy, "predict")):
         raise TypeError(
             f"candidate {name!r} built a {type(policy).__name__}, not a policy with "
             "learn_from_demos and predict (pass a function that returns an untrained policy)"
         )
+    normalizer = getattr(policy, "obs_normalizer", None)
+    if any(policy is other for other in built) or bool(getattr(normalizer, "fitted", False)):
+        raise TypeError(
+            f"candidate {name!r} returned a policy that was built or trained before: each call "
+            "must build a fresh, untrained one (its held-out episodes must be unseen)"
+        )
+    built.append(policy)
     policy.learn_from_demos(demos, **learn_kwargs)
     return policy

@@ -31,10 +31,32 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["NOISE_MODES", "ActionNoise", "ObservationNoise", "sample_box"]
+__all__ = ["NOISE_MODES", "ActionNoise", "ObservationNoise", "check_noise_level", "sample_box"]
 
 #: The noise modes accepted by :class:`ObservationNoise` and :class:`ActionNoise`.
 NOISE_MODES = ("mix", "gaussian")
+
+
+def check_noise_level(level: Any, mode: Any, owner: str) -> float:
+    """``level`` as a float after checking it and ``mode`` (ValueError naming ``owner``): the
+    mode one of :data:`NOISE_MODES`, the level a finite number >= 0 (<= 1 for ``"mix"``)."""
+    if not isinstance(mode, str) or mode not in NOISE_MODES:
+        raise ValueError(
+            f"{owner}: unknown mode {mode!r}; allowed modes are {', '.join(map(repr, NOISE_MODES))}"
+        )
+    try:
+        level_f = float(level)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}: level must be a number, got {level!r}") from None
+    if math.isnan(level_f) or math.isinf(level_f):
+        raise ValueError(f"{owner}: level must be a finite number, got {level!r}")
+    if level_f < 0.0:
+        raise ValueError(f"{owner}: level must be >= 0, got {level!r}")
+    if mode == "mix" and level_f > 1.0:
+        raise ValueError(
+            f"{owner}: level must be in [0, 1] for mode 'mix' (a convex mix), got {level!r}"
+        )
+    return level_f
 
 
 def sample_box(space: spaces.Box, rng: np.random.Generator) -> np.ndarray:
@@ -89,22 +111,9 @@ class _NoiseWrapper(gym.Wrapper):
                 f"{name}: only Box spaces with a floating-point dtype are supported, got "
                 f"{self._WHAT} space dtype {space.dtype}"
             )
-        if not isinstance(mode, str) or mode not in NOISE_MODES:
-            raise ValueError(
-                f"{name}: unknown mode {mode!r}; allowed modes are {', '.join(map(repr, NOISE_MODES))}"
-            )
-        try:
-            level_f = float(level)
-        except (TypeError, ValueError):
-            raise ValueError(f"{name}: level must be a number, got {level!r}") from None
-        if math.isnan(level_f) or math.isinf(level_f):
-            raise ValueError(f"{name}: level must be a finite number, got {level!r}")
-        if level_f < 0.0:
-            raise ValueError(f"{name}: level must be >= 0, got {level!r}")
-        if mode == "mix" and level_f > 1.0:
-            raise ValueError(
-                f"{name}: level must be in [0, 1] for mode 'mix' (a convex mix), got {level!r}"
-            )
+        level_f = check_noise_level(level, mode, name)
+        if std is not None and mode != "gaussian":
+            raise ValueError(f"{name}: std scales mode 'gaussian' only; mode {mode!r} ignores it")
 
         std_arr: np.ndarray | None = None
         if std is not None:
@@ -201,7 +210,7 @@ class ObservationNoise(_NoiseWrapper):
         mode: ``"mix"`` (``(1 - n) * obs + n * observation_space sample``) or ``"gaussian"``
             (``obs + n * std * N(0, I)``).
         std: per-dim scale of shape ``observation_space.shape`` in raw observation units, used in
-            gaussian mode (default ones); ignored in mix mode.
+            gaussian mode (default ones); a ValueError in mix mode.
     """
 
     _SEED_SALT = 0x6F6273  # "obs"
@@ -231,7 +240,7 @@ class ActionNoise(_NoiseWrapper):
         mode: ``"mix"`` (``(1 - n) * action + n * action_space sample``) or ``"gaussian"``
             (``action + n * std * N(0, I)``).
         std: per-dim scale of shape ``action_space.shape`` in raw action units, used in gaussian
-            mode (default ones); ignored in mix mode.
+            mode (default ones); a ValueError in mix mode.
     """
 
     _SEED_SALT = 0x616374  # "act"

@@ -182,3 +182,42 @@ def test_evaluate_matches_evaluate_under_noise_at_level_zero():
 def test_bad_arguments_raise(kwargs, message):
     with pytest.raises(ValueError, match=message):
         evaluate_under_noise(TowardsGoal(), make_env, **kwargs)
+
+
+class CountingPolicy(TowardsGoal):
+    calls = 0
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=True):
+        CountingPolicy.calls += 1
+        return super().predict(observation, state, episode_start, deterministic)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, message",
+    [
+        # a bad level last: checked before the first level runs
+        ({"levels": [0.0, 0.5, 2.0]}, ValueError, "obs_mode='mix': level must be in \\[0, 1\\]"),
+        ({"levels": [0.1], "obs_std": np.ones(4)}, ValueError, "obs_std scales Gaussian noise"),
+        ({"levels": [0.1], "act_std": np.ones(2), "obs_mode": "gaussian"}, ValueError, "act_std"),
+        ({"levels": 1.0}, TypeError, "levels must be a sequence"),
+        ({"levels": [0.1], "n_episodes": 2.5}, TypeError, "n_episodes must be an int"),
+        ({"levels": [0.1], "make_env": lambda: gym.make(INTERSECTION_ID)}, TypeError, "seed"),
+        ({"levels": [0.1], "make_env": 3}, TypeError, "make_env must be a Gymnasium id"),
+        ({"levels": [0.1], "policy": "p"}, TypeError, "policy must have a predict method"),
+    ],
+)
+def test_bad_arguments_raise_before_any_episode(kwargs, error, message):
+    CountingPolicy.calls = 0
+    arguments = {"policy": CountingPolicy(), "make_env": make_env, "n_episodes": 2, **kwargs}
+    with pytest.raises(error, match=message):
+        evaluate_under_noise(**arguments)
+    assert CountingPolicy.calls == 0
+
+
+def test_an_env_id_works_as_make_env():
+    by_id = evaluate_under_noise(TowardsGoal(), INTERSECTION_ID, [0.1], n_episodes=4)
+    by_function = evaluate_under_noise(TowardsGoal(), make_env, [0.1], n_episodes=4)
+    assert (by_id[0].mean_return, by_id[0].sem_return) == (
+        by_function[0].mean_return,
+        by_function[0].sem_return,
+    )

@@ -60,6 +60,24 @@ def test_bad_arguments_raise_named_errors(intersection_demos):
         select_by_heldout_error({"bc": lambda: None}, intersection_demos)
     with pytest.raises(TypeError, match="demos must be"):
         select_by_heldout_error({"bc": lambda: None}, {"obs": [1.0]})
+    with pytest.raises(DemosError, match="val_episodes must be an int, got 1.5"):
+        select_by_heldout_error({"bc": lambda: None}, intersection_demos, val_episodes=1.5)
+    with pytest.raises(TypeError, match="candidates must map names to builders"):
+        select_by_heldout_error([lambda: None], intersection_demos)
+
+
+def test_a_policy_built_or_trained_before_is_refused(intersection_env, intersection_demos):
+    # a trained policy has seen the held-out episodes: its error would be no held-out error
+    trained = _bc(intersection_env, 1e-3)()
+    trained.learn_from_demos(intersection_demos, n_epochs=1)
+    with pytest.raises(TypeError, match="candidate 'pretrained' returned a policy that was"):
+        select_by_heldout_error({"pretrained": lambda: trained}, intersection_demos)
+    # the same untrained object for two candidates: the second would be trained twice
+    shared = _bc(intersection_env, 1e-3)()
+    with pytest.raises(TypeError, match="candidate 'b' returned a policy that was built"):
+        select_by_heldout_error(
+            {"a": lambda: shared, "b": lambda: shared}, intersection_demos, n_epochs=1
+        )
 
 
 def test_a_candidate_that_is_no_builder_is_rejected_before_any_training(
@@ -92,3 +110,5 @@ def test_a_candidate_whose_error_is_not_finite_is_never_chosen(
     candidates = {"diverged": Diverged, "trained": _bc(intersection_env, 1e-3)}
     selection = select_by_heldout_error(candidates, intersection_demos, refit=False, n_epochs=50)
     assert np.isnan(selection.errors["diverged"]) and selection.best == "trained"
+    with pytest.raises(ValueError, match="no candidate has a finite held-out action error"):
+        select_by_heldout_error({"diverged": Diverged}, intersection_demos)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import os
 import zipfile
 from collections.abc import Iterable, Mapping, Sequence
@@ -430,6 +431,8 @@ class Demos:
         Without a seed the last episodes go to validation; with one they are drawn at random.
         """
         ids = np.unique(self.episode_index)
+        if isinstance(val_episodes, bool) or not isinstance(val_episodes, numbers.Integral):
+            raise DemosError(f"val_episodes must be an int, got {val_episodes!r}")
         if not 1 <= val_episodes < len(ids):
             raise DemosError(
                 f"val_episodes must be between 1 and {len(ids) - 1} for {len(ids)} episodes, "

@@ -378,6 +378,10 @@ class ImitationPolicy(BasePolicy):
         starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start)
         if starts.shape not in ((n,), ()) or starts.dtype == object:
             raise ValueError(f"episode_start must have shape ({n},), got {starts.shape}")
+        if starts.dtype != bool and not (
+            np.issubdtype(starts.dtype, np.number) and np.isin(starts, (0, 1)).all()
+        ):
+            raise ValueError(f"episode_start must hold bools (or 0 / 1), got {starts.tolist()}")
         starts = torch.as_tensor(
             np.broadcast_to(starts.astype(bool), (n,)).copy(), device=self.device
         )

@@ -170,6 +170,15 @@ def test_bad_state_is_refused(filter_policy):
         policy.predict(obs, state=(*good[:-1], np.full_like(good[-1], np.nan)))
     with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
         policy.predict(obs, state=good, episode_start=np.ones(5, bool))
+    for wrong in (np.array(["False", "False"]), np.array([0.2, 0.0])):  # both once read as starts
+        with pytest.raises(ValueError, match="episode_start must hold bools"):
+            policy.predict(obs, state=good, episode_start=wrong)
+    # ints and floats of 0 / 1 are what other loops pass: the same as bools
+    as_bools = policy.predict(obs, state=good, episode_start=np.array([True, False]))[0]
+    for same in (np.array([1, 0]), np.array([1.0, 0.0])):
+        np.testing.assert_array_equal(
+            policy.predict(obs, state=good, episode_start=same)[0], as_bools
+        )
 
 
 def test_evaluation_passes_state_and_episode_starts(linear_filter, intersection_env):
