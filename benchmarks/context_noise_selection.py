@@ -29,9 +29,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from benchmarks.common import RESULTS, Cell, RunCell, load_cells, run_study, study_parser
 from benchmarks.report import md_head, md_row
 from benchmarks.robustness import (
+    BLOCKS,
     SELECTION_CHOICES,
     TASKS,
     VARIANTS,
@@ -76,10 +79,28 @@ def plan(tasks: tuple[str, ...], seeds: int) -> list[Cell]:
     return [Cell(task, "DeCIL-select", "standard", seed) for seed in range(seeds) for task in tasks]
 
 
+RETURN_LEVELS = (0.0, 1.0, 2.0)
+"""Sensor levels (x each dim's demo std) whose returns the report shows beside each choice."""
+
+
+def sensor_returns(cells: list[dict[str, Any]]) -> dict[tuple[str, str, int], dict[float, float]]:
+    """(task, method, seed) -> {sensor level: mean return} of robustness cells."""
+    return {
+        (c["cell"]["task"], c["cell"]["method"], c["cell"]["seed"]): {
+            row["level"]: row["mean_return"] for row in c["evaluations"]["sensor"]
+        }
+        for c in cells
+    }
+
+
 def write_report(out: Path) -> Path | None:
+    """context_noise_selection.md beside ``out``: each cell's errors and choice, and both
+    choices' returns from the robustness cells in ``out/../robustness/cells`` where stored."""
     cells = load_cells(out / "cells")
     if not cells:
         return None
+    returns = sensor_returns(load_cells(out.parent / "robustness" / "cells"))
+    first, second = SELECTION_CHOICES
     lines = [
         "# DeCIL's context noise, chosen from the demos",
         "",
@@ -87,12 +108,39 @@ def write_report(out: Path) -> Path | None:
         "docstring gives the protocol). Held-out action MSE of each training's one-step policy,",
         "each action dim divided by its std over the training episodes first (1: as far off as",
         f"the mean action); {VAL_EPISODES} of the 10 demo episodes held out, drawn with the seed.",
+        "Then the sensor-noise returns of both rows' robustness cells, trained on all 10 demos",
+        f"(– where not stored), to judge the choice by: {first} / {second}.",
         "",
-        *md_head("task", "seed", *(f"one-step error, {n}" for n in SELECTION_CHOICES), "chosen"),
+        *md_head(
+            "task",
+            "seed",
+            *(f"one-step error, {n}" for n in SELECTION_CHOICES),
+            "chosen",
+            *(f"return at k = {level:g}" for level in RETURN_LEVELS),
+        ),
     ]
+    judged = higher_clean = higher_mean = 0
     for c in sorted(cells, key=lambda c: (TASKS.index(c["cell"]["task"]), c["cell"]["seed"])):
+        task, seed = c["cell"]["task"], c["cell"]["seed"]
+        both = [returns.get((task, name, seed)) for name in SELECTION_CHOICES]
+        shown = [
+            " / ".join("–" if r is None else f"{r[level]:.2f}" for r in both)
+            for level in RETURN_LEVELS
+        ]
         errors = (f"{c['errors'][name]:.4f}" for name in SELECTION_CHOICES)
-        lines.append(md_row(c["cell"]["task"], str(c["cell"]["seed"]), *errors, c["chosen"]))
+        lines.append(md_row(task, str(seed), *errors, c["chosen"], *shown))
+        if None not in both:
+            chosen, other = both if c["chosen"] == first else both[::-1]
+            judged += 1
+            higher_clean += chosen[0.0] > other[0.0]
+            higher_mean += np.mean(list(chosen.values())) > np.mean(list(other.values()))
+    if judged:
+        lines += [
+            "",
+            f"Where both rows' cells are stored ({judged} (task, seed) pairs), the chosen training "
+            f"has the higher clean return in {higher_clean} and the higher mean return over the "
+            f"{len(BLOCKS['sensor'])} sensor levels in {higher_mean}.",
+        ]
     out.mkdir(parents=True, exist_ok=True)
     path = out.parent / "context_noise_selection.md"
     path.write_text("\n".join(lines) + "\n")
