@@ -18,8 +18,8 @@ an epoch function. :class:`SB3CallbackHooks` turns them into the training loop's
 - ``self.locals`` has ``total_timesteps``, and after each step ``epoch``, ``steps`` and
   ``losses`` (the batch's loss tensors), after each epoch ``entry``. There is no training env:
   ``get_env()`` is a placeholder VecEnv with the policy's spaces that refuses to be stepped,
-  so callbacks that read rollout locals (``dones``, ``infos``: ``StopTrainingOnMaxEpisodes``)
-  do not apply.
+  so callbacks that read rollout locals (``dones``, ``infos``) do not apply:
+  ``StopTrainingOnMaxEpisodes`` is refused with a TypeError.
 """
 
 from __future__ import annotations
@@ -30,7 +30,11 @@ from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    StopTrainingOnMaxEpisodes,
+)
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -184,6 +188,26 @@ def _is_callback_list(callback: Any) -> bool:
     )
 
 
+ROLLOUT_CALLBACKS = (StopTrainingOnMaxEpisodes,)
+"""SB3 callbacks that read rollout locals (``dones``): refused, as there are no episodes."""
+
+
+def _refuse_rollout_callbacks(callback: BaseCallback | list[BaseCallback]) -> None:
+    """TypeError for a :data:`ROLLOUT_CALLBACKS` instance in ``callback``, also inside a
+    ``CallbackList`` or an event callback (``EvalCallback``'s, ``EveryNTimesteps``')."""
+    for item in callback if isinstance(callback, list) else [callback]:
+        if isinstance(item, ROLLOUT_CALLBACKS):
+            raise TypeError(
+                f"{type(item).__name__} counts rollout episodes, and training on demos has "
+                "none: limit training with n_epochs or gradient_steps instead"
+            )
+        nested = [*getattr(item, "callbacks", [])]
+        nested += [getattr(item, name, None) for name in ("callback", "callback_on_new_best")]
+        nested = [c for c in nested if isinstance(c, BaseCallback)]
+        if nested:
+            _refuse_rollout_callbacks(nested)
+
+
 def as_training_hooks(
     callback: EpochCallback | BaseCallback | list[BaseCallback] | TrainingHooks | None,
     policy: ImitationPolicy,
@@ -192,7 +216,12 @@ def as_training_hooks(
     before anything is fitted or trained): None; an SB3 ``BaseCallback`` or a non-empty list
     of them (:class:`SB3CallbackHooks`); :class:`TrainingHooks`; a function ``entry -> bool |
     None`` called after each epoch. ``TypeError`` for anything else."""
+    if isinstance(callback, list | tuple) and not callback:
+        raise TypeError("callback is an empty list: pass None for no callback")
+    if isinstance(callback, tuple) and all(isinstance(c, BaseCallback) for c in callback):
+        callback = list(callback)
     if isinstance(callback, BaseCallback) or _is_callback_list(callback):
+        _refuse_rollout_callbacks(callback)
         return SB3CallbackHooks(callback, policy)
     if callback is None or isinstance(callback, TrainingHooks) or callable(callback):
         return as_hooks(callback)

@@ -106,6 +106,30 @@ class NoiseEvalRow:
     episodes_per_s: float
 
 
+def seeded_env_factory(make_env: Callable[[int], gym.Env] | str) -> Callable[[int], gym.Env]:
+    """``make_env`` as a ``make_env(seed) -> env``: a Gymnasium id is made with ``gym.make``
+    (the seed unused); TypeError for anything that cannot be called with one argument (an
+    env, or a function without arguments as :func:`evaluate` takes)."""
+    if isinstance(make_env, str):
+        env_id = make_env
+        return lambda seed: gym.make(env_id)
+    if not callable(make_env):
+        raise TypeError(
+            f"make_env must be a Gymnasium id or a function seed -> env, got "
+            f"{type(make_env).__name__}"
+        )
+    try:
+        inspect.signature(make_env).bind(0)
+    except TypeError:
+        raise TypeError(
+            "make_env must take the sub-env's seed, make_env(seed) -> env (evaluate() takes a "
+            "function without arguments)"
+        ) from None
+    except ValueError:  # no signature to check (a builtin)
+        pass
+    return make_env
+
+
 def _check_noise_arguments(
     policy: Any,
     make_env: Callable[[int], gym.Env] | str,
@@ -120,20 +144,7 @@ def _check_noise_arguments(
 
     if not callable(getattr(policy, "predict", None)):
         raise TypeError(f"policy must have a predict method, got {type(policy).__name__}")
-    if isinstance(make_env, str):
-        env_id = make_env
-        make_env = lambda seed: gym.make(env_id)  # noqa: E731
-    if not callable(make_env):
-        raise TypeError(f"make_env must be a Gymnasium id or make_env(seed), got {make_env!r}")
-    try:
-        inspect.signature(make_env).bind(0)
-    except TypeError:
-        raise TypeError(
-            "make_env must take the sub-env's seed, make_env(seed) -> env (evaluate() takes a "
-            "function without arguments)"
-        ) from None
-    except ValueError:  # no signature to check (a builtin)
-        pass
+    make_env = seeded_env_factory(make_env)
     for name, count in (("n_episodes", n_episodes), ("n_envs", n_envs)):
         if not isinstance(count, numbers.Integral) or isinstance(count, bool):
             raise TypeError(f"{name} must be an int, got {count!r}")

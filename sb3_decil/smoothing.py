@@ -2,17 +2,21 @@
 filtering policy must beat: ``ObservationEMA`` (any SB3-style policy fed an exponential moving
 average of its observations) and ``FrameStack`` (a policy trained on, and fed, the last few
 observations; build its training data with :func:`stack_frames`). Both are recurrent in SB3's
-sense: their memory travels in ``predict``'s ``state`` and restarts at ``episode_start``.
+sense: their memory travels in ``predict``'s ``state`` and restarts at ``episode_start``. The
+state is ``(memory, *inner)``, where ``inner`` is the wrapped policy's own state tuple (empty for
+a one-step policy), so a recurrent policy (a DeCIL filter, a nested wrapper) keeps its memory.
 """
 
 from __future__ import annotations
 
+import numbers
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
 from sb3_decil.data.demos import Demos
+from sb3_decil.policies.base import episode_starts
 
 
 class ObservationEMA:
@@ -24,6 +28,9 @@ class ObservationEMA:
     """
 
     def __init__(self, policy: Any, alpha: float) -> None:
+        _check_policy(policy)
+        if isinstance(alpha, bool) or not isinstance(alpha, numbers.Real):
+            raise TypeError(f"alpha must be a number in (0, 1], got {alpha!r}")
         if not 0.0 < float(alpha) <= 1.0:
             raise ValueError(f"alpha must be in (0, 1], got {alpha!r}")
         self.policy, self.alpha = policy, float(alpha)
@@ -37,7 +44,8 @@ class ObservationEMA:
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray]]:
-        """Actions for (obs_dim,) or (n_envs, obs_dim) observations; ``state`` is ``(m,)``."""
+        """Actions for (obs_dim,) or (n_envs, obs_dim) observations; ``state`` is
+        ``(m, *inner)``, ``m`` of shape (n_envs, obs_dim)."""
         obs = np.asarray(observation, dtype=np.float64)
         batch = np.atleast_2d(obs)
         previous = _previous_memory(state, batch)
@@ -46,10 +54,10 @@ class ObservationEMA:
             average = self.alpha * batch + (1 - self.alpha) * previous
             average = _restart_at_episode_start(average, batch, episode_start)
         smoothed = average.astype(np.float32)
-        actions, _ = self.policy.predict(
-            smoothed if obs.ndim == 2 else smoothed[0], deterministic=deterministic
-        )
-        return actions, (average,)
+        return _predict_inner(
+            self.policy, smoothed if obs.ndim == 2 else smoothed[0], average, state,
+            episode_start, deterministic,
+        )  # fmt: skip
 
 
 def stacked_space(space: spaces.Box, n_frames: int) -> spaces.Box:
@@ -99,6 +107,7 @@ class FrameStack:
     """
 
     def __init__(self, policy: Any, n_frames: int, observation_space: spaces.Box) -> None:
+        _check_policy(policy)
         expected = stacked_space(observation_space, n_frames)
         if policy.observation_space.shape != expected.shape:
             raise ValueError(
@@ -117,7 +126,7 @@ class FrameStack:
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray]]:
         """Actions for (obs_dim,) or (n_envs, obs_dim) observations; ``state`` is
-        ``(history,)`` of shape (n_envs, n_frames, obs_dim), oldest first."""
+        ``(history, *inner)``, ``history`` of shape (n_envs, n_frames, obs_dim), oldest first."""
         obs = np.asarray(observation, dtype=np.float32)
         batch = np.atleast_2d(obs)
         fresh = np.repeat(batch[:, None], self.n_frames, axis=1)
@@ -127,15 +136,41 @@ class FrameStack:
             history = np.concatenate([previous[:, 1:], batch[:, None]], axis=1)
             history = _restart_at_episode_start(history, fresh, episode_start)
         stacked = history.reshape(len(batch), -1)
-        actions, _ = self.policy.predict(
-            stacked if obs.ndim == 2 else stacked[0], deterministic=deterministic
-        )
-        return actions, (history,)
+        return _predict_inner(
+            self.policy, stacked if obs.ndim == 2 else stacked[0], history, state,
+            episode_start, deterministic,
+        )  # fmt: skip
+
+
+def _check_policy(policy: Any) -> None:
+    if not callable(getattr(policy, "predict", None)):
+        raise TypeError(f"policy must be an SB3-style policy (predict), got {policy!r}")
 
 
 def _check_frames(n_frames: int) -> None:
-    if int(n_frames) != n_frames or n_frames < 1:
+    if isinstance(n_frames, bool) or not isinstance(n_frames, numbers.Integral) or n_frames < 1:
         raise ValueError(f"n_frames must be a positive integer, got {n_frames!r}")
+
+
+def _predict_inner(
+    policy: Any,
+    observation: np.ndarray,
+    memory: np.ndarray,
+    state: tuple[np.ndarray, ...] | None,
+    episode_start: np.ndarray | None,
+    deterministic: bool,
+) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """``policy``'s actions for the wrapper's ``observation``, given its own state (``state``
+    past the wrapper's ``memory``) and ``episode_start``; -> (actions, ``(memory, *inner)``)."""
+    inner = None if state is None or len(state) == 1 else tuple(state[1:])
+    actions, inner = policy.predict(
+        observation, state=inner, episode_start=episode_start, deterministic=deterministic
+    )
+    if inner is not None and not isinstance(inner, tuple):
+        raise TypeError(
+            f"the wrapped policy's state must be a tuple of arrays, got {type(inner).__name__}"
+        )
+    return actions, (memory, *(inner or ()))
 
 
 def _previous_memory(state: tuple[np.ndarray, ...] | None, fresh: np.ndarray) -> np.ndarray | None:
@@ -153,7 +188,5 @@ def _restart_at_episode_start(
 ) -> np.ndarray:
     """``updated`` (n_envs, ...) with the rows of the envs whose episode starts set to
     ``fresh``'s (``episode_start``: (n_envs,) bools or a scalar; None: no starts)."""
-    if episode_start is None:
-        return updated
-    starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (len(updated),))
+    starts = episode_starts(episode_start, len(updated))
     return np.where(starts.reshape(-1, *[1] * (updated.ndim - 1)), fresh, updated)

@@ -10,6 +10,7 @@ handling live here once.
 from __future__ import annotations
 
 import contextlib
+import inspect
 import math
 import numbers
 import warnings
@@ -78,7 +79,21 @@ def as_hooks(callback: EpochCallback | TrainingHooks | None) -> TrainingHooks | 
     :class:`EpochFunctionHooks`, None as None; ``TypeError`` for anything else."""
     if callback is None or isinstance(callback, TrainingHooks):
         return callback
+    if isinstance(callback, type):
+        raise TypeError(
+            f"callback is the class {callback.__name__}: pass an instance, "
+            f"{callback.__name__}(...), or a function entry -> bool | None"
+        )
     if callable(callback):
+        try:
+            inspect.signature(callback).bind({})
+        except TypeError:
+            raise TypeError(
+                "a callback function is called with one argument, each epoch's log entry (a "
+                f"dict); {callback!r} cannot take it"
+            ) from None
+        except ValueError:  # no signature to check (a builtin)
+            pass
         return EpochFunctionHooks(callback)
     raise TypeError(
         "callback must be a function entry -> bool | None, a TrainingHooks or None, got "

@@ -14,6 +14,7 @@ from stable_baselines3.common.callbacks import (
     CallbackList,
     CheckpointCallback,
     EvalCallback,
+    StopTrainingOnMaxEpisodes,
     StopTrainingOnNoModelImprovement,
 )
 from stable_baselines3.common.env_util import make_vec_env
@@ -152,10 +153,25 @@ def test_a_wrong_callback_is_refused_before_anything_is_fitted(
     intersection_env, intersection_demos
 ):
     policy = _policy(intersection_env)
-    for bad in (42, "EvalCallback", [StepRecorder(), 3], []):
+    for bad in (42, "EvalCallback", [StepRecorder(), 3]):
         with pytest.raises(TypeError, match="callback must be an SB3 BaseCallback"):
             policy.learn_from_demos(intersection_demos, n_epochs=1, callback=bad)
+    rollout_counter = StopTrainingOnMaxEpisodes(max_episodes=2)
+    for bad, message in (
+        ([], "callback is an empty list"),
+        (StepRecorder, "callback is the class StepRecorder: pass an instance"),
+        (StopTrainingOnMaxEpisodes, "the class StopTrainingOnMaxEpisodes"),
+        (lambda: None, "called with one argument, each epoch's log entry"),
+        (rollout_counter, "StopTrainingOnMaxEpisodes counts rollout episodes"),
+        (CallbackList([StepRecorder(), rollout_counter]), "counts rollout episodes"),
+    ):
+        with pytest.raises(TypeError, match=message):
+            policy.learn_from_demos(intersection_demos, n_epochs=1, callback=bad)
     assert not bool(policy.obs_normalizer.fitted)
+    # a tuple of callbacks works as a list does
+    recorders = (StepRecorder(), StepRecorder())
+    policy.learn_from_demos(intersection_demos, n_epochs=1, callback=recorders)
+    assert all(recorder.n_calls > 0 for recorder in recorders)
 
 
 def test_the_epoch_function_still_works(intersection_env, intersection_demos):

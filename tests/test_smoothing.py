@@ -99,3 +99,46 @@ def test_bc_on_stacked_frames_learns_from_the_history():
             predicted.append(action[0])
         errors[n_frames] = float(np.mean(np.abs(np.array(predicted) - actions[:100, 0])))
     assert errors[2] < 0.3 * errors[1], errors
+
+
+class Counter(Echo):
+    """A recurrent policy: its action counts the steps since its episode started."""
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        batch = np.atleast_2d(observation)
+        count = np.zeros(len(batch)) if state is None else state[0] + 1
+        if episode_start is not None:
+            count = np.where(np.asarray(episode_start, bool), 0, count)
+        return np.repeat(count[:, None], 2, axis=1), (count,)
+
+
+@pytest.mark.parametrize(
+    "wrap",
+    [lambda p: ObservationEMA(p, alpha=1.0), lambda p: FrameStack(p, 1, box_space(2))],
+    ids=["ema", "frame-stack"],
+)
+def test_a_recurrent_policy_keeps_its_memory_inside_a_wrapper(wrap):
+    wrapped, inner = wrap(Counter()), Counter()
+    obs, state, inner_state = np.zeros((2, 2)), None, None
+    for starts in ([1, 1], [0, 0], [0, 1], [0, 0]):
+        actions, state = wrapped.predict(obs, state, np.array(starts))
+        expected, inner_state = inner.predict(obs, inner_state, np.array(starts))
+        np.testing.assert_array_equal(actions, expected)  # the policy itself, as documented
+    np.testing.assert_array_equal(actions[:, 0], [3, 1])
+    assert len(state) == 2  # (the wrapper's memory, the inner policy's count)
+
+
+def test_wrapper_arguments_are_checked():
+    with pytest.raises(TypeError, match="alpha must be a number"):
+        ObservationEMA(Echo(), alpha=None)
+    with pytest.raises(TypeError, match="policy must be an SB3-style policy"):
+        ObservationEMA(None, 0.5)
+    with pytest.raises(TypeError, match="policy must be an SB3-style policy"):
+        FrameStack("bc", 3, box_space(2))
+    for n_frames in (2.0, None, True):
+        with pytest.raises(ValueError, match="n_frames must be a positive integer"):
+            stack_frames(_two_episodes(), n_frames)
+    with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
+        ObservationEMA(Echo(), 0.5).predict(
+            np.zeros((2, 2)), state=(np.zeros((2, 2)),), episode_start=np.array([1, 0, 1])
+        )

@@ -41,6 +41,7 @@ from sb3_decil.data.collect import derived_seed
 from sb3_decil.data.demos import Demos, as_demos
 from sb3_decil.data.rollout import ExpertLike, action_function
 from sb3_decil.errors import HyperparameterError
+from sb3_decil.evaluation import seeded_env_factory
 from sb3_decil.policies.base import ImitationPolicy, policy_class
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 from sb3_decil.training import EpochCallback, TrainingHooks, check_budget
@@ -411,6 +412,11 @@ def learn_many_from_demos(
     """``policies[k].learn_from_demos(demos[k], n_epochs, batch_size, gradient_steps=)`` for K
     DART runs, their learners trained together where :func:`_retrain_many` can batch them;
     returns K logs."""
+    if isinstance(demos, Demos) or not isinstance(demos, Sequence):
+        raise TypeError(
+            "demos must be a list of K demo sets, one per DART run (the same demos for all: "
+            f"[demos] * K), got {type(demos).__name__}"
+        )
     if len(policies) != len(demos) or not policies:
         raise ValueError(f"need one demo set per DART run, got {len(policies)} and {len(demos)}")
     demos = [as_demos(d) for d in demos]
@@ -437,6 +443,7 @@ def learn_many_from_expert(
     (``experts[k]``, seeded with its run's seed) and seed (None: the policy's, else 0); each
     iteration's K retrainings go through :func:`_retrain_many`. Every run ends as its own
     ``learn_from_expert`` would leave it. Returns each run's new history entries."""
+    make_env = seeded_env_factory(make_env)
     if n_iterations < 1 or episodes_per_iteration < 1:
         raise ValueError(
             f"n_iterations and episodes_per_iteration must be >= 1, got {n_iterations}, "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import numbers
 import os
 import zipfile
@@ -112,7 +113,8 @@ class Demos:
         observations: (N, obs_dim) float32, the states x_t.
         actions: (N, act_dim) float32, the expert actions a_t.
         next_observations: (N, obs_dim) float32, the states x_{t+1} reached from x_t.
-        episode_index: (N,) int64, the episode each transition belongs to (0..n_episodes-1).
+        episode_index: (N,) int64 >= 0, the episode each transition belongs to (ids as given;
+            ``collect``, ``from_episodes`` and ``select_episodes`` number them 0..n_episodes-1).
         rewards: (N,) float32 or None, the reward of each transition when known.
         successes: (N,) bool or None, the environment's success flag after each transition
             (e.g. MetaWorld's ``info["success"]`` for the step x_t -> x_{t+1}) when known.
@@ -354,13 +356,25 @@ class Demos:
         seed: int | None = None,
     ) -> Demos:
         """Roll out ``expert`` (a callable obs -> action or an SB3-style policy) in a Gymnasium
-        ``env`` for ``n_episodes``.
+        ``env`` (or a Gymnasium id, made and closed here) for ``n_episodes`` (an int >= 1).
 
-        Episode ``i`` is reset with seed ``seed + i``; an expert with a ``seed`` method is
-        seeded with ``seed`` first, so the same seed gives the same demos.
+        Episode ``i`` is reset with seed ``seed + i`` (an int >= 0, or None); an expert with a
+        ``seed`` method is seeded with ``seed`` first, so the same seed gives the same demos.
+        DemosError for a bad ``n_episodes`` or ``seed``, TypeError for an env without
+        ``reset`` and ``step``.
         """
-        if n_episodes < 1:
-            raise DemosError(f"n_episodes must be >= 1, got {n_episodes}")
+        for name, value, low in (("n_episodes", n_episodes, 1), ("seed", seed, 0)):
+            if value is None and name == "seed":
+                continue
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+                raise DemosError(f"{name} must be an int >= {low}, got {value!r}")
+        if isinstance(env, str):
+            import gymnasium as gym
+
+            with contextlib.closing(gym.make(env)) as made:
+                return cls.collect(made, expert, n_episodes, seed)
+        if not (callable(getattr(env, "reset", None)) and callable(getattr(env, "step", None))):
+            raise TypeError(f"env must be a Gymnasium env or id, got {type(env).__name__}")
         if seed is not None and hasattr(expert, "seed"):
             expert.seed(seed)
         episodes = []
@@ -407,14 +421,25 @@ class Demos:
 
     # ------------------------------------------------------------------ operations
     def select_episodes(self, episodes: Sequence[int] | np.ndarray) -> Demos:
-        """Return the demos of the given episode ids, renumbered 0..k-1 in the given order."""
-        episodes = np.asarray(episodes, dtype=np.int64)
-        unknown = np.setdiff1d(episodes, self.episode_index)
+        """Return the demos of the given episode ids (a non-empty 1-D sequence of ints),
+        renumbered 0..k-1 in the given order; an id given twice is copied as two episodes (a
+        bootstrap sample). DemosError for anything else, a boolean mask included."""
+        given = np.asarray(episodes)
+        if given.size == 0:
+            raise DemosError("episodes is empty: select at least one episode")
+        if given.dtype == bool or not np.issubdtype(given.dtype, np.integer) or given.ndim != 1:
+            raise DemosError(
+                "episodes must be a 1-D sequence of int episode ids (for a boolean mask: "
+                f"np.flatnonzero(mask)), got {given.dtype} of shape {given.shape}"
+            )
+        unknown = np.setdiff1d(given, self.episode_index)
         if len(unknown):
             raise DemosError(f"unknown episode ids {unknown.tolist()}")
-        rows = np.concatenate([np.flatnonzero(self.episode_index == e) for e in episodes])
-        renumber = {int(e): i for i, e in enumerate(episodes)}
-        new_index = np.array([renumber[int(e)] for e in self.episode_index[rows]], dtype=np.int64)
+        parts = [np.flatnonzero(self.episode_index == e) for e in given]
+        rows = np.concatenate(parts)
+        new_index = np.concatenate(
+            [np.full(len(part), i, np.int64) for i, part in enumerate(parts)]
+        )
         return Demos(
             self.observations[rows],
             self.actions[rows],
@@ -455,10 +480,20 @@ class Demos:
                 )
 
     # ------------------------------------------------------------------ persistence
+    def checked(self) -> Demos:
+        """These demos checked again as the constructor checks them (their arrays may have
+        been changed since): a new Demos, or DemosError. ``save`` and every
+        ``learn_from_demos`` call it."""
+        return Demos(**{name: getattr(self, name) for name in _ARRAY_FIELDS})
+
     def save(self, path: str | os.PathLike) -> None:
-        """Write an ``.npz`` file atomically (a crash never leaves a half-written file)."""
+        """Write an ``.npz`` file atomically (a crash never leaves a half-written file); demos
+        that no longer pass the constructor's checks raise DemosError and write nothing."""
+        checked = self.checked()
         arrays = {
-            name: getattr(self, name) for name in _ARRAY_FIELDS if getattr(self, name) is not None
+            name: getattr(checked, name)
+            for name in _ARRAY_FIELDS
+            if getattr(checked, name) is not None
         }
         atomic_write(path, lambda handle: np.savez(handle, **arrays))
 
@@ -540,11 +575,11 @@ def _executed_flags(infos: Any, actions: Any) -> np.ndarray | None:
 
 
 def as_demos(data: Any) -> Demos:
-    """``data`` as :class:`Demos`: Demos as they are; imitation's Trajectory sequences and
-    Transitions through :meth:`Demos.from_imitation`; :class:`DemosError` for an empty sequence,
-    ``TypeError`` for anything else."""
+    """``data`` as :class:`Demos`: Demos checked again (:meth:`Demos.checked`); imitation's
+    Trajectory sequences and Transitions through :meth:`Demos.from_imitation`;
+    :class:`DemosError` for an empty sequence or bad data, ``TypeError`` for anything else."""
     if isinstance(data, Demos):
-        return data
+        return data.checked()
     if isinstance(data, Sequence) and not isinstance(data, str) and len(data) == 0:
         raise DemosError(f"demos are empty: got an empty {type(data).__name__}")
     looks_like_imitation = (hasattr(data, "next_obs") and hasattr(data, "dones")) or (

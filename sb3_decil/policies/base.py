@@ -100,6 +100,21 @@ def resolve_device(device: torch.device | str) -> torch.device:
     return resolved
 
 
+def episode_starts(episode_start: Any, n: int) -> np.ndarray:
+    """``predict``'s ``episode_start`` for ``n`` envs as (n,) bools: None (no starts), a scalar
+    or (n,) of bools or 0 / 1; ValueError for anything else."""
+    if episode_start is None:
+        return np.zeros(n, dtype=bool)
+    starts = np.asarray(episode_start)
+    if starts.shape not in ((n,), ()) or starts.dtype == object:
+        raise ValueError(f"episode_start must have shape ({n},), got {starts.shape}")
+    if starts.dtype != bool and not (
+        np.issubdtype(starts.dtype, np.number) and np.isin(starts, (0, 1)).all()
+    ):
+        raise ValueError(f"episode_start must hold bools (or 0 / 1), got {starts.tolist()}")
+    return np.broadcast_to(starts.astype(bool), (n,)).copy()
+
+
 class ImitationPolicy(BasePolicy):
     """Base class of sb3_decil policies: a Stable-Baselines3 ``BasePolicy`` trained from demos.
 
@@ -150,8 +165,10 @@ class ImitationPolicy(BasePolicy):
         ``save`` records it and ``sb3-decil eval`` defaults to it)."""
         self.obs_normalizer = Normalizer(obs_dim, config.normalization, config.std_floor)
         self.action_normalizer = Normalizer(act_dim, config.normalization, config.std_floor)
-        with torch.random.fork_rng(devices=[]):
-            if config.seed is not None:
+        with torch.random.fork_rng(devices=[]):  # the caller's global generator is untouched
+            if config.seed is None:
+                torch.seed()  # fresh entropy: the fork would give every build the same weights
+            else:
                 torch.manual_seed(config.seed)
             self._build()
         self.to(resolve_device(device))
@@ -375,16 +392,7 @@ class ImitationPolicy(BasePolicy):
         tensors or None, (n,) bool tensor). ``trailing_shapes``: each array's shape after its
         (n,) rows (default: one (n, obs_dim) array)."""
         shapes = ((self.obs_dim,),) if trailing_shapes is None else trailing_shapes
-        starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start)
-        if starts.shape not in ((n,), ()) or starts.dtype == object:
-            raise ValueError(f"episode_start must have shape ({n},), got {starts.shape}")
-        if starts.dtype != bool and not (
-            np.issubdtype(starts.dtype, np.number) and np.isin(starts, (0, 1)).all()
-        ):
-            raise ValueError(f"episode_start must hold bools (or 0 / 1), got {starts.tolist()}")
-        starts = torch.as_tensor(
-            np.broadcast_to(starts.astype(bool), (n,)).copy(), device=self.device
-        )
+        starts = torch.as_tensor(episode_starts(episode_start, n), device=self.device)
         if state is None:
             return None, starts
         if not isinstance(state, tuple | list) or len(state) != len(shapes):

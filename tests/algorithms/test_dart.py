@@ -233,6 +233,21 @@ def test_bad_dart_settings_are_refused(intersection_env, kwargs, match):
         _dart(intersection_env, **kwargs)
 
 
+def test_learn_from_expert_needs_an_env_factory_not_an_env(intersection_env):
+    dart = _dart(intersection_env)
+    for wrong in (intersection_env, lambda: gym.make("sb3_decil/Intersection-v0")):
+        with pytest.raises(TypeError, match="make_env must"):
+            dart.learn_from_expert(wrong, IntersectionExpert(), n_iterations=1)
+    assert len(dart.history) == 0
+
+
+def test_learn_many_from_demos_needs_one_demo_set_per_run(intersection_env, intersection_demos):
+    darts = [_dart(intersection_env), _dart(intersection_env)]
+    with pytest.raises(TypeError, match=r"one per DART run \(the same demos for all"):
+        learn_many_from_demos(darts, intersection_demos)
+    assert all(dart.data is None for dart in darts)
+
+
 def test_learn_from_expert_with_the_intersection_expert_records_its_history(intersection_env):
     dart = _dart(intersection_env)
     history = dart.learn_from_expert(

@@ -483,6 +483,53 @@ def test_select_episodes_unknown_id():
         five_episode_demos().select_episodes([0, 9])
 
 
+@pytest.mark.parametrize(
+    "episodes, message",
+    [
+        (np.array([True, False, True, False, False]), "boolean mask"),  # once read as ids 1, 0, 1
+        ([], "episodes is empty"),
+        (1, "1-D sequence of int"),
+        ([[0, 1]], "1-D sequence of int"),
+        ([0.5], "1-D sequence of int"),
+    ],
+)
+def test_select_episodes_refuses_what_is_no_list_of_ids(episodes, message):
+    with pytest.raises(DemosError, match=message):
+        five_episode_demos().select_episodes(episodes)
+
+
+def test_an_id_given_twice_is_copied_as_two_episodes():
+    demos = five_episode_demos()
+    twice = demos.select_episodes([1, 1])
+    assert twice.n_episodes == 2 and len(twice) == 2 * 3
+    np.testing.assert_array_equal(twice.episode_index, [0, 0, 0, 1, 1, 1])
+    assert len(twice.states()) == 2 * (3 + 1)  # two episodes' states, not one 6-step episode
+
+
+def test_demos_changed_after_construction_are_checked_again():
+    from sb3_decil.data.demos import as_demos
+
+    demos = five_episode_demos()
+    demos.observations[0, 0] = np.nan
+    with pytest.raises(DemosError, match="observations contains NaN"):
+        as_demos(demos)  # what every learn_from_demos calls first
+    demos = five_episode_demos()
+    demos.actions = demos.actions[:5]
+    with pytest.raises(DemosError, match="same number of transitions"):
+        demos.checked()
+
+
+def test_saving_demos_that_no_longer_pass_the_checks_keeps_the_old_file(tmp_path):
+    path = tmp_path / "demos.npz"
+    good = five_episode_demos()
+    good.save(path)
+    bad = five_episode_demos()
+    bad.observations[0, 0] = np.nan
+    with pytest.raises(DemosError, match="observations contains NaN"):
+        bad.save(path)
+    np.testing.assert_array_equal(Demos.load(path).observations, good.observations)
+
+
 def test_len_and_repr():
     demos = Demos.from_episodes([make_episode(0, 4), make_episode(1, 6)])
     assert len(demos) == 10
@@ -522,11 +569,30 @@ def test_collect_is_reproducible_per_seed():
     env.close()
 
 
-def test_collect_needs_an_episode():
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"n_episodes": 0}, "n_episodes must be an int >= 1, got 0"),
+        ({"n_episodes": 1.5}, "n_episodes must be an int >= 1, got 1.5"),
+        ({"n_episodes": True}, "n_episodes must be an int >= 1, got True"),
+        ({"n_episodes": 1, "seed": -1}, "seed must be an int >= 0, got -1"),
+        ({"n_episodes": 1, "seed": "3"}, "seed must be an int >= 0"),
+    ],
+)
+def test_collect_checks_its_arguments(kwargs, message):
     env = gymnasium.make("sb3_decil/Intersection-v0")
-    with pytest.raises(DemosError, match="n_episodes must be >= 1"):
-        Demos.collect(env, IntersectionExpert(), n_episodes=0)
+    with pytest.raises(DemosError, match=message):
+        Demos.collect(env, IntersectionExpert(), **kwargs)
     env.close()
+    with pytest.raises(TypeError, match="env must be a Gymnasium env or id"):
+        Demos.collect(object(), IntersectionExpert(), n_episodes=1)
+
+
+def test_collect_takes_an_env_id():
+    env = gymnasium.make("sb3_decil/Intersection-v0")
+    by_env = Demos.collect(env, IntersectionExpert(), n_episodes=2, seed=3)
+    by_id = Demos.collect("sb3_decil/Intersection-v0", IntersectionExpert(), n_episodes=2, seed=3)
+    assert_demos_equal(by_id, by_env)
 
 
 # ---------------------------------------------------------------------- validation errors

@@ -99,6 +99,16 @@ def test_same_seed_gives_identical_weights(name, intersection_env, intersection_
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_no_seed_draws_fresh_weights_and_leaves_the_global_generator(name, intersection_env):
+    torch.manual_seed(123)
+    expected_next = torch.rand(3)
+    torch.manual_seed(123)
+    first, second = (_tiny(name, intersection_env, seed=None).state_dict() for _ in range(2))
+    assert any(not torch.equal(first[k], second[k]) for k in first)
+    torch.testing.assert_close(torch.rand(3), expected_next)  # the builds drew nothing from it
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_training_seed_alone_changes_the_weights(name, intersection_env, intersection_demos):
     """Same initialization, only ``learn_from_demos(seed=)`` varies (batch order, noise)."""
 
