@@ -46,7 +46,7 @@ class ObservationEMA:
     ) -> tuple[np.ndarray, tuple[np.ndarray]]:
         """Actions for (obs_dim,) or (n_envs, obs_dim) observations; ``state`` is
         ``(m, *inner)``, ``m`` of shape (n_envs, obs_dim)."""
-        obs = np.asarray(observation, dtype=np.float64)
+        obs = _observation(observation, self.observation_space, np.float64)
         batch = np.atleast_2d(obs)
         previous = _previous_memory(state, batch)
         average = batch
@@ -127,7 +127,7 @@ class FrameStack:
     ) -> tuple[np.ndarray, tuple[np.ndarray]]:
         """Actions for (obs_dim,) or (n_envs, obs_dim) observations; ``state`` is
         ``(history, *inner)``, ``history`` of shape (n_envs, n_frames, obs_dim), oldest first."""
-        obs = np.asarray(observation, dtype=np.float32)
+        obs = _observation(observation, self.observation_space, np.float32)
         batch = np.atleast_2d(obs)
         fresh = np.repeat(batch[:, None], self.n_frames, axis=1)
         previous = _previous_memory(state, fresh)
@@ -145,6 +145,18 @@ class FrameStack:
 def _check_policy(policy: Any) -> None:
     if not callable(getattr(policy, "predict", None)):
         raise TypeError(f"policy must be an SB3-style policy (predict), got {policy!r}")
+
+
+def _observation(observation: Any, space: spaces.Space, dtype: type) -> np.ndarray:
+    """``observation`` as an array of ``dtype``; ValueError unless it is (obs_dim,) or
+    (n_envs, obs_dim) for the wrapper's (unstacked) observation ``space``."""
+    obs = np.asarray(observation, dtype=dtype)
+    if obs.ndim not in (1, 2) or obs.shape[-1:] != space.shape:
+        raise ValueError(
+            f"observation must have shape {space.shape} or (n_envs, *{space.shape}), got "
+            f"{obs.shape}"
+        )
+    return obs
 
 
 def _check_frames(n_frames: int) -> None:

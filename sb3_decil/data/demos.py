@@ -262,7 +262,7 @@ class Demos:
             ):
                 if values is not None:
                     array = _as_vector(f"episode {number} {what}", values, kind)
-                    if len(array) < n_steps:
+                    if len(array) not in (n_steps, len(act)):
                         raise DemosError(
                             f"episode {number} has {len(array)} {what} for {n_steps} transitions"
                         )

@@ -40,6 +40,7 @@ import torch.nn.functional as F
 from torch.func import functional_call, jacrev, vmap
 
 from sb3_decil.data.batch import TransitionBatch
+from sb3_decil.errors import HyperparameterError
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policies.bc import BC
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
@@ -114,7 +115,7 @@ class StableBC(BC):
             return
         if dims is None:
             if self.act_dim != self.obs_dim:
-                raise ValueError(
+                raise HyperparameterError(
                     f"StableBC needs controlled_dims: the {self.act_dim} observation dims the "
                     f"{self.act_dim}-d action drives (the eigenvalue term needs a square "
                     f"block of d action / d obs), e.g. controlled_dims={list(range(self.act_dim))}"
@@ -123,7 +124,7 @@ class StableBC(BC):
                 )
             dims = list(range(self.obs_dim))
         if len(dims) != self.act_dim or len(set(dims)) != len(dims):
-            raise ValueError(
+            raise HyperparameterError(
                 f"controlled_dims must be {self.act_dim} distinct dims (one per action dim), "
                 f"got {dims}"
             )
@@ -133,9 +134,11 @@ class StableBC(BC):
 
     def _check_dims(self, dims: list[int]) -> None:
         if not dims or len(set(dims)) != len(dims):
-            raise ValueError(f"controlled_dims must be distinct dims, got {dims}")
+            raise HyperparameterError(f"controlled_dims must be distinct dims, got {dims}")
         if not all(0 <= d < self.obs_dim for d in dims):
-            raise ValueError(f"controlled_dims must lie in [0, {self.obs_dim}), got {dims}")
+            raise HyperparameterError(
+                f"controlled_dims must lie in [0, {self.obs_dim}), got {dims}"
+            )
 
     def _closed_loop_increment(self, obs: torch.Tensor) -> torch.Tensor:
         """f(x, pi(x)) on the penalized dims (all, or ``controlled_dims``), with f's weights

@@ -140,6 +140,14 @@ def test_rewards_on_some_episodes_only_is_an_error():
         Demos.from_episodes([make_episode(0, 3), make_episode(1, 3, rewards=False)])
 
 
+@pytest.mark.parametrize("n_rewards", [2, 4])  # 3 transitions: too few, or one too many
+def test_rewards_of_another_length_than_the_episode_are_an_error(n_rewards):
+    episode = make_episode(0, 3)
+    episode["rewards"] = np.zeros(n_rewards)
+    with pytest.raises(DemosError, match=f"episode 0 has {n_rewards} rewards for 3 transitions"):
+        Demos.from_episodes([episode])
+
+
 def test_episode_returns():
     demos = Demos.from_episodes([make_episode(0, 3), make_episode(1, 2)])
     np.testing.assert_allclose(demos.episode_returns(), [-(0 + 1 + 2), -(10 + 11)])

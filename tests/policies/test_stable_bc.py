@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from sb3_decil import BC, StableBC, load_policy
+from sb3_decil import BC, HyperparameterError, StableBC, load_policy
 from sb3_decil.policies.stable_bc import batched_jacobian, positive_eigen_mass
 from tests.helpers import TINY, box_space, random_batch
 
@@ -111,19 +111,21 @@ def test_stable_bc_penalty_rows_subsamples_therandom_batch():
 
 
 def test_stable_bc_controlled_dims_errors():
-    with pytest.raises(ValueError, match=r"needs controlled_dims.*controlled_dims=\[0, 1\]"):
+    with pytest.raises(
+        HyperparameterError, match=r"needs controlled_dims.*controlled_dims=\[0, 1\]"
+    ):
         StableBC(box_space(4), box_space(2))
-    with pytest.raises(ValueError, match="2 distinct dims"):
+    with pytest.raises(HyperparameterError, match="2 distinct dims"):
         StableBC(box_space(4), box_space(2), controlled_dims=[0])
-    with pytest.raises(ValueError, match="2 distinct dims"):
+    with pytest.raises(HyperparameterError, match="2 distinct dims"):
         StableBC(box_space(4), box_space(2), controlled_dims=[1, 1])
-    with pytest.raises(ValueError, match=r"in \[0, 4\)"):
+    with pytest.raises(HyperparameterError, match=r"in \[0, 4\)"):
         StableBC(box_space(4), box_space(2), controlled_dims=[0, 4])
-    with pytest.raises(ValueError, match="distinct dims"):
+    with pytest.raises(HyperparameterError, match="distinct dims"):
         StableBC(box_space(4), box_space(2), controlled_dims=[2, 2, 3], dynamics="learned")
-    with pytest.raises(ValueError, match=r"in \[0, 4\)"):
+    with pytest.raises(HyperparameterError, match=r"in \[0, 4\)"):
         StableBC(box_space(4), box_space(2), controlled_dims=[0, 1, 9], dynamics="learned")
-    with pytest.raises(ValueError, match="dynamics must be one of"):
+    with pytest.raises(HyperparameterError, match="dynamics must be one of"):
         StableBC(box_space(4), box_space(2), dynamics="known")
     square = StableBC(
         box_space(3), box_space(3), **TINY
