@@ -221,6 +221,13 @@ MUTATIONS = (
         "        errors[name] = heldout_action_error(policy, train, scale)",
         ("tests/test_selection.py::test_picks_the_trained_candidate_over_an_untrained_one",),
     ),
+    Mutation(
+        "no seed: every build starts from the same weights",
+        "sb3_decil/policies/base.py",
+        "                torch.seed()  # fresh entropy: the fork would give every build the same weights",
+        "                pass",
+        ("tests/policies/test_harness.py::test_no_seed_draws_fresh_weights_and_leaves_the_global_generator",),
+    ),
 )  # fmt: skip
 
 
