@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from sb3_decil.data.demos import Demos
+from sb3_decil.data.demos import Demos, check_collection
 from sb3_decil.data.rollout import ExpertLike, rollout_episode
-from sb3_decil.errors import DemoCollectionError, DemosError
+from sb3_decil.errors import DemoCollectionError
 
 
 def default_data_dir() -> Path:
@@ -53,11 +53,10 @@ def collect_demos(
             seeded at construction).
 
     Raises:
-        DemosError: ``n_episodes < 1``.
+        DemosError: ``n_episodes`` not an int >= 1, or ``seed`` not an int >= 0.
         DemoCollectionError: fewer kept episodes than asked within ``max_attempts``.
     """
-    if n_episodes < 1:
-        raise DemosError(f"n_episodes must be >= 1, got {n_episodes}")
+    check_collection(n_episodes, seed, seed_optional=False)
     if cache_path is not None and Path(cache_path).exists():
         return Demos.load(cache_path)
     if hasattr(expert, "seed") and callable(expert.seed):

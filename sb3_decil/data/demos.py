@@ -106,6 +106,16 @@ def _as_vector(name: str, value: Any, kind: str) -> np.ndarray:
     return array.astype(np.int64)
 
 
+def check_collection(n_episodes: Any, seed: Any, seed_optional: bool = True) -> None:
+    """DemosError unless ``n_episodes`` is an int >= 1 and ``seed`` an int >= 0 (or None
+    where ``seed_optional``): the arguments of every demo collection."""
+    for name, value, low in (("n_episodes", n_episodes, 1), ("seed", seed, 0)):
+        if value is None and name == "seed" and seed_optional:
+            continue
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+            raise DemosError(f"{name} must be an int >= {low}, got {value!r}")
+
+
 class Demos:
     """Expert transitions, never crossing an episode boundary.
 
@@ -363,11 +373,7 @@ class Demos:
         DemosError for a bad ``n_episodes`` or ``seed``, TypeError for an env without
         ``reset`` and ``step``.
         """
-        for name, value, low in (("n_episodes", n_episodes, 1), ("seed", seed, 0)):
-            if value is None and name == "seed":
-                continue
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
-                raise DemosError(f"{name} must be an int >= {low}, got {value!r}")
+        check_collection(n_episodes, seed)
         if isinstance(env, str):
             import gymnasium as gym
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import difflib
 import functools
+import numbers
 import os
 import re
 import warnings
@@ -42,7 +43,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_decil.data.collect import collect_demos, default_data_dir
-from sb3_decil.data.demos import Demos
+from sb3_decil.data.demos import Demos, check_collection
 from sb3_decil.envs.experts import ScriptedExpert
 from sb3_decil.errors import missing_extra
 
@@ -195,6 +196,19 @@ class MetaWorldWrapper(gym.ObservationWrapper):
         return np.asarray(observation, dtype=np.float32)
 
 
+def _is_int(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _check_make_seed(seed: Any) -> None:
+    """ValueError unless ``seed`` is an int in [0, 2**32) (MetaWorld's RNG range)."""
+    if not _is_int(seed) or not 0 <= seed < 2**32:
+        raise ValueError(
+            f"seed must be an int in [0, 2**32), got {seed!r} (MetaWorld envs are seeded at "
+            "construction: they ignore reset seeds)"
+        )
+
+
 def make_metaworld_env(
     task: str, seed: int = 0, max_episode_steps: int = MAX_EPISODE_STEPS
 ) -> gym.Env:
@@ -212,12 +226,14 @@ def make_metaworld_env(
         ``Box(-1, 1, (4,), float32)``; ``info["success"]`` is 1.0 on a successful step.
 
     Raises:
-        ValueError: unknown task or ``max_episode_steps < 1``.
+        ValueError: unknown task, ``seed`` not an int in [0, 2**32) or ``max_episode_steps``
+            not an int >= 1.
         ImportError: MetaWorld is not installed.
     """
     _check_task(task)
-    if max_episode_steps < 1:
-        raise ValueError(f"max_episode_steps must be >= 1, got {max_episode_steps}")
+    _check_make_seed(seed)
+    if not _is_int(max_episode_steps) or max_episode_steps < 1:
+        raise ValueError(f"max_episode_steps must be an int >= 1, got {max_episode_steps!r}")
     from metaworld.wrappers import RandomTaskSelectWrapper
 
     env = gym.make("Meta-World/MT1", env_name=task, seed=int(seed), disable_env_checker=True)
@@ -249,8 +265,10 @@ def make_metaworld_vec_env(
     reset seeds (an SB3 ``VecEnv.seed`` call would reseed them through our wrapper, though).
     """
     _check_task(task)
-    if n_envs < 1:
-        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    if not _is_int(n_envs) or n_envs < 1:
+        raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+    _check_make_seed(seed)
+    _check_make_seed(seed + n_envs - 1)
 
     def factory(index: int) -> Callable[[], gym.Env]:
         return lambda: Monitor(make_metaworld_env(task, seed + index))
@@ -388,11 +406,13 @@ def collect_metaworld_demos(
         (N,) in [0, 10] and successes (N,) bool, N = 500 * n_episodes.
 
     Raises:
-        ValueError: unknown task or ``n_episodes < 1``.
+        ValueError: unknown task; DemosError (a ValueError): ``n_episodes`` not an int >= 1 or
+            ``seed`` not an int >= 0.
         DemoCollectionError (a RuntimeError): fewer successful episodes than asked within
             ``max_attempts`` attempts (default ``3 * n_episodes``).
     """
     _check_task(task)
+    check_collection(n_episodes, seed, seed_optional=False)  # before naming a cache file
     path = demo_cache_path(task, n_episodes, seed, data_dir, only_successful) if cache else None
     if path is not None and path.exists():  # before building the expert (it loads MuJoCo data)
         return Demos.load(path)

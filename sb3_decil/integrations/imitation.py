@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import numbers
 import os
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
@@ -75,6 +76,11 @@ class RecordExecutedActions(VecEnvWrapper):
     """
 
     def __init__(self, venv: VecEnv) -> None:
+        if not isinstance(venv, VecEnv):
+            raise TypeError(
+                "RecordExecutedActions wraps an SB3 VecEnv (e.g. DummyVecEnv([lambda: env])), "
+                f"got {type(venv).__name__}"
+            )
         super().__init__(venv)
         self._actions: np.ndarray | None = None
 
@@ -306,6 +312,10 @@ class ImitationTrainer(imitation_bc.BC):
                 f"the policy's spaces ({policy.observation_space}, {policy.action_space}) differ "
                 f"from the given ones ({observation_space}, {action_space})"
             )
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(
+                f"rng must be a numpy Generator (np.random.default_rng(seed)), got {rng!r}"
+            )
         self.batch_size = batch_size
         self.minibatch_size = batch_size
         self.observation_space = observation_space
@@ -378,8 +388,10 @@ class ImitationTrainer(imitation_bc.BC):
         if reset_tensorboard:
             self._tensorboard_step = 0
         if n_epochs is None:
+            if isinstance(n_batches, bool) or not isinstance(n_batches, numbers.Integral):
+                raise ValueError(f"n_batches must be an integer >= 1, got {n_batches!r}")
             if n_batches < 1:
-                raise ValueError(f"n_batches must be >= 1, got {n_batches}")
+                raise ValueError(f"n_batches must be an integer >= 1, got {n_batches}")
             steps_per_epoch = math.ceil(len(self._demos) / min(self.batch_size, len(self._demos)))
             n_epochs = math.ceil(n_batches / steps_per_epoch)
         hooks = _BCLogHooks(

@@ -357,9 +357,11 @@ class ImitationPolicy(BasePolicy):
             self.set_training_mode(False)
         device = self.obs_normalizer.mean.device  # SB3's self.device walks the parameters
         with torch.inference_mode():
-            # on CPU a view of the checked float32 array; torch.as_tensor(device=) costs ~10 us
+            # on CPU a view of the checked float32 array (a copy of a read-only one, such as
+            # imitation's Transitions, which torch warns about); torch.as_tensor(device=)
+            # costs ~10 us
             tensor = (
-                torch.from_numpy(batch)
+                torch.from_numpy(batch if batch.flags.writeable else batch.copy())
                 if device.type == "cpu"
                 else torch.as_tensor(batch, device=device)
             )

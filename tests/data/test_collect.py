@@ -81,7 +81,11 @@ def test_an_sb3_policy_is_used_through_predict_not_its_torch_call(intersection_e
 
 
 def test_bad_arguments():
-    with pytest.raises(DemosError, match="n_episodes must be >= 1"):
+    with pytest.raises(DemosError, match="n_episodes must be an int >= 1, got 0"):
         collect_demos(make_env, IntersectionExpert(), 0, seed=0)
+    with pytest.raises(DemosError, match="n_episodes must be an int >= 1, got 1.5"):
+        collect_demos(make_env, IntersectionExpert(), 1.5, seed=0)
+    with pytest.raises(DemosError, match="seed must be an int >= 0, got None"):
+        collect_demos(make_env, IntersectionExpert(), 1, seed=None)
     with pytest.raises(TypeError, match="expert must be a callable"):
         action_function(object())

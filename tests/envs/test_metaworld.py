@@ -159,6 +159,28 @@ def test_unknown_task_raises():
     assert len(mw.metaworld_task_names()) == 50
 
 
+@pytest.mark.parametrize("seed", [None, -1, 2**32, 1.5, "3", True])
+def test_a_make_seed_outside_the_rng_range_is_named(seed):
+    import gymnasium as gym
+
+    for call in (
+        lambda: mw.make_metaworld_env("drawer-close-v3", seed=seed),
+        lambda: gym.make("sb3_decil/MetaWorld-drawer-close-v3", seed=seed),
+        lambda: mw.make_metaworld_vec_env("drawer-close-v3", 1, seed),
+    ):
+        with pytest.raises(ValueError, match=r"seed must be an int in \[0, 2\*\*32\)"):
+            call()
+    with pytest.raises(ValueError, match=r"seed must be an int in \[0, 2\*\*32\)"):
+        mw.make_metaworld_vec_env("drawer-close-v3", 2, 2**32 - 1)  # its second sub-env
+
+
+@pytest.mark.parametrize("n_episodes", [1.5, "2", 0])
+def test_bad_episode_counts_are_refused_before_a_cache_file_is_named(tmp_path, n_episodes):
+    with pytest.raises(ValueError, match="n_episodes must be an int >= 1"):
+        mw.collect_metaworld_demos("drawer-close-v3", n_episodes, seed=0, data_dir=tmp_path)
+    assert not any(tmp_path.rglob("*.npz"))
+
+
 def test_vec_env_sub_envs_get_distinct_seeds():
     vec_env = mw.make_metaworld_vec_env(TASK, n_envs=2, seed=10)
     assert all(isinstance(env, Monitor) for env in vec_env.envs)

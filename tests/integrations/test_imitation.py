@@ -383,8 +383,13 @@ def test_train_arguments_callbacks_and_logging(tmp_path, trajectories):
     assert trainer._tensorboard_step == 1
 
 
-def test_constructor_refuses_what_does_not_apply(tmp_path):
+def test_constructor_refuses_what_does_not_apply(tmp_path, trajectories):
     obs_space, act_space = spaces()
+    for rng in (0, None):  # once accepted, then an AttributeError inside train
+        with pytest.raises(TypeError, match="rng must be a numpy Generator"):
+            ImitationTrainer(observation_space=obs_space, action_space=act_space, rng=rng)
+    with pytest.raises(TypeError, match="RecordExecutedActions wraps an SB3 VecEnv"):
+        RecordExecutedActions(gym.make(INTERSECTION_ID))
     with pytest.raises(ValueError, match="does not take \\['ent_weight'\\]"):
         make_trainer(tmp_path, ent_weight=1e-3)
     with pytest.raises(ValueError, match="minibatch_size must be None or batch_size"):
@@ -399,6 +404,9 @@ def test_constructor_refuses_what_does_not_apply(tmp_path):
     assert isinstance(trainer, bc.BC)
     with pytest.raises(RuntimeError, match="no demonstrations"):
         trainer.train(n_epochs=1)
+    trainer.set_demonstrations(trajectories)
+    with pytest.raises(ValueError, match="n_batches must be an integer >= 1, got 2.5"):
+        trainer.train(n_batches=2.5)
     with pytest.raises(SpaceMismatchError):
         trainer.set_demonstrations(
             Demos.from_arrays(np.zeros((3, 3)), np.zeros((3, 2)), np.zeros((3, 3)))
@@ -431,6 +439,8 @@ def test_readme_coming_from_imitation_runs(tmp_path, monkeypatch, capsys):
     printed = capsys.readouterr().out
     mean = float(re.search(r"DeCIL after DAgger: (-?[\d.]+)", printed).group(1))
     assert mean > DECIL_RETURN
+    assert not list(tmp_path.glob("imitation-*"))  # the logger it configures is used everywhere
+    assert (tmp_path / "logs" / "progress.csv").exists()
 
 
 def _csv_rows(path: Path) -> list[dict[str, str]]:

@@ -73,6 +73,18 @@ def test_predict_single_and_batched(name, trained_policy, intersection_env):
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_a_read_only_batch_is_predicted_without_a_warning(name, trained_policy):
+    policy = trained_policy(name)
+    batch = np.random.default_rng(0).uniform(-5, 5, size=(6, 4)).astype(np.float32)
+    expected, _ = policy.predict(batch, deterministic=True)
+    batch.setflags(write=False)  # as imitation's Transitions arrays are
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        actions, _ = policy.predict(batch, deterministic=True)
+    np.testing.assert_array_equal(actions, expected)
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_save_load_gives_bit_identical_actions(name, trained_policy, tmp_path):
     policy = trained_policy(name)
     path = tmp_path / f"{name}.safetensors"
