@@ -185,6 +185,7 @@ def study_parser(
     run.add_argument("--quick", action="store_true", help=quick_help)
     run.add_argument("--out", type=Path, default=default_out)
     sub.add_parser("report").add_argument("--out", type=Path, default=default_out)
+    parser.set_defaults(default_out=default_out)
     return parser, run
 
 
@@ -194,18 +195,29 @@ def run_study(
     write_report: Callable[[Path], Path | None],
     argv: Sequence[str] | None = None,
 ) -> None:
-    """Parse a :func:`study_parser` command line (``--seeds`` or ``--workers`` below 1 exit
-    with a usage error) and do what it says: ``run`` computes the missing cells of
-    ``job(args)`` (the cells and the function that computes one) into ``<out>/cells``; both
-    ``run`` and ``report`` then write the report from the stored cells and print the path
-    ``write_report`` returns (None: no cells yet)."""
+    """Parse a :func:`study_parser` command line and do what it says: ``run`` computes the
+    missing cells of ``job(args)`` (the cells and the function that computes one) into
+    ``<out>/cells``; both ``run`` and ``report`` then write the report from the stored cells
+    and print the path ``write_report`` returns. Usage errors (exit 2, before any cell runs):
+    ``--seeds`` or ``--workers`` below 1, an ``--out`` that cannot be written, ``--quick``
+    into the study's default (committed) folder, and stored cells of the other mode (quick or
+    full) in ``--out``. A report without cells says so and writes nothing."""
     args = parser.parse_args(argv)
     if args.command == "run":
         for option in ("seeds", "workers"):
             if getattr(args, option, 1) < 1:
                 parser.error(f"--{option} must be >= 1")
+        if args.quick and args.out.resolve() == args.default_out.resolve():
+            parser.error(
+                f"--quick cells would mix with the study's cells in {args.default_out}: "
+                "pass --out, e.g. --out /tmp/<study>"
+            )
+        try:
+            (args.out / "cells").mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            parser.error(f"--out {args.out}: cannot write there ({error.strerror or error})")
+        _refuse_other_mode(parser, args.out / "cells", args.quick)
         cells, run = job(args)
-        (args.out / "cells").mkdir(parents=True, exist_ok=True)
         run_cells(
             cells,
             run,
@@ -214,9 +226,31 @@ def run_study(
             executor=args.executor,
             address=args.address,
         )
-    written = write_report(args.out)
+    if not any((args.out / "cells").glob("*.json")):
+        print(f"no finished cells yet in {args.out / 'cells'}: no report written")
+        return
+    try:
+        written = write_report(args.out)
+    except OSError as error:
+        parser.error(f"--out {args.out}: cannot write the report ({error.strerror or error})")
     if written is not None:
         print(f"wrote {written}")
+
+
+def _refuse_other_mode(parser: argparse.ArgumentParser, cell_dir: Path, quick: bool) -> None:
+    """A usage error if ``cell_dir`` holds a cell run in the other mode (``--quick`` or not,
+    as its provenance command says): it would count as done and enter the report."""
+    for path in sorted(cell_dir.glob("*.json")):
+        try:
+            command = json.loads(path.read_text())["provenance"]["command"]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # an older or foreign file: not ours to judge
+        if ("--quick" in command.split()) != quick:
+            stored, asked = ("--quick", "full") if not quick else ("full", "--quick")
+            parser.error(
+                f"{cell_dir} holds {stored} cells ({path.name}); a {asked} run would count "
+                "them as done: pass another --out"
+            )
 
 
 @dataclass(frozen=True)

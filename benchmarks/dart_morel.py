@@ -409,6 +409,13 @@ def write_report(out: Path) -> None:
     print(f"wrote {path} ({len(cells) + len(metaworld)} cells)")
 
 
+def _seed(text: str) -> int:
+    """A ``--seeds`` entry: an int >= 0."""
+    if not text.isdigit():
+        raise argparse.ArgumentTypeError(f"seeds are ints >= 0, got {text!r}")
+    return int(text)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -420,7 +427,7 @@ def main() -> None:
         choices=sorted({*METHODS, *METAWORLD_METHODS}),
         help=f"default: {' '.join(METHODS)}; with --metaworld {' '.join(METAWORLD_METHODS)}",
     )
-    run.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    run.add_argument("--seeds", nargs="+", type=_seed, default=[0, 1, 2])
     run.add_argument("--out", default=None, help="cell folder (default results/dart_morel)")
     run.add_argument("--quick", action="store_true", help="tiny budgets, seed 0, 10 episodes")
     run.add_argument(
@@ -435,6 +442,11 @@ def main() -> None:
     report.add_argument("--out", default=str(OUT))
     args = parser.parse_args()
     out = Path(args.out or (QUICK_OUT if getattr(args, "quick", False) else OUT))
+    if args.command == "run":
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            parser.error(f"--out {out}: cannot write there ({error.strerror or error})")
     if args.command == "run" and args.metaworld is not None:
         tasks = args.metaworld or METAWORLD_TASKS
         methods = args.methods or METAWORLD_METHODS

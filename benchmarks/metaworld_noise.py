@@ -6,7 +6,7 @@ checkpoint selection on the test env) at every noise level, and stores the cell 
 ``metaworld_noise.md`` + ``.csv`` + one PNG per task.
 
     python -m benchmarks.metaworld_noise run [--workers 2]      # the full study (hours)
-    python -m benchmarks.metaworld_noise run --quick            # smoke test (< 1 min)
+    python -m benchmarks.metaworld_noise run --quick --out /tmp/metaworld_noise  # smoke (< 1 min)
     python -m benchmarks.metaworld_noise report
 
 Protocol (:mod:`benchmarks.metaworld_setup`): the paper's hyperparameters (batch 1024, 1500
@@ -59,6 +59,7 @@ from benchmarks.report import (
     series_curve,
     series_row,
 )
+from sb3_decil.envs.metaworld import MT50_TASKS
 
 DEFAULT_OUT = RESULTS / "metaworld_noise"
 EXTENDED_LEVELS = PAPER_LEVELS + (3e-3, 1e-2, 3e-2, 1e-1, 3e-1)
@@ -141,7 +142,7 @@ def run_cell(
 
 def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
     cells = plan(
-        TASKS[:1] if args.quick else tuple(args.tasks),
+        tuple(args.tasks[:1]) if args.quick else tuple(args.tasks),
         (0,) if args.quick else tuple(range(args.seeds)),
         sigma_sweep=not args.quick and not args.no_sigma_sweep,
         methods=tuple(args.methods),
@@ -362,10 +363,10 @@ def main() -> None:
         "metaworld_noise", __doc__, DEFAULT_OUT, "1 task, 1 seed, 3 demos, 20 epochs, 3 episodes"
     )
     run.add_argument("--data-dir", type=Path, default=DATA_DIR)
-    run.add_argument("--tasks", nargs="*", default=list(TASKS))
-    run.add_argument("--methods", nargs="*", default=["BC", "DeCIL"], choices=METHODS)
+    run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=MT50_TASKS)
+    run.add_argument("--methods", nargs="+", default=["BC", "DeCIL"], choices=METHODS)
     run.add_argument(
-        "--normalizations", nargs="*", default=list(NORMALIZATIONS), choices=NORMALIZATIONS
+        "--normalizations", nargs="+", default=list(NORMALIZATIONS), choices=NORMALIZATIONS
     )
     run.add_argument("--no-sigma-sweep", action="store_true")
     run_study(parser, _job, write_report)

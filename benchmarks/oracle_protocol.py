@@ -145,8 +145,14 @@ def main() -> None:
     args = parser.parse_args()
     out = Path(args.out)
     if args.command == "run":
+        if args.workers < 1:
+            parser.error(f"--workers must be >= 1, got {args.workers}")
+        try:
+            cells = [parse_cell(text) for text in args.cells]
+        except ValueError as error:
+            parser.error(f"--cells: {error}")
         run = functools.partial(run_cell, quick=args.quick, data_dir=Path(args.data_dir))
-        run_cells([parse_cell(text) for text in args.cells], run, out, workers=args.workers)
+        run_cells(cells, run, out, workers=args.workers)
     write_report(out)
 
 

@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sb3_decil.data.batch import TransitionBatch
+from sb3_decil.data.demos import Demos
 from sb3_decil.nn import BatchedSkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.bc import BC
@@ -224,6 +225,11 @@ BATCHED: dict[type[ImitationPolicy], type[_Batched]] = {
 
 
 def _check_runs(policies: Sequence[ImitationPolicy], demos: Sequence[Any]) -> type[_Batched]:
+    for name, value, single in (("policies", policies, ImitationPolicy), ("demos", demos, Demos)):
+        if isinstance(value, single) or not isinstance(value, Sequence):
+            raise TypeError(
+                f"{name} must be a list with one entry per run (K runs), got {type(value).__name__}"
+            )
     if not policies or len(policies) != len(demos):
         raise ValueError(
             f"need one demo set per policy and at least one run, got {len(policies)} policies "

@@ -106,6 +106,10 @@ def test_learn_many_refuses_mismatched_runs() -> None:
         learn_many([DiffusionPolicy(obs_space, act_space, **SETTINGS)], [_demos(0)])
     with pytest.raises(ValueError, match="one demo set per policy"):
         learn_many([BC(obs_space, act_space, **SETTINGS)], [_demos(0), _demos(1)])
+    with pytest.raises(TypeError, match="policies must be a list with one entry per run"):
+        learn_many(BC(obs_space, act_space, **SETTINGS), [_demos(0)])
+    with pytest.raises(TypeError, match="demos must be a list with one entry per run"):
+        learn_many([BC(obs_space, act_space, **SETTINGS)], _demos(0))
     short = Demos.from_arrays(
         *(x[:100] for x in (_demos(1).observations, _demos(1).actions, _demos(1).next_observations))
     )

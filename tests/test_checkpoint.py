@@ -307,6 +307,15 @@ def test_load_with_matching_env(saved_bc):
     assert isinstance(policy, BC)
 
 
+def test_load_names_a_wrong_env_or_device(saved_bc):
+    with pytest.raises(
+        TypeError, match=r"env must be a Gymnasium env .*: pass gym.make\('Box-v0'\)"
+    ):
+        load_policy(saved_bc, env="Box-v0")
+    with pytest.raises(ValueError, match="unknown device 'bogus'"):
+        load_policy(saved_bc, device="bogus")
+
+
 @pytest.mark.parametrize(
     ("env", "message"),
     [

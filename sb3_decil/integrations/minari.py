@@ -44,6 +44,17 @@ def demos_from_minari(dataset: Any) -> Demos:
         raise TypeError(
             f"dataset must be a minari.MinariDataset or a dataset id, got {type(dataset).__name__}"
         )
+    from gymnasium import spaces
+
+    for what, space in (
+        ("observation", dataset.spec.observation_space),
+        ("action", dataset.spec.action_space),
+    ):
+        if space is not None and not (isinstance(space, spaces.Box) and len(space.shape) == 1):
+            raise DemosError(
+                f"Minari dataset {dataset.spec.dataset_id!r} has {what} space {space}; sb3_decil "
+                "needs flat vectors (1-D Box spaces)"
+            )
     episodes = []
     for episode in dataset.iterate_episodes():
         for what, value in (("observations", episode.observations), ("actions", episode.actions)):

@@ -90,7 +90,12 @@ def _check_box(space: spaces.Space, what: str) -> int:
 def resolve_device(device: torch.device | str) -> torch.device:
     """SB3's ``get_device`` ("auto": CUDA when available, else CPU), warning when CUDA was asked
     for by name but is not available (SB3 falls back to the CPU silently)."""
-    resolved = get_device(device)
+    try:
+        resolved = get_device(device)
+    except (RuntimeError, TypeError) as error:
+        raise ValueError(
+            f"unknown device {device!r}: use 'auto', 'cpu', 'cuda' or 'cuda:N'"
+        ) from error
     asked_for_cuda = device != "auto" and torch.device(device).type == "cuda"
     if asked_for_cuda and resolved.type != "cuda":
         warnings.warn(
@@ -445,6 +450,14 @@ class ImitationPolicy(BasePolicy):
         :class:`CheckpointError` for files that are not ours, corrupt or of another format
         version or class.
         """
+        if env is not None and not all(
+            hasattr(env, name) for name in ("observation_space", "action_space")
+        ):
+            raise TypeError(
+                "env must be a Gymnasium env or an SB3 VecEnv (to check its spaces), got "
+                f"{type(env).__name__}"
+                + (f": pass gym.make({env!r})" if isinstance(env, str) else "")
+            )
         device = resolve_device(device)
         header, layout = checkpoint.read_header(path)
         class_name = header.get("class")

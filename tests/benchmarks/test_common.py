@@ -158,3 +158,46 @@ def test_a_failing_cell_is_reported_after_the_others_are_stored(tmp_path, capsys
     run_cells(CELLS, fake_run, tmp_path, workers=workers)  # the rerun retries the failed cell
     assert "2 cells, 1 done, 1 to run" in capsys.readouterr().out
     assert cell_path(tmp_path, CELLS[0]).exists()
+
+
+def _study(tmp_path, argv, calls):
+    """run_study on a study_parser whose job records its calls and trains nothing."""
+    from benchmarks.common import run_study, study_parser
+
+    parser, _ = study_parser("fake", None, tmp_path / "committed", "smoke")
+
+    def job(args):
+        calls.append(args)
+        return CELLS[:1], fake_run
+
+    def write_report(out):
+        path = out / "report.md"
+        path.write_text("report")
+        return path
+
+    run_study(parser, job, write_report, argv)
+
+
+def test_study_command_lines_refuse_what_would_mix_or_fail_before_any_cell(tmp_path, capsys):
+    calls = []
+    for argv, message in (
+        (["run", "--quick"], "--quick cells would mix with the study's cells"),
+        (["run", "--out", "/proc/no/such"], "--out /proc/no/such: cannot write there"),
+        (["run", "--seeds", "0", "--out", str(tmp_path / "a")], "--seeds must be >= 1"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            _study(tmp_path, argv, calls)
+        assert stop.value.code == 2 and message in capsys.readouterr().err
+    # full cells stored: a --quick run into the same folder would count them as done
+    full = tmp_path / "full"
+    _study(tmp_path, ["run", "--out", str(full)], calls)
+    with pytest.raises(SystemExit):
+        _study(tmp_path, ["run", "--quick", "--out", str(full)], calls)
+    assert "holds full cells" in capsys.readouterr().err
+    assert len(calls) == 1  # only the good run planned its cells
+
+
+def test_a_report_without_cells_says_so_and_writes_nothing(tmp_path, capsys):
+    _study(tmp_path, ["report", "--out", str(tmp_path / "empty")], [])
+    assert "no finished cells yet" in capsys.readouterr().out
+    assert not (tmp_path / "empty").exists()

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from sb3_decil import Demos, IntersectionExpert
+from sb3_decil import Demos, DemosError, IntersectionExpert
 from sb3_decil.data import rollout_episode
 from sb3_decil.envs import INTERSECTION_ID
 
@@ -89,6 +89,31 @@ def test_from_minari_refuses_what_is_not_a_dataset(local_datasets):
         Demos.from_minari(42)
     with pytest.raises(Exception, match="sb3_decil/absent"):
         Demos.from_minari("sb3_decil/absent-v0")  # not on this machine: never downloaded
+
+
+@pytest.mark.skipif(not HAS_MINARI, reason="needs the [minari] extra")
+def test_a_dataset_with_discrete_actions_is_refused(local_datasets):
+    import minari
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    env = gym.make("CartPole-v1")
+    observation, _ = env.reset(seed=0)
+    observations, actions, rewards = [observation], [], []
+    for _ in range(5):
+        actions.append(1)
+        observation, reward, *_ = env.step(1)
+        observations.append(observation)
+        rewards.append(reward)
+    buffer = EpisodeBuffer(
+        id=0, seed=0, observations=observations, actions=actions, rewards=rewards,
+        terminations=[False] * 5, truncations=[False] * 4 + [True],
+    )  # fmt: skip
+    with pytest.warns(UserWarning):
+        dataset = minari.create_dataset_from_buffers(
+            "sb3_decil/cartpole-v0", [buffer], env=env, algorithm_name="constant"
+        )
+    with pytest.raises(DemosError, match=r"action space Discrete\(2\); sb3_decil needs flat"):
+        Demos.from_minari(dataset)
 
 
 @pytest.mark.skipif(HAS_MINARI, reason="minari is installed")
