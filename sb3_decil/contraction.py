@@ -25,6 +25,7 @@ f and d see the same perturbations (common random numbers), so d = "return y" gi
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -132,10 +133,13 @@ def sensitivity_ratio(
     """
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
+    if isinstance(sigma, bool) or not isinstance(sigma, numbers.Real):
+        raise ValueError(f"sigma must be a finite number > 0, got {sigma!r}")
     if not (np.isfinite(sigma) and sigma > 0):
         raise ValueError(f"sigma must be a finite number > 0, got {sigma}")
-    if n_samples < 1 or n_points < 1:
-        raise ValueError(f"n_samples and n_points must be >= 1, got {n_samples}, {n_points}")
+    for name, count in (("n_samples", n_samples), ("n_points", n_points)):
+        if isinstance(count, bool) or not isinstance(count, numbers.Integral) or count < 1:
+            raise ValueError(f"{name} must be an int >= 1, got {count!r}")
     states = _as_states("states", states)
     next_states = _as_states("next_states", next_states)
     if states.shape != next_states.shape:
@@ -206,8 +210,9 @@ def decil_sensitivity_ratio(
         protocol, n_samples, n_points, seed: as in :func:`sensitivity_ratio`.
 
     Raises:
-        TypeError: ``policy`` is not a DeCIL. RuntimeError: it is not trained. ValueError: as
-            :func:`sensitivity_ratio`, data whose width is not ``obs_dim``, or unknown units.
+        TypeError: ``policy`` is not a DeCIL, or ``data`` neither Demos nor a pair.
+            RuntimeError: it is not trained. ValueError: as :func:`sensitivity_ratio`, data
+            whose width is not ``obs_dim``, or unknown units.
     """
     if not isinstance(policy, DeCIL):
         raise TypeError(f"policy must be a DeCIL, got {type(policy).__name__}")
@@ -215,8 +220,13 @@ def decil_sensitivity_ratio(
         raise RuntimeError("the DeCIL is not trained yet: call learn_from_demos first")
     if isinstance(data, Demos):
         states, next_states = data.observations, data.next_observations
-    else:
+    elif isinstance(data, tuple | list) and len(data) == 2:
         states, next_states = data
+    else:
+        raise TypeError(
+            f"data must be Demos or a (states, next_states) pair of arrays, got "
+            f"{type(data).__name__}"
+        )
     states = _as_states("states", states)
     next_states = _as_states("next_states", next_states)
     for name, array in (("states", states), ("next_states", next_states)):

@@ -150,6 +150,10 @@ def test_same_seed_same_result_other_seed_other_result(protocol):
         ({"sigma": float("nan")}, "sigma must be"),
         ({"protocol": "gaussian"}, "protocol must be one of"),
         ({"n_samples": 0}, "n_samples"),
+        ({"sigma": "0.1"}, "sigma must be a finite number > 0, got '0.1'"),
+        ({"sigma": None}, "sigma must be"),
+        ({"n_samples": 2.5}, "n_samples must be an int >= 1, got 2.5"),
+        ({"n_points": 0}, "n_points must be an int >= 1"),
         ({"f": lambda x: x[:, :1]}, r"f must return shape \(4, 2\)"),
         ({"d": lambda x, y: y * np.nan}, "d returned NaN"),
         ({"f": lambda x: np.ones_like(x), "next_states": np.ones((4, 2))}, "S_f = 0"),
@@ -235,3 +239,6 @@ def test_wrapper_rejects_what_it_cannot_measure(sine_demos):
         decil_sensitivity_ratio(policy, (np.zeros((3, 3)), np.zeros((3, 3))), 0.1)
     with pytest.raises(ValueError, match="units must be one of"):
         decil_sensitivity_ratio(policy, sine_demos, 0.1, units="metres")
+    for data in (np.zeros((3, 2)), (np.zeros((3, 2)),) * 3):
+        with pytest.raises(TypeError, match=r"a \(states, next_states\) pair"):
+            decil_sensitivity_ratio(policy, data, 0.1)

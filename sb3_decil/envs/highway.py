@@ -116,7 +116,12 @@ CONFLICT_TIMES = np.arange(0.25, 3.0, 0.25)
 
 
 def validate_config(config: Mapping[str, Any] | None) -> dict[str, Any]:
-    """:data:`DEFAULT_CONFIG` updated with ``config``; ``ValueError`` naming a bad key or value."""
+    """:data:`DEFAULT_CONFIG` updated with ``config``; ``ValueError`` naming a bad key or value
+    (or ``config`` itself when it is no mapping)."""
+    if config is not None and not isinstance(config, Mapping):
+        raise ValueError(
+            f"config must be a dict of DEFAULT_CONFIG keys, got {type(config).__name__}"
+        )
     merged = dict(DEFAULT_CONFIG)
     for key, value in (config or {}).items():
         if key not in DEFAULT_CONFIG:

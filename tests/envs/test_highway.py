@@ -164,6 +164,7 @@ def test_bc_on_a_few_expert_demos_beats_a_random_policy():
         ({"spawn_probability": 1.5}, r"'spawn_probability' must be in \[0, 1\]"),
         ({"destination": "o4"}, "'destination' must be one of"),
         ({"initial_vehicle_count": 1}, "'initial_vehicle_count' must be an integer >= 2"),
+        (3, "config must be a dict of DEFAULT_CONFIG keys, got int"),
     ],
 )
 def test_bad_config_raises_a_named_error(config, message):
