@@ -89,7 +89,9 @@ def _check_callable_without_arguments(name: str, build: Any) -> None:
     """TypeError unless ``build()`` is a valid call (a policy or ``DeCIL`` itself is not)."""
     try:
         inspect.signature(build).bind()
-    except (TypeError, ValueError) as error:  # ValueError: a callable without a signature
+    except ValueError:  # no signature to check (a builtin): its call will tell
+        return
+    except TypeError as error:
         what = f"the class {build.__name__}" if isinstance(build, type) else type(build).__name__
         raise TypeError(
             f"candidate {name!r} is {what}, which cannot be called without arguments: pass "
