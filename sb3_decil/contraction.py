@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from sb3_decil.data.demos import Demos
+from sb3_decil.errors import is_int
 from sb3_decil.policies.decil import DeCIL
 
 PROTOCOLS = ("paper", "authors_code")
@@ -138,7 +139,7 @@ def sensitivity_ratio(
     if not (np.isfinite(sigma) and sigma > 0):
         raise ValueError(f"sigma must be a finite number > 0, got {sigma}")
     for name, count in (("n_samples", n_samples), ("n_points", n_points)):
-        if isinstance(count, bool) or not isinstance(count, numbers.Integral) or count < 1:
+        if not is_int(count) or count < 1:
             raise ValueError(f"{name} must be an int >= 1, got {count!r}")
     states = _as_states("states", states)
     next_states = _as_states("next_states", next_states)

@@ -1,6 +1,16 @@
-"""Exceptions raised by sb3_decil. All subclass ``ValueError`` so callers can catch broadly."""
+"""Exceptions raised by sb3_decil (the input errors subclass ``ValueError``, so callers can
+catch them broadly) and :func:`is_int`, the check behind the count and seed errors."""
 
 from __future__ import annotations
+
+import numbers
+from typing import Any
+
+
+def is_int(value: Any) -> bool:
+    """Whether ``value`` is an integer (Python or NumPy), not a bool: the test behind every
+    count and seed argument's error."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
 
 class DemosError(ValueError):

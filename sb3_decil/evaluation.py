@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import inspect
-import numbers
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -16,6 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from tqdm.auto import tqdm
 
 from sb3_decil.checkpoint import check_spaces_match
+from sb3_decil.errors import is_int
 
 
 @dataclass(frozen=True)
@@ -146,7 +146,7 @@ def _check_noise_arguments(
         raise TypeError(f"policy must have a predict method, got {type(policy).__name__}")
     make_env = seeded_env_factory(make_env)
     for name, count in (("n_episodes", n_episodes), ("n_envs", n_envs)):
-        if not isinstance(count, numbers.Integral) or isinstance(count, bool):
+        if not is_int(count):
             raise TypeError(f"{name} must be an int, got {count!r}")
         if count < 1:
             raise ValueError(f"{name} must be >= 1, got {count}")

@@ -16,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_decil.data.demos import Demos
+from sb3_decil.errors import is_int
 from sb3_decil.policies.base import episode_starts
 
 
@@ -160,7 +161,7 @@ def _observation(observation: Any, space: spaces.Space, dtype: type) -> np.ndarr
 
 
 def _check_frames(n_frames: int) -> None:
-    if isinstance(n_frames, bool) or not isinstance(n_frames, numbers.Integral) or n_frames < 1:
+    if not is_int(n_frames) or n_frames < 1:
         raise ValueError(f"n_frames must be a positive integer, got {n_frames!r}")
 
 
@@ -200,5 +201,7 @@ def _restart_at_episode_start(
 ) -> np.ndarray:
     """``updated`` (n_envs, ...) with the rows of the envs whose episode starts set to
     ``fresh``'s (``episode_start``: (n_envs,) bools or a scalar; None: no starts)."""
+    if episode_start is None:  # most steps of an SB3 loop: nothing to restart
+        return updated
     starts = episode_starts(episode_start, len(updated))
     return np.where(starts.reshape(-1, *[1] * (updated.ndim - 1)), fresh, updated)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import inspect
 import math
-import numbers
 import warnings
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -22,7 +21,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from sb3_decil.data.batch import TransitionBatch
-from sb3_decil.errors import TrainingDivergedError
+from sb3_decil.errors import TrainingDivergedError, is_int
 
 LossFunction = Callable[
     [TransitionBatch, torch.Generator], tuple[torch.Tensor, dict[str, torch.Tensor]]
@@ -108,9 +107,9 @@ MAX_VALIDATIONS = 100
 """Validation runs on about this many epochs spread over training (and always the last)."""
 
 
-def _positive_int(name: str, value: Any) -> int:
+def positive_int(name: str, value: Any) -> int:
     """``value`` as an int >= 1 (numpy ints accepted) or ``ValueError`` naming it."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+    if not is_int(value) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     return int(value)
 
@@ -124,7 +123,7 @@ def check_budget(n_epochs: Any, gradient_steps: Any) -> None:
         )
     for name, value in (("n_epochs", n_epochs), ("gradient_steps", gradient_steps)):
         if value is not None:
-            _positive_int(name, value)
+            positive_int(name, value)
 
 
 class _LastFinite:
@@ -259,7 +258,7 @@ def train(
     n = len(train_data)
     if n < 1:
         raise ValueError("train_data is empty")
-    batch_size = min(_positive_int("batch_size", batch_size), n)
+    batch_size = min(positive_int("batch_size", batch_size), n)
     steps_per_epoch = math.ceil(n / batch_size)
     check_budget(n_epochs, gradient_steps)
     if gradient_steps is not None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import numbers
 import os
 import zipfile
 from collections.abc import Iterable, Mapping, Sequence
@@ -14,7 +13,7 @@ from gymnasium import spaces
 
 from sb3_decil.checkpoint import atomic_write, starts_like_safetensors
 from sb3_decil.data.rollout import ExpertLike, rollout_episode
-from sb3_decil.errors import DemosError, SpaceMismatchError
+from sb3_decil.errors import DemosError, SpaceMismatchError, is_int
 
 _ARRAY_FIELDS = (
     "observations",
@@ -112,7 +111,7 @@ def check_collection(n_episodes: Any, seed: Any, seed_optional: bool = True) -> 
     for name, value, low in (("n_episodes", n_episodes, 1), ("seed", seed, 0)):
         if value is None and name == "seed" and seed_optional:
             continue
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+        if not is_int(value) or value < low:
             raise DemosError(f"{name} must be an int >= {low}, got {value!r}")
 
 
@@ -462,7 +461,7 @@ class Demos:
         Without a seed the last episodes go to validation; with one they are drawn at random.
         """
         ids = np.unique(self.episode_index)
-        if isinstance(val_episodes, bool) or not isinstance(val_episodes, numbers.Integral):
+        if not is_int(val_episodes):
             raise DemosError(f"val_episodes must be an int, got {val_episodes!r}")
         if not 1 <= val_episodes < len(ids):
             raise DemosError(

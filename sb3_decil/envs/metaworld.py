@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import difflib
 import functools
-import numbers
 import os
 import re
 import warnings
@@ -45,7 +44,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from sb3_decil.data.collect import collect_demos, default_data_dir
 from sb3_decil.data.demos import Demos, check_collection
 from sb3_decil.envs.experts import ScriptedExpert
-from sb3_decil.errors import missing_extra
+from sb3_decil.errors import is_int, missing_extra
 
 __all__ = [
     "MetaWorldExpert",
@@ -196,13 +195,9 @@ class MetaWorldWrapper(gym.ObservationWrapper):
         return np.asarray(observation, dtype=np.float32)
 
 
-def _is_int(value: Any) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
 def _check_make_seed(seed: Any) -> None:
     """ValueError unless ``seed`` is an int in [0, 2**32) (MetaWorld's RNG range)."""
-    if not _is_int(seed) or not 0 <= seed < 2**32:
+    if not is_int(seed) or not 0 <= seed < 2**32:
         raise ValueError(
             f"seed must be an int in [0, 2**32), got {seed!r} (MetaWorld envs are seeded at "
             "construction: they ignore reset seeds)"
@@ -232,7 +227,7 @@ def make_metaworld_env(
     """
     _check_task(task)
     _check_make_seed(seed)
-    if not _is_int(max_episode_steps) or max_episode_steps < 1:
+    if not is_int(max_episode_steps) or max_episode_steps < 1:
         raise ValueError(f"max_episode_steps must be an int >= 1, got {max_episode_steps!r}")
     from metaworld.wrappers import RandomTaskSelectWrapper
 
@@ -265,7 +260,7 @@ def make_metaworld_vec_env(
     reset seeds (an SB3 ``VecEnv.seed`` call would reseed them through our wrapper, though).
     """
     _check_task(task)
-    if not _is_int(n_envs) or n_envs < 1:
+    if not is_int(n_envs) or n_envs < 1:
         raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
     _check_make_seed(seed)
     _check_make_seed(seed + n_envs - 1)

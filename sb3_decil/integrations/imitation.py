@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import numbers
 import os
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
@@ -56,7 +55,7 @@ from sb3_decil.data.demos import EXECUTED_ACTION_KEY, Demos
 from sb3_decil.errors import DemosError, SpaceMismatchError
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.decil import DeCIL
-from sb3_decil.training import TrainingHooks
+from sb3_decil.training import TrainingHooks, positive_int
 
 __all__ = [
     "ImitationTrainer",
@@ -388,10 +387,7 @@ class ImitationTrainer(imitation_bc.BC):
         if reset_tensorboard:
             self._tensorboard_step = 0
         if n_epochs is None:
-            if isinstance(n_batches, bool) or not isinstance(n_batches, numbers.Integral):
-                raise ValueError(f"n_batches must be an integer >= 1, got {n_batches!r}")
-            if n_batches < 1:
-                raise ValueError(f"n_batches must be an integer >= 1, got {n_batches}")
+            positive_int("n_batches", n_batches)
             steps_per_epoch = math.ceil(len(self._demos) / min(self.batch_size, len(self._demos)))
             n_epochs = math.ceil(n_batches / steps_per_epoch)
         hooks = _BCLogHooks(
