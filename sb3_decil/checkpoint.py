@@ -16,7 +16,7 @@ import os
 import secrets
 import time
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import IO, Any
 
@@ -68,6 +68,13 @@ def _process_alive(pid: int) -> bool:
     return True
 
 
+def as_path(path: Any, what: str = "path") -> Path:
+    """``path`` (a str or os.PathLike) as a Path; :class:`TypeError` naming ``what`` otherwise."""
+    if not isinstance(path, str | os.PathLike):
+        raise TypeError(f"{what} must be a str or os.PathLike, got {type(path).__name__}")
+    return Path(path)
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> None:
     """Call ``write(handle)`` on a temp file in the target folder, fsync, then rename it.
 
@@ -75,7 +82,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> 
     the link stays). Temp files left by killed earlier saves of the same target are removed.
     OS failures raise :class:`SaveError` naming ``path``; the previous file is then intact.
     """
-    path = Path(path)
+    path = as_path(path)
     if path.is_symlink():
         path = Path(os.path.realpath(path))
     if path.is_dir():
@@ -218,11 +225,36 @@ def tensor_checksum(tensors: dict[str, torch.Tensor]) -> str:
     return digest.hexdigest()
 
 
+def non_finite_entry(
+    tensors: dict[str, torch.Tensor], may_be_infinite: Collection[str] = ()
+) -> str | None:
+    """The name of the first float tensor holding NaN, or inf outside ``may_be_infinite``
+    (entries such as unset bounds); None when every tensor is acceptable."""
+    for name, tensor in tensors.items():
+        if not tensor.is_floating_point():
+            continue
+        if bool(torch.isnan(tensor).any()) or (
+            name not in may_be_infinite and not bool(torch.isfinite(tensor).all())
+        ):
+            return name
+    return None
+
+
 def write_checkpoint(
-    path: str | os.PathLike, tensors: dict[str, torch.Tensor], header: dict[str, Any]
+    path: str | os.PathLike,
+    tensors: dict[str, torch.Tensor],
+    header: dict[str, Any],
+    may_be_infinite: Collection[str] = (),
 ) -> None:
     """Atomically write ``tensors`` and ``header`` (JSON-able) to ``path``, with a checksum of
-    the tensors in the header."""
+    the tensors in the header. :class:`SaveError`, before anything is written, when a tensor
+    holds NaN, or inf outside ``may_be_infinite`` (what :func:`read_tensors` refuses)."""
+    bad = non_finite_entry(tensors, may_be_infinite)
+    if bad is not None:
+        raise SaveError(
+            f"cannot save to {path}: {bad!r} holds NaN or inf (did training diverge?); "
+            "nothing was written"
+        )
     contiguous = {name: tensor.detach().cpu().contiguous() for name, tensor in tensors.items()}
     header = {
         "format_version": FORMAT_VERSION,
@@ -264,7 +296,7 @@ def _unreadable(path: Path, error: Exception) -> CheckpointError:
 def read_header(path: str | os.PathLike) -> tuple[dict[str, Any], TensorLayout]:
     """``(header, layout)`` of a checkpoint, loading no tensor: the JSON metadata (format version
     checked) and every tensor's declared shape and dtype. :class:`CheckpointError` otherwise."""
-    path = Path(path)
+    path = as_path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
     try:
@@ -307,11 +339,15 @@ def read_header(path: str | os.PathLike) -> tuple[dict[str, Any], TensorLayout]:
 
 
 def read_tensors(
-    path: str | os.PathLike, header: dict[str, Any], device: torch.device | str = "cpu"
+    path: str | os.PathLike,
+    header: dict[str, Any],
+    device: torch.device | str = "cpu",
+    may_be_infinite: Collection[str] = (),
 ) -> dict[str, torch.Tensor]:
     """Every tensor of ``path``; verified against the header's checksum when it has one (files
-    written before 0.2 have none) and refused when a float tensor holds NaN or inf."""
-    path = Path(path)
+    written before 0.2 have none) and refused when a float tensor holds NaN, or inf outside
+    ``may_be_infinite``."""
+    path = as_path(path)
     try:
         with safe_open(str(path), framework="pt", device="cpu") as handle:
             tensors = {name: handle.get_tensor(name) for name in handle.keys()}  # noqa: SIM118
@@ -320,15 +356,17 @@ def read_tensors(
     expected = header.get("tensor_sha256")
     if expected is not None and expected != tensor_checksum(tensors):
         raise CheckpointError(f"{path} is corrupt: its tensors do not match their checksum")
-    for name, tensor in tensors.items():
-        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
-            raise CheckpointError(f"{path} holds non-finite values (NaN or inf) in {name!r}")
+    bad = non_finite_entry(tensors, may_be_infinite)
+    if bad is not None:
+        raise CheckpointError(f"{path} holds non-finite values (NaN or inf) in {bad!r}")
     return {name: tensor.to(device) for name, tensor in tensors.items()}
 
 
 def read_checkpoint(
-    path: str | os.PathLike, device: torch.device | str = "cpu"
+    path: str | os.PathLike,
+    device: torch.device | str = "cpu",
+    may_be_infinite: Collection[str] = (),
 ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     """``(tensors, header)`` of a checkpoint (:func:`read_header`, then :func:`read_tensors`)."""
     header, _ = read_header(path)
-    return read_tensors(path, header, device), header
+    return read_tensors(path, header, device, may_be_infinite), header

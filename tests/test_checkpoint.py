@@ -31,6 +31,7 @@ from sb3_decil.checkpoint import (
     read_checkpoint,
     space_from_json,
     space_to_json,
+    tensor_checksum,
 )
 
 OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)
@@ -491,6 +492,49 @@ def test_save_errors_are_named_and_name_the_target(tmp_path):
     folder.mkdir()
     with pytest.raises(SaveError, match="a_folder: it is a folder"):
         policy.save(folder)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_a_non_finite_weight_is_not_saved_and_the_previous_file_is_kept(tmp_path, value):
+    from sb3_decil.errors import SaveError
+
+    policy = BC(OBS_SPACE, ACT_SPACE, hidden_dim=8, n_layers=1, seed=0)
+    path = tmp_path / "policy.safetensors"
+    policy.save(path)
+    before = path.read_bytes()
+    name, weight = next(iter(policy.named_parameters()))
+    with torch.no_grad():
+        weight.view(-1)[0] = value
+    with pytest.raises(SaveError, match=f"'{name}' holds NaN or inf.*nothing was written"):
+        policy.save(path)
+    assert path.read_bytes() == before
+    assert load_policy(path).state_dict()[name].isfinite().all()
+
+
+def test_nan_is_refused_even_where_inf_is_allowed(tmp_path):
+    # MOReL's threshold may be inf (untrained), never NaN
+    from sb3_decil import MOReL
+    from sb3_decil.errors import SaveError
+
+    policy = MOReL(OBS_SPACE, ACT_SPACE, hidden_dim=8, n_layers=1, seed=0)
+    policy.save(tmp_path / "untrained.safetensors")
+    policy.threshold.fill_(float("nan"))
+    with pytest.raises(SaveError, match="'threshold' holds NaN"):
+        policy.save(tmp_path / "nan.safetensors")
+    tensors, header = read_checkpoint(tmp_path / "untrained.safetensors", may_be_infinite={"threshold"})
+    tensors["threshold"] = torch.tensor(float("nan"))
+    header["tensor_sha256"] = tensor_checksum(tensors)
+    save_file(tensors, str(tmp_path / "nan.safetensors"), metadata={METADATA_KEY: json.dumps(header)})
+    with pytest.raises(CheckpointError, match="non-finite values.*'threshold'"):
+        load_policy(tmp_path / "nan.safetensors")
+
+
+@pytest.mark.parametrize("call", ["save", "load_policy", "BC.load"])
+def test_a_path_that_is_not_a_path_is_a_type_error(call):
+    policy = BC(OBS_SPACE, ACT_SPACE, hidden_dim=8, n_layers=1, seed=0)
+    run = {"save": policy.save, "load_policy": load_policy, "BC.load": BC.load}[call]
+    with pytest.raises(TypeError, match="path must be a str or os.PathLike, got NoneType"):
+        run(None)
 
 
 def test_save_into_a_read_only_folder_is_a_save_error(tmp_path):

@@ -218,21 +218,27 @@ class DART(ImitationPolicy):
 
     # ------------------------------------------------------------------ method hooks
     def _build(self) -> None:
-        self.learner = self._new_learner()
+        # The default device: meta when a checkpoint's layout is checked without memory.
+        self.learner = self._new_learner(torch.get_default_device())
         self.register_buffer("noise_covariance", torch.zeros(self.act_dim, self.act_dim))
         self.data: Demos | None = None
         """Every labelled transition so far (initial demos and DART's noisy episodes)."""
         self.history: list[dict[str, float]] = []
         """One entry per iteration (see :meth:`learn_from_expert`)."""
 
-    def _new_learner(self) -> ImitationPolicy:
-        """An untrained learner on DART's device, built under DART's settings and seed."""
+    def _new_learner(self, device: torch.device | None = None) -> ImitationPolicy:
+        """An untrained learner on ``device`` (default: DART's), built under DART's settings
+        and seed."""
         return policy_class(self.hyperparameters.learner)(
             self.observation_space,
             self.action_space,
-            device=self.device,
+            device=self.device if device is None else device,
             **self.hyperparameters.learner_kwargs(),
         )
+
+    def entries_allowed_infinite(self) -> frozenset[str]:
+        """The learner's, under its ``learner.`` prefix."""
+        return frozenset(f"learner.{name}" for name in self.learner.entries_allowed_infinite())
 
     def compute_loss(
         self, batch: TransitionBatch, generator: torch.Generator

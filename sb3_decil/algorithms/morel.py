@@ -302,6 +302,18 @@ class _NormalizedObservation(gym.ObservationWrapper):
         return ((observation - self._mean) / self._scale).astype(np.float32)
 
 
+class _ActorCritic(ActorCriticPolicy):
+    """SB3's ``ActorCriticPolicy``, on torch's default device while it has no parameters (SB3
+    falls back to the CPU), so that it can be built on the meta device: the checkpoint layout
+    check of :meth:`ImitationPolicy.load` then costs no memory."""
+
+    @property
+    def device(self) -> torch.device:
+        for parameter in self.parameters():
+            return parameter.device
+        return torch.get_default_device()
+
+
 class MOReL(ImitationPolicy):
     """MOReL from demos; itself an sb3_decil policy whose ``predict`` is PPO's mean action.
 
@@ -327,7 +339,7 @@ class MOReL(ImitationPolicy):
         self.register_buffer("reward_mean", torch.zeros(()))
         self.register_buffer("reward_scale", torch.ones(()))
         self.register_buffer("threshold", torch.full((), math.inf))
-        self.actor = ActorCriticPolicy(
+        self.actor = _ActorCritic(
             spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32),
             self.action_space,
             lambda _: self.rl_learning_rate,
@@ -337,6 +349,10 @@ class MOReL(ImitationPolicy):
         self.training_info: dict[str, float] = {}
         """After ``learn_from_demos``: ``threshold``, the pessimistic MDP's mean episode return
         and halt rate over PPO's last episodes (``model_return``, ``halt_rate``), ``rl_steps``."""
+
+    def entries_allowed_infinite(self) -> frozenset[str]:
+        """The USAD threshold is inf until training sets it."""
+        return frozenset({"threshold"})
 
     @property
     def usad_threshold(self) -> float:

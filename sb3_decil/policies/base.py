@@ -423,9 +423,16 @@ class ImitationPolicy(BasePolicy):
         """The hyperparameters as JSON-able keyword arguments (SB3's hook, used by ``save``)."""
         return self.hyperparameters.to_dict()
 
+    def entries_allowed_infinite(self) -> frozenset[str]:
+        """State-dict entries that may hold +-inf (bounds or thresholds not set before
+        training); checkpoints refuse inf in any other entry and NaN in every entry."""
+        return frozenset()
+
     def save(self, path: str | os.PathLike) -> None:
         """Write one atomic safetensors file (weights, normalizers, hyperparameters, spaces and
-        ``env_id`` when set)."""
+        ``env_id`` when set). :class:`SaveError`, with the previous file kept, when a weight
+        is NaN or inf (what :meth:`load` refuses)."""
+        path = checkpoint.as_path(path)
         header = {
             "class": self.registry_name,
             "kwargs": self._get_constructor_parameters(),
@@ -434,7 +441,9 @@ class ImitationPolicy(BasePolicy):
         }
         if self.env_id is not None:
             header["env_id"] = self.env_id
-        checkpoint.write_checkpoint(path, dict(self.state_dict()), header)
+        checkpoint.write_checkpoint(
+            path, dict(self.state_dict()), header, self.entries_allowed_infinite()
+        )
 
     @classmethod
     def load(
@@ -509,9 +518,14 @@ class ImitationPolicy(BasePolicy):
                 "contents",
                 ValueError(f"tensors differ from what the hyperparameters imply: {differing[:5]}"),
             )
-        tensors = checkpoint.read_tensors(path, header, device=device)
         try:
             policy = policy_cls(observation_space, action_space, device=device, **settings)
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as error:
+            raise invalid("contents", error) from error
+        tensors = checkpoint.read_tensors(
+            path, header, device=device, may_be_infinite=policy.entries_allowed_infinite()
+        )
+        try:
             policy.load_state_dict(tensors, strict=True)
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as error:
             raise invalid("contents", error) from error

@@ -117,6 +117,10 @@ class DiffusionPolicy(ImitationPolicy):
         self.register_buffer("sample_low", torch.full((self.sample_dim,), -math.inf))
         self.register_buffer("sample_high", torch.full((self.sample_dim,), math.inf))
 
+    def entries_allowed_infinite(self) -> frozenset[str]:
+        """The clamp range stays +-inf without ``clip_margin`` (and on unbounded actions)."""
+        return frozenset({"sample_low", "sample_high"})
+
     def _target(self, batch: TransitionBatch) -> torch.Tensor:
         if self.diffuse_next_state:
             return torch.cat([batch.act, batch.next_obs], dim=1)

@@ -13,7 +13,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_decil import BC, IntersectionExpert, SpaceMismatchError, load_policy
+from sb3_decil import BC, CheckpointError, IntersectionExpert, SpaceMismatchError, load_policy
+from sb3_decil.checkpoint import read_checkpoint, write_checkpoint
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.evaluation import evaluate
 from tests.helpers import POLICY_FACTORIES, RECURRENT_POLICIES, TINY
@@ -228,6 +229,34 @@ def test_bad_observations_raise_clear_errors(name, trained_policy):
 def test_untrained_policy_refuses_to_predict(name, intersection_env):
     with pytest.raises(RuntimeError, match="not trained yet"):
         _tiny(name, intersection_env).predict(np.zeros(4, dtype=np.float32))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_an_untrained_policy_round_trips_through_a_checkpoint(name, intersection_env, tmp_path):
+    # DiffusionPolicy's clamp range and MOReL's threshold are inf until training sets them
+    policy = _tiny(name, intersection_env)
+    policy.save(tmp_path / "untrained.safetensors")
+    loaded = load_policy(tmp_path / "untrained.safetensors")
+    for key, tensor in policy.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[key], tensor, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_oversized_settings_in_a_checkpoint_are_refused_before_any_network_is_built(
+    name, intersection_env, tmp_path
+):
+    # the layout implied by the file's settings is built on the meta device (no memory): a
+    # file of tiny tensors claiming 8 layers of 4096 units must be refused by that comparison,
+    # not after allocating the networks for a strict load
+    policy = _tiny(name, intersection_env)
+    policy.save(tmp_path / "tiny.safetensors")
+    tensors, header = read_checkpoint(
+        tmp_path / "tiny.safetensors", may_be_infinite=policy.entries_allowed_infinite()
+    )
+    header["kwargs"].update(hidden_dim=4096, n_layers=8)
+    write_checkpoint(tmp_path / "hostile.safetensors", tensors, header, tensors.keys())
+    with pytest.raises(CheckpointError, match="tensors differ from what the hyperparameters"):
+        load_policy(tmp_path / "hostile.safetensors")
 
 
 @pytest.mark.parametrize("name", NAMES)
