@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sb3_decil.data.batch import TransitionBatch
-from sb3_decil.data.demos import Demos
+from sb3_decil.data.demos import Demos, as_demos
 from sb3_decil.nn import BatchedSkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.bc import BC
@@ -280,17 +280,22 @@ def learn_many(
         K training logs, as ``learn_from_demos`` returns them (no validation losses).
     """
     batched_cls = _check_runs(policies, demos)
-    check_budget(n_epochs, gradient_steps)  # before any normalizer is fitted
+    # everything is checked before any normalizer is fitted
+    check_budget(n_epochs, gradient_steps, batch_size)
     seeds = [None] * len(policies) if seeds is None else list(seeds)
     if len(seeds) != len(policies):
         raise ValueError(f"got {len(seeds)} seeds for {len(policies)} policies")
+    demos = [as_demos(data) for data in demos]
+    for policy, data, seed in zip(policies, demos, seeds, strict=True):
+        data.check_spaces(policy.observation_space, policy.action_space)
+        policy.training_seed(seed)
+    sizes = {len(data) for data in demos}
+    if len(sizes) != 1:
+        raise ValueError(f"every run needs the same number of transitions, got {sorted(sizes)}")
     prepared = [
         policy.prepare_training(data, None, seed)
         for policy, data, seed in zip(policies, demos, seeds, strict=True)
     ]
-    sizes = {len(train_data) for train_data, _, _ in prepared}
-    if len(sizes) != 1:
-        raise ValueError(f"every run needs the same number of transitions, got {sorted(sizes)}")
     model = batched_cls(policies)
     first = policies[0]
     optimizer = torch.optim.Adam(

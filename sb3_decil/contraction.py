@@ -130,7 +130,8 @@ def sensitivity_ratio(
 
     Raises:
         ValueError: a shape mismatch, empty or non-finite data or outputs, sigma <= 0, an
-            unknown protocol, n_samples or n_points < 1, or a state where S_f = 0.
+            unknown protocol, n_samples or n_points < 1, a seed that is not an int >= 0,
+            or a state where S_f = 0.
     """
     if protocol not in PROTOCOLS:
         raise ValueError(f"protocol must be one of {PROTOCOLS}, got {protocol!r}")
@@ -141,6 +142,8 @@ def sensitivity_ratio(
     for name, count in (("n_samples", n_samples), ("n_points", n_points)):
         if not is_int(count) or count < 1:
             raise ValueError(f"{name} must be an int >= 1, got {count!r}")
+    if not is_int(seed) or seed < 0:
+        raise ValueError(f"seed must be an int >= 0, got {seed!r}")
     states = _as_states("states", states)
     next_states = _as_states("next_states", next_states)
     if states.shape != next_states.shape:

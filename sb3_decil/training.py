@@ -114,14 +114,20 @@ def positive_int(name: str, value: Any) -> int:
     return int(value)
 
 
-def check_budget(n_epochs: Any, gradient_steps: Any) -> None:
+def check_budget(n_epochs: Any, gradient_steps: Any, batch_size: Any = None) -> None:
     """``ValueError`` unless at most one of ``n_epochs`` and ``gradient_steps`` is given and it
-    is an integer >= 1 (callers check before they change any state)."""
+    is an integer >= 1, and ``batch_size`` (when given) is an integer >= 1 (callers check
+    before they change any state)."""
     if n_epochs is not None and gradient_steps is not None:
         raise ValueError(
             f"give n_epochs or gradient_steps, not both (got {n_epochs} and {gradient_steps})"
         )
-    for name, value in (("n_epochs", n_epochs), ("gradient_steps", gradient_steps)):
+    budget = (
+        ("n_epochs", n_epochs),
+        ("gradient_steps", gradient_steps),
+        ("batch_size", batch_size),
+    )
+    for name, value in budget:
         if value is not None:
             positive_int(name, value)
 
@@ -144,9 +150,12 @@ class _LastFinite:
         model.load_state_dict(self.saved)
 
 
-def default_epochs(n_transitions: int, batch_size: int) -> int:
-    """Epochs giving :data:`DEFAULT_GRADIENT_STEPS` gradient steps."""
-    return max(1, math.ceil(DEFAULT_GRADIENT_STEPS / math.ceil(n_transitions / batch_size)))
+def default_epochs(
+    n_transitions: int, batch_size: int, gradient_steps: int = DEFAULT_GRADIENT_STEPS
+) -> int:
+    """Epochs giving at least ``gradient_steps`` gradient steps (default
+    :data:`DEFAULT_GRADIENT_STEPS`)."""
+    return max(1, math.ceil(gradient_steps / math.ceil(n_transitions / batch_size)))
 
 
 Generators = torch.Generator | list[torch.Generator]

@@ -118,3 +118,33 @@ def test_learn_many_refuses_mismatched_runs() -> None:
             [BC(obs_space, act_space, **SETTINGS), BC(obs_space, act_space, **SETTINGS)],
             [_demos(0), short],
         )
+
+
+@pytest.mark.parametrize(
+    ("second", "kwargs", "match"),
+    [
+        ("short", {}, "same number of transitions"),
+        ("same", {"seeds": [0, -1]}, "seed"),
+        ("same", {"batch_size": 0}, "batch_size"),
+    ],
+)
+def test_a_refused_learn_many_leaves_every_run_untrained(second, kwargs, match) -> None:
+    # the checks run before any run's normalizers are fitted: a refused call must not leave
+    # the first runs looking trained (predicting with fitted normalizers and random weights)
+    obs_space, act_space = _spaces()
+    runs = [BC(obs_space, act_space, **SETTINGS), BC(obs_space, act_space, **SETTINGS)]
+    data = (
+        _demos(1)
+        if second == "same"
+        else Demos.from_arrays(
+            *(
+                x[:100]
+                for x in (_demos(1).observations, _demos(1).actions, _demos(1).next_observations)
+            )
+        )
+    )
+    with pytest.raises(ValueError, match=match):
+        learn_many(runs, [_demos(0), data], **kwargs)
+    for run in runs:
+        with pytest.raises(RuntimeError, match="not trained yet"):
+            run.predict(np.zeros(OBS, np.float32))

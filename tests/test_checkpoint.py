@@ -521,10 +521,14 @@ def test_nan_is_refused_even_where_inf_is_allowed(tmp_path):
     policy.threshold.fill_(float("nan"))
     with pytest.raises(SaveError, match="'threshold' holds NaN"):
         policy.save(tmp_path / "nan.safetensors")
-    tensors, header = read_checkpoint(tmp_path / "untrained.safetensors", may_be_infinite={"threshold"})
+    tensors, header = read_checkpoint(
+        tmp_path / "untrained.safetensors", may_be_infinite={"threshold"}
+    )
     tensors["threshold"] = torch.tensor(float("nan"))
     header["tensor_sha256"] = tensor_checksum(tensors)
-    save_file(tensors, str(tmp_path / "nan.safetensors"), metadata={METADATA_KEY: json.dumps(header)})
+    save_file(
+        tensors, str(tmp_path / "nan.safetensors"), metadata={METADATA_KEY: json.dumps(header)}
+    )
     with pytest.raises(CheckpointError, match="non-finite values.*'threshold'"):
         load_policy(tmp_path / "nan.safetensors")
 

@@ -36,6 +36,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
 from sb3_decil.batched import BATCHED, learn_many
+from sb3_decil.checkpoint import check_spaces_match
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.collect import derived_seed
 from sb3_decil.data.demos import Demos, as_demos
@@ -44,7 +45,7 @@ from sb3_decil.errors import HyperparameterError
 from sb3_decil.evaluation import seeded_env_factory
 from sb3_decil.policies.base import ImitationPolicy, policy_class
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
-from sb3_decil.training import EpochCallback, TrainingHooks, check_budget
+from sb3_decil.training import EpochCallback, TrainingHooks, check_budget, positive_int
 
 ALGORITHMS_PACKAGE = "sb3_decil.algorithms"
 SHARED_NAMES = Hyperparameters.names()
@@ -139,6 +140,11 @@ def noisy_expert_episode(
     done = False
     while not done:
         label = np.asarray(act(obs), dtype=np.float32)
+        if label.shape != covariance.shape[:1] or not np.all(np.isfinite(label)):
+            raise ValueError(
+                f"the expert must return a finite action of shape {covariance.shape[:1]}, got "
+                f"shape {label.shape}"
+            )
         action = np.clip(label + sample_noise(covariance, rng), low, high).astype(np.float32)
         obs, reward, terminated, truncated, _ = env.step(action)
         observations.append(obs)
@@ -258,6 +264,8 @@ class DART(ImitationPolicy):
         ``demos``, the mean over its steps of e e^T with e = label - predict(x) (actions
         clipped to the bounds), averaged over episodes; rescaled to trace alpha / T if
         ``alpha`` is set."""
+        demos = as_demos(demos)
+        demos.check_spaces(self.observation_space, self.action_space)
         predicted, _ = self.predict(demos.observations, deterministic=True)
         errors = (demos.actions - predicted).astype(np.float64)
         outer = errors[:, :, None] * errors[:, None, :]
@@ -291,13 +299,13 @@ class DART(ImitationPolicy):
         the learner's training log."""
         demos = as_demos(demos)
         demos.check_spaces(self.observation_space, self.action_space)
-        check_budget(n_epochs, gradient_steps)  # before the demos join the data
+        check_budget(n_epochs, gradient_steps, batch_size)
         return self._add_and_retrain(
             demos,
             n_epochs=n_epochs,
             batch_size=batch_size,
             val_demos=val_demos,
-            seed=self.seed if seed is None else seed,
+            seed=self.training_seed(seed),
             progress_bar=progress_bar,
             callback=callback,
             gradient_steps=gradient_steps,
@@ -306,24 +314,28 @@ class DART(ImitationPolicy):
     def _add_and_retrain(self, new: Demos, **train_kwargs: Any) -> list[dict[str, float]]:
         """Aggregate ``new``, retrain a fresh learner (same seed) on all data, and set Sigma
         (:meth:`_aggregate`, :meth:`_finish_round`)."""
-        sigma = self._aggregate(new)
+        data, sigma = self._aggregate(new)
         learner = self._new_learner()
-        log = learner.learn_from_demos(self.data, **train_kwargs)
-        self._finish_round(learner, new, sigma)
+        log = learner.learn_from_demos(data, **train_kwargs)
+        self._finish_round(learner, data, new, sigma)
         return log
 
-    def _aggregate(self, new: Demos) -> np.ndarray | None:
-        """Add ``new`` to the data; returns Sigma from the errors on ``new`` of the learner
-        before retraining (``noise_estimate="heldout"``, once a learner is trained), else None
-        (Sigma then comes from the retrained learner)."""
+    def _aggregate(self, new: Demos) -> tuple[Demos, np.ndarray | None]:
+        """``(every transition so far plus new, Sigma)``: Sigma from the errors on ``new`` of
+        the learner before retraining (``noise_estimate="heldout"``, once a learner is
+        trained), else None (it then comes from the retrained learner). Changes nothing: a
+        round whose retraining fails leaves the data as they were."""
+        new.check_spaces(self.observation_space, self.action_space)
         heldout = self.noise_estimate == "heldout" and bool(self.obs_normalizer.fitted)
         sigma = self.estimate_noise(new) if heldout else None
-        self.data = new if self.data is None else concatenate_demos(self.data, new)
-        return sigma
+        return (new if self.data is None else concatenate_demos(self.data, new)), sigma
 
-    def _finish_round(self, learner: ImitationPolicy, new: Demos, sigma: np.ndarray | None) -> None:
-        """Adopt the retrained ``learner`` (DART's normalizers copy its own) and set Sigma
-        (``sigma``, else its errors on ``new``)."""
+    def _finish_round(
+        self, learner: ImitationPolicy, data: Demos, new: Demos, sigma: np.ndarray | None
+    ) -> None:
+        """Adopt the aggregated ``data`` and the ``learner`` retrained on them (DART's
+        normalizers copy its own), and set Sigma (``sigma``, else its errors on ``new``)."""
+        self.data = data
         self.learner = learner
         self.obs_normalizer.load_state_dict(learner.obs_normalizer.state_dict())
         self.action_normalizer.load_state_dict(learner.action_normalizer.state_dict())
@@ -387,9 +399,9 @@ def _retrain_many(
     batched model (:func:`sb3_decil.batched.learn_many`, equal up to float rounding on CPU)
     when there are several of one batchable class and settings (seeds aside) and their
     aggregated data have equal sizes; otherwise one after another."""
-    sigmas = [policy._aggregate(data) for policy, data in zip(policies, new, strict=True)]
+    aggregated = [policy._aggregate(data) for policy, data in zip(policies, new, strict=True)]
+    data = [all_data for all_data, _ in aggregated]
     learners = [policy._new_learner() for policy in policies]
-    data = [policy.data for policy in policies]
     if (
         len(policies) > 1
         and type(learners[0]) in BATCHED
@@ -403,9 +415,22 @@ def _retrain_many(
             learner.learn_from_demos(d, seed=seed, **budget)
             for learner, d, seed in zip(learners, data, seeds, strict=True)
         ]
-    for policy, learner, data_k, sigma in zip(policies, learners, new, sigmas, strict=True):
-        policy._finish_round(learner, data_k, sigma)
+    for policy, learner, (all_data, sigma), new_k in zip(
+        policies, learners, aggregated, new, strict=True
+    ):
+        policy._finish_round(learner, all_data, new_k, sigma)
     return logs
+
+
+def _check_dart_runs(policies: Any) -> None:
+    """``TypeError`` unless ``policies`` is a non-empty sequence of distinct DART objects."""
+    if not isinstance(policies, Sequence) or not policies:
+        raise TypeError(f"policies must be a non-empty list of DART runs, got {policies!r}")
+    for policy in policies:
+        if not isinstance(policy, DART):
+            raise TypeError(f"every run must be a DART, got a {type(policy).__name__}")
+    if len({id(policy) for policy in policies}) != len(policies):
+        raise ValueError("a DART run appears twice among the runs")
 
 
 def learn_many_from_demos(
@@ -418,17 +443,18 @@ def learn_many_from_demos(
     """``policies[k].learn_from_demos(demos[k], n_epochs, batch_size, gradient_steps=)`` for K
     DART runs, their learners trained together where :func:`_retrain_many` can batch them;
     returns K logs."""
+    _check_dart_runs(policies)
     if isinstance(demos, Demos) or not isinstance(demos, Sequence):
         raise TypeError(
             "demos must be a list of K demo sets, one per DART run (the same demos for all: "
             f"[demos] * K), got {type(demos).__name__}"
         )
-    if len(policies) != len(demos) or not policies:
+    if len(policies) != len(demos):
         raise ValueError(f"need one demo set per DART run, got {len(policies)} and {len(demos)}")
     demos = [as_demos(d) for d in demos]
     for policy, data in zip(policies, demos, strict=True):
         data.check_spaces(policy.observation_space, policy.action_space)
-    check_budget(n_epochs, gradient_steps)
+    check_budget(n_epochs, gradient_steps, batch_size)
     budget = {"n_epochs": n_epochs, "gradient_steps": gradient_steps, "batch_size": batch_size}
     return _retrain_many(policies, demos, budget, [p.seed for p in policies])
 
@@ -449,23 +475,24 @@ def learn_many_from_expert(
     (``experts[k]``, seeded with its run's seed) and seed (None: the policy's, else 0); each
     iteration's K retrainings go through :func:`_retrain_many`. Every run ends as its own
     ``learn_from_expert`` would leave it. Returns each run's new history entries."""
+    _check_dart_runs(policies)
     make_env = seeded_env_factory(make_env)
-    if n_iterations < 1 or episodes_per_iteration < 1:
-        raise ValueError(
-            f"n_iterations and episodes_per_iteration must be >= 1, got {n_iterations}, "
-            f"{episodes_per_iteration}"
-        )
+    n_iterations = positive_int("n_iterations", n_iterations)
+    episodes_per_iteration = positive_int("episodes_per_iteration", episodes_per_iteration)
     seeds = [None] * len(policies) if seeds is None else list(seeds)
-    if not policies or not len(policies) == len(experts) == len(seeds):
+    if not len(policies) == len(experts) == len(seeds):
         raise ValueError(
             f"need one expert and one seed per DART run, got {len(policies)} runs, "
             f"{len(experts)} experts and {len(seeds)} seeds"
         )
     if len({id(expert) for expert in experts}) != len(experts):
         raise ValueError("each DART run needs its own expert object (experts may be seeded)")
-    check_budget(n_epochs, gradient_steps)
+    check_budget(n_epochs, gradient_steps, batch_size)
     budget = {"n_epochs": n_epochs, "gradient_steps": gradient_steps, "batch_size": batch_size}
-    seeds = [(p.seed or 0) if s is None else int(s) for p, s in zip(policies, seeds, strict=True)]
+    seeds = [
+        (p.seed or 0) if s is None else Hyperparameters(seed=s).seed
+        for p, s in zip(policies, seeds, strict=True)
+    ]
     for expert, seed in zip(experts, seeds, strict=True):
         if hasattr(expert, "seed") and callable(expert.seed):
             expert.seed(seed)
@@ -474,14 +501,21 @@ def learn_many_from_expert(
     for k in tqdm(range(n_iterations), desc="DART", unit="iter", disable=not progress_bar):
         sigmas = [p.noise_covariance.cpu().numpy().astype(np.float64) for p in policies]
         episodes: list[list[dict[str, np.ndarray]]] = []
-        for expert, sigma, rng, seed, start in zip(
-            experts, sigmas, rngs, seeds, starts, strict=True
+        for policy, expert, sigma, rng, seed, start in zip(
+            policies, experts, sigmas, rngs, seeds, starts, strict=True
         ):
             episodes.append([])
             for i in range(episodes_per_iteration):
                 env_seed = derived_seed(seed, (start + k) * episodes_per_iteration + i)
                 env = make_env(env_seed)
                 try:
+                    check_spaces_match(
+                        policy.observation_space,
+                        policy.action_space,
+                        env.observation_space,
+                        env.action_space,
+                        "make_env's env",
+                    )
                     episodes[-1].append(noisy_expert_episode(env, expert, sigma, rng, env_seed))
                 finally:
                     env.close()

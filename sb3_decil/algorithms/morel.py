@@ -48,7 +48,14 @@ from sb3_decil.errors import DemosError, HyperparameterError
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
-from sb3_decil.training import EpochCallback, TrainingHooks, check_budget, train
+from sb3_decil.training import (
+    EpochCallback,
+    TrainingHooks,
+    check_budget,
+    default_epochs,
+    positive_int,
+    train,
+)
 
 RewardFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 """(observations (B, obs_dim), actions (B, act_dim), next observations (B, obs_dim)) -> (B,)
@@ -67,6 +74,28 @@ def intersection_reward(
 
 REWARD_FUNCTIONS: dict[str, RewardFunction] = {"intersection": intersection_reward}
 """Known reward functions selectable by name with ``MOReL(reward=<name>)``."""
+
+
+def checked_rewards(
+    reward_fn: RewardFunction,
+    observations: np.ndarray,
+    actions: np.ndarray,
+    next_observations: np.ndarray,
+) -> np.ndarray:
+    """``reward_fn``'s (B,) float64 rewards for B rows; ``ValueError`` unless it returns B
+    finite numbers."""
+    try:
+        rewards = np.asarray(reward_fn(observations, actions, next_observations), np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"reward_fn must return {len(observations)} numbers: {error}") from error
+    rewards = rewards.reshape(-1) if rewards.size == len(observations) else rewards
+    if rewards.shape != (len(observations),) or not np.all(np.isfinite(rewards)):
+        raise ValueError(
+            f"reward_fn must return {len(observations)} finite rewards (one per row), got "
+            f"shape {rewards.shape}"
+            + ("" if rewards.shape != (len(observations),) else " with NaN or inf")
+        )
+    return rewards
 
 
 @dataclass(frozen=True)
@@ -230,24 +259,29 @@ class PessimisticMDP(gym.Env):
         reward_fn: RewardFunction | None = None,
     ) -> None:
         super().__init__()
+        if not bool(model.obs_normalizer.fitted) or not math.isfinite(model.usad_threshold):
+            raise RuntimeError("this MOReL is not trained yet: call learn_from_demos first")
         start_states = np.asarray(start_states, dtype=np.float32)
         if (
             start_states.ndim != 2
             or start_states.shape[1] != model.obs_dim
             or not len(start_states)
+            or not np.all(np.isfinite(start_states))
         ):
             raise ValueError(
-                f"start_states must have shape (N, {model.obs_dim}), got {start_states.shape}"
+                f"start_states must be finite, of shape (N, {model.obs_dim}), got shape "
+                f"{start_states.shape}"
             )
-        if horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {horizon}")
+        horizon = positive_int("horizon", horizon)
+        if reward_fn is not None and not callable(reward_fn):
+            raise TypeError(f"reward_fn must be callable, got {type(reward_fn).__name__}")
         if reward_fn is None and model.reward_model is None:
             raise ValueError(
                 f"this MOReL has no learned reward (reward={model.reward!r}): pass reward_fn"
             )
         self.model = model
         self.start_states = start_states
-        self.horizon = int(horizon)
+        self.horizon = horizon
         self.reward_fn = reward_fn
         self.observation_space = model.observation_space
         self.action_space = model.action_space
@@ -265,11 +299,12 @@ class PessimisticMDP(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._state is None:
             raise RuntimeError("call reset() before step()")
-        action = np.clip(
-            np.asarray(action, dtype=np.float32).reshape(1, -1),
-            self.action_space.low,
-            self.action_space.high,
-        )
+        action = np.asarray(action, dtype=np.float32)
+        if action.size != self.model.act_dim or not np.all(np.isfinite(action)):
+            raise ValueError(
+                f"action must be {self.model.act_dim} finite numbers, got shape {action.shape}"
+            )
+        action = np.clip(action.reshape(1, -1), self.action_space.low, self.action_space.high)
         obs = self._state[None]
         members, disagreement = self.model.model_step(obs, action)
         self._t += 1
@@ -282,7 +317,7 @@ class PessimisticMDP(gym.Env):
         if self.reward_fn is None:
             reward = float(self.model.predict_reward(obs, action)[0])
         else:
-            reward = float(np.asarray(self.reward_fn(obs, action, next_obs[None])).reshape(-1)[0])
+            reward = checked_rewards(self.reward_fn, obs, action, next_obs[None])[0]
         self._state = next_obs.astype(np.float32)
         return self._state.copy(), reward, False, truncated, info
 
@@ -449,9 +484,10 @@ class MOReL(ImitationPolicy):
         reward_fn: RewardFunction | None = None,
         horizon: int | None = None,
     ) -> PessimisticMDP:
-        """The pessimistic MDP of the trained models (see :class:`PessimisticMDP`);
-        ``reward_fn`` defaults to the known reward named by ``reward``, else the learned one;
-        ``horizon`` to the ``horizon`` setting (then 20)."""
+        """The pessimistic MDP of the trained models (see :class:`PessimisticMDP`), starting
+        from ``start_states`` (N, obs_dim) in raw units; ``reward_fn`` defaults to the known
+        reward named by ``reward``, else the learned one; ``horizon`` to the ``horizon``
+        setting (then 20). ``RuntimeError`` before training."""
         if reward_fn is None and self.reward != "learned":
             reward_fn = REWARD_FUNCTIONS[self.reward]
         if horizon is None:
@@ -490,21 +526,36 @@ class MOReL(ImitationPolicy):
         and resets the threshold from the new demos.
         """
         demos = as_demos(demos)
-        check_budget(n_epochs, gradient_steps)
+        demos.check_spaces(self.observation_space, self.action_space)
+        check_budget(n_epochs, gradient_steps, batch_size)
         if self.reward == "learned" and demos.rewards is None and reward_fn is None:
             raise DemosError(
                 "MOReL with reward='learned' needs demos with rewards; these have none (pass "
                 "reward_fn, or a known reward such as reward='intersection')"
             )
-        if seed is None:
-            seed = (
-                self.seed
-                if self.seed is not None
-                else int(np.random.SeedSequence().entropy % 2**31)
+        if demos.action_executed is not None and not demos.action_executed.any():
+            raise DemosError(
+                "MOReL's dynamics models need steps whose next state followed the labelled "
+                "action; every step of these demos has action_executed False"
             )
+        if reward_fn is not None:
+            if not callable(reward_fn):
+                raise TypeError(f"reward_fn must be callable, got {type(reward_fn).__name__}")
+            rows = slice(0, 8)
+            checked_rewards(
+                reward_fn,
+                demos.observations[rows],
+                demos.actions[rows],
+                demos.next_observations[rows],
+            )
+        seed = self.training_seed(seed)
         if n_epochs is None and gradient_steps is None:
-            n_epochs = max(1, math.ceil(self.fit_steps / math.ceil(len(demos) / batch_size)))
-        if not bool(self.obs_normalizer.fitted) and self.reward_model is not None:
+            n_epochs = default_epochs(len(demos), batch_size, self.fit_steps)
+        if (
+            not bool(self.obs_normalizer.fitted)
+            and self.reward_model is not None
+            and demos.rewards is not None
+        ):
             self.reward_mean.fill_(float(demos.rewards.mean()))
             self.reward_scale.fill_(max(float(demos.rewards.std()), 1e-6))
         log = super().learn_from_demos(
@@ -534,7 +585,7 @@ class MOReL(ImitationPolicy):
         gradient_steps: int | None,
         batch_size: int,
         seed: int,
-    ) -> list[dict[str, float]]:
+    ) -> None:
         """Fit PPO's actor mean to the demo actions (MSE in normalized action units)."""
         data = super().to_batch(demos)
 
@@ -546,7 +597,7 @@ class MOReL(ImitationPolicy):
             return loss, {"loss": loss}
 
         optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.learning_rate)
-        return train(
+        train(
             self.actor,
             loss_fn,
             [optimizer],
@@ -595,7 +646,7 @@ class MOReL(ImitationPolicy):
                     "net_arch": list(self.policy_net_arch),
                     "log_std_init": self.log_std_init,
                 },
-                seed=seed,
+                seed=seed % 2**32,  # NumPy's seed range (unchanged below it)
                 device=self.device,
                 verbose=0,
             )

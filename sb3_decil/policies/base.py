@@ -258,7 +258,7 @@ class ImitationPolicy(BasePolicy):
             the epochs where validation ran.
         """
         hooks = as_training_hooks(callback, self)  # a wrong type fails before any fitting
-        check_budget(n_epochs, gradient_steps)
+        check_budget(n_epochs, gradient_steps, batch_size)
         train_data, val_data, seed = self.prepare_training(demos, val_demos, seed)
         return train(
             self,
@@ -285,18 +285,22 @@ class ImitationPolicy(BasePolicy):
         for data in (demos, val_demos):
             if data is not None:
                 data.check_spaces(self.observation_space, self.action_space)
-        if seed is not None:
-            seed = Hyperparameters(seed=seed).seed  # same validation as the policy's own seed
-        elif self.seed is not None:
-            seed = self.seed
-        else:
-            seed = int(np.random.SeedSequence().entropy % 2**31)
+        seed = self.training_seed(seed)
         if not bool(self.obs_normalizer.fitted):
             self.obs_normalizer.fit(demos.states())
             self.action_normalizer.fit(demos.actions)
         train_data = self.to_batch(demos)
         self._prepare(train_data)
         return train_data, None if val_demos is None else self.to_batch(val_demos), seed
+
+    def training_seed(self, seed: Any = None) -> int:
+        """``seed`` checked as the policy's own seed is (an int >= 0), else the policy's seed,
+        else fresh entropy in [0, 2**31)."""
+        if seed is not None:
+            return Hyperparameters(seed=seed).seed
+        if self.seed is not None:
+            return self.seed
+        return int(np.random.SeedSequence().entropy % 2**31)
 
     def evaluate_actions(self, obs: torch.Tensor, actions: torch.Tensor) -> Any:
         """Not available: what imitation's ``bc.BC`` calls for a log-likelihood loss."""

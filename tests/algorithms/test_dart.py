@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_decil import BC, DeCIL, Demos, HyperparameterError, IntersectionExpert, load_policy
+from sb3_decil import (
+    BC,
+    DeCIL,
+    Demos,
+    HyperparameterError,
+    IntersectionExpert,
+    SpaceMismatchError,
+    load_policy,
+)
 from sb3_decil.algorithms import DART
 from sb3_decil.algorithms import dart as dart_module
 from sb3_decil.algorithms.dart import learn_many_from_demos, learn_many_from_expert
@@ -197,6 +205,80 @@ def test_a_bad_budget_is_refused_before_the_demos_join_the_data(
     with pytest.raises(ValueError, match="not both"):
         dart.learn_from_demos(intersection_demos, n_epochs=1, gradient_steps=3)
     assert len(dart.data) == len(intersection_demos)
+
+
+def test_a_round_whose_retraining_fails_leaves_the_data_as_they_were(
+    intersection_env, intersection_demos, monkeypatch
+):
+    dart = _dart(intersection_env)
+    dart.learn_from_demos(intersection_demos, gradient_steps=3)
+    for bad in ({"batch_size": 0}, {"seed": -1}, {"seed": 1.5}):
+        with pytest.raises(ValueError, match="batch_size|seed"):
+            dart.learn_from_demos(intersection_demos, gradient_steps=3, **bad)
+    monkeypatch.setattr(BC, "learn_from_demos", lambda *a, **k: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        dart.learn_from_demos(intersection_demos, gradient_steps=3)
+    with pytest.raises(ZeroDivisionError):
+        dart.learn_from_expert(lambda seed: IntersectionEnv(), IntersectionExpert(), 1, 1)
+    assert len(dart.data) == len(intersection_demos)
+    assert dart.data.n_episodes == intersection_demos.n_episodes
+
+
+def test_a_wrong_env_or_expert_is_named_and_leaves_dart_usable(
+    intersection_env, intersection_demos
+):
+    dart = _dart(intersection_env)
+    with pytest.raises(SpaceMismatchError, match="make_env's env"):
+        dart.learn_from_expert(lambda seed: gym.make("Pendulum-v1"), linear_expert, 1, 1)
+    with pytest.raises(ValueError, match=r"the expert must return a finite action of shape \(2,\)"):
+        dart.learn_from_expert(lambda seed: IntersectionEnv(), lambda obs: np.zeros(3), 1, 1)
+    assert dart.data is None
+    dart.learn_from_demos(intersection_demos, gradient_steps=3)
+    assert len(dart.data) == len(intersection_demos)
+    wide = Demos(
+        intersection_demos.observations,
+        np.zeros((len(intersection_demos), 1), np.float32),
+        intersection_demos.next_observations,
+        intersection_demos.episode_index,
+    )
+    with pytest.raises(SpaceMismatchError, match="action"):
+        dart.estimate_noise(wide)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"n_iterations": 1.5},
+        {"n_iterations": "2"},
+        {"n_iterations": 0},
+        {"episodes_per_iteration": 2.0},
+        {"seed": -1},
+        {"seed": 1.5},
+        {"seed": True},
+    ],
+)
+def test_bad_counts_and_seeds_of_learn_from_expert_are_named(intersection_env, kwargs):
+    dart = _dart(intersection_env)
+    name = next(iter(kwargs))
+    with pytest.raises(ValueError, match=name):
+        dart.learn_from_expert(lambda seed: IntersectionEnv(), IntersectionExpert(), **kwargs)
+    assert dart.data is None and not dart.history
+
+
+def test_lockstep_runs_must_be_distinct_darts(intersection_env, intersection_demos):
+    dart = _dart(intersection_env)
+    with pytest.raises(TypeError, match="every run must be a DART, got a BC"):
+        learn_many_from_demos(
+            [BC(intersection_env.observation_space, intersection_env.action_space)],
+            [intersection_demos],
+        )
+    with pytest.raises(ValueError, match="appears twice"):
+        learn_many_from_demos([dart, dart], [intersection_demos] * 2)
+    with pytest.raises(ValueError, match="appears twice"):
+        learn_many_from_expert(
+            [dart, dart], lambda seed: IntersectionEnv(), [linear_expert, IntersectionExpert()]
+        )
+    assert dart.data is None
 
 
 def test_decil_learner_with_options_saves_and_loads_as_dart(

@@ -191,6 +191,90 @@ def test_a_learned_reward_needs_demo_rewards(intersection_env, intersection_demo
         known.predict_reward(demos.observations, demos.actions)
 
 
+def test_a_reward_fn_stands_in_for_missing_demo_rewards(intersection_env, intersection_demos):
+    # what the "needs demos with rewards" error advises: pass reward_fn
+    demos = Demos(
+        intersection_demos.observations,
+        intersection_demos.actions,
+        intersection_demos.next_observations,
+        intersection_demos.episode_index,
+    )
+    spaces = (intersection_env.observation_space, intersection_env.action_space)
+    policy = MOReL(
+        *spaces, seed=0, hidden_dim=16, n_layers=1, rl_steps=64, rl_n_envs=1, rl_n_steps=64
+    )
+    policy.learn_from_demos(demos, gradient_steps=2, reward_fn=intersection_reward)
+    assert np.isfinite(policy.training_info["model_return"])
+
+
+@pytest.mark.parametrize(
+    ("reward_fn", "error", "match"),
+    [
+        ("not callable", TypeError, "reward_fn must be callable"),
+        (lambda o, a, n: None, ValueError, "reward_fn must return 8 finite rewards"),
+        (lambda o, a, n: np.full(len(o), np.nan), ValueError, "finite rewards.*NaN"),
+        (lambda o, a, n: np.zeros((len(o), 2)), ValueError, r"8 finite rewards.*\(8, 2\)"),
+    ],
+)
+def test_a_bad_reward_fn_is_refused_before_any_fitting(
+    intersection_env, intersection_demos, reward_fn, error, match
+):
+    policy = MOReL(intersection_env.observation_space, intersection_env.action_space, seed=0)
+    with pytest.raises(error, match=match):
+        policy.learn_from_demos(intersection_demos, reward_fn=reward_fn)
+    assert not bool(policy.obs_normalizer.fitted)
+
+
+def test_bad_training_arguments_are_refused_before_any_fitting(
+    intersection_env, intersection_demos
+):
+    spaces = (intersection_env.observation_space, intersection_env.action_space)
+    policy = MOReL(*spaces, seed=0)
+    with pytest.raises(ValueError, match="batch_size"):
+        policy.learn_from_demos(intersection_demos, batch_size=0)
+    noisy = Demos(
+        intersection_demos.observations,
+        intersection_demos.actions,
+        intersection_demos.next_observations,
+        intersection_demos.episode_index,
+        intersection_demos.rewards,
+        action_executed=np.zeros(len(intersection_demos), bool),
+    )
+    with pytest.raises(DemosError, match="every step of these demos has action_executed False"):
+        policy.learn_from_demos(noisy)
+    assert not bool(policy.obs_normalizer.fitted)
+    with pytest.raises(RuntimeError, match="not trained yet"):
+        policy.pessimistic_mdp(intersection_demos.observations[:2])
+
+
+def test_a_seed_beyond_numpys_range_trains(intersection_env, intersection_demos):
+    # SB3 seeds NumPy's legacy generator, which takes seeds below 2**32 only
+    policy = MOReL(
+        intersection_env.observation_space,
+        intersection_env.action_space,
+        hidden_dim=16,
+        n_layers=1,
+        rl_steps=64,
+        rl_n_envs=1,
+        rl_n_steps=64,
+    )
+    policy.learn_from_demos(intersection_demos, gradient_steps=2, seed=2**40)
+    assert policy.training_info["rl_steps"] == 64
+
+
+def test_the_pessimistic_mdp_refuses_bad_inputs(morel, intersection_demos):
+    start = intersection_demos.observations[:2]
+    with pytest.raises(ValueError, match="start_states must be finite"):
+        PessimisticMDP(morel, np.full_like(start, np.nan), horizon=2)
+    with pytest.raises(ValueError, match="horizon must be an integer"):
+        PessimisticMDP(morel, start, horizon=2.5)
+    env = PessimisticMDP(morel, start, horizon=2)
+    env.reset(seed=0)
+    for action in (np.array([np.nan, 0.0], np.float32), np.zeros(3, np.float32)):
+        with pytest.raises(ValueError, match="action must be 2 finite numbers"):
+            env.step(action)
+
+
 @pytest.mark.slow
 def test_default_morel_improves_on_its_bc_initialization(intersection_env, intersection_demos):
     spaces = (intersection_env.observation_space, intersection_env.action_space)

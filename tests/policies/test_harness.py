@@ -232,6 +232,18 @@ def test_untrained_policy_refuses_to_predict(name, intersection_env):
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("bad", [{"batch_size": 0}, {"seed": -1}, {"seed": 1.5}])
+def test_a_refused_training_call_leaves_the_policy_untrained(
+    name, bad, intersection_env, intersection_demos
+):
+    policy = _tiny(name, intersection_env)
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        policy.learn_from_demos(intersection_demos, gradient_steps=2, **bad)
+    with pytest.raises(RuntimeError, match="not trained yet"):
+        policy.predict(np.zeros(4, dtype=np.float32))
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_an_untrained_policy_round_trips_through_a_checkpoint(name, intersection_env, tmp_path):
     # DiffusionPolicy's clamp range and MOReL's threshold are inf until training sets them
     policy = _tiny(name, intersection_env)
