@@ -146,16 +146,16 @@ MUTATIONS = (
     ),
     Mutation(
         "JointBC's loss weights swapped",
-        "sb3_decil/policies/joint_bc.py",
-        "        loss = w * action_loss + (1 - w) * state_loss",
-        "        loss = (1 - w) * action_loss + w * state_loss",
+        "sb3_decil/data/batch.py",
+        "        return action_weight * action + (1 - action_weight) * state, action, state",
+        "        return (1 - action_weight) * action + action_weight * state, action, state",
         ("tests/policies/test_joint_bc.py",),
     ),
     Mutation(
         "DART labels with the executed (noisy) action",
-        "sb3_decil/algorithms/dart.py",
-        "        labels.append(label)",
-        "        labels.append(action)",
+        "sb3_decil/data/rollout.py",
+        "        actions.append(action)",
+        "        actions.append(sent)",
         ("tests/algorithms/test_dart.py",),
     ),
     Mutation(
@@ -243,10 +243,11 @@ def _copy_tree(target: Path) -> None:
     ):
         source = ROOT / name
         if source.is_dir():
+            # benchmarks' results/ and data/ (demo caches) are large and never imported;
+            # sb3_decil/data and tests/data are code
+            skipped = ("results", "data") if name == "benchmarks" else ()
             shutil.copytree(
-                source,
-                target / name,
-                ignore=shutil.ignore_patterns("__pycache__", "results", "data"),
+                source, target / name, ignore=shutil.ignore_patterns("__pycache__", *skipped)
             )
         else:
             shutil.copy2(source, target / name)  # fmt: skip

@@ -151,15 +151,15 @@ class _BatchedJointBC(_Batched):
         self, batch: StackedBatch, generators: list[torch.Generator]
     ) -> dict[str, torch.Tensor]:
         out = self.model(batch.obs)
-        act_dim, w = self.policies[0].act_dim, self.policies[0].action_loss_weight
+        w = self.policies[0].action_loss_weight
         # JointBC.compute_loss per run
-        action = torch.stack(
-            [F.mse_loss(out[k, :, :act_dim], batch.act[k]) for k in range(len(generators))]
+        loss, action, state = (
+            torch.stack(parts)
+            for parts in zip(
+                *(batch.run(k).joint_mse(out[k], w) for k in range(len(generators))), strict=True
+            )
         )
-        state = torch.stack(
-            [batch.run(k).next_state_mse(out[k, :, act_dim:]) for k in range(len(generators))]
-        )
-        return {"loss": w * action + (1 - w) * state, "action_loss": action, "state_loss": state}
+        return {"loss": loss, "action_loss": action, "state_loss": state}
 
     def export(self) -> None:
         for k, policy in enumerate(self.policies):
@@ -174,13 +174,8 @@ class _BatchedDeCIL(_Batched):
 
     def _denoise(self, obs: torch.Tensor, corrupted: torch.Tensor) -> torch.Tensor:
         """:meth:`DeCIL._denoise` on (K, B, .) tensors."""
-        first = self.policies[0]
         out = self.denoiser(torch.cat([obs, corrupted], dim=2))
-        if first.residual == "none":
-            return out
-        base = corrupted[..., -first.obs_dim :] if first.residual == "next_state" else obs
-        act_dim = first.act_dim
-        return torch.cat([out[..., :act_dim], out[..., act_dim:] + base], dim=2)
+        return self.policies[0].add_residual(out, obs, corrupted)
 
     def run_losses(
         self, batch: StackedBatch, generators: list[torch.Generator]

@@ -140,7 +140,9 @@ class SB3CallbackHooks(TrainingHooks):
     Args:
         callback: the callback; a list becomes SB3's ``CallbackList``.
         policy: the policy being trained (the callback's ``self.model.policy``).
-        logger: the SB3 ``Logger`` callbacks write to (default: none, no files).
+        logger: the SB3 ``Logger`` callbacks write to, dumped after each epoch with the
+            epoch's losses as ``train/<name>`` (default: one with no outputs, no files);
+            e.g. ``stable_baselines3.common.logger.configure("logs", ["csv", "tensorboard"])``.
     """
 
     def __init__(
@@ -175,6 +177,7 @@ class SB3CallbackHooks(TrainingHooks):
             self.model.logger.record(f"train/{key}", value)
         self.callback.update_locals({"entry": entry})
         self.callback.on_rollout_end()
+        self.model.logger.dump(step=self.model.num_timesteps)
 
     def on_training_end(self) -> None:
         self.callback.on_training_end()

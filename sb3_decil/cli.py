@@ -383,6 +383,7 @@ for _type, _name in ((_positive_int, "positive integer"), (_nonnegative_int, "in
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``sb3-decil`` argument parser (subcommands demo, collect, train and eval)."""
     parser = _Parser(
         prog="sb3-decil",
         description="Collect expert demos, train a policy on them, evaluate it under noise "
@@ -418,7 +419,13 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--env", default=INTERSECTION_ID, help=f"default: {INTERSECTION_ID}")
     collect.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
     collect.add_argument("--n-episodes", type=_positive_int, default=10, help="default: 10")
-    collect.add_argument("--seed", type=int, default=0, help="episode i is seeded seed + i")
+    collect.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="base seed: Intersection episode i is reset with seed + i, other envs' attempt k "
+        "with derived_seed(seed, k); the same seed gives the same demos",
+    )
     collect.set_defaults(func=cmd_collect)
 
     train = sub.add_parser("train", help="train a policy on a demos file and save it")
@@ -453,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_nonnegative_int,
         default=4,
         help="DART only: noise-injection rounds with the env's expert after the demos "
-        "(default 4; 0: BC on the demos)",
+        "(default 4; 0: the learner, BC unless --kwargs names another, on the demos alone)",
     )
     train.add_argument(
         "--dart-episodes",

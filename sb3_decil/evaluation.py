@@ -23,13 +23,16 @@ class EvalResult:
     """Episode returns of one evaluation; ``sem`` is the standard error of the mean."""
 
     returns: np.ndarray
+    """(n_episodes,) undiscounted episode returns."""
 
     @property
     def mean(self) -> float:
+        """Mean return over the episodes."""
         return float(np.mean(self.returns))
 
     @property
     def sem(self) -> float:
+        """Standard error of the mean return (sample std / sqrt(n); NaN for one episode)."""
         n = len(self.returns)
         return float(np.std(self.returns, ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
 

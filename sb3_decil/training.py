@@ -247,7 +247,8 @@ def train(
         model: the module trained (put in training mode during the loop, eval mode after).
         loss_fn: see :data:`LossFunction`; its gradient is applied by every optimizer.
         optimizers: stepped after each backward pass, in order.
-        train_data, val_data: normalized transitions on the model's device.
+        train_data, val_data: normalized transitions on the model's device (``val_data``:
+            one run only).
         n_epochs: passes over the data (default :func:`default_epochs`).
         gradient_steps: the budget in gradient steps instead (the last epoch may be partial);
             give ``n_epochs`` or ``gradient_steps``, not both.
@@ -267,6 +268,8 @@ def train(
     n = len(train_data)
     if n < 1:
         raise ValueError("train_data is empty")
+    if val_data is not None and isinstance(seed, Sequence):
+        raise ValueError("val_data needs one run: K seeds (a batched model) take none")
     batch_size = min(positive_int("batch_size", batch_size), n)
     steps_per_epoch = math.ceil(n / batch_size)
     check_budget(n_epochs, gradient_steps)
@@ -341,9 +344,7 @@ def train(
                     (epoch + 1) % val_interval == 0 or epoch + 1 == n_epochs or stop
                 ):
                     model.train(False)
-                    val_generator = _generators(
-                        [s + 1 for s in seed] if isinstance(seed, Sequence) else seed + 1, device
-                    )
+                    val_generator = torch.Generator(device=device).manual_seed(seed + 1)
                     val = mean_losses(loss_fn, val_data, val_generator)
                     entry.update({f"val_{key}": value for key, value in val.items()})
                     model.train(True)

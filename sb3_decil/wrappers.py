@@ -188,7 +188,9 @@ class _NoiseWrapper(gym.Wrapper):
         limit = np.finfo(space.dtype).max
         return np.clip(out, -limit, limit).astype(space.dtype, copy=False)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         if seed is not None:
             self._seed_noise(seed)
         return self.env.reset(seed=seed, options=options)
@@ -202,7 +204,7 @@ class ObservationNoise(_NoiseWrapper):
 
     Only the policy's view changes; the wrapped env's state is untouched, so the next observation
     is clean again before its own noise. Observations keep the shape and dtype of
-    ``observation_space`` (e.g. float32 stays float32, MetaWorld's float64 stays float64).
+    ``observation_space`` (float32 stays float32; a float64 env, such as raw MetaWorld, stays float64).
 
     Args:
         env: the env to wrap; its ``observation_space`` must be a float ``Box``.
@@ -219,11 +221,13 @@ class ObservationNoise(_NoiseWrapper):
     def _noise_space(self) -> gym.Space:
         return self.env.observation_space
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = super().reset(seed=seed, options=options)
         return self.perturb(obs), info
 
-    def step(self, action):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self.perturb(obs), reward, terminated, truncated, info
 
@@ -249,5 +253,5 @@ class ActionNoise(_NoiseWrapper):
     def _noise_space(self) -> gym.Space:
         return self.env.action_space
 
-    def step(self, action):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         return self.env.step(self.perturb(action))

@@ -182,6 +182,32 @@ def test_the_epoch_function_still_works(intersection_env, intersection_demos):
     assert len(log) == 2
 
 
+def test_a_given_sb3_logger_gets_each_epochs_losses_and_the_evaluations(
+    intersection_env, intersection_demos, tmp_path
+):
+    import csv
+
+    from stable_baselines3.common.logger import configure
+
+    from sb3_decil.callbacks import SB3CallbackHooks
+
+    policy = _policy(intersection_env)
+    eval_env = make_vec_env(INTERSECTION_ID, n_envs=1, seed=5)
+    evaluation = EvalCallback(eval_env, eval_freq=4, n_eval_episodes=1, verbose=0)
+    logger = configure(str(tmp_path), ["csv"])
+    hooks = SB3CallbackHooks(evaluation, policy, logger=logger)
+    log = policy.learn_from_demos(
+        intersection_demos, gradient_steps=8, batch_size=50, callback=hooks
+    )
+    logger.close()
+    with open(tmp_path / "progress.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [float(row["train/loss"]) for row in rows if row["train/loss"]] == pytest.approx(
+        [entry["loss"] for entry in log]
+    )
+    assert sum(1 for row in rows if row.get("eval/mean_reward")) == 2  # at steps 4 and 8
+
+
 def test_the_learner_seen_by_callbacks():
     policy = BC(gym.spaces.Box(-1, 1, (3,)), gym.spaces.Box(-1, 1, (2,)), **TINY)
     learner = DemoLearner(policy)

@@ -40,7 +40,7 @@ from sb3_decil.checkpoint import check_spaces_match
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.collect import derived_seed
 from sb3_decil.data.demos import Demos, as_demos
-from sb3_decil.data.rollout import ExpertLike, action_function
+from sb3_decil.data.rollout import ExpertLike, rollout_episode
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.evaluation import seeded_env_factory
 from sb3_decil.policies.base import ImitationPolicy, policy_class
@@ -128,36 +128,23 @@ def noisy_expert_episode(
 ) -> dict[str, np.ndarray]:
     """One episode of ``expert`` executing its action plus N(0, covariance) noise.
 
-    The executed action is clipped to the env's action bounds. Returns ``observations``
-    (T+1, obs_dim), ``actions`` (T, act_dim): the expert's clean actions (the labels),
-    ``executed_actions`` (T, act_dim): what the env received, and ``rewards`` (T,).
+    The executed action is clipped to the env's action bounds. Returns
+    :func:`~sb3_decil.data.rollout.rollout_episode`'s arrays: ``actions`` (T, act_dim) are the
+    expert's clean actions (the labels), ``executed_actions`` (T, act_dim) what the env
+    received.
     """
-    act = action_function(expert)
     space = env.action_space
     low, high = (space.low, space.high) if isinstance(space, spaces.Box) else (-np.inf, np.inf)
-    obs, _ = env.reset(seed=seed)
-    observations, labels, executed, rewards = [obs], [], [], []
-    done = False
-    while not done:
-        label = np.asarray(act(obs), dtype=np.float32)
+
+    def execute(label: np.ndarray) -> np.ndarray:
         if label.shape != covariance.shape[:1] or not np.all(np.isfinite(label)):
             raise ValueError(
                 f"the expert must return a finite action of shape {covariance.shape[:1]}, got "
                 f"shape {label.shape}"
             )
-        action = np.clip(label + sample_noise(covariance, rng), low, high).astype(np.float32)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        observations.append(obs)
-        labels.append(label)
-        executed.append(action)
-        rewards.append(float(reward))
-        done = terminated or truncated
-    return {
-        "observations": np.asarray(observations, dtype=np.float32),
-        "actions": np.asarray(labels, dtype=np.float32),
-        "executed_actions": np.asarray(executed, dtype=np.float32),
-        "rewards": np.asarray(rewards, dtype=np.float32),
-    }
+        return np.clip(label + sample_noise(covariance, rng), low, high)
+
+    return rollout_episode(env, expert, seed, execute=execute)
 
 
 def _labelled_demos(episodes: list[dict[str, np.ndarray]]) -> Demos:

@@ -100,15 +100,18 @@ def checked_rewards(
 
 @dataclass(frozen=True)
 class MOReLHyperparameters(Hyperparameters):
-    """The shared settings (``hidden_dim``/``n_layers`` size the dynamics and reward models;
-    ``learning_rate`` and ``weight_decay`` train them and the BC initialization), plus:
+    """The shared settings with smaller defaults (``hidden_dim=128`` and ``n_layers=2`` size
+    the dynamics and reward models; ``learning_rate=1e-3`` and ``weight_decay=1e-3`` train
+    them and the BC initialization), plus:
 
     Attributes:
         fit_steps: gradient steps of the model fit and of the BC initialization when
             ``learn_from_demos`` gets no ``n_epochs``. Few steps and weight decay 1e-3 keep
-            the models smooth: on 10 Intersection demos, 300 steps give the lowest held-out
-            model error, and the ensemble then halts on 1% of held-out expert steps but on
-            99% of random far-off states (6000 steps halt on 94% of held-out expert steps).
+            the models smooth: on MetaWorld drawer-close, 6000 steps instead of 300 made the
+            USAD threshold 8x smaller and the clean return 491 instead of 4124
+            (``benchmarks/results/dart_morel.md``); with 300 steps on 10 Intersection demos
+            the ensemble flags over 90% of random far-off states as unknown (a test in
+            ``tests/algorithms/test_morel.py``).
         n_models: dynamics models in the ensemble (the paper: 4).
         threshold_scale: USAD threshold = this times the largest disagreement on the
             training transitions (1: anything more uncertain than every demo step is unknown;
@@ -121,8 +124,10 @@ class MOReLHyperparameters(Hyperparameters):
         horizon: steps per episode of the pessimistic MDP (None: the demos' longest episode).
         rl_steps: PPO environment steps in the pessimistic MDP (0: the BC initialization
             only). With the default, all of MOReL's training on 10 Intersection demos takes
-            10-22 s on one CPU thread, and PPO lifts case 1 from 14.6 (BC initialization) to
-            15.6 (seed 0); 51200 steps gave 15.4 (``benchmarks/results/dart_morel.md``).
+            10-22 s on one CPU thread and scores 15.24 +- 0.80 on case 1 over 3 seeds
+            (``benchmarks/results/dart_morel.md``); a slow test in
+            ``tests/algorithms/test_morel.py`` checks that PPO improves on the BC
+            initialization.
         rl_learning_rate: PPO's Adam learning rate.
         rl_n_envs: parallel pessimistic-MDP copies PPO collects from.
         rl_n_steps: steps per env per PPO update.

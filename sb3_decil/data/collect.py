@@ -11,7 +11,7 @@ import numpy as np
 
 from sb3_decil.data.demos import Demos, check_collection
 from sb3_decil.data.rollout import ExpertLike, rollout_episode
-from sb3_decil.errors import DemoCollectionError
+from sb3_decil.errors import DemoCollectionError, DemosError, is_int
 
 
 def default_data_dir() -> Path:
@@ -53,10 +53,15 @@ def collect_demos(
             seeded at construction).
 
     Raises:
-        DemosError: ``n_episodes`` not an int >= 1, or ``seed`` not an int >= 0.
-        DemoCollectionError: fewer kept episodes than asked within ``max_attempts``.
+        DemosError: ``n_episodes`` not an int >= 1, ``seed`` not an int >= 0, or
+            ``max_attempts`` not an int >= ``n_episodes``.
+        DemoCollectionError: fewer successful episodes than asked within ``max_attempts``.
     """
     check_collection(n_episodes, seed, seed_optional=False)
+    if max_attempts is not None and (not is_int(max_attempts) or max_attempts < n_episodes):
+        raise DemosError(
+            f"max_attempts must be an int >= n_episodes ({n_episodes}), got {max_attempts!r}"
+        )
     if cache_path is not None and Path(cache_path).exists():
         return Demos.load(cache_path)
     if hasattr(expert, "seed") and callable(expert.seed):

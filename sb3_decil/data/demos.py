@@ -397,10 +397,12 @@ class Demos:
 
     @property
     def obs_dim(self) -> int:
+        """Observation size (the second dim of ``observations``)."""
         return self.observations.shape[1]
 
     @property
     def act_dim(self) -> int:
+        """Action size (the second dim of ``actions``)."""
         return self.actions.shape[1]
 
     def states(self) -> np.ndarray:

@@ -38,27 +38,39 @@ def action_function(expert: ExpertLike) -> Callable[[np.ndarray], np.ndarray]:
     )
 
 
-def rollout_episode(env: Any, expert: ExpertLike, seed: int | None = None) -> dict[str, np.ndarray]:
+def rollout_episode(
+    env: Any,
+    expert: ExpertLike,
+    seed: int | None = None,
+    execute: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> dict[str, np.ndarray]:
     """Run ``expert`` for one episode of a Gymnasium ``env`` reset with ``seed``.
 
-    Returns ``observations`` (T+1, obs_dim) float32, ``actions`` (T, act_dim) float32,
-    ``rewards`` (T,) and ``successes`` (T,) bool (``info["success"]``, False when absent).
+    Returns ``observations`` (T+1, obs_dim) float32, ``actions`` (T, act_dim) float32 (the
+    expert's), ``rewards`` (T,) and ``successes`` (T,) bool (``info["success"]``, False when
+    absent). With ``execute`` (expert action -> the action the env receives, e.g. with noise
+    added) also ``executed_actions`` (T, act_dim) float32.
     """
     act = action_function(expert)
     obs, _ = env.reset(seed=seed)
-    observations, actions, rewards, successes = [obs], [], [], []
+    observations, actions, executed, rewards, successes = [obs], [], [], [], []
     done = False
     while not done:
         action = np.asarray(act(obs), dtype=np.float32)
-        obs, reward, terminated, truncated, info = env.step(action)
+        sent = action if execute is None else np.asarray(execute(action), dtype=np.float32)
+        obs, reward, terminated, truncated, info = env.step(sent)
         observations.append(obs)
         actions.append(action)
+        executed.append(sent)
         rewards.append(float(reward))
         successes.append(bool(info.get("success", False)))
         done = terminated or truncated
-    return {
+    episode = {
         "observations": np.asarray(observations, dtype=np.float32),
         "actions": np.asarray(actions, dtype=np.float32),
         "rewards": np.asarray(rewards, dtype=np.float32),
         "successes": np.asarray(successes, dtype=bool),
     }
+    if execute is not None:
+        episode["executed_actions"] = np.asarray(executed, dtype=np.float32)
+    return episode

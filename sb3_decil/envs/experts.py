@@ -24,10 +24,15 @@ class ScriptedExpert(ABC):
     def act(self, observations: np.ndarray) -> np.ndarray:
         """float64 observations (B, obs_dim) -> float32 actions (B, act_dim)."""
 
+    @property
+    def obs_dim(self) -> int:
+        """Observation size (what ``__call__`` checks): ``observation_space``'s."""
+        return self.observation_space.shape[0]
+
     def __call__(self, obs: Any) -> np.ndarray:
         """obs (obs_dim,) -> action (act_dim,); obs (B, obs_dim) -> actions (B, act_dim)."""
         array = np.asarray(obs, dtype=np.float64)
-        obs_dim = self.observation_space.shape[0]
+        obs_dim = self.obs_dim
         if array.ndim not in (1, 2) or array.shape[-1] != obs_dim:
             raise ValueError(
                 f"{type(self).__name__} expects observations of shape ({obs_dim},) or "

@@ -236,7 +236,9 @@ class IntersectionEnv(gym.Env):
             x2 = rng.uniform(-15.0, -10.0)
         return np.array([x1, x2])
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """Sample new start states; returns ``(obs (4,) float32, info dict)``."""
         super().reset(seed=seed)
         x0 = self._sample_robot_start()
@@ -254,7 +256,7 @@ class IntersectionEnv(gym.Env):
         self._x, self._y, self._t = x0, y0, 0
         return self._obs(), {}
 
-    def step(self, action):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Advance both cars one step; returns ``(obs, reward, terminated, truncated, info)``.
 
         ``info["cost"]`` is the step cost (= -reward), ``info["human_action"]`` the human's

@@ -337,14 +337,7 @@ class MetaWorldExpert(ScriptedExpert):
     def action_space(self) -> spaces.Box:  # type: ignore[override]
         return self._spaces[1]
 
-    def __call__(self, obs: Any) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float64)
-        if obs.ndim not in (1, 2) or obs.shape[-1] != OBS_DIM:
-            raise ValueError(
-                f"expected obs of shape ({OBS_DIM},) or (B, {OBS_DIM}), got {obs.shape}"
-            )
-        actions = self.act(np.atleast_2d(obs))
-        return actions[0] if obs.ndim == 1 else actions
+    obs_dim = OBS_DIM  # known without making an env
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         with warnings.catch_warnings():

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.errors import HyperparameterError
@@ -134,11 +133,9 @@ class DeCIL(ImitationPolicy):
         self._state_spread = train_data.obs.std(dim=0, unbiased=False)
 
     def _weighted_loss(self, output: torch.Tensor, batch: TransitionBatch) -> torch.Tensor:
-        """(1 - w) * MSE over the next-state block + w * MSE over the action block [:act_dim]."""
-        w = self.action_loss_weight
-        return (1 - w) * batch.next_state_mse(output[:, self.act_dim :]) + w * F.mse_loss(
-            output[:, : self.act_dim], batch.act
-        )
+        """w * MSE over the action block [:act_dim] + (1 - w) * MSE over the next-state block
+        (:meth:`TransitionBatch.joint_mse`)."""
+        return batch.joint_mse(output, self.action_loss_weight)[0]
 
     def _noise_scale(
         self, n: int, generator: torch.Generator, device: torch.device
@@ -185,11 +182,18 @@ class DeCIL(ImitationPolicy):
     def _denoise(self, obs: torch.Tensor, corrupted: torch.Tensor) -> torch.Tensor:
         """d: (B, obs_dim) x_t and (B, target_dim) corrupted y -> (B, act_dim + obs_dim)
         [a_t, x_{t+1}]; the state block adds d's correction to what ``residual`` names."""
-        out = self.denoiser(torch.cat([obs, corrupted], dim=1))
+        return self.add_residual(self.denoiser(torch.cat([obs, corrupted], dim=-1)), obs, corrupted)
+
+    def add_residual(
+        self, out: torch.Tensor, obs: torch.Tensor, corrupted: torch.Tensor
+    ) -> torch.Tensor:
+        """The denoiser's raw ``out`` (..., act_dim + obs_dim) with ``residual``'s base added
+        to its state block: x_t (``obs``), the corrupted next state (last obs_dim of
+        ``corrupted``) or nothing; any leading dims (the batched trainer's (K, B))."""
         if self.residual == "none":
             return out
-        base = corrupted[:, -self.obs_dim :] if self.residual == "next_state" else obs
-        return torch.cat([out[:, : self.act_dim], out[:, self.act_dim :] + base], dim=1)
+        base = corrupted[..., -self.obs_dim :] if self.residual == "next_state" else obs
+        return torch.cat([out[..., : self.act_dim], out[..., self.act_dim :] + base], dim=-1)
 
     def filter_step(self, estimate: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """One filter update in normalized units: previous estimate x_hat_{t-1} (B, obs_dim)
@@ -293,6 +297,15 @@ class DeCIL(ImitationPolicy):
         next_obs, _ = self._check_observation(next_observations)
         if len(obs) != len(next_obs):
             raise ValueError(f"got {len(obs)} observations but {len(next_obs)} next_observations")
+        if actions is not None:
+            if self.variant != "joint":
+                raise ValueError("actions are denoised by the joint variant only")
+            actions = np.asarray(actions, dtype=np.float32)
+            if actions.shape != (len(obs), self.act_dim) or not np.all(np.isfinite(actions)):
+                raise ValueError(
+                    f"actions must be finite, of shape {(len(obs), self.act_dim)}, got shape "
+                    f"{actions.shape}"
+                )
         with torch.no_grad():
             x = self.obs_normalizer(torch.as_tensor(obs, device=self.device))
             y = self.obs_normalizer(torch.as_tensor(next_obs, device=self.device))
@@ -300,9 +313,7 @@ class DeCIL(ImitationPolicy):
                 if actions is None:
                     a = self.dynamics(x)[:, : self.act_dim]
                 else:
-                    a = self.action_normalizer(
-                        torch.as_tensor(np.asarray(actions, np.float32), device=self.device)
-                    )
+                    a = self.action_normalizer(torch.as_tensor(actions, device=self.device))
                 y = torch.cat([a, y], dim=1)
             out = self._denoise(x, y)
             act = self.action_normalizer.unnormalize(out[:, : self.act_dim])

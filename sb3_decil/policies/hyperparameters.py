@@ -163,6 +163,7 @@ class Hyperparameters:
 
     @classmethod
     def names(cls) -> tuple[str, ...]:
+        """The setting names, in declaration order."""
         return tuple(field.name for field in dataclasses.fields(cls))
 
     @classmethod

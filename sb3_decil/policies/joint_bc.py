@@ -8,7 +8,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.nn import SkipSumMLP
@@ -45,11 +44,9 @@ class JointBC(ImitationPolicy):
     def compute_loss(
         self, batch: TransitionBatch, generator: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        out = self.model(batch.obs)
-        action_loss = F.mse_loss(out[:, : self.act_dim], batch.act)
-        state_loss = batch.next_state_mse(out[:, self.act_dim :])
-        w = self.action_loss_weight
-        loss = w * action_loss + (1 - w) * state_loss
+        loss, action_loss, state_loss = batch.joint_mse(
+            self.model(batch.obs), self.action_loss_weight
+        )
         return loss, {"loss": loss, "action_loss": action_loss, "state_loss": state_loss}
 
     def _act(self, obs: torch.Tensor) -> torch.Tensor:

@@ -81,7 +81,9 @@ class StableBCHyperparameters(Hyperparameters):
             act_dim of them (on Intersection ``[0, 1]``, the robot's xy); default every dim,
             which requires act_dim == obs_dim. Learned form: any number of dims, whose block
             of the closed-loop Jacobian is penalized; default the full Jacobian.
-        eigen_weight: weight of the positive-eigenvalue term (the authors' 10.0).
+        eigen_weight: weight of the positive-eigenvalue term: the authors' number, 10.0, but
+            on our batch mean it is about 20x weaker than their batch sum at batch 20
+            (module docstring).
         coupling_weight: weight of the Frobenius norm on the other dims (the authors' 0.1);
             model-free form only (the learned form has no "other" dims).
         dynamics: ``"none"`` (model-free) or ``"learned"`` (module docstring).

@@ -55,6 +55,18 @@ def test_success_filter_keeps_only_successful_episodes_and_gives_up_with_a_named
         )
 
 
+@pytest.mark.parametrize("max_attempts", [1, 2.5, "3"])
+def test_max_attempts_below_n_episodes_or_not_an_int_is_refused_before_any_episode(max_attempts):
+    with pytest.raises(DemosError, match=r"max_attempts must be an int >= n_episodes \(2\)"):
+        collect_demos(
+            lambda seed: pytest.fail("no episode should run"),
+            IntersectionExpert(),
+            2,
+            0,
+            max_attempts=max_attempts,
+        )
+
+
 def test_cache_is_written_then_read(tmp_path):
     path = tmp_path / "sub" / "demos.npz"
     written = collect_demos(make_env, IntersectionExpert(), 2, seed=1, cache_path=path)

@@ -287,12 +287,13 @@ def test_expert_with_sb3_evaluate_policy():
     assert np.mean(returns) > 8.0
 
 
-def test_rollout_demonstrators_consistent():
+@pytest.mark.parametrize("human_model", ["boltzmann", "self_centered"])
+def test_rollout_demonstrators_consistent(human_model):
     rng = np.random.default_rng(0)
     x0 = np.c_[rng.uniform(-10, 0, 5), rng.uniform(-10, 10, 5)]
     y0 = np.c_[rng.uniform(-10, 10, 5), rng.uniform(-10, 0, 5)]
     for fn in (rollout_demonstrators, reference_rollout_demonstrators):
-        states, robot, human = fn(x0, y0, np.random.default_rng(1))
+        states, robot, human = fn(x0, y0, np.random.default_rng(1), human=human_model)
         assert (
             states.shape == (5, 21, 4) and robot.shape == (5, 20, 2) and human.shape == (5, 20, 2)
         )
@@ -300,8 +301,8 @@ def test_rollout_demonstrators_consistent():
         np.testing.assert_allclose(states[:, 1:, 2:] - states[:, :-1, 2:], human, atol=1e-12)
         np.testing.assert_array_equal(states[:, 0, :2], x0)
     # one episode: both consume the generator identically -> same trajectory
-    a = rollout_demonstrators(x0[:1], y0[:1], np.random.default_rng(3))
-    b = reference_rollout_demonstrators(x0[:1], y0[:1], np.random.default_rng(3))
+    a = rollout_demonstrators(x0[:1], y0[:1], np.random.default_rng(3), human=human_model)
+    b = reference_rollout_demonstrators(x0[:1], y0[:1], np.random.default_rng(3), human=human_model)
     for arr_a, arr_b in zip(a, b, strict=True):
         np.testing.assert_allclose(arr_a, arr_b, atol=1e-9)
 
@@ -378,3 +379,9 @@ def test_env_humans_move_like_the_reference_demonstrator_of_the_paper():
     in_env, reference = np.array(in_env), np.array(reference)
     se = np.sqrt(in_env.var() / len(in_env) + reference.var() / len(reference))
     assert abs(in_env.mean() - reference.mean()) < 4 * se, (in_env.mean(), reference.mean(), se)
+
+
+def test_the_0_1_import_path_of_the_expert_still_works():
+    from sb3_decil.experts import IntersectionExpert as OldLocation
+
+    assert OldLocation is IntersectionExpert

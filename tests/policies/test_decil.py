@@ -106,6 +106,29 @@ def test_joint_variant_shapes_and_action_noise(intersection_env, intersection_de
     )
     np.testing.assert_allclose(noise[:2], 0.3 * act_spread.numpy(), rtol=1e-4)
     assert policy.predict(np.zeros(4, dtype=np.float32))[0].shape == (2,)
+    # the joint denoiser takes a candidate action (default: f's) beside the next state
+    obs, next_obs = intersection_demos.observations[:5], intersection_demos.next_observations[:5]
+    f_actions = (
+        policy.action_normalizer.unnormalize(
+            policy.dynamics(policy.obs_normalizer(torch.as_tensor(obs)))[:, :2]
+        )
+        .detach()
+        .numpy()
+    )
+    np.testing.assert_allclose(
+        policy.denoise(obs, next_obs, f_actions)[0], policy.denoise(obs, next_obs)[0], atol=1e-5
+    )
+    assert (
+        np.abs(
+            policy.denoise(obs, next_obs, f_actions + 1.0)[0] - policy.denoise(obs, next_obs)[0]
+        ).max()
+        > 1e-4
+    )
+    with pytest.raises(ValueError, match=r"actions must be finite, of shape \(5, 2\)"):
+        policy.denoise(obs, next_obs, np.zeros((5, 3)))
+    plain = DeCIL(intersection_env.observation_space, intersection_env.action_space, **TINY)
+    with pytest.raises(ValueError, match="joint variant only"):
+        plain.denoise(obs, next_obs, f_actions)
 
 
 def test_state_only_variant_shapes(intersection_env):
