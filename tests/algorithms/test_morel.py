@@ -174,13 +174,18 @@ def test_training_makes_no_sb3_log_folder(
     assert list(tmp_path.glob("SB3-*")) == []
 
 
+def _without_rewards(demos: Demos) -> Demos:
+    return Demos(demos.observations, demos.actions, demos.next_observations, demos.episode_index)
+
+
+def _small_morel(env, **kwargs) -> MOReL:
+    """A MOReL that trains in a second: tiny models, one 64-step PPO update."""
+    small = {"hidden_dim": 16, "n_layers": 1, "rl_steps": 64, "rl_n_envs": 1, "rl_n_steps": 64}
+    return MOReL(env.observation_space, env.action_space, **{**small, **kwargs})
+
+
 def test_a_learned_reward_needs_demo_rewards(intersection_env, intersection_demos):
-    demos = Demos(
-        intersection_demos.observations,
-        intersection_demos.actions,
-        intersection_demos.next_observations,
-        intersection_demos.episode_index,
-    )
+    demos = _without_rewards(intersection_demos)
     spaces = (intersection_env.observation_space, intersection_env.action_space)
     with pytest.raises(DemosError, match="needs demos with rewards"):
         MOReL(*spaces, seed=0).learn_from_demos(demos)
@@ -193,16 +198,8 @@ def test_a_learned_reward_needs_demo_rewards(intersection_env, intersection_demo
 
 def test_a_reward_fn_stands_in_for_missing_demo_rewards(intersection_env, intersection_demos):
     # what the "needs demos with rewards" error advises: pass reward_fn
-    demos = Demos(
-        intersection_demos.observations,
-        intersection_demos.actions,
-        intersection_demos.next_observations,
-        intersection_demos.episode_index,
-    )
-    spaces = (intersection_env.observation_space, intersection_env.action_space)
-    policy = MOReL(
-        *spaces, seed=0, hidden_dim=16, n_layers=1, rl_steps=64, rl_n_envs=1, rl_n_steps=64
-    )
+    demos = _without_rewards(intersection_demos)
+    policy = _small_morel(intersection_env, seed=0)
     policy.learn_from_demos(demos, gradient_steps=2, reward_fn=intersection_reward)
     assert np.isfinite(policy.training_info["model_return"])
 
@@ -249,15 +246,7 @@ def test_bad_training_arguments_are_refused_before_any_fitting(
 
 def test_a_seed_beyond_numpys_range_trains(intersection_env, intersection_demos):
     # SB3 seeds NumPy's legacy generator, which takes seeds below 2**32 only
-    policy = MOReL(
-        intersection_env.observation_space,
-        intersection_env.action_space,
-        hidden_dim=16,
-        n_layers=1,
-        rl_steps=64,
-        rl_n_envs=1,
-        rl_n_steps=64,
-    )
+    policy = _small_morel(intersection_env)
     policy.learn_from_demos(intersection_demos, gradient_steps=2, seed=2**40)
     assert policy.training_info["rl_steps"] == 64
 
