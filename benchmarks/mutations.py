@@ -175,8 +175,8 @@ MUTATIONS = (
     Mutation(
         "eval CLI ignores --noise-on (noise on both sides)",
         "sb3_decil/cli.py",
-        "        act_mode=args.noise_mode if args.noise_on != \"observations\" else None,",
-        "        act_mode=args.noise_mode,",
+        "    act_mode = args.noise_mode if args.noise_on != \"observations\" else None",
+        "    act_mode = args.noise_mode",
         ("tests/test_cli.py::test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise",),
     ),
     Mutation(

@@ -315,6 +315,8 @@ def cmd_eval(args: argparse.Namespace) -> None:
         obs_std, act_std = _noise_scales(args.noise_scale, policy)
     levels = args.noise_levels or [0.0]
     scale = " x each dim's demo std" if args.noise_scale is not None else ""
+    obs_mode = args.noise_mode if args.noise_on != "actions" else None
+    act_mode = args.noise_mode if args.noise_on != "observations" else None
     for index, mode in enumerate(modes):
         if mode is not None:
             policy.set_inference(mode)
@@ -324,10 +326,10 @@ def cmd_eval(args: argparse.Namespace) -> None:
             levels,
             n_episodes=args.episodes,
             seed=args.seed,
-            obs_mode=args.noise_mode if args.noise_on != "actions" else None,
-            act_mode=args.noise_mode if args.noise_on != "observations" else None,
-            obs_std=obs_std,
-            act_std=act_std,
+            obs_mode=obs_mode,
+            act_mode=act_mode,
+            obs_std=None if obs_mode is None else obs_std,
+            act_std=None if act_mode is None else act_std,
             progress_bar=len(levels) > 1,
         )
         inference = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""

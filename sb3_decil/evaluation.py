@@ -158,13 +158,13 @@ def _check_noise_arguments(
     if len(levels) == 0:
         raise ValueError("levels is empty")
     for side, (mode, std) in (("obs", obs_noise), ("act", act_noise)):
-        if mode is None:
-            continue
         if std is not None and mode != "gaussian":
             raise ValueError(
                 f"{side}_std scales Gaussian noise, but {side}_mode is {mode!r}, which ignores "
                 f"it: pass {side}_mode='gaussian'"
             )
+        if mode is None:
+            continue
         for level in levels:
             check_noise_level(level, mode, f"{side}_mode={mode!r}")
     return make_env
@@ -276,8 +276,10 @@ def evaluate_under_noise(
     too. The same level perturbs observations (``obs_mode``) and actions (``act_mode``), as in
     the paper; see :mod:`sb3_decil.wrappers` for the modes. A mode of None leaves that side
     clean (sensor noise only: ``act_mode=None``). ``obs_std`` / ``act_std`` scale mode
-    ``"gaussian"`` only. Every argument and level is checked before the first episode runs
-    (TypeError for a wrong type, ValueError for a wrong value).
+    ``"gaussian"`` only (a ValueError with any other mode, None included). Every argument and
+    level is checked before the first episode runs (TypeError for a wrong type of policy,
+    ``make_env``, count or ``levels``; ValueError for a wrong value or a level that is not a
+    number).
     """
     make_env = _check_noise_arguments(
         policy, make_env, levels, n_episodes, n_envs, (obs_mode, obs_std), (act_mode, act_std)

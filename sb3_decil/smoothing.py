@@ -76,6 +76,11 @@ def stack_frames(demos: Demos, n_frames: int) -> Demos:
     the episode's first observation repeated before its start, and whose next observation is
     the same stack one step later; actions, episodes and the other fields are unchanged."""
     _check_frames(n_frames)
+    if not isinstance(demos, Demos):
+        raise TypeError(
+            f"stack_frames needs Demos (episodes mark where a stack restarts), got "
+            f"{type(demos).__name__}"
+        )
     starts = np.flatnonzero(np.r_[True, demos.episode_index[1:] != demos.episode_index[:-1]])
     first_row = starts[np.searchsorted(starts, np.arange(len(demos)), side="right") - 1]
 
@@ -151,13 +156,21 @@ def _check_policy(policy: Any) -> None:
 def _observation(observation: Any, space: spaces.Space, dtype: type) -> np.ndarray:
     """``observation`` as an array of ``dtype``; ValueError unless it is (obs_dim,) or
     (n_envs, obs_dim) for the wrapper's (unstacked) observation ``space``."""
-    obs = np.asarray(observation, dtype=dtype)
+    obs = _as_real_array("observation", observation, dtype)
     if obs.ndim not in (1, 2) or obs.shape[-1:] != space.shape:
         raise ValueError(
             f"observation must have shape {space.shape} or (n_envs, *{space.shape}), got "
             f"{obs.shape}"
         )
     return obs
+
+
+def _as_real_array(name: str, value: Any, dtype: type) -> np.ndarray:
+    """``value`` as an array of ``dtype``; ValueError naming ``name`` if it holds no numbers."""
+    try:
+        return np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must hold numbers: {error}") from None
 
 
 def _check_frames(n_frames: int) -> None:
@@ -190,7 +203,7 @@ def _previous_memory(state: tuple[np.ndarray, ...] | None, fresh: np.ndarray) ->
     """``state[0]`` as an array of ``fresh``'s shape and dtype (None without a state)."""
     if state is None:
         return None
-    previous = np.asarray(state[0], dtype=fresh.dtype)
+    previous = _as_real_array("state", state[0], fresh.dtype)
     if previous.shape != fresh.shape:
         raise ValueError(f"state must have shape {fresh.shape}, got {previous.shape}")
     return previous

@@ -25,6 +25,7 @@ identity and draws nothing. Outputs have the space's dtype. Spaces and ``info`` 
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 import gymnasium as gym
@@ -44,10 +45,9 @@ def check_noise_level(level: Any, mode: Any, owner: str) -> float:
         raise ValueError(
             f"{owner}: unknown mode {mode!r}; allowed modes are {', '.join(map(repr, NOISE_MODES))}"
         )
-    try:
-        level_f = float(level)
-    except (TypeError, ValueError):
-        raise ValueError(f"{owner}: level must be a number, got {level!r}") from None
+    if isinstance(level, bool | str) or not isinstance(level, numbers.Real):
+        raise ValueError(f"{owner}: level must be a number, got {level!r}")
+    level_f = float(level)
     if math.isnan(level_f) or math.isinf(level_f):
         raise ValueError(f"{owner}: level must be a finite number, got {level!r}")
     if level_f < 0.0:

@@ -199,6 +199,19 @@ class CountingPolicy(TowardsGoal):
         ({"levels": [0.0, 0.5, 2.0]}, ValueError, "obs_mode='mix': level must be in \\[0, 1\\]"),
         ({"levels": [0.1], "obs_std": np.ones(4)}, ValueError, "obs_std scales Gaussian noise"),
         ({"levels": [0.1], "act_std": np.ones(2), "obs_mode": "gaussian"}, ValueError, "act_std"),
+        # a std with no noise on its side is as ignored as with mix
+        (
+            {"levels": [0.1], "obs_mode": None, "obs_std": np.ones(4)},
+            ValueError,
+            "obs_std scales Gaussian noise, but obs_mode is None",
+        ),
+        (
+            {"levels": [0.1], "obs_mode": "gaussian", "act_mode": None, "act_std": np.ones(2)},
+            ValueError,
+            "act_std scales Gaussian noise, but act_mode is None",
+        ),
+        ({"levels": ["1"]}, ValueError, "level must be a number, got '1'"),
+        ({"levels": [True]}, ValueError, "level must be a number, got True"),
         ({"levels": 1.0}, TypeError, "levels must be a sequence"),
         ({"levels": [0.1], "n_episodes": 2.5}, TypeError, "n_episodes must be an int"),
         ({"levels": [0.1], "make_env": lambda: gym.make(INTERSECTION_ID)}, TypeError, "seed"),

@@ -138,9 +138,15 @@ def test_wrapper_arguments_are_checked():
     for n_frames in (2.0, None, True):
         with pytest.raises(ValueError, match="n_frames must be a positive integer"):
             stack_frames(_two_episodes(), n_frames)
+    with pytest.raises(TypeError, match="stack_frames needs Demos.*got ndarray"):
+        stack_frames(_two_episodes().observations, 2)
     for wrapper in (ObservationEMA(Echo(), 0.5), FrameStack(StackEcho(), 3, box_space(2))):
         with pytest.raises(ValueError, match=r"observation must have shape \(2,\) or"):
             wrapper.predict(np.zeros(5))
+        with pytest.raises(ValueError, match="observation must hold numbers"):
+            wrapper.predict(["a", "b"])
+        with pytest.raises(ValueError, match="state must hold numbers"):
+            wrapper.predict(np.zeros(2), state=(["a", "b"],))
     with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
         ObservationEMA(Echo(), 0.5).predict(
             np.zeros((2, 2)), state=(np.zeros((2, 2)),), episode_start=np.array([1, 0, 1])

@@ -347,6 +347,9 @@ def test_bad_arguments(cls):
         cls(env, float("inf"), mode="gaussian")
     with pytest.raises(ValueError, match="must be a number"):
         cls(env, "a lot")
+    for not_a_number in ("0.5", True):
+        with pytest.raises(ValueError, match="must be a number"):
+            cls(env, not_a_number)
     with pytest.raises(ValueError, match="std has shape"):
         cls(env, 0.1, mode="gaussian", std=np.ones(4))
     with pytest.raises(ValueError, match="std must be finite"):

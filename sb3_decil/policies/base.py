@@ -125,17 +125,19 @@ class ImitationPolicy(BasePolicy):
 
     ``Policy(observation_space, action_space, *, device="auto", **hyperparameters)``: both
     spaces are 1-D Boxes; the keyword arguments are the fields of the class's
-    :attr:`Hyperparameters` (validated on construction, readable as attributes and as
-    ``policy.hyperparameters``); ``device`` is ``"auto"`` (CUDA when available), ``"cpu"``...
+    :attr:`Hyperparameters` (validated on construction, readable as read-only attributes and
+    as ``policy.hyperparameters``); ``device`` is ``"auto"`` (CUDA when available), ``"cpu"``...
     """
 
     Hyperparameters: ClassVar[type[Hyperparameters]] = Hyperparameters
     registry_name: ClassVar[str]
+    _hyperparameter_names: ClassVar[frozenset[str]]
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         cls.registry_name = _registry_name(cls)
         cls.__signature__ = _signature(cls)
+        cls._hyperparameter_names = frozenset(cls.Hyperparameters.names())
         if inspect.isabstract(cls):
             return
         previous = POLICY_CLASSES.get(cls.registry_name)
@@ -178,6 +180,23 @@ class ImitationPolicy(BasePolicy):
             self._build()
         self.to(resolve_device(device))
         self.set_training_mode(False)
+        self.__dict__["_settings_frozen"] = True  # see __setattr__
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        # A hyperparameter read as an attribute is a copy of policy.hyperparameters: assigning
+        # it would change the behaviour behind the settings that save records.
+        frozen = self.__dict__.get("_settings_frozen", False)
+        if frozen and name in self._hyperparameter_names and name in self.__dict__:
+            hint = (
+                "use set_inference(...)"
+                if name == "inference" and hasattr(self, "set_inference")
+                else f"build a new {type(self).__name__}(..., {name}=...)"
+            )
+            raise AttributeError(
+                f"{name} is a hyperparameter, fixed when the policy is built (see "
+                f"policy.hyperparameters): {hint}"
+            )
+        super().__setattr__(name, value)
 
     # ------------------------------------------------------------------ method hooks
     @abstractmethod
@@ -413,7 +432,10 @@ class ImitationPolicy(BasePolicy):
             )
         arrays = []
         for array, shape in zip(state, shapes, strict=True):
-            array = np.asarray(array, dtype=np.float32)
+            try:
+                array = np.asarray(array, dtype=np.float32)
+            except (TypeError, ValueError) as error:
+                raise ValueError(f"state must hold arrays of numbers: {error}") from None
             if array.shape != (n, *shape) or not np.all(np.isfinite(array)):
                 raise ValueError(
                     f"state must hold finite arrays of shape {(n, *shape)} (one row per env), "

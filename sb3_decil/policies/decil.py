@@ -208,7 +208,7 @@ class DeCIL(ImitationPolicy):
         networks serve every mode and ``save`` records the new one. Raises
         HyperparameterError for an unknown mode."""
         self.hyperparameters = dataclasses.replace(self.hyperparameters, inference=inference)
-        self.inference = self.hyperparameters.inference
+        self.__dict__["inference"] = self.hyperparameters.inference  # read-only attribute
 
     def adaptive_filter_step(
         self, memory: tuple[torch.Tensor, ...], obs: torch.Tensor

@@ -168,6 +168,8 @@ def test_bad_state_is_refused(filter_policy):
         policy.predict(obs, state=np.zeros((2, 2)))
     with pytest.raises(ValueError, match="finite"):
         policy.predict(obs, state=(*good[:-1], np.full_like(good[-1], np.nan)))
+    with pytest.raises(ValueError, match="state must hold arrays of numbers"):
+        policy.predict(obs, state=(*good[:-1], np.full(good[-1].shape, "abc")))
     with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
         policy.predict(obs, state=good, episode_start=np.ones(5, bool))
     for wrong in (np.array(["False", "False"]), np.array([0.2, 0.0])):  # both once read as starts

@@ -244,6 +244,24 @@ def test_a_refused_training_call_leaves_the_policy_untrained(
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_hyperparameters_are_read_only_attributes(name, intersection_env):
+    # an assigned copy would change the behaviour behind the settings that save records
+    policy = _tiny(name, intersection_env)
+    with pytest.raises(AttributeError, match="hidden_dim is a hyperparameter.*build a new"):
+        policy.hidden_dim = 64
+    assert policy.hidden_dim == policy.hyperparameters.hidden_dim == 32
+    policy.note = "other attributes stay writable"
+
+
+def test_decils_inference_is_switched_with_set_inference_only(intersection_env):
+    policy = _tiny("DeCIL", intersection_env)
+    with pytest.raises(AttributeError, match="inference is a hyperparameter.*set_inference"):
+        policy.inference = "adaptive"
+    policy.set_inference("filter")
+    assert policy.inference == policy.hyperparameters.inference == "filter"
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_an_untrained_policy_round_trips_through_a_checkpoint(name, intersection_env, tmp_path):
     # DiffusionPolicy's clamp range and MOReL's threshold are inf until training sets them
     policy = _tiny(name, intersection_env)
