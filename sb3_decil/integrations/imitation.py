@@ -217,6 +217,8 @@ class _BCLogHooks(TrainingHooks):
             self._log(batch_num, rows, parts)
         if self.on_batch_end_fn is not None:
             self.on_batch_end_fn()
+        # Not learn_from_demos(gradient_steps=): stopping here skips the last epoch's
+        # on_epoch_end, as imitation's batch iterator does when n_batches runs out.
         return self.n_batches is None or steps < self.n_batches
 
     def _log(self, batch_num: int, rows: int, parts: dict[str, torch.Tensor]) -> None:
