@@ -228,6 +228,55 @@ MUTATIONS = (
         "                pass",
         ("tests/policies/test_harness.py::test_no_seed_draws_fresh_weights_and_leaves_the_global_generator",),
     ),
+    Mutation(
+        "DeCIL's noise range ignored (every row at noise_std)",
+        "sb3_decil/policies/decil.py",
+        "        return (self.noise_std_max / self.noise_std) ** u",
+        "        return torch.ones(n, 1, device=device)",
+        ("tests/policies/test_decil.py::test_a_noise_range_draws_log_uniform_scales",),
+    ),
+    Mutation(
+        "DeCIL's next-state residual takes the joint input's first dims",
+        "sb3_decil/policies/decil.py",
+        "        base = corrupted[..., -self.obs_dim :] if self.residual == \"next_state\" else obs",
+        "        base = corrupted[..., : self.obs_dim] if self.residual == \"next_state\" else obs",
+        ("tests/policies/test_decil.py::test_residual_adds_the_correction_to_what_it_names",),
+    ),
+    Mutation(
+        "MOReL's learned reward left in standardized units",
+        "sb3_decil/algorithms/morel.py",
+        "            reward = reward * self.reward_scale + self.reward_mean",
+        "            reward = reward",
+        ("tests/algorithms/test_morel.py::test_learned_reward_fits_the_demo_rewards",),
+    ),
+    Mutation(
+        "MOReL's threshold ignores threshold_scale",
+        "sb3_decil/algorithms/morel.py",
+        "        self.threshold.fill_(float(disagreement.max()) * self.threshold_scale)",
+        "        self.threshold.fill_(float(disagreement.max()))",
+        ("tests/algorithms/test_morel.py::test_the_threshold_is_scaled_and_set_on_the_executed_steps_only",),
+    ),
+    Mutation(
+        "DART's noise draws lose their correlations (transposed root)",
+        "sb3_decil/algorithms/dart.py",
+        "    return root @ rng.standard_normal(len(values))",
+        "    return root.T @ rng.standard_normal(len(values))",
+        ("tests/algorithms/test_dart.py::test_sample_noise_has_the_covariance_it_is_given",),
+    ),
+    Mutation(
+        "DiffusionPolicy masks the action dims of learner rows instead",
+        "sb3_decil/policies/diffusion.py",
+        "            weight[:, self.act_dim :] = batch.action_executed[:, None].to(squared.dtype)",
+        "            weight[:, : self.act_dim] = batch.action_executed[:, None].to(squared.dtype)",
+        ("tests/policies/test_action_executed.py::test_diffusion_next_state_block_ignores_learner_rows",),
+    ),
+    Mutation(
+        "DART's second call retrains on the new demos only",
+        "sb3_decil/algorithms/dart.py",
+        "        log = learner.learn_from_demos(data, **train_kwargs)",
+        "        log = learner.learn_from_demos(new, **train_kwargs)",
+        ("tests/algorithms/test_dart.py::test_a_second_learn_from_demos_retrains_on_all_the_data",),
+    ),
 )  # fmt: skip
 
 

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from sb3_decil import BC, DeCIL, Demos, decil_sensitivity_ratio, sensitivity_ratio
 from tests.helpers import TINY, box_space
@@ -227,9 +228,26 @@ def test_wrapper_units_and_inputs(sine_demos, variant):
     assert raw.ratio == pytest.approx(normalized.ratio, rel=1e-6)
     assert raw.ratio == from_arrays.ratio and np.isfinite(raw.ratio)
     standard = _decil(sine_demos, 20, variant=variant)
-    in_std = decil_sensitivity_ratio(standard, sine_demos, 0.1, protocol="authors_code")
+    in_std = decil_sensitivity_ratio(standard, sine_demos, 0.1, seed=0)
     in_raw = decil_sensitivity_ratio(standard, sine_demos, 0.1, units="raw", seed=0)
     assert np.isfinite(in_std.ratio) and in_std.ratio != pytest.approx(in_raw.ratio)
+    # the raw maps are the normalized ones behind the normalizer, inputs and outputs alike
+    f_raw, d_raw = standard.next_state_maps("raw")
+    f_norm, d_norm = standard.next_state_maps("normalized")
+    normalizer = standard.obs_normalizer
+    states, candidates = sine_demos.observations[:8], sine_demos.next_observations[:8] + 0.05
+
+    def norm(x):
+        return normalizer(torch.as_tensor(x)).numpy()
+
+    def raw(x):
+        return normalizer.unnormalize(torch.as_tensor(x)).numpy()
+
+    np.testing.assert_allclose(f_raw(states), raw(f_norm(norm(states))), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(
+        d_raw(states, candidates), raw(d_norm(norm(states), norm(candidates))), rtol=1e-5, atol=1e-6
+    )
+    assert np.abs(f_raw(states) - f_norm(states)).max() > 1e-2  # the units differ here
 
 
 def test_wrapper_rejects_what_it_cannot_measure(sine_demos):

@@ -17,45 +17,69 @@ def valid(tmp_path_factory):
     return hardening.trained_bc(tmp_path_factory.mktemp("valid") / "bc.safetensors")
 
 
-def test_every_hostile_checkpoint_is_refused_in_bounded_memory_and_time(valid, tmp_path):
+UNREADABLE = r"not a readable sb3_decil checkpoint \(corrupt, truncated or another format\)"
+LAYOUT = "tensors differ from what the hyperparameters imply"
+SPACE_NOT_OBJECT = r"\(spaces\).*a space must be a JSON object"
+VERSION = r"format version {}.*reads version 1"
+REASONS = {
+    "pickle payload": UNREADABLE,
+    "torch.save pickle": "it is a zip archive",
+    "random bytes": UNREADABLE,
+    "truncated": UNREADABLE,
+    "lying header offsets": UNREADABLE,
+    "huge declared tensor": UNREADABLE,
+    "5000 tensor entries": "declares 5000 tensors",
+    "hidden_dim 12000": LAYOUT,
+    "n_layers 1e6": r"n_layers must be in \[1, 64\]",
+    "unknown kwarg": r"unknown hyperparameter\(s\) \['payload'\]",
+    "NaN hyperparameter": "learning_rate must be finite",
+    "DiffusionPolicy n_diffusion_steps 1e8": "n_diffusion_steps must be in",
+    "DiffusionPolicy n_inference_steps 1e7": "n_inference_steps must be in",
+    "int64 tensors": LAYOUT,
+    "NaN weights": "non-finite values",
+    "zero normalizer scale": "normalizer scale is <= 0",
+    "infinite normalizer mean": "non-finite values.*obs_normalizer.mean",
+    "bit flip in a weight": "do not match their checksum",
+    "class list": r"unknown policy class \['BC'\]",
+    "class int": "unknown policy class 3",
+    "class missing": "unknown policy class None",
+    "class unknown": "unknown policy class 'GAIL'",
+    "class long": r"unknown policy class 'X+\.\.\.",
+    "observation_space string": SPACE_NOT_OBJECT,
+    "observation_space list": SPACE_NOT_OBJECT,
+    "observation_space int": SPACE_NOT_OBJECT,
+    "observation_space int64 inf bounds": "space dtype must be one of",
+    "observation_space huge shape": "space shape must be a short list of positive ints",
+    "observation_space low > high": "space has low > high",
+    "observation_space null": SPACE_NOT_OBJECT,
+    "kwargs a list": r"no hyperparameter object \(kwargs\)",
+    "env_id int": r"\(env id\).*not an env id: 5",
+    "env_id empty": r"\(env id\).*not an env id: ''",
+    "env_id long": r"\(env id\).*not an env id: 'X+\.\.\.",
+    "format_version true": VERSION.format(r"True \(not an integer\)"),
+    "format_version 1.0": VERSION.format(r"1\.0 \(not an integer\)"),
+    'format_version "1"': VERSION.format(r"'1' \(not an integer\)"),
+    "format_version 999": VERSION.format("999;"),
+    "wrong tensor shapes": LAYOUT,
+    "missing tensor": LAYOUT,
+}
+"""Each hostile file of benchmarks/hardening.py and the reason its refusal must name."""
+
+
+def test_every_hostile_checkpoint_is_refused_for_its_reason_in_bounded_memory(valid, tmp_path):
     files = hardening.hostile_checkpoints(valid, tmp_path / "hostile")
-    assert len(files) >= 35
+    assert sorted(files) == sorted(REASONS)  # a new hostile file needs its reason here
     for name, path in files.items():
-        with pytest.raises(CheckpointError):
+        with pytest.raises(CheckpointError, match=REASONS[name]) as caught:
             load_policy(path, device="cpu")
-        assert name  # one refusal per file
+        assert len(str(caught.value)) < 600, name
     marker = tmp_path / "payload_ran"
     measured = hardening.load_in_subprocess(valid, files, marker)
     assert not marker.exists(), "a pickle payload ran"
+    # (the load times are measured by python -m benchmarks.hardening)
     for name, result in measured["results"].items():
         assert result["outcome"] == "CheckpointError", (name, result)
-        assert result["rss_mb"] < 200 and result["seconds"] < measured["valid_seconds"] + 2, (
-            name,
-            result,
-        )
-
-
-@pytest.mark.parametrize(
-    ("name", "message"),
-    [
-        ("bit flip in a weight", "do not match their checksum"),
-        ("NaN weights", "non-finite values"),
-        ("zero normalizer scale", "normalizer scale is <= 0"),
-        ("hidden_dim 12000", "tensors differ from what the hyperparameters imply"),
-        ("n_layers 1e6", r"n_layers must be in \[1, 64\]"),
-        ("DiffusionPolicy n_inference_steps 1e7", "n_inference_steps must be in"),
-        ("int64 tensors", "tensors differ"),
-        ('format_version "1"', "format version '1' \\(not an integer\\)"),
-        ("class list", r"unknown policy class \['BC'\]"),
-        ("observation_space int64 inf bounds", "space dtype must be one of"),
-        ("5000 tensor entries", "declares 5000 tensors"),
-    ],
-)
-def test_refusals_name_their_reason(valid, tmp_path, name, message):
-    path = hardening.hostile_checkpoints(valid, tmp_path / "hostile")[name]
-    with pytest.raises(CheckpointError, match=message) as caught:
-        load_policy(path, device="cpu")
-    assert len(str(caught.value)) < 600
+        assert result["rss_mb"] < 200, (name, result)
 
 
 def test_fuzzed_predict_inputs_give_finite_actions_or_value_errors(valid):

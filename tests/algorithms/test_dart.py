@@ -101,6 +101,27 @@ def test_dart_labels_are_clean_expert_actions_while_executed_actions_are_noisy(i
     )
 
 
+@pytest.mark.parametrize("covariance", [[[0.04, 0.03], [0.03, 0.09]], [[0.04, 0.06], [0.06, 0.09]]])
+def test_sample_noise_has_the_covariance_it_is_given(covariance):
+    # a correlated and a singular (rank-1) covariance: per-dim stds alone would not show it
+    rng = np.random.default_rng(0)
+    draws = np.stack([dart_module.sample_noise(np.array(covariance), rng) for _ in range(20_000)])
+    np.testing.assert_allclose(np.cov(draws.T), covariance, atol=4e-3)
+    assert np.abs(draws.mean(axis=0)).max() < 0.01
+
+
+def test_a_second_learn_from_demos_retrains_on_all_the_data(intersection_env, intersection_demos):
+    first, second = intersection_demos.split(val_episodes=4)
+    dart = _dart(intersection_env)
+    dart.learn_from_demos(first, gradient_steps=5)
+    dart.learn_from_demos(second, gradient_steps=5)
+    both = dart_module.concatenate_demos(first, second)
+    alone = BC(intersection_env.observation_space, intersection_env.action_space, seed=0, **TINY)
+    alone.learn_from_demos(both, gradient_steps=5, seed=0)
+    obs = intersection_demos.observations
+    np.testing.assert_array_equal(dart.predict(obs)[0], alone.predict(obs)[0])
+
+
 def test_sigma_starts_at_zero_so_iteration_zero_is_plain_demonstration(intersection_env):
     dart = _dart(intersection_env)
     factory = RecordingFactory()

@@ -108,6 +108,12 @@ def test_pessimistic_mdp_steps_with_an_ensemble_member_and_truncates(morel, inte
     truncated = env.step(action[0])[3]
     assert truncated  # horizon 2
     check_env(env, skip_render_check=True)
+    chosen = set()
+    for seed in range(40):  # the member is drawn at random each step
+        env.reset(seed=seed)
+        next_obs = env.step(action[0])[0]
+        chosen |= {i for i, m in enumerate(members) if np.array_equal(next_obs, m[0])}
+    assert len(chosen) > 1
 
 
 def test_known_intersection_reward_matches_the_env():
@@ -124,8 +130,12 @@ def test_known_intersection_reward_matches_the_env():
 
 
 def test_learned_reward_fits_the_demo_rewards(morel, intersection_demos):
+    # in raw reward units (measured: mean error 0.024 at a reward std of 0.49; in standardized
+    # units it would be 0.80)
     predicted = morel.predict_reward(intersection_demos.observations, intersection_demos.actions)
-    assert np.corrcoef(predicted, intersection_demos.rewards)[0, 1] > 0.95
+    rewards = intersection_demos.rewards
+    assert np.corrcoef(predicted, rewards)[0, 1] > 0.95
+    assert np.abs(predicted - rewards).mean() < 0.1 * rewards.std()
 
 
 def test_checkpoint_holds_the_sb3_actor_weights(morel, intersection_demos, tmp_path):
@@ -242,6 +252,48 @@ def test_bad_training_arguments_are_refused_before_any_fitting(
     assert not bool(policy.obs_normalizer.fitted)
     with pytest.raises(RuntimeError, match="not trained yet"):
         policy.pessimistic_mdp(intersection_demos.observations[:2])
+
+
+def test_the_threshold_is_scaled_and_set_on_the_executed_steps_only(
+    intersection_env, intersection_demos
+):
+    # the unexecuted steps are moved off the data, where the ensemble disagrees more
+    executed = np.arange(len(intersection_demos)) % 3 != 0
+    shift = np.where(executed[:, None], 0.0, 20.0).astype(np.float32)
+    demos = Demos(
+        intersection_demos.observations + shift,
+        intersection_demos.actions,
+        intersection_demos.next_observations + shift,
+        intersection_demos.episode_index,
+        intersection_demos.rewards,
+        action_executed=executed,
+    )
+    policy = _small_morel(intersection_env, seed=0, threshold_scale=0.5, rl_steps=0, bc_init=False)
+    actor_before = {k: v.clone() for k, v in policy.actor.state_dict().items()}
+    policy.learn_from_demos(demos, gradient_steps=30)
+    disagreement = policy.disagreement(demos.observations, demos.actions)
+    assert policy.usad_threshold == pytest.approx(0.5 * disagreement[executed].max(), rel=1e-6)
+    assert disagreement.max() > 2 * disagreement[executed].max()  # the test tells them apart
+    for key, value in policy.actor.state_dict().items():  # bc_init=False, rl_steps=0
+        torch.testing.assert_close(value, actor_before[key], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("start_states", ["initial", "all"])
+def test_the_pessimistic_mdp_starts_where_start_states_says(
+    intersection_env, intersection_demos, start_states
+):
+    policy = _small_morel(intersection_env, seed=0, start_states=start_states, rl_steps=0)
+    policy.learn_from_demos(intersection_demos, gradient_steps=2)
+    env = policy._rl_env(intersection_demos, None)()
+    scale = policy.obs_normalizer.scale.numpy()
+    mean = policy.obs_normalizer.mean.numpy()
+    starts = {tuple(np.round(env.reset(seed=s)[0] * scale + mean, 3)) for s in range(200)}
+    first = np.r_[True, np.diff(intersection_demos.episode_index) != 0]
+    initial = {tuple(np.round(o, 3)) for o in intersection_demos.observations[first]}
+    if start_states == "initial":
+        assert starts <= initial
+    else:
+        assert len(starts - initial) > 50
 
 
 def test_a_seed_beyond_numpys_range_trains(intersection_env, intersection_demos):

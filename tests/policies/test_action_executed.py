@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_decil import DeCIL, Demos, DiffusionPolicy, JointBC, StableBC
+from sb3_decil import DeCIL, Demos, DiffusionPolicy, JointBC, MOReL, StableBC
 from sb3_decil.data import TransitionBatch
 from tests.helpers import POLICY_FACTORIES, SUPERVISED_POLICIES, TINY, box_space, random_batch
 
@@ -53,6 +53,7 @@ NEXT_STATE_PARTS = {
         lambda o, a: StableBC(o, a, dynamics="learned", penalty_rows=4, **TINY),
         "dynamics_loss",
     ),
+    "MOReL": (lambda o, a: MOReL(o, a, **TINY), "dynamics_loss"),
 }
 
 
@@ -93,6 +94,17 @@ def test_diffusion_next_state_block_ignores_learner_rows():
             for m in (None, everything, torch.tensor([True, False] * 4))
         ]
     assert losses[0] == pytest.approx(losses[1]) and losses[2] != pytest.approx(losses[0])
+    # with a zero noise prediction the loss is the mean squared noise over the entries kept:
+    # every action dim, and the next-state dims of the executed rows only
+    policy.predict_noise = lambda noisy, obs, t: torch.zeros_like(noisy)
+    executed = torch.tensor([True, False] * 4)
+    loss = policy.compute_loss(_with_mask(batch, executed), torch.Generator().manual_seed(0))[0]
+    generator = torch.Generator().manual_seed(0)
+    torch.randint(0, policy.n_diffusion_steps, (8,), generator=generator)
+    noise = torch.randn(8, ACT_DIM + OBS_DIM, generator=generator)
+    kept = torch.ones(8, ACT_DIM + OBS_DIM, dtype=torch.bool)
+    kept[:, ACT_DIM:] = executed[:, None]
+    torch.testing.assert_close(loss, noise[kept].square().mean())
 
 
 @pytest.mark.parametrize("name", SUPERVISED_POLICIES)

@@ -50,19 +50,34 @@ def test_denoiser_beats_its_inputs_and_an_input_blind_denoiser_on_held_out_episo
     assert np.abs(shifted - denoised).mean() > 1e-3
 
 
-@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["state_only", "joint"])
 @pytest.mark.parametrize("residual", ["state", "next_state", "none"])
-def test_residual_adds_the_correction_to_what_it_names(held_out_decil, residual):
-    trained, val = held_out_decil
-    spaces = (trained.observation_space, trained.action_space)
-    policy = DeCIL(*spaces, residual=residual, seed=0, **INTERSECTION_NETWORK)
-    policy.load_state_dict(trained.state_dict())
-    obs = policy.obs_normalizer(torch.as_tensor(val.observations[:5]))
-    corrupted = torch.randn(5, 4)
-    raw = policy.denoiser(torch.cat([obs, corrupted], dim=1))
-    base = {"state": obs, "next_state": corrupted, "none": torch.zeros_like(obs)}[residual]
-    torch.testing.assert_close(policy._denoise(obs, corrupted)[:, 2:], raw[:, 2:] + base)
-    torch.testing.assert_close(policy._denoise(obs, corrupted)[:, :2], raw[:, :2])
+def test_residual_adds_the_correction_to_what_it_names(variant, residual):
+    # joint: d's input y is [a_t, x_{t+1}], so the next-state base is y's last obs_dim entries
+    policy = DeCIL(box_space(4), box_space(2), variant=variant, residual=residual, seed=0, **TINY)
+    obs = torch.randn(5, 4)
+    corrupted = torch.randn(5, 4 + (2 if variant == "joint" else 0))
+    with torch.no_grad():
+        raw = policy.denoiser(torch.cat([obs, corrupted], dim=1))
+        denoised = policy._denoise(obs, corrupted)
+    base = {"state": obs, "next_state": corrupted[:, -4:], "none": torch.zeros_like(obs)}
+    torch.testing.assert_close(denoised[:, 2:], raw[:, 2:] + base[residual])
+    torch.testing.assert_close(denoised[:, :2], raw[:, :2])
+
+
+def test_a_noise_range_draws_log_uniform_scales():
+    # noise_std_max: each row's next-state noise is sigma * spread, sigma log-uniform in
+    # [noise_std, noise_std_max], i.e. a factor in [1, max / std] on target_noise_std
+    policy = DeCIL(box_space(4), box_space(2), noise_std=0.1, noise_std_max=0.4, **TINY)
+    scale = policy._noise_scale(20_000, torch.Generator().manual_seed(0), torch.device("cpu"))
+    assert scale.shape == (20_000, 1)
+    assert float(scale.min()) >= 1.0 and float(scale.max()) <= 4.0
+    exponent = torch.log(scale) / np.log(4.0)  # uniform on [0, 1]
+    assert float(exponent.mean()) == pytest.approx(0.5, abs=0.01)
+    assert float((exponent < 0.25).float().mean()) == pytest.approx(0.25, abs=0.01)
+    fixed = DeCIL(box_space(4), box_space(2), noise_std=0.1, **TINY)
+    ones = fixed._noise_scale(5, torch.Generator().manual_seed(0), torch.device("cpu"))
+    assert torch.equal(ones, torch.ones(5, 1))
 
 
 def test_legacy_boolean_residual_reads_as_its_named_mode():
@@ -105,6 +120,10 @@ def test_joint_variant_shapes_and_action_noise(intersection_env, intersection_de
         0, unbiased=False
     )
     np.testing.assert_allclose(noise[:2], 0.3 * act_spread.numpy(), rtol=1e-4)
+    next_spread = policy.obs_normalizer(torch.as_tensor(intersection_demos.next_observations))
+    np.testing.assert_allclose(
+        noise[2:], 0.1 * next_spread.std(0, unbiased=False).numpy(), rtol=1e-4
+    )
     assert policy.predict(np.zeros(4, dtype=np.float32))[0].shape == (2,)
     # the joint denoiser takes a candidate action (default: f's) beside the next state
     obs, next_obs = intersection_demos.observations[:5], intersection_demos.next_observations[:5]
@@ -160,6 +179,8 @@ def test_zero_noise_gives_zero_noise_scale(intersection_env, intersection_demos)
         ({"action_noise_std": -1.0}, "must be >= 0"),
         ({"action_loss_weight": 1.5}, r"action_loss_weight must be in \[0, 1\]"),
         ({"normalization": "minmax"}, "normalization must be one of"),
+        ({"noise_std": 0.2, "noise_std_max": 0.1}, "0 < noise_std <= noise_std_max"),
+        ({"noise_std": 0.0, "noise_std_max": 0.1}, "0 < noise_std <= noise_std_max"),
     ],
 )
 def test_bad_arguments_raise(intersection_env, kwargs, message):

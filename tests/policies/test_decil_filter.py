@@ -7,12 +7,13 @@ import copy
 
 import numpy as np
 import pytest
+import torch
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_decil import DeCIL, Demos, load_policy
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.evaluation import run_episodes
-from tests.helpers import box_space
+from tests.helpers import TINY, box_space
 
 DECAY = 0.8  # closed loop of the toy system: x_{t+1} = x_t + 0.2 u_t with u_t = -x_t
 
@@ -198,3 +199,26 @@ def test_evaluation_passes_state_and_episode_starts(linear_filter, intersection_
     assert calls[1][0] == ("s", 1) and not calls[1][1].any()
     starts = [i for i, (_, flags) in enumerate(calls) if flags.any()]
     assert starts == [0, 20]  # 20-step episodes: the second starts after the first done
+
+
+def test_the_joint_filter_feeds_d_fs_action_at_the_estimate(intersection_env, intersection_demos):
+    # joint variant: d's input is [a, x_{t+1}]; in the filter update a is f's action at the
+    # previous estimate (what f predicts from there), x_{t+1} the new observation
+    policy = DeCIL(
+        intersection_env.observation_space,
+        intersection_env.action_space,
+        variant="joint",
+        inference="filter",
+        seed=0,
+        **TINY,
+    )
+    policy.learn_from_demos(intersection_demos, gradient_steps=20)
+    estimate = policy.obs_normalizer(torch.as_tensor(intersection_demos.observations[:6]))
+    obs = policy.obs_normalizer(torch.as_tensor(intersection_demos.next_observations[:6]))
+    with torch.no_grad():
+        expected = policy._denoise(
+            estimate, torch.cat([policy.dynamics(estimate)[:, :2], obs], dim=1)
+        )[:, 2:]
+        from_obs = policy._denoise(estimate, torch.cat([policy.dynamics(obs)[:, :2], obs], dim=1))
+        torch.testing.assert_close(policy.filter_step(estimate, obs), expected)
+    assert (expected - from_obs[:, 2:]).abs().max() > 1e-4  # the test can tell them apart

@@ -28,7 +28,8 @@ def tiny_trained(intersection_env, intersection_demos):
 def test_cosine_schedule_reaches_pure_noise():
     alpha_bar = cosine_alpha_bar(100)
     assert alpha_bar.shape == (100,)
-    assert alpha_bar[0] > 0.99 and alpha_bar[-1] < 1e-2
+    # betas capped at 0.999: the last step keeps 1e-3 of an abar of ~2.4e-4 (0.99 gives 2.4e-6)
+    assert alpha_bar[0] > 0.99 and alpha_bar[-1] < 1e-6
     assert torch.all(alpha_bar[1:] < alpha_bar[:-1])
 
 
@@ -80,7 +81,9 @@ def test_stochastic_predict_varies_and_follows_torch_seed(tiny_trained):
     np.testing.assert_array_equal(tiny_trained.predict(observations, deterministic=False)[0], first)
 
 
-def test_ddim_is_deterministic_given_noise_and_stays_in_clip_range(tiny_trained):
+def test_ddim_is_deterministic_given_noise_and_stays_in_clip_range(
+    tiny_trained, intersection_demos
+):
     obs = torch.randn(16, 4)
     noise = 3 * torch.randn(16, 2)
     with torch.no_grad():
@@ -89,11 +92,14 @@ def test_ddim_is_deterministic_given_noise_and_stays_in_clip_range(tiny_trained)
     assert torch.all(first >= tiny_trained.sample_low) and torch.all(
         first <= tiny_trained.sample_high
     )
-    # The clip range covers the demos' normalized actions, within the action bounds.
+    # The clip range is the demos' normalized action range widened by clip_margin (0.1) of its
+    # span on each side, cut to the action bounds.
     acts = tiny_trained.action_normalizer(torch.as_tensor([[-1.0, -1.0], [1.0, 1.0]]))
-    assert torch.all(tiny_trained.sample_low >= acts[0]) and torch.all(
-        tiny_trained.sample_high <= acts[1]
-    )
+    demo = tiny_trained.action_normalizer(torch.as_tensor(intersection_demos.actions))
+    low, high = demo.min(dim=0).values, demo.max(dim=0).values
+    span = high - low
+    torch.testing.assert_close(tiny_trained.sample_low, torch.maximum(low - 0.1 * span, acts[0]))
+    torch.testing.assert_close(tiny_trained.sample_high, torch.minimum(high + 0.1 * span, acts[1]))
 
 
 def test_diffuse_next_state_trains_and_predicts_actions(intersection_env, intersection_demos):
