@@ -217,7 +217,7 @@ def _run_dart(policy: DART, args: argparse.Namespace) -> None:
     if env_id not in ENVS:
         raise UsageError(
             f"DART queries an expert, and {args.env!r} ships none; use {INTERSECTION_ID} "
-            f"or {METAWORLD_PREFIX}<task>, or --dart-iterations 0 (BC on the demos only)"
+            f"or {METAWORLD_PREFIX}<task>, or --dart-iterations 0 (the learner on the demos only)"
         )
     history = policy.learn_from_expert(
         _env_factory(args.env, _parse_kwargs(args.env_kwargs)),

@@ -25,7 +25,6 @@ identity and draws nothing. Outputs have the space's dtype. Spaces and ``info`` 
 from __future__ import annotations
 
 import math
-import numbers
 from typing import Any
 
 import gymnasium as gym
@@ -45,9 +44,13 @@ def check_noise_level(level: Any, mode: Any, owner: str) -> float:
         raise ValueError(
             f"{owner}: unknown mode {mode!r}; allowed modes are {', '.join(map(repr, NOISE_MODES))}"
         )
-    if isinstance(level, bool | str) or not isinstance(level, numbers.Real):
+    not_numeric = isinstance(level, np.ndarray) and level.dtype.kind not in "fiu"
+    if isinstance(level, bool | np.bool_ | str | bytes) or not_numeric:
         raise ValueError(f"{owner}: level must be a number, got {level!r}")
-    level_f = float(level)
+    try:
+        level_f = float(level)  # numpy and torch scalars and 0-d arrays too
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}: level must be a number, got {level!r}") from None
     if math.isnan(level_f) or math.isinf(level_f):
         raise ValueError(f"{owner}: level must be a finite number, got {level!r}")
     if level_f < 0.0:

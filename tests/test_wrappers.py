@@ -7,6 +7,7 @@ import copy
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -347,9 +348,11 @@ def test_bad_arguments(cls):
         cls(env, float("inf"), mode="gaussian")
     with pytest.raises(ValueError, match="must be a number"):
         cls(env, "a lot")
-    for not_a_number in ("0.5", True):
+    for not_a_number in ("0.5", True, np.bool_(True), np.array("0.5")):
         with pytest.raises(ValueError, match="must be a number"):
             cls(env, not_a_number)
+    for scalar in (np.float32(0.5), np.array(0.5), torch.tensor(0.5)):  # numbers all the same
+        assert cls(env, scalar, mode="gaussian")._level == 0.5
     with pytest.raises(ValueError, match="std has shape"):
         cls(env, 0.1, mode="gaussian", std=np.ones(4))
     with pytest.raises(ValueError, match="std must be finite"):

@@ -43,7 +43,7 @@ from sb3_decil.data.demos import Demos, as_demos
 from sb3_decil.data.rollout import ExpertLike, rollout_episode
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.evaluation import seeded_env_factory
-from sb3_decil.policies.base import ImitationPolicy, policy_class
+from sb3_decil.policies.base import ImitationPolicy, default_device, policy_class
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 from sb3_decil.training import EpochCallback, TrainingHooks, check_budget, positive_int
 
@@ -133,15 +133,17 @@ def noisy_expert_episode(
     expert's clean actions (the labels), ``executed_actions`` (T, act_dim) what the env
     received.
     """
+    covariance = np.asarray(covariance, dtype=np.float64)
     space = env.action_space
     low, high = (space.low, space.high) if isinstance(space, spaces.Box) else (-np.inf, np.inf)
 
     def execute(label: np.ndarray) -> np.ndarray:
-        if label.shape != covariance.shape[:1] or not np.all(np.isfinite(label)):
+        if label.shape != covariance.shape[:1]:
             raise ValueError(
-                f"the expert must return a finite action of shape {covariance.shape[:1]}, got "
-                f"shape {label.shape}"
+                f"the expert must return actions of shape {covariance.shape[:1]}, got {label.shape}"
             )
+        if not np.all(np.isfinite(label)):
+            raise ValueError("the expert returned an action with NaN or inf")
         return np.clip(label + sample_noise(covariance, rng), low, high)
 
     return rollout_episode(env, expert, seed, execute=execute)
@@ -212,7 +214,7 @@ class DART(ImitationPolicy):
     # ------------------------------------------------------------------ method hooks
     def _build(self) -> None:
         # The default device: meta when a checkpoint's layout is checked without memory.
-        self.learner = self._new_learner(torch.get_default_device())
+        self.learner = self._new_learner(default_device())
         self.register_buffer("noise_covariance", torch.zeros(self.act_dim, self.act_dim))
         self.data: Demos | None = None
         """Every labelled transition so far (initial demos and DART's noisy episodes)."""
@@ -285,7 +287,6 @@ class DART(ImitationPolicy):
         ``noise_estimate``). Arguments as in :meth:`ImitationPolicy.learn_from_demos`; returns
         the learner's training log."""
         demos = as_demos(demos)
-        demos.check_spaces(self.observation_space, self.action_space)
         check_budget(n_epochs, gradient_steps, batch_size)
         return self._add_and_retrain(
             demos,
@@ -411,8 +412,10 @@ def _retrain_many(
 
 def _check_dart_runs(policies: Any) -> None:
     """``TypeError`` unless ``policies`` is a non-empty sequence of distinct DART objects."""
-    if not isinstance(policies, Sequence) or not policies:
-        raise TypeError(f"policies must be a non-empty list of DART runs, got {policies!r}")
+    if not isinstance(policies, Sequence):
+        raise TypeError(f"policies must be a list of DART runs, got {type(policies).__name__}")
+    if not policies:
+        raise ValueError("policies is empty: pass at least one DART run")
     for policy in policies:
         if not isinstance(policy, DART):
             raise TypeError(f"every run must be a DART, got a {type(policy).__name__}")
@@ -501,7 +504,7 @@ def learn_many_from_expert(
                         policy.action_space,
                         env.observation_space,
                         env.action_space,
-                        "make_env's env",
+                        "make_env(seed)",
                     )
                     episodes[-1].append(noisy_expert_episode(env, expert, sigma, rng, env_seed))
                 finally:

@@ -46,7 +46,7 @@ from sb3_decil.data.demos import Demos, as_demos
 from sb3_decil.envs.intersection import clip_to_unit_norm, intersection_step_cost
 from sb3_decil.errors import DemosError, HyperparameterError
 from sb3_decil.nn import SkipSumMLP
-from sb3_decil.policies.base import ImitationPolicy
+from sb3_decil.policies.base import ImitationPolicy, default_device
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 from sb3_decil.training import (
     EpochCallback,
@@ -83,18 +83,22 @@ def checked_rewards(
     next_observations: np.ndarray,
 ) -> np.ndarray:
     """``reward_fn``'s (B,) float64 rewards for B rows; ``ValueError`` unless it returns B
-    finite numbers."""
+    finite numbers (errors raised inside ``reward_fn`` itself pass through)."""
+    returned = reward_fn(observations, actions, next_observations)
+    rows = len(observations)
+    if returned is None:
+        raise ValueError(f"reward_fn returned None: it must return one reward per row ({rows},)")
     try:
-        rewards = np.asarray(reward_fn(observations, actions, next_observations), np.float64)
+        rewards = np.asarray(returned, np.float64)
     except (TypeError, ValueError) as error:
-        raise ValueError(f"reward_fn must return {len(observations)} numbers: {error}") from error
-    rewards = rewards.reshape(-1) if rewards.size == len(observations) else rewards
-    if rewards.shape != (len(observations),) or not np.all(np.isfinite(rewards)):
+        raise ValueError(f"reward_fn must return one number per row: {error}") from error
+    rewards = rewards.reshape(-1) if rewards.size == rows else rewards
+    if rewards.shape != (rows,):
         raise ValueError(
-            f"reward_fn must return {len(observations)} finite rewards (one per row), got "
-            f"shape {rewards.shape}"
-            + ("" if rewards.shape != (len(observations),) else " with NaN or inf")
+            f"reward_fn must return one reward per row, shape ({rows},), got {rewards.shape}"
         )
+    if not np.all(np.isfinite(rewards)):
+        raise ValueError("reward_fn returned a NaN or inf reward")
     return rewards
 
 
@@ -305,10 +309,10 @@ class PessimisticMDP(gym.Env):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         action = np.asarray(action, dtype=np.float32)
-        if action.size != self.model.act_dim or not np.all(np.isfinite(action)):
-            raise ValueError(
-                f"action must be {self.model.act_dim} finite numbers, got shape {action.shape}"
-            )
+        if action.size != self.model.act_dim:
+            raise ValueError(f"action must be {self.model.act_dim} numbers, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError("action must be finite, got NaN or inf")
         action = np.clip(action.reshape(1, -1), self.action_space.low, self.action_space.high)
         obs = self._state[None]
         members, disagreement = self.model.model_step(obs, action)
@@ -351,7 +355,7 @@ class _ActorCritic(ActorCriticPolicy):
     def device(self) -> torch.device:
         for parameter in self.parameters():
             return parameter.device
-        return torch.get_default_device()
+        return default_device()
 
 
 class MOReL(ImitationPolicy):
@@ -546,7 +550,7 @@ class MOReL(ImitationPolicy):
         if reward_fn is not None:
             if not callable(reward_fn):
                 raise TypeError(f"reward_fn must be callable, got {type(reward_fn).__name__}")
-            rows = slice(0, 8)
+            rows = slice(0, 1)  # one row, as the pessimistic MDP calls it
             checked_rewards(
                 reward_fn,
                 demos.observations[rows],

@@ -87,6 +87,12 @@ def _check_box(space: spaces.Space, what: str) -> int:
     return int(space.shape[0])
 
 
+def default_device() -> torch.device:
+    """torch's current default device: the meta device inside ``with torch.device("meta")``
+    (where checkpoint layouts are checked), else the CPU; on every torch >= 2.0."""
+    return torch.empty(0).device
+
+
 def resolve_device(device: torch.device | str) -> torch.device:
     """SB3's ``get_device`` ("auto": CUDA when available, else CPU), warning when CUDA was asked
     for by name but is not available (SB3 falls back to the CPU silently)."""
@@ -186,6 +192,12 @@ class ImitationPolicy(BasePolicy):
         # A hyperparameter read as an attribute is a copy of policy.hyperparameters: assigning
         # it would change the behaviour behind the settings that save records.
         frozen = self.__dict__.get("_settings_frozen", False)
+        if frozen and name == "hyperparameters":
+            raise AttributeError(
+                "policy.hyperparameters is fixed when the policy is built: build a new "
+                f"{type(self).__name__}(...) with other settings"
+                + (", or use set_inference(...)" if hasattr(self, "set_inference") else "")
+            )
         if frozen and name in self._hyperparameter_names and name in self.__dict__:
             hint = (
                 "use set_inference(...)"

@@ -207,8 +207,10 @@ class DeCIL(ImitationPolicy):
         """Switch a policy's run-time mode (one of :data:`INFERENCE_MODES`); the same trained
         networks serve every mode and ``save`` records the new one. Raises
         HyperparameterError for an unknown mode."""
-        self.hyperparameters = dataclasses.replace(self.hyperparameters, inference=inference)
-        self.__dict__["inference"] = self.hyperparameters.inference  # read-only attribute
+        hyperparameters = dataclasses.replace(self.hyperparameters, inference=inference)
+        # both are read-only attributes (ImitationPolicy.__setattr__)
+        self.__dict__["hyperparameters"] = hyperparameters
+        self.__dict__["inference"] = hyperparameters.inference
 
     def adaptive_filter_step(
         self, memory: tuple[torch.Tensor, ...], obs: torch.Tensor
@@ -301,11 +303,12 @@ class DeCIL(ImitationPolicy):
             if self.variant != "joint":
                 raise ValueError("actions are denoised by the joint variant only")
             actions = np.asarray(actions, dtype=np.float32)
-            if actions.shape != (len(obs), self.act_dim) or not np.all(np.isfinite(actions)):
+            if actions.shape != (len(obs), self.act_dim):
                 raise ValueError(
-                    f"actions must be finite, of shape {(len(obs), self.act_dim)}, got shape "
-                    f"{actions.shape}"
+                    f"actions must have shape {(len(obs), self.act_dim)}, got {actions.shape}"
                 )
+            if not np.all(np.isfinite(actions)):
+                raise ValueError("actions must be finite, got NaN or inf")
         with torch.no_grad():
             x = self.obs_normalizer(torch.as_tensor(obs, device=self.device))
             y = self.obs_normalizer(torch.as_tensor(next_obs, device=self.device))

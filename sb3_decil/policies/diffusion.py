@@ -118,7 +118,7 @@ class DiffusionPolicy(ImitationPolicy):
         self.register_buffer("sample_high", torch.full((self.sample_dim,), math.inf))
 
     def entries_allowed_infinite(self) -> frozenset[str]:
-        """The clamp range stays +-inf without ``clip_margin`` (and on unbounded actions)."""
+        """The clamp range stays +-inf without ``clip_margin``."""
         return frozenset({"sample_low", "sample_high"})
 
     def _target(self, batch: TransitionBatch) -> torch.Tensor:

@@ -249,9 +249,11 @@ def test_a_wrong_env_or_expert_is_named_and_leaves_dart_usable(
     intersection_env, intersection_demos
 ):
     dart = _dart(intersection_env)
-    with pytest.raises(SpaceMismatchError, match="make_env's env"):
+    with pytest.raises(SpaceMismatchError, match=r"make_env\(seed\)'s"):
         dart.learn_from_expert(lambda seed: gym.make("Pendulum-v1"), linear_expert, 1, 1)
-    with pytest.raises(ValueError, match=r"the expert must return a finite action of shape \(2,\)"):
+    with pytest.raises(ValueError, match="the expert returned an action with NaN"):
+        dart.learn_from_expert(lambda seed: IntersectionEnv(), lambda obs: np.full(2, np.nan), 1, 1)
+    with pytest.raises(ValueError, match=r"the expert must return actions of shape \(2,\)"):
         dart.learn_from_expert(lambda seed: IntersectionEnv(), lambda obs: np.zeros(3), 1, 1)
     assert dart.data is None
     dart.learn_from_demos(intersection_demos, gradient_steps=3)

@@ -218,9 +218,11 @@ def test_a_reward_fn_stands_in_for_missing_demo_rewards(intersection_env, inters
     ("reward_fn", "error", "match"),
     [
         ("not callable", TypeError, "reward_fn must be callable"),
-        (lambda o, a, n: None, ValueError, "reward_fn must return 8 finite rewards"),
-        (lambda o, a, n: np.full(len(o), np.nan), ValueError, "finite rewards.*NaN"),
-        (lambda o, a, n: np.zeros((len(o), 2)), ValueError, r"8 finite rewards.*\(8, 2\)"),
+        (lambda o, a, n: None, ValueError, r"returned None: it must return one reward per row"),
+        (lambda o, a, n: np.zeros(0), ValueError, r"one reward per row, shape \(1,\), got \(0,\)"),
+        (lambda o, a, n: np.full(len(o), np.nan), ValueError, "returned a NaN or inf reward"),
+        (lambda o, a, n: np.zeros((len(o), 2)), ValueError, r"shape \(1,\), got \(1, 2\)"),
+        (lambda o, a, n: {}["the user's own bug"], KeyError, "the user's own bug"),
     ],
 )
 def test_a_bad_reward_fn_is_refused_before_any_fitting(
@@ -311,9 +313,10 @@ def test_the_pessimistic_mdp_refuses_bad_inputs(morel, intersection_demos):
         PessimisticMDP(morel, start, horizon=2.5)
     env = PessimisticMDP(morel, start, horizon=2)
     env.reset(seed=0)
-    for action in (np.array([np.nan, 0.0], np.float32), np.zeros(3, np.float32)):
-        with pytest.raises(ValueError, match="action must be 2 finite numbers"):
-            env.step(action)
+    with pytest.raises(ValueError, match="action must be finite, got NaN"):
+        env.step(np.array([np.nan, 0.0], np.float32))
+    with pytest.raises(ValueError, match=r"action must be 2 numbers, got \(3,\)"):
+        env.step(np.zeros(3, np.float32))
 
 
 @pytest.mark.slow

@@ -143,8 +143,10 @@ def test_joint_variant_shapes_and_action_noise(intersection_env, intersection_de
         ).max()
         > 1e-4
     )
-    with pytest.raises(ValueError, match=r"actions must be finite, of shape \(5, 2\)"):
+    with pytest.raises(ValueError, match=r"actions must have shape \(5, 2\), got \(5, 3\)"):
         policy.denoise(obs, next_obs, np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="actions must be finite"):
+        policy.denoise(obs, next_obs, np.full((5, 2), np.nan))
     plain = DeCIL(intersection_env.observation_space, intersection_env.action_space, **TINY)
     with pytest.raises(ValueError, match="joint variant only"):
         plain.denoise(obs, next_obs, f_actions)

@@ -250,6 +250,8 @@ def test_hyperparameters_are_read_only_attributes(name, intersection_env):
     with pytest.raises(AttributeError, match="hidden_dim is a hyperparameter.*build a new"):
         policy.hidden_dim = 64
     assert policy.hidden_dim == policy.hyperparameters.hidden_dim == 32
+    with pytest.raises(AttributeError, match="policy.hyperparameters is fixed"):
+        policy.hyperparameters = policy.hyperparameters
     policy.note = "other attributes stay writable"
 
 
