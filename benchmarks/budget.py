@@ -183,14 +183,12 @@ def summary_lines(
     return lines + [""]
 
 
-def write_report(out: Path) -> Path | None:
-    """budget.md/.csv/.png from the cells in ``out/cells``; into ``benchmarks/results/`` for
-    the default ``out``, else into ``out``. Returns budget.md's path (None: no cells yet)."""
+def write_report(out: Path) -> Path:
+    """budget.md/.csv/.png from the cells in ``out/cells`` (``run_study`` calls it once there
+    are some); into ``benchmarks/results/`` for the default ``out``, else into ``out``. Returns
+    budget.md's path."""
     report_dir = RESULTS if out.resolve() == DEFAULT_OUT.resolve() else out
     cells = load_cells(out / "cells")
-    if not cells:
-        print("no finished cells yet")
-        return None
     table = points(cells)
     tasks = [t for t in (*TASKS, *sorted({k[0] for k in table})) if any(k[0] == t for k in table)]
     tasks = list(dict.fromkeys(tasks))

@@ -207,16 +207,7 @@ def run_study(
         for option in ("seeds", "workers"):
             if getattr(args, option, 1) < 1:
                 parser.error(f"--{option} must be >= 1")
-        if args.quick and args.out.resolve() == args.default_out.resolve():
-            parser.error(
-                f"--quick cells would mix with the study's cells in {args.default_out}: "
-                "pass --out, e.g. --out /tmp/<study>"
-            )
-        try:
-            (args.out / "cells").mkdir(parents=True, exist_ok=True)
-        except OSError as error:
-            parser.error(f"--out {args.out}: cannot write there ({error.strerror or error})")
-        _refuse_other_mode(parser, args.out / "cells", args.quick)
+        check_run_target(parser, args.out, args.default_out, args.quick, args.out / "cells")
         cells, run = job(args)
         run_cells(
             cells,
@@ -235,6 +226,36 @@ def run_study(
         parser.error(f"--out {args.out}: cannot write the report ({error.strerror or error})")
     if written is not None:
         print(f"wrote {written}")
+
+
+def refuse_quick_into_default(
+    parser: argparse.ArgumentParser, out: Path, default_out: Path, quick: bool
+) -> None:
+    """A usage error for ``--quick`` into the study's default (committed) folder: its smoke
+    cells or report would mix with, or replace, the committed ones."""
+    if quick and Path(out).resolve() == Path(default_out).resolve():
+        parser.error(
+            f"--quick would write into the study's committed results in {default_out}: pass "
+            "--out, e.g. --out /tmp/<study>"
+        )
+
+
+def check_run_target(
+    parser: argparse.ArgumentParser,
+    out: Path,
+    default_out: Path,
+    quick: bool,
+    cell_dir: Path,
+) -> None:
+    """Every study's usage errors before a ``run`` computes a cell: ``--quick`` into the
+    default ``--out`` (:func:`refuse_quick_into_default`), a ``cell_dir`` that cannot be made,
+    and stored cells of the other mode (quick or full) in it."""
+    refuse_quick_into_default(parser, out, default_out, quick)
+    try:
+        cell_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        parser.error(f"--out {out}: cannot write there ({error.strerror or error})")
+    _refuse_other_mode(parser, cell_dir, quick)
 
 
 def _refuse_other_mode(parser: argparse.ArgumentParser, cell_dir: Path, quick: bool) -> None:

@@ -93,12 +93,11 @@ def sensor_returns(cells: list[dict[str, Any]]) -> dict[tuple[str, str, int], di
     }
 
 
-def write_report(out: Path) -> Path | None:
-    """context_noise_selection.md beside ``out``: each cell's errors and choice, and both
-    choices' returns from the robustness cells in ``out/../robustness/cells`` where stored."""
+def write_report(out: Path) -> Path:
+    """context_noise_selection.md beside ``out`` (``run_study`` calls it once there are cells):
+    each cell's errors and choice, and both choices' returns from the robustness cells in
+    ``out/../robustness/cells`` where stored. Returns its path."""
     cells = load_cells(out / "cells")
-    if not cells:
-        return None
     returns = sensor_returns(load_cells(out.parent / "robustness" / "cells"))
     first, second = SELECTION_CHOICES
     lines = [

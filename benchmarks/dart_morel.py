@@ -38,7 +38,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, load_cells, run_cells
+from benchmarks.common import DATA_DIR, RESULTS, Cell, check_run_target, load_cells, run_cells
 from benchmarks.report import md_head, md_row
 from sb3_decil import BC, DART, DeCIL, Demos, IntersectionExpert, MOReL
 from sb3_decil.envs import INTERSECTION_ID
@@ -443,10 +443,7 @@ def main() -> None:
     args = parser.parse_args()
     out = Path(args.out or (QUICK_OUT if getattr(args, "quick", False) else OUT))
     if args.command == "run":
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as error:
-            parser.error(f"--out {out}: cannot write there ({error.strerror or error})")
+        check_run_target(parser, out, OUT, args.quick, out)
     if args.command == "run" and args.metaworld is not None:
         tasks = args.metaworld or METAWORLD_TASKS
         methods = args.methods or METAWORLD_METHODS

@@ -42,11 +42,9 @@ class _Payload:
         return (os.system, (f'touch "${MARKER_ENV}"',))
 
 
-def trained_bc(path: Path, hidden_dim: int = 8) -> Path:
-    """A small valid BC checkpoint (4-d observations, 2-d actions) at ``path``."""
+def trained_bc(path: Path) -> Path:
+    """A small valid BC checkpoint (4-d observations, 2-d actions, 2 layers of 8) at ``path``."""
     from gymnasium import spaces
-
-    from sb3_decil import Demos
 
     box = spaces.Box(-np.inf, np.inf, (4,), np.float32)
     act = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -54,7 +52,7 @@ def trained_bc(path: Path, hidden_dim: int = 8) -> Path:
     demos = Demos.from_arrays(
         rng.normal(size=(32, 4)), rng.uniform(-1, 1, (32, 2)), rng.normal(size=(32, 4))
     )
-    policy = BC(box, act, hidden_dim=hidden_dim, n_layers=2, seed=0)
+    policy = BC(box, act, hidden_dim=8, n_layers=2, seed=0)
     policy.learn_from_demos(demos, n_epochs=2)
     policy.save(path)
     return path

@@ -32,7 +32,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, Variant, load_cells, run_cells
+from benchmarks.common import (
+    DATA_DIR,
+    RESULTS,
+    Cell,
+    Variant,
+    check_run_target,
+    load_cells,
+    run_cells,
+)
 from benchmarks.report import (
     Entry,
     Key,
@@ -206,13 +214,6 @@ def plan(methods: tuple[str, ...], seeds: int) -> list[Cell]:
 
 
 # ---------------------------------------------------------------------- report
-def _spread(entry: Entry) -> float:
-    """SEM of the mean over seeds (episode SEM with one seed)."""
-    if entry.n_seeds > 1:
-        return entry.std_seeds / np.sqrt(entry.n_seeds - 1)  # std_seeds is ddof=0
-    return entry.sem_episodes
-
-
 def crash_table(cells: list[dict[str, Any]]) -> dict[Key, float]:
     """Key -> crash rate averaged over the seeds of ``cells``."""
     groups: dict[Key, list[float]] = {}
@@ -228,9 +229,7 @@ def crash_table(cells: list[dict[str, Any]]) -> dict[Key, float]:
 def _fmt(entry: Entry | None, crash: float | None) -> str:
     if entry is None or crash is None:
         return "–"
-    return (
-        f"{entry.success_final:.2f} / {crash:.2f} / {entry.mean_return:.1f} ± {_spread(entry):.1f}"
-    )
+    return f"{entry.success_final:.2f} / {crash:.2f} / {entry.mean_return:.1f} ± {entry.sem:.1f}"
 
 
 def _speed_lines(cells: list[dict[str, Any]]) -> list[str]:
@@ -306,7 +305,8 @@ def write_report(out: Path) -> None:
         "command, commit and versions). Each entry: success rate / crash rate / return (mean over",
         "seeds ± its SEM; episode SEM with one seed), over 20 seeded episodes per seed and level.",
         "Levels are multiples of each dim's demo std (10 successful expert demos per seed).",
-        f"Cells: {len(cells)} of {len(METHODS) * 3} (seeds {seeds}).",
+        f"Cells: {len(cells)} of {len(METHODS) * len(seeds)} ({len(METHODS)} methods x seeds "
+        f"{seeds}).",
         "",
     ]
     lines += notes_lines(out.parent / NOTES)
@@ -466,7 +466,7 @@ def main() -> None:
             parser.error("--seeds and --workers must be >= 1")
         methods = args.methods or (QUICK_METHODS if args.quick else METHODS)
         cells = plan(tuple(methods), 1 if args.quick else args.seeds)
-        (args.out / "cells").mkdir(parents=True, exist_ok=True)
+        check_run_target(parser, args.out, DEFAULT_OUT, args.quick, args.out / "cells")
         data_dir = args.out / "demos" if args.quick else DATA_DIR
         run_cells(
             cells,

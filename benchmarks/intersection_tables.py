@@ -21,9 +21,9 @@ NoisyBC, JointBC and DeCIL train their 10 runs as one batched model
 (``sb3_decil.batched.learn_many``, equal to training each alone up to float rounding); DART's
 10 runs go in lockstep, each round's 10 learners batched
 (``sb3_decil.algorithms.dart.learn_many_from_expert``, likewise); the other methods train one
-run after another. The ``Expert`` cell evaluates the demonstrator on ``EXPERT_EPISODES``
-episodes per case, both as the package runs it (the gym env) and as the original code computes
-it (``benchmarks.reference.intersection``, one candidate at a time).
+run after another. The ``Expert`` cell evaluates the demonstrator per case as the package runs
+it (the gym env, ``EXPERT_EPISODES`` episodes) and as the original code computes it
+(``benchmarks.reference.intersection``, one candidate at a time, on half as many episodes).
 
     python -m benchmarks.intersection_tables run [--demos 10 2 ...] [--methods ...] [--workers 2]
     python -m benchmarks.intersection_tables run --quick --out /tmp/tables   # smoke (~1 min)
@@ -359,7 +359,14 @@ def write_report(out: Path) -> Path:
                 times.append("–")
                 continue
             times.append(f"{sum(run['train_seconds'] for run in cell['runs']):.0f} s")
-            how = "10 runs as one batched model" if cell["batched"] else "one run after another"
+            runs = len(cell["runs"])
+            how = (
+                "one run after another"
+                if not cell["batched"]
+                else f"{runs} runs in lockstep, each round's learners batched"
+                if method.startswith("DART")
+                else f"{runs} runs as one batched model"
+            )
         lines.append(md_row(method, *times, how))
     lines += [
         "",

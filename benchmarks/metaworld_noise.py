@@ -318,15 +318,12 @@ def plot_task(table: Table, task: str, path: Path) -> None:
     plot_curves(path, [c for c in curves if c is not None], task, xlabel, ylabel)
 
 
-def write_report(out: Path) -> Path | None:
+def write_report(out: Path) -> Path:
     """Write metaworld_noise.md/.csv and a reward-vs-noise PNG per task from the cells in
-    ``out/cells``; into ``benchmarks/results/`` for the default ``out``, else into ``out``.
-    Returns metaworld_noise.md's path (None: no cells yet)."""
+    ``out/cells`` (``run_study`` calls it once there are some); into ``benchmarks/results/``
+    for the default ``out``, else into ``out``. Returns metaworld_noise.md's path."""
     report_dir = RESULTS if out.resolve() == DEFAULT_OUT.resolve() else out
     cells = load_cells(out / "cells")
-    if not cells:
-        print("no finished cells yet")
-        return None
     table = aggregate(cells)
     tasks = sorted({k.task for k in table})
     lines = [

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, load_cells, run_cells
+from benchmarks.common import DATA_DIR, RESULTS, Cell, check_run_target, load_cells, run_cells
 from benchmarks.metaworld_setup import (
     PAPER_LEVELS,
     PAPER_TABLE,
@@ -147,6 +147,7 @@ def main() -> None:
     if args.command == "run":
         if args.workers < 1:
             parser.error(f"--workers must be >= 1, got {args.workers}")
+        check_run_target(parser, out, OUT, args.quick, out)
         try:
             cells = [parse_cell(text) for text in args.cells]
         except ValueError as error:

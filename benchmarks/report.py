@@ -48,6 +48,13 @@ class Entry(NamedTuple):
     success_any: float  # mean over seeds of the any-step success rate
     n_seeds: int
 
+    @property
+    def sem(self) -> float:
+        """SEM of the mean return over seeds (the episode SEM with one seed)."""
+        if self.n_seeds > 1:
+            return self.std_seeds / float(np.sqrt(self.n_seeds - 1))  # std_seeds is ddof=0
+        return self.sem_episodes
+
 
 Table = Mapping[Key, Entry]
 

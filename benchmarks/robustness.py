@@ -264,18 +264,11 @@ def plan(tasks: tuple[str, ...], methods: tuple[str, ...], seeds: int) -> list[C
 
 
 # ---------------------------------------------------------------------- report
-def _spread(entry: Entry) -> float:
-    """SEM of the mean over seeds (episode SEM with one seed)."""
-    if entry.n_seeds > 1:
-        return entry.std_seeds / np.sqrt(entry.n_seeds - 1)  # std_seeds is ddof=0
-    return entry.sem_episodes
-
-
 def _fmt(entry: Entry | None, with_success: bool) -> str:
     if entry is None:
         return "–"
     success = f" ({entry.success_final:.2f} / {entry.success_any:.2f})" if with_success else ""
-    return f"{entry.mean_return:.2f} ± {_spread(entry):.2f}{success}"
+    return f"{entry.mean_return:.2f} ± {entry.sem:.2f}{success}"
 
 
 def goal_verdicts(
@@ -309,13 +302,13 @@ def goal_verdicts(
                 rows.append((level, met, text))
                 continue
             rival, best = max(rivals, key=lambda x: x[1].mean_return)
-            met = ours.mean_return >= best.mean_return - _spread(ours)
+            met = ours.mean_return >= best.mean_return - ours.sem
             parts = [
                 f"{mode} {ours.mean_return:.2f}, best other {rival} {best.mean_return:.2f}",
                 "at least the best other within 1 SEM: " + ("yes" if met else "**no**"),
             ]
             if bc.mean_return < 0.75 * bc_clean.mean_return:
-                beats = (ours.mean_return - bc.mean_return) / max(_spread(ours), 1e-9) > 2
+                beats = (ours.mean_return - bc.mean_return) / max(ours.sem, 1e-9) > 2
                 parts.append(
                     "BC lost > 25%; DeCIL beats BC by > 2 SEM: " + ("yes" if beats else "**no**")
                 )
@@ -607,7 +600,7 @@ def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
                 levels = [level for level, _ in points]
                 if quantity == "return":
                     values = [entry.mean_return for _, entry in points]
-                    errors = [_spread(entry) for _, entry in points]
+                    errors = [entry.sem for _, entry in points]
                 else:
                     values, errors = [entry.success_any for _, entry in points], None
                 axis.errorbar(

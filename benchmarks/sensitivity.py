@@ -36,6 +36,7 @@ from benchmarks.common import (
     cell_path,
     load_cells,
     provenance,
+    refuse_quick_into_default,
     run_cells,
 )
 from benchmarks.report import md_head, md_row, pyplot
@@ -661,6 +662,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="smoke run (~1 min)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args()
+    refuse_quick_into_default(parser, args.out, RESULTS, args.quick)
     torch.set_num_threads(1)
     toy_dir, task_dir = (args.out / "sensitivity" / name for name in ("cells", "tasks"))
     for folder in (toy_dir, task_dir):

@@ -64,7 +64,7 @@ def metaworld_demos(n: int = N_TRANSITIONS) -> Any:
     from sb3_decil import Demos
     from sb3_decil.envs.metaworld import collect_metaworld_demos
 
-    demos = collect_metaworld_demos(TASK, n_episodes=3, seed=0, data_dir=DATA_DIR / "metaworld")
+    demos = collect_metaworld_demos(TASK, n_episodes=3, seed=0, data_dir=DATA_DIR)
     rows = np.arange(n) % len(demos)
     return Demos.from_arrays(
         demos.observations[rows], demos.actions[rows], demos.next_observations[rows]
@@ -96,11 +96,13 @@ def intersection_runs(k: int) -> tuple[list[Any], Any, Any]:
 
 # ------------------------------------------------------------------ hand-written floors
 class HandMLP(nn.Module):
-    """The paper's MLP written out (ReLU layers summed, tanh, linear head), for the floors."""
+    """The paper's MLP written out (4 ReLU layers of 256 summed, tanh, linear head), for the
+    floors."""
 
-    def __init__(self, in_dim: int, out_dim: int, hidden: int = 256, n_layers: int = 4) -> None:
+    def __init__(self, in_dim: int, out_dim: int) -> None:
         super().__init__()
-        widths = [in_dim] + [hidden] * n_layers
+        hidden = 256
+        widths = [in_dim] + [hidden] * 4
         self.layers = nn.ModuleList(
             nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:], strict=True)
         )
@@ -123,10 +125,10 @@ def raw_forward(mlp: Any, x: torch.Tensor) -> torch.Tensor:
     return F.linear(torch.tanh(total), mlp.head.weight, mlp.head.bias)
 
 
-def hand_loop(demos: Any, decil: bool, seed: int = 0) -> Callable[[], None]:
-    """One epoch of a hand-written PyTorch loop (data normalized once, randperm batches, Adam):
-    BC, or DeCIL's pair f(x) -> x' and d([x, x' + noise]) -> [a, x']."""
-    torch.manual_seed(seed)
+def hand_loop(demos: Any, decil: bool) -> Callable[[], None]:
+    """One epoch of a hand-written PyTorch loop (data normalized once, randperm batches, Adam;
+    torch seeded with 0): BC, or DeCIL's pair f(x) -> x' and d([x, x' + noise]) -> [a, x']."""
+    torch.manual_seed(0)
     mean, std = demos.observations.mean(0), demos.observations.std(0) + 1e-2
     obs = torch.as_tensor((demos.observations - mean) / std, dtype=torch.float32)
     nxt = torch.as_tensor((demos.next_observations - mean) / std, dtype=torch.float32)
@@ -138,7 +140,7 @@ def hand_loop(demos: Any, decil: bool, seed: int = 0) -> Callable[[], None]:
         nets = [HandMLP(d_obs, d_act)]
     params = [p for net in nets for p in net.parameters()]
     optimizer = torch.optim.Adam(params, lr=1e-3)
-    generator = torch.Generator().manual_seed(seed)
+    generator = torch.Generator().manual_seed(0)
     n = len(obs)
 
     def epoch() -> None:

@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.common import RESULTS
-from benchmarks.report import md_head, md_row
+from benchmarks.common import RESULTS, refuse_quick_into_default
+from benchmarks.report import md_head, md_row, pyplot
 from benchmarks.sensitivity import StackedMLP, fit, relu_mlp
+from sb3_decil.errors import missing_extra
 
 SEED = 49
 N_POINTS = 300
@@ -77,10 +78,9 @@ def manifold_offsets(path: np.ndarray) -> np.ndarray:
 def plot(path: Path, fields: StackedMLP, paths: dict[str, np.ndarray]) -> None:
     """The paper's layout: f (blue) and f + d (orange) on a 20 x 20 grid, the manifold, the
     two trajectories and the start."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
+    if plt is None:
+        raise ImportError(missing_extra("matplotlib (for Fig. 1)", "bench", "matplotlib"))
 
     gx, gy = np.meshgrid(np.linspace(-X_LIMIT, X_LIMIT, 20), np.linspace(-2, 2, 20))
     grid = np.stack([gx.ravel(), gy.ravel()], axis=1)
@@ -158,6 +158,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="100 epochs (a few seconds)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
     args = parser.parse_args()
+    refuse_quick_into_default(parser, args.out, RESULTS, args.quick)
     torch.set_num_threads(1)
     n_epochs = 100 if args.quick else 500
     fields, start = train_fields(n_epochs)

@@ -181,7 +181,7 @@ def _study(tmp_path, argv, calls):
 def test_study_command_lines_refuse_what_would_mix_or_fail_before_any_cell(tmp_path, capsys):
     calls = []
     for argv, message in (
-        (["run", "--quick"], "--quick cells would mix with the study's cells"),
+        (["run", "--quick"], "--quick would write into the study's committed results"),
         (["run", "--out", "/proc/no/such"], "--out /proc/no/such: cannot write there"),
         (["run", "--seeds", "0", "--out", str(tmp_path / "a")], "--seeds must be >= 1"),
     ):
@@ -195,6 +195,30 @@ def test_study_command_lines_refuse_what_would_mix_or_fail_before_any_cell(tmp_p
         _study(tmp_path, ["run", "--quick", "--out", str(full)], calls)
     assert "holds full cells" in capsys.readouterr().err
     assert len(calls) == 1  # only the good run planned its cells
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["benchmarks.oracle_protocol", "run", "--quick"],
+        ["benchmarks.highway_intersection", "run", "--quick"],
+        ["benchmarks.dart_morel", "run", "--quick", "--out", "benchmarks/results/dart_morel"],
+        ["benchmarks.sensitivity", "--quick"],
+        ["benchmarks.vector_field", "--quick"],
+    ],
+    ids=lambda command: command[0].split(".")[1],
+)
+def test_studies_with_their_own_command_line_refuse_quick_into_their_results(command):
+    # a smoke run there would be taken as finished cells, or replace the committed report
+    done = subprocess.run(
+        [sys.executable, "-m", *command],
+        cwd=BENCHMARKS.parent,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 2, done.stderr[-500:]
+    assert "--quick would write into the study's committed results" in done.stderr
 
 
 def test_a_report_without_cells_says_so_and_writes_nothing(tmp_path, capsys):

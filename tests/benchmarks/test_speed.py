@@ -23,3 +23,28 @@ def test_peak_rss_sees_a_new_allocation():
     block = np.ones((before * 1024 + 40 * 2**20) // 8)
     assert speed.peak_rss_kib() - before > 30 * 1024
     del block
+
+
+def test_the_metaworld_timings_use_the_shared_demo_cache(monkeypatch):
+    # the cache of benchmarks/data/metaworld/, as the other studies' (not a metaworld/metaworld/)
+    from pathlib import Path
+
+    import numpy as np
+
+    from benchmarks.common import DATA_DIR
+    from sb3_decil import Demos
+    from sb3_decil.envs import metaworld
+
+    asked = []
+
+    def fake_collect(task, n_episodes, seed, data_dir=None):
+        asked.append(metaworld.demo_cache_path(task, n_episodes, seed, data_dir))
+        return Demos.from_arrays(
+            np.zeros((4, 39), np.float32),
+            np.zeros((4, 4), np.float32),
+            np.zeros((4, 39), np.float32),
+        )
+
+    monkeypatch.setattr(metaworld, "collect_metaworld_demos", fake_collect)
+    assert len(speed.metaworld_demos(10)) == 10
+    assert asked == [Path(DATA_DIR) / "metaworld" / f"{speed.TASK}_n3_seed0.npz"]
