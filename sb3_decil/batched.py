@@ -283,7 +283,8 @@ def learn_many(
     demos = [as_demos(data) for data in demos]
     for policy, data, seed in zip(policies, demos, seeds, strict=True):
         data.check_spaces(policy.observation_space, policy.action_space)
-        policy.training_seed(seed)
+        if seed is not None:
+            policy.training_seed(seed)  # checked only: prepare_training resolves it
     sizes = {len(data) for data in demos}
     if len(sizes) != 1:
         raise ValueError(f"every run needs the same number of transitions, got {sorted(sizes)}")

@@ -441,9 +441,7 @@ def learn_many_from_demos(
         )
     if len(policies) != len(demos):
         raise ValueError(f"need one demo set per DART run, got {len(policies)} and {len(demos)}")
-    demos = [as_demos(d) for d in demos]
-    for policy, data in zip(policies, demos, strict=True):
-        data.check_spaces(policy.observation_space, policy.action_space)
+    demos = [as_demos(d) for d in demos]  # spaces: checked by _aggregate before any training
     check_budget(n_epochs, gradient_steps, batch_size)
     budget = {"n_epochs": n_epochs, "gradient_steps": gradient_steps, "batch_size": batch_size}
     return _retrain_many(policies, demos, budget, [p.seed for p in policies])
