@@ -38,8 +38,8 @@ from benchmarks.robustness import (
     SELECTION_CHOICES,
     TASKS,
     VARIANTS,
-    _demos_and_expert,
-    _make_env,
+    demos_and_expert,
+    make_task_env,
 )
 from sb3_decil.selection import select_by_heldout_error
 
@@ -50,8 +50,8 @@ VAL_EPISODES = 2
 
 def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
     """Train both choices on the cell's demos less the held-out episodes; score those."""
-    demos, _ = _demos_and_expert(cell.task, cell.seed, quick)
-    env = _make_env(cell.task)(0)
+    demos, _ = demos_and_expert(cell.task, cell.seed, quick)
+    env = make_task_env(cell.task)(0)
     spaces = env.observation_space, env.action_space
     env.close()
     candidates = {

@@ -43,7 +43,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch
 
@@ -56,10 +55,14 @@ from benchmarks.common import (
     study_parser,
 )
 from benchmarks.report import md_head, md_row
-from benchmarks.robustness import BLOCKS, INTERSECTION
-from sb3_decil import DeCIL, Demos, IntersectionExpert
-from sb3_decil.envs import INTERSECTION_ID
-from sb3_decil.evaluation import evaluate_under_noise
+from benchmarks.robustness import (
+    INTERSECTION,
+    VARIANTS,
+    demos_and_expert,
+    evaluate_blocks,
+    make_task_env,
+)
+from sb3_decil import DeCIL, Demos
 
 DEFAULT_OUT = RESULTS / "filter_candidates"
 CANDIDATES = ("filter", "unrolled", "gate", "iterate2")
@@ -176,36 +179,21 @@ def candidates(base: DeCIL, demos: Demos, steps: int, seed: int) -> dict[str, De
 
 
 def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
-    """Train the filter on the seed's demos, derive the candidates, evaluate each."""
-    env = gym.make(INTERSECTION_ID)
-    demos = Demos.collect(env, IntersectionExpert(), 3 if quick else 10, seed=1_000 + cell.seed)
-    base = DeCIL(
-        env.observation_space, env.action_space, inference="filter", context_noise_std=0.2,
-        seed=cell.seed,
-    )  # fmt: skip
+    """Train the robustness study's DeCIL-filter on the seed's demos, derive the candidates,
+    evaluate each on the study's sensor block."""
+    demos, _ = demos_and_expert(INTERSECTION, cell.seed, quick)
+    env = make_task_env(INTERSECTION)(0)
+    base = VARIANTS[cell.method].build(
+        cell, env.observation_space, env.action_space, seed=cell.seed
+    )
     env.close()
     start = time.perf_counter()
     base.learn_from_demos(demos, n_epochs=20 if quick else None)
     with torch.enable_grad():
         variants = candidates(base, demos, 20 if quick else TUNING_STEPS, cell.seed)
     train_seconds = time.perf_counter() - start
-    levels = BLOCKS["sensor"][:2] if quick else BLOCKS["sensor"]
-    obs_std = demos.states().std(axis=0)
     evaluations = {
-        name: [
-            row.__dict__
-            for row in evaluate_under_noise(
-                policy,
-                lambda seed: gym.make(INTERSECTION_ID),
-                levels,
-                n_episodes=3 if quick else 200,
-                seed=100_000 + 1_000 * cell.seed,
-                obs_mode="gaussian",
-                act_mode="gaussian",
-                obs_std=obs_std,
-                act_std=np.zeros(demos.act_dim),
-            )
-        ]
+        name: evaluate_blocks(policy, cell, demos, quick, blocks=("sensor",))["sensor"]
         for name, policy in variants.items()
     }
     return {"cell": cell.__dict__, "train_seconds": train_seconds, "evaluations": evaluations}

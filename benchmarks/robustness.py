@@ -117,7 +117,7 @@ chose from held-out demos, no rollout (the same weights and episodes as that cel
 REPORTED = (*METHODS, SELECTED)
 
 
-def _make_env(task: str):
+def make_task_env(task: str):
     """``make_env(seed)`` of a task."""
     if task == INTERSECTION:
         import gymnasium as gym
@@ -128,10 +128,10 @@ def _make_env(task: str):
     return functools.partial(make_metaworld_env, task)
 
 
-def _demos_and_expert(task: str, seed: int, quick: bool) -> tuple[Demos, Any]:
+def demos_and_expert(task: str, seed: int, quick: bool) -> tuple[Demos, Any]:
     n_demos = 3 if quick else 10
     if task == INTERSECTION:
-        env = _make_env(task)(0)
+        env = make_task_env(task)(0)
         return Demos.collect(
             env, IntersectionExpert(), n_demos, seed=1_000 + seed
         ), IntersectionExpert()
@@ -197,11 +197,49 @@ def _train(
     return policy, train_seconds, cell.method
 
 
+def noise_settings(demos: Demos) -> dict[str, dict[str, Any]]:
+    """``evaluate_under_noise``'s noise keywords of each block: Gaussian noise of k x each dim's
+    demo std on the observations only (sensor) or on the actions only (actuator), and the
+    paper's mix on both."""
+    obs_std, act_std = demos.states().std(axis=0), demos.actions.std(axis=0)
+    gaussian = {"obs_mode": "gaussian", "act_mode": "gaussian"}
+    return {
+        "sensor": {**gaussian, "obs_std": obs_std, "act_std": np.zeros_like(act_std)},
+        "actuator": {**gaussian, "obs_std": np.zeros_like(obs_std), "act_std": act_std},
+        "mix": {"obs_mode": "mix", "act_mode": "mix"},
+    }
+
+
+def evaluate_blocks(
+    policy: Any, cell: Cell, demos: Demos, quick: bool, blocks: tuple[str, ...] = tuple(BLOCKS)
+) -> dict[str, list[dict[str, Any]]]:
+    """``policy``'s rows (``NoiseEvalRow`` dicts) at every level of each of ``blocks``, on
+    ``cell``'s task and seeded episodes (200 per level on Intersection, 30 on MetaWorld)."""
+    settings = noise_settings(demos)
+    n_episodes = (3 if quick else 200) if cell.task == INTERSECTION else (2 if quick else 30)
+    evaluations: dict[str, list[dict[str, Any]]] = {}
+    for block in blocks:
+        levels = BLOCKS[block][:2] if quick else BLOCKS[block]
+        # Level 0 is the same evaluation in every block (no noise, the same seeded episodes):
+        # the first block runs it, the others reuse its row.
+        clean = next(iter(evaluations.values()), [])[:1]
+        rows = evaluate_under_noise(
+            policy,
+            make_task_env(cell.task),
+            levels[len(clean) :],
+            n_episodes=n_episodes,
+            seed=100_000 + 1_000 * cell.seed,
+            **settings[block],
+        )
+        evaluations[block] = clean + [row.__dict__ for row in rows]
+    return evaluations
+
+
 def run_cell(cell: Cell, quick: bool = False, trained_dir: Path | None = None) -> dict[str, Any]:
     """Train ``cell.method`` on the cell's demos (none for the expert; with ``trained_dir``,
     shared trainings are reused: :func:`_train`), evaluate every block."""
-    demos, expert = _demos_and_expert(cell.task, cell.seed, quick)
-    env = _make_env(cell.task)(0)
+    demos, expert = demos_and_expert(cell.task, cell.seed, quick)
+    env = make_task_env(cell.task)(0)
     train_seconds, trained_by = 0.0, None
     if cell.method == EXPERT:
         policy = expert
@@ -212,39 +250,7 @@ def run_cell(cell: Cell, quick: bool = False, trained_dir: Path | None = None) -
             policy = FrameStack(policy, n_frames, env.observation_space)
         policy = EVAL_WRAPPERS.get(cell.method, lambda p: p)(policy)
     env.close()
-    obs_std, act_std = demos.states().std(axis=0), demos.actions.std(axis=0)
-    zero_obs, zero_act = np.zeros_like(obs_std), np.zeros_like(act_std)
-    noise = {
-        "sensor": {
-            "obs_mode": "gaussian",
-            "act_mode": "gaussian",
-            "obs_std": obs_std,
-            "act_std": zero_act,
-        },
-        "actuator": {
-            "obs_mode": "gaussian",
-            "act_mode": "gaussian",
-            "obs_std": zero_obs,
-            "act_std": act_std,
-        },
-        "mix": {"obs_mode": "mix", "act_mode": "mix"},
-    }
-    n_episodes = (3 if quick else 200) if cell.task == INTERSECTION else (2 if quick else 30)
-    evaluations: dict[str, list[dict[str, Any]]] = {}
-    for block, levels in BLOCKS.items():
-        levels = levels[:2] if quick else levels
-        # Level 0 is the same evaluation in every block (no noise, the same seeded episodes):
-        # the first block runs it, the others reuse its row.
-        clean = next(iter(evaluations.values()), [])[:1]
-        rows = evaluate_under_noise(
-            policy,
-            _make_env(cell.task),
-            levels[len(clean) :],
-            n_episodes=n_episodes,
-            seed=100_000 + 1_000 * cell.seed,
-            **noise[block],
-        )
-        evaluations[block] = clean + [row.__dict__ for row in rows]
+    evaluations = evaluate_blocks(policy, cell, demos, quick)
     return {
         "cell": cell.__dict__,
         "train_seconds": train_seconds,
