@@ -285,6 +285,14 @@ class Finished:
     text: bytes | None = None
     failure: str | None = None
 
+    @classmethod
+    def computed(
+        cls, cell: Cell, result: dict[str, Any], seconds: float, origin: dict[str, Any]
+    ) -> Finished:
+        """A cell that ran: ``result`` with its ``wall_seconds`` and ``provenance`` added."""
+        stored = {**result, "wall_seconds": seconds, "provenance": origin}
+        return cls(cell, seconds, text=json.dumps(stored, indent=1).encode())
+
 
 def _compute_cell(job: tuple[RunCell, Cell, dict[str, Any], Path | None]) -> Finished:
     """Run one cell unless the job's ``cell_dir`` has its file by now (Ray jobs carry no
@@ -298,12 +306,10 @@ def _compute_cell(job: tuple[RunCell, Cell, dict[str, Any], Path | None]) -> Fin
         result = run(cell)
     except Exception:  # noqa: BLE001 - reported by the driver, the other cells go on
         return Finished(cell, time.perf_counter() - start, failure=traceback.format_exc())
-    seconds = time.perf_counter() - start
-    result = {**result, "wall_seconds": seconds, "provenance": origin}
-    return Finished(cell, seconds, text=json.dumps(result, indent=1).encode())
+    return Finished.computed(cell, result, time.perf_counter() - start, origin)
 
 
-def _store(cell_dir: Path, finished: Finished) -> bool:
+def store_finished(cell_dir: Path, finished: Finished) -> bool:
     """Write a finished cell atomically (by the driver, so remote workers need no shared disk);
     a skipped cell keeps the file another runner wrote; a failed one prints its traceback and
     stores nothing (False), so the next run retries it."""
@@ -390,7 +396,7 @@ def run_cells(
     failed = [
         finished.cell.name
         for finished in _finish(todo, run, cell_dir, origin, workers, executor, address)
-        if not _store(cell_dir, finished)
+        if not store_finished(cell_dir, finished)
     ]
     if failed:
         raise CellsFailedError(

@@ -33,15 +33,16 @@ from benchmarks.common import (
     DATA_DIR,
     RESULTS,
     Cell,
+    Finished,
     cell_path,
     load_cells,
     provenance,
     refuse_quick_into_default,
     run_cells,
+    store_finished,
 )
 from benchmarks.report import md_head, md_row, pyplot
 from sb3_decil import DeCIL, Demos, IntersectionExpert, decil_sensitivity_ratio, sensitivity_ratio
-from sb3_decil.checkpoint import atomic_write
 
 SIGMAS = tuple(float(s) for s in np.linspace(0.005, 0.2, 10))
 """The denoiser's training noise std, the x axis of Fig. 2."""
@@ -280,8 +281,9 @@ def run_toy(
 ) -> None:
     """For each sigma, tries seeds 42, 43, ... until ``accepted`` are kept (or ``max_tries``),
     in rounds: each round trains, together, the tries every unfinished sigma still needs, and
-    stores each as a cell ``<cell_dir>/<cell.name>.json``, so a rerun skips them. ``method``
-    names the cells (the quick run's differ from the full run's)."""
+    stores each as a cell ``<cell_dir>/<cell.name>.json`` (its ``wall_seconds``: the round's),
+    so a rerun skips them. ``method`` names the cells (the quick run's differ from the full
+    run's)."""
     f = train_dynamics(*sinusoid_transitions(), 300).state_map(0)
     origin = provenance()
     while True:
@@ -303,12 +305,9 @@ def run_toy(
                 "cell": cell.__dict__,
                 "final_loss": float(loss),
                 "accepted": bool(loss <= threshold),
-                "train_seconds_of_round": seconds,
                 "ratios": toy_ratios(f, d.state_map(index), cell.seed),
-                "provenance": origin,
             }
-            text = json.dumps(result, indent=1).encode()
-            atomic_write(cell_path(cell_dir, cell), lambda handle, text=text: handle.write(text))
+            store_finished(cell_dir, Finished.computed(cell, result, seconds, origin))
         print(f"{len(tries)} tries in {seconds:.0f} s", flush=True)
 
 
