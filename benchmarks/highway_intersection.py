@@ -51,6 +51,7 @@ from benchmarks.report import (
     md_row,
     notes_lines,
     pyplot,
+    rows_by_key,
 )
 from sb3_decil import BC, DeCIL, DiffusionPolicy, NoisyBC, StableBC, collect_demos
 from sb3_decil.data.demos import Demos
@@ -216,14 +217,10 @@ def plan(methods: tuple[str, ...], seeds: int) -> list[Cell]:
 # ---------------------------------------------------------------------- report
 def crash_table(cells: list[dict[str, Any]]) -> dict[Key, float]:
     """Key -> crash rate averaged over the seeds of ``cells``."""
-    groups: dict[Key, list[float]] = {}
-    for cell in cells:
-        c = cell["cell"]
-        for mode, rows in cell["evaluations"].items():
-            series = Series(c["task"], c["method"], c["normalization"], c["sigma"], mode)
-            for row in rows:
-                groups.setdefault(series.at(row["level"]), []).append(row["crash_rate"])
-    return {key: float(np.mean(rates)) for key, rates in groups.items()}
+    return {
+        key: float(np.mean([row["crash_rate"] for row in rows]))
+        for key, rows in rows_by_key(cells).items()
+    }
 
 
 def _fmt(entry: Entry | None, crash: float | None) -> str:

@@ -59,8 +59,8 @@ class Entry(NamedTuple):
 Table = Mapping[Key, Entry]
 
 
-def aggregate(cells: Iterable[Mapping[str, Any]]) -> dict[Key, Entry]:
-    """Key -> Entry over the seeds of ``cells`` (stored cells: ``cell``, a
+def rows_by_key(cells: Iterable[Mapping[str, Any]]) -> dict[Key, list[Mapping[str, Any]]]:
+    """Key -> the rows of every seed at it, from stored ``cells`` (each: ``cell``, a
     :class:`~benchmarks.common.Cell` as a dict, and ``evaluations``, mode -> rows of
     ``evaluate_under_noise`` as dicts)."""
     groups: dict[Key, list[Mapping[str, Any]]] = {}
@@ -70,8 +70,13 @@ def aggregate(cells: Iterable[Mapping[str, Any]]) -> dict[Key, Entry]:
             series = Series(c["task"], c["method"], c["normalization"], c["sigma"], mode)
             for row in rows:
                 groups.setdefault(series.at(row["level"]), []).append(row)
+    return groups
+
+
+def aggregate(cells: Iterable[Mapping[str, Any]]) -> dict[Key, Entry]:
+    """Key -> Entry over the seeds of stored ``cells`` (:func:`rows_by_key`)."""
     table = {}
-    for key, group in groups.items():
+    for key, group in rows_by_key(cells).items():
         returns = np.array([r["mean_return"] for r in group])
         table[key] = Entry(
             mean_return=float(returns.mean()),
