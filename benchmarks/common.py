@@ -144,6 +144,28 @@ def _cpu_model() -> str:
     return platform.processor()
 
 
+def machine_line() -> str:
+    """``Machine: `<CPU model>`, <n> CPUs, python, numpy[, torch] versions; <platform>.``: the
+    line a timing report states its machine in (torch when the study imported it)."""
+    import numpy
+
+    parts = [f"`{_cpu_model() or platform.machine()}`", f"{os.cpu_count()} CPUs"]
+    parts += [f"python {platform.python_version()}", f"numpy {numpy.__version__}"]
+    if "torch" in sys.modules:
+        parts.append(f"torch {sys.modules['torch'].__version__}")
+    return f"Machine: {', '.join(parts)}; {platform.platform()}."
+
+
+def publish(text: str, out: Path | None) -> None:
+    """Print a report and write it to ``out`` (folders made) unless None."""
+    print(text)
+    if out is None:
+        return
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    print(f"wrote {out}")
+
+
 def cell_path(cell_dir: Path, cell: Cell) -> Path:
     """Where ``cell``'s result is stored."""
     return cell_dir / f"{cell.name}.json"

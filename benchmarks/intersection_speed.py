@@ -15,8 +15,6 @@ Writes ``benchmarks/results/intersection_speed.md`` (``--quick``: only to an exp
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -24,7 +22,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.common import RESULTS
+from benchmarks.common import RESULTS, machine_line, publish
 from benchmarks.reference.intersection import reference_rollout_demonstrators
 from benchmarks.report import md_head, md_row
 from sb3_decil import Demos, IntersectionExpert
@@ -114,19 +112,10 @@ def main() -> None:
             f"**{t_ref / t_vec:.1f}x**",
         ),
         "",
-        "Machine:",
-        "",
-        f"* processor: `{platform.processor() or 'unknown'}` ({platform.machine()})",
-        f"* cpu count: {os.cpu_count()}",
-        f"* python {platform.python_version()}, numpy {np.__version__}, {platform.platform()}",
+        machine_line(),
         "",
     ]
-    text = "\n".join(lines)
-    print(text)
-    if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
-        print(f"wrote {args.out}")
+    publish("\n".join(lines), args.out)
 
 
 if __name__ == "__main__":

@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import os
-import platform
 import resource
 import subprocess
 import sys
@@ -31,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from benchmarks.common import DATA_DIR, RESULTS, single_thread
+from benchmarks.common import DATA_DIR, RESULTS, machine_line, publish, single_thread
 from benchmarks.report import md_head, md_row
 from benchmarks.reproduce import reproduction_rows
 
@@ -569,21 +567,10 @@ def main() -> None:
         "",
         f"imitation's BC: {'measured above' if importlib.util.find_spec('imitation') else 'not installed here, row skipped'}.",
         "",
-        f"Machine: `{platform.processor() or platform.machine()}`, {os.cpu_count()} CPUs, "
-        f"python {platform.python_version()}, torch {torch.__version__}, numpy {np.__version__}.",
+        machine_line(),
         "",
     ]
-    _publish("\n".join(lines), args.out)
-
-
-def _publish(text: str, out: Path | None) -> None:
-    """Print the report and write it to ``out`` (folders made) unless None."""
-    print(text)
-    if out is None:
-        return
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    print(f"wrote {out}")
+    publish("\n".join(lines), args.out)
 
 
 if __name__ == "__main__":
