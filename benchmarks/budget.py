@@ -34,6 +34,7 @@ from benchmarks.common import (
     Cell,
     RunCell,
     load_cells,
+    report_dir,
     run_study,
     study_parser,
 )
@@ -187,7 +188,7 @@ def write_report(out: Path) -> Path:
     """budget.md/.csv/.png from the cells in ``out/cells`` (``run_study`` calls it once there
     are some); into ``benchmarks/results/`` for the default ``out``, else into ``out``. Returns
     budget.md's path."""
-    report_dir = RESULTS if out.resolve() == DEFAULT_OUT.resolve() else out
+    folder = report_dir(out, DEFAULT_OUT)
     cells = load_cells(out / "cells")
     table = points(cells)
     tasks = [t for t in (*TASKS, *sorted({k[0] for k in table})) if any(k[0] == t for k in table)]
@@ -236,14 +237,14 @@ def write_report(out: Path) -> Path:
     lines += [
         f"- {m}: {np.mean(t):.0f} s mean over {len(t)} runs" for m, t in sorted(times.items())
     ]
-    (report_dir / "budget.md").write_text("\n".join(lines) + "\n")
+    (folder / "budget.md").write_text("\n".join(lines) + "\n")
     csv = ["task,method,evaluation,steps,mean_return,se,n_seeds"]
     csv += [
         f"{t},{m},{e},{s},{v[0]:.6g},{v[1]:.6g},{v[2]}" for (t, m, e, s), v in sorted(table.items())
     ]
-    (report_dir / "budget.csv").write_text("\n".join(csv) + "\n")
-    _plot(table, tasks, methods, report_dir / "budget.png")
-    return report_dir / "budget.md"
+    (folder / "budget.csv").write_text("\n".join(csv) + "\n")
+    _plot(table, tasks, methods, folder / "budget.png")
+    return folder / "budget.md"
 
 
 def _plot(table: dict, tasks: list[str], methods: list[str], path: Path) -> None:

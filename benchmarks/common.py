@@ -144,6 +144,12 @@ def _cpu_model() -> str:
     return platform.processor()
 
 
+def report_dir(out: Path, default_out: Path) -> Path:
+    """Where a study whose figures are many writes its report: ``benchmarks/results/`` for its
+    default ``--out``, else ``out`` itself (a smoke run's report stays beside its cells)."""
+    return RESULTS if Path(out).resolve() == Path(default_out).resolve() else Path(out)
+
+
 def machine_line() -> str:
     """``Machine: `<CPU model>`, <n> CPUs, python, numpy[, torch] versions; <platform>.``: the
     line a timing report states its machine in (torch when the study imported it)."""

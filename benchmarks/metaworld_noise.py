@@ -31,6 +31,7 @@ from benchmarks.common import (
     Cell,
     RunCell,
     load_cells,
+    report_dir,
     run_study,
     study_parser,
 )
@@ -55,6 +56,7 @@ from benchmarks.report import (
     md_head,
     md_row,
     mean_at,
+    notes_lines,
     plot_curves,
     series_curve,
     series_row,
@@ -322,7 +324,7 @@ def write_report(out: Path) -> Path:
     """Write metaworld_noise.md/.csv and a reward-vs-noise PNG per task from the cells in
     ``out/cells`` (``run_study`` calls it once there are some); into ``benchmarks/results/``
     for the default ``out``, else into ``out``. Returns metaworld_noise.md's path."""
-    report_dir = RESULTS if out.resolve() == DEFAULT_OUT.resolve() else out
+    folder = report_dir(out, DEFAULT_OUT)
     cells = load_cells(out / "cells")
     table = aggregate(cells)
     tasks = sorted({k.task for k in table})
@@ -336,23 +338,20 @@ def write_report(out: Path) -> Path:
         "CCIL pickles.",
         "",
     ]
-    notes = report_dir / NOTES
-    if notes.exists():  # the hand-written findings, one heading level down
-        lines += [("#" + ln if ln.startswith("#") else ln) for ln in notes.read_text().splitlines()]
-        lines += ["", f"(Section above: `{NOTES}`; the tables below are generated.)", ""]
+    lines += notes_lines(folder / NOTES)
     lines += summary_lines(table, tasks)
     for task in tasks:
         lines += task_lines(table, task)
-        plot_task(table, task, report_dir / f"metaworld_noise_{task}.png")
+        plot_task(table, task, folder / f"metaworld_noise_{task}.png")
     train_times: dict[str, list[float]] = {}
     for cell in cells:
         train_times.setdefault(cell["cell"]["method"], []).append(cell["train_seconds"])
     lines += ["## Training time per run (1 CPU thread)", ""]
     for method, times in sorted(train_times.items()):
         lines.append(f"- {method}: {np.mean(times):.0f} s mean over {len(times)} runs")
-    (report_dir / "metaworld_noise.md").write_text("\n".join(lines) + "\n")
-    (report_dir / "metaworld_noise.csv").write_text("\n".join(csv_lines(table)) + "\n")
-    return report_dir / "metaworld_noise.md"
+    (folder / "metaworld_noise.md").write_text("\n".join(lines) + "\n")
+    (folder / "metaworld_noise.csv").write_text("\n".join(csv_lines(table)) + "\n")
+    return folder / "metaworld_noise.md"
 
 
 def main() -> None:
