@@ -144,10 +144,15 @@ def _cpu_model() -> str:
     return platform.processor()
 
 
+def is_default_out(out: Path, default_out: Path) -> bool:
+    """Whether ``--out`` is the study's default (committed) folder, however it is spelled."""
+    return Path(out).resolve() == Path(default_out).resolve()
+
+
 def report_dir(out: Path, default_out: Path) -> Path:
     """Where a study whose figures are many writes its report: ``benchmarks/results/`` for its
     default ``--out``, else ``out`` itself (a smoke run's report stays beside its cells)."""
-    return RESULTS if Path(out).resolve() == Path(default_out).resolve() else Path(out)
+    return RESULTS if is_default_out(out, default_out) else Path(out)
 
 
 def machine_line() -> str:
@@ -261,7 +266,7 @@ def refuse_quick_into_default(
 ) -> None:
     """A usage error for ``--quick`` into the study's default (committed) folder: its smoke
     cells or report would mix with, or replace, the committed ones."""
-    if quick and Path(out).resolve() == Path(default_out).resolve():
+    if quick and is_default_out(out, default_out):
         parser.error(
             f"--quick would write into the study's committed results in {default_out}: pass "
             "--out, e.g. --out /tmp/<study>"
@@ -304,9 +309,10 @@ def _refuse_other_mode(parser: argparse.ArgumentParser, cell_dir: Path, quick: b
 
 @dataclass(frozen=True)
 class Finished:
-    """What a worker sends back for one cell: its JSON result (with its wall seconds and
-    provenance), or the traceback of the exception it raised, or neither when the cell's file
-    appeared after the todo list was made (another runner on the same disk stored it)."""
+    """What a worker (or a driver that computes cells itself) hands the store for one cell: its
+    JSON result (with its wall seconds and provenance), or the traceback of the exception it
+    raised, or neither when the cell's file appeared after the todo list was made (another
+    runner on the same disk stored it)."""
 
     cell: Cell
     seconds: float

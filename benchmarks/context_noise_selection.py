@@ -39,7 +39,7 @@ from benchmarks.robustness import (
     TASKS,
     VARIANTS,
     demos_and_expert,
-    make_task_env,
+    task_spaces,
 )
 from sb3_decil.selection import select_by_heldout_error
 
@@ -51,9 +51,7 @@ VAL_EPISODES = 2
 def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
     """Train both choices on the cell's demos less the held-out episodes; score those."""
     demos, _ = demos_and_expert(cell.task, cell.seed, quick)
-    env = make_task_env(cell.task)(0)
-    spaces = env.observation_space, env.action_space
-    env.close()
+    spaces = task_spaces(cell.task)
     candidates = {
         name: functools.partial(VARIANTS[name].build, cell, *spaces, seed=cell.seed)
         for name in SELECTION_CHOICES

@@ -60,7 +60,7 @@ from benchmarks.robustness import (
     VARIANTS,
     demos_and_expert,
     evaluate_blocks,
-    make_task_env,
+    task_spaces,
 )
 from sb3_decil import DeCIL, Demos
 
@@ -182,11 +182,7 @@ def run_cell(cell: Cell, quick: bool = False) -> dict[str, Any]:
     """Train the robustness study's DeCIL-filter on the seed's demos, derive the candidates,
     evaluate each on the study's sensor block."""
     demos, _ = demos_and_expert(INTERSECTION, cell.seed, quick)
-    env = make_task_env(INTERSECTION)(0)
-    base = VARIANTS[cell.method].build(
-        cell, env.observation_space, env.action_space, seed=cell.seed
-    )
-    env.close()
+    base = VARIANTS[cell.method].build(cell, *task_spaces(INTERSECTION), seed=cell.seed)
     start = time.perf_counter()
     base.learn_from_demos(demos, n_epochs=20 if quick else None)
     with torch.enable_grad():

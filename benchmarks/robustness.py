@@ -129,16 +129,24 @@ def make_task_env(task: str):
 
 
 def demos_and_expert(task: str, seed: int, quick: bool) -> tuple[Demos, Any]:
+    """10 (quick: 3) expert demos of ``seed`` on ``task``, and the task's scripted expert."""
     n_demos = 3 if quick else 10
     if task == INTERSECTION:
         env = make_task_env(task)(0)
-        return Demos.collect(
-            env, IntersectionExpert(), n_demos, seed=1_000 + seed
-        ), IntersectionExpert()
+        demos = Demos.collect(env, IntersectionExpert(), n_demos, seed=1_000 + seed)
+        env.close()
+        return demos, IntersectionExpert()
     from sb3_decil.envs.metaworld import collect_metaworld_demos, metaworld_expert
 
     demos = collect_metaworld_demos(task, n_demos, seed=seed, data_dir=DATA_DIR)
     return demos, metaworld_expert(task)
+
+
+def task_spaces(task: str) -> tuple[Any, Any]:
+    """``task``'s (observation space, action space)."""
+    env = make_task_env(task)(0)
+    env.close()
+    return env.observation_space, env.action_space
 
 
 def training_key(cell: Cell, quick: bool) -> str:
@@ -161,7 +169,7 @@ def training_key(cell: Cell, quick: bool) -> str:
 
 
 def _train(
-    cell: Cell, demos: Demos, env: Any, quick: bool, trained_dir: Path | None
+    cell: Cell, demos: Demos, spaces: tuple[Any, Any], quick: bool, trained_dir: Path | None
 ) -> tuple[Any, float, str]:
     """``cell``'s trained policy, the seconds its training took and the method whose cell
     trained it (``cell.method`` unless reused). With ``trained_dir``, the weights of an earlier
@@ -179,10 +187,10 @@ def _train(
                 policy.set_inference(variant.kwargs.get("inference", "one_step"))
             return policy, meta["train_seconds"], meta["method"]
     n_frames = FRAME_STACKS.get(cell.method)
-    observation_space = env.observation_space
+    observation_space, action_space = spaces
     if n_frames is not None:
-        observation_space = stacked_space(env.observation_space, n_frames)
-    policy = variant.build(cell, observation_space, env.action_space, seed=cell.seed)
+        observation_space = stacked_space(observation_space, n_frames)
+    policy = variant.build(cell, observation_space, action_space, seed=cell.seed)
     start = time.perf_counter()
     policy.learn_from_demos(
         demos if n_frames is None else stack_frames(demos, n_frames),
@@ -214,7 +222,8 @@ def evaluate_blocks(
     policy: Any, cell: Cell, demos: Demos, quick: bool, blocks: tuple[str, ...] = tuple(BLOCKS)
 ) -> dict[str, list[dict[str, Any]]]:
     """``policy``'s rows (``NoiseEvalRow`` dicts) at every level of each of ``blocks``, on
-    ``cell``'s task and seeded episodes (200 per level on Intersection, 30 on MetaWorld)."""
+    ``cell``'s task and seeded episodes: 200 per level on Intersection, 30 on MetaWorld (quick:
+    3 and 2, at each block's first two levels)."""
     settings = noise_settings(demos)
     n_episodes = (3 if quick else 200) if cell.task == INTERSECTION else (2 if quick else 30)
     evaluations: dict[str, list[dict[str, Any]]] = {}
@@ -239,17 +248,16 @@ def run_cell(cell: Cell, quick: bool = False, trained_dir: Path | None = None) -
     """Train ``cell.method`` on the cell's demos (none for the expert; with ``trained_dir``,
     shared trainings are reused: :func:`_train`), evaluate every block."""
     demos, expert = demos_and_expert(cell.task, cell.seed, quick)
-    env = make_task_env(cell.task)(0)
+    spaces = task_spaces(cell.task)
     train_seconds, trained_by = 0.0, None
     if cell.method == EXPERT:
         policy = expert
     else:
-        policy, train_seconds, trained_by = _train(cell, demos, env, quick, trained_dir)
+        policy, train_seconds, trained_by = _train(cell, demos, spaces, quick, trained_dir)
         n_frames = FRAME_STACKS.get(cell.method)
         if n_frames is not None:
-            policy = FrameStack(policy, n_frames, env.observation_space)
+            policy = FrameStack(policy, n_frames, spaces[0])
         policy = EVAL_WRAPPERS.get(cell.method, lambda p: p)(policy)
-    env.close()
     evaluations = evaluate_blocks(policy, cell, demos, quick)
     return {
         "cell": cell.__dict__,

@@ -281,8 +281,8 @@ def run_toy(
 ) -> None:
     """For each sigma, tries seeds 42, 43, ... until ``accepted`` are kept (or ``max_tries``),
     in rounds: each round trains, together, the tries every unfinished sigma still needs, and
-    stores each as a cell ``<cell_dir>/<cell.name>.json`` (its ``wall_seconds``: the round's),
-    so a rerun skips them. ``method`` names the cells (the quick run's differ from the full
+    stores each as a cell ``<cell_dir>/<cell.name>.json`` (``wall_seconds``: its share of the
+    round, ``train_seconds_of_round``: the round's), so a rerun skips them. ``method`` names the cells (the quick run's differ from the full
     run's)."""
     f = train_dynamics(*sinusoid_transitions(), 300).state_map(0)
     origin = provenance()
@@ -305,9 +305,11 @@ def run_toy(
                 "cell": cell.__dict__,
                 "final_loss": float(loss),
                 "accepted": bool(loss <= threshold),
+                "train_seconds_of_round": seconds,
                 "ratios": toy_ratios(f, d.state_map(index), cell.seed),
             }
-            store_finished(cell_dir, Finished.computed(cell, result, seconds, origin))
+            share = seconds / len(tries)
+            store_finished(cell_dir, Finished.computed(cell, result, share, origin))
         print(f"{len(tries)} tries in {seconds:.0f} s", flush=True)
 
 

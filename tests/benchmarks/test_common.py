@@ -14,11 +14,15 @@ from gymnasium import spaces
 
 from benchmarks.common import (
     BENCHMARKS,
+    RESULTS,
     Cell,
     CellsFailedError,
     Variant,
     cell_path,
     load_cells,
+    machine_line,
+    publish,
+    report_dir,
     run_cells,
 )
 
@@ -225,3 +229,22 @@ def test_a_report_without_cells_says_so_and_writes_nothing(tmp_path, capsys):
     _study(tmp_path, ["report", "--out", str(tmp_path / "empty")], [])
     assert "no finished cells yet" in capsys.readouterr().out
     assert not (tmp_path / "empty").exists()
+
+
+def test_a_reports_folder_is_results_only_for_the_default_out(tmp_path, monkeypatch):
+    default = tmp_path / "study"
+    monkeypatch.chdir(tmp_path)
+    assert report_dir(default, default) == RESULTS
+    assert report_dir("study/../study", default) == RESULTS  # however --out is spelled
+    assert report_dir(tmp_path / "smoke", default) == tmp_path / "smoke"
+
+
+def test_publish_prints_and_writes_the_report_with_its_machine(tmp_path, capsys):
+    text = f"# speed\n\n{machine_line()}\n"
+    publish(text, tmp_path / "new" / "speed.md")
+    assert (tmp_path / "new" / "speed.md").read_text() == text
+    printed = capsys.readouterr().out
+    assert printed.startswith("# speed") and f"wrote {tmp_path / 'new' / 'speed.md'}" in printed
+    assert re.match(r"Machine: `.+`, \d+ CPUs, python [\d.]+, numpy [\d.]+", machine_line())
+    publish(text, None)  # print only
+    assert not list((tmp_path).glob("*.md"))

@@ -8,6 +8,8 @@ import pytest
 import torch
 
 from benchmarks import filter_candidates
+from benchmarks.common import load_cells
+from benchmarks.robustness import BLOCKS
 from sb3_decil import DeCIL, Demos, IntersectionExpert
 from sb3_decil.envs import INTERSECTION_ID
 from tests.helpers import run_module
@@ -87,7 +89,10 @@ def test_tuning_through_the_recursion_lowers_its_loss_and_moves_the_gate(trained
 def test_quick_run_writes_a_cell_and_a_report_and_resumes(tmp_path):
     out = tmp_path / "filter_candidates"
     run_module("benchmarks.filter_candidates", "run", "--quick", "--out", str(out))
-    assert len(list((out / "cells").glob("*.json"))) == 1
+    (stored,) = load_cells(out / "cells")
+    for rows in stored["evaluations"].values():  # the sensor block's first two levels only
+        assert [row["level"] for row in rows] == list(BLOCKS["sensor"][:2])
+        assert all(row["n_episodes"] == 3 for row in rows)
     report = (tmp_path / "filter_candidates.md").read_text()
     for name in filter_candidates.CANDIDATES:
         assert f"| {name} |" in report

@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from benchmarks import sensitivity
+from benchmarks.common import load_cells
 from tests.helpers import run_module
 
 
@@ -19,7 +20,12 @@ def test_quick_run_writes_the_report_and_resumes(quick_reproduction):
     report = (tmp_path / "sensitivity_ratio.md").read_text()
     assert "## Minimum of each curve" in report and "| paper (read off) | 0.113 | 0.39 |" in report
     assert "ours, authors' code" in report and "| intersection |" in report
-    assert len(list((tmp_path / "sensitivity" / "cells").glob("*.json"))) == 3
+    cells = load_cells(tmp_path / "sensitivity" / "cells")
+    assert len(cells) == 3
+    toy = [c for c in cells if c["cell"]["task"] == sensitivity.TOY]
+    assert toy and all(c["provenance"]["command"] for c in toy)
+    for cell in toy:  # the round trained its tries together: each stores its share
+        assert 0 < cell["wall_seconds"] <= cell["train_seconds_of_round"]
     csv = (tmp_path / "sensitivity_ratio.csv").read_text().splitlines()
     assert csv[0].startswith("sigma,protocol,rho_mean") and len(csv) == 1 + 3 * (
         len(sensitivity.MEASURES) + len(sensitivity.SIGMA_S_MEASURES)
