@@ -34,10 +34,11 @@ Speed: highway-env spends most of a step in its right-of-way rule, which predict
 of vehicles' trajectories anew (``RegulatedRoad.is_conflict_possible``: 2 predictions per pair,
 O(N²) per call). :class:`ConflictCachingRoad` predicts each vehicle once per call and reuses
 it for its pairs; the conflicts found are the same (a test checks it on random scenes).
-Measured on one shared core (``benchmarks/results/highway_intersection_speed.md``): this env
-34 steps/s with a constant action, 28 with its expert, 34 in a 10-env evaluation of a BC
-policy (0.6 episodes/s); ``intersection-v0`` with the same settings 13 steps/s, with its own
-defaults 4. The expert over 200 seeded episodes: success 0.76, crash 0.04, time-out 0.21.
+Measured on one core of an idle machine (``benchmarks/results/highway_intersection_speed.md``;
+a loaded one was 4-5x slower): this env 156 steps/s with a constant action, 146 with its
+expert, 107 in a 10-env evaluation of a BC policy (1.9 episodes/s); ``intersection-v0`` with
+the same settings 62 steps/s, with its own defaults 21. The expert over 200 seeded episodes:
+success 0.76, crash 0.04, time-out 0.21.
 """
 
 from __future__ import annotations
