@@ -30,6 +30,7 @@ import functools
 import hashlib
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -117,8 +118,8 @@ chose from held-out demos, no rollout (the same weights and episodes as that cel
 REPORTED = (*METHODS, SELECTED)
 
 
-def make_task_env(task: str):
-    """``make_env(seed)`` of a task."""
+def make_task_env(task: str) -> Callable[[int], Any]:
+    """``make_env(seed)`` of a task: the env ``evaluate_under_noise`` builds per seed."""
     if task == INTERSECTION:
         import gymnasium as gym
 

@@ -282,8 +282,8 @@ def run_toy(
     """For each sigma, tries seeds 42, 43, ... until ``accepted`` are kept (or ``max_tries``),
     in rounds: each round trains, together, the tries every unfinished sigma still needs, and
     stores each as a cell ``<cell_dir>/<cell.name>.json`` (``wall_seconds``: its share of the
-    round, ``train_seconds_of_round``: the round's), so a rerun skips them. ``method`` names the cells (the quick run's differ from the full
-    run's)."""
+    round, ``train_seconds_of_round``: the round's), so a rerun skips them. ``method`` names
+    the cells (the quick run's differ from the full run's)."""
     f = train_dynamics(*sinusoid_transitions(), 300).state_map(0)
     origin = provenance()
     while True:
