@@ -25,7 +25,7 @@ $(VENV)/.installed-demo: $(PY) $(PACKAGE_FILES)
 	touch $@
 
 $(VENV)/.installed-test: $(PY) $(PACKAGE_FILES)
-	$(PY) -m pip install --quiet -e ".[bench,test,metaworld,minari,distributed,highway]"
+	$(PY) -m pip install --quiet -e ".[bench,test,docs,dist,metaworld,minari,distributed,highway]" torch==2.13.0
 	touch $@
 
 $(IMITATION_PY):
@@ -65,3 +65,15 @@ reproduce: $(VENV)/.installed-test
 
 mutants: $(VENV)/.installed-test
 	$(PY) -m benchmarks.mutations
+
+.PHONY: docs dist
+
+# The documentation site (docs/, Sphinx + MyST) into docs/_build/html; any warning fails it
+docs: $(VENV)/.installed-test
+	$(PY) -m sphinx -W --keep-going -q -b html docs docs/_build/html
+
+# An sdist and a wheel into dist/ (the wheel built from the sdist), their metadata checked
+dist: $(VENV)/.installed-test
+	rm -rf dist
+	$(PY) -m build --outdir dist .
+	$(PY) -m twine check dist/*

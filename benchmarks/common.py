@@ -347,7 +347,7 @@ def store_finished(cell_dir: Path, finished: Finished) -> bool:
     """Write a finished cell atomically (by the driver, so remote workers need no shared disk);
     a skipped cell keeps the file another runner wrote; a failed one prints its traceback and
     stores nothing (False), so the next run retries it."""
-    from sb3_decil.checkpoint import atomic_write
+    from sb3_decil.files import atomic_write
 
     name = finished.cell.name
     if finished.failure is not None:

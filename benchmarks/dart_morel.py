@@ -41,7 +41,7 @@ import numpy as np
 from benchmarks.common import DATA_DIR, RESULTS, Cell, check_run_target, load_cells, run_cells
 from benchmarks.report import md_head, md_row
 from sb3_decil import BC, DART, DeCIL, Demos, IntersectionExpert, MOReL
-from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.envs import INTERSECTION_CASES, INTERSECTION_ID
 from sb3_decil.evaluation import evaluate
 
 OUT = RESULTS / "dart_morel"
@@ -49,7 +49,7 @@ QUICK_OUT = DATA_DIR / "dart_morel_quick"
 TASK = "intersection"
 N_DEMOS, DART_INITIAL, DART_ROUNDS, DART_EPISODES = 10, 2, 4, 2
 EVAL_EPISODES, EVAL_SEED = 200, 10_000
-CASES = {"case 1": {}, "case 2": {"human": "self_centered"}}
+CASES = INTERSECTION_CASES
 METHODS = (
     "expert",
     "BC",

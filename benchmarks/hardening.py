@@ -30,7 +30,14 @@ from safetensors.torch import save_file
 
 from benchmarks.common import RESULTS
 from sb3_decil import BC, CheckpointError, Demos, load_policy
-from sb3_decil.checkpoint import METADATA_KEY, read_checkpoint, tensor_checksum
+from sb3_decil.checkpoint import (
+    CHECKSUM_KEY,
+    FORMAT_VERSION,
+    METADATA_KEY,
+    metadata_checksum,
+    read_checkpoint,
+    tensor_checksum,
+)
 
 MARKER_ENV = "SB3_DECIL_HOSTILE_MARKER"
 
@@ -59,10 +66,15 @@ def trained_bc(path: Path) -> Path:
 
 
 def _rewrite(
-    valid: Path, target: Path, tensors: Callable[[dict], dict] | None = None, **header: Any
+    valid: Path,
+    target: Path,
+    tensors: Callable[[dict], dict] | None = None,
+    reseal: bool = True,
+    **header: Any,
 ) -> Path:
     """Copy ``valid`` with its header fields replaced (None removes one) and/or its tensors
-    transformed; the checksum is recomputed, so only the intended defect remains."""
+    transformed; the checksums are recomputed (the metadata's with ``reseal``), so only the
+    intended defect remains."""
     data, meta = read_checkpoint(valid)
     for key, value in header.items():
         if value is None:
@@ -72,6 +84,8 @@ def _rewrite(
     if tensors is not None:
         data = tensors(data)
         meta["tensor_sha256"] = tensor_checksum(data)
+    if reseal and meta.get("format_version") == FORMAT_VERSION:
+        meta[CHECKSUM_KEY] = metadata_checksum(meta)
     save_file(data, str(target), metadata={METADATA_KEY: json.dumps(meta)})
     return target
 
@@ -191,8 +205,25 @@ def hostile_checkpoints(valid: Path, folder: Path) -> dict[str, Path]:
         valid, f("space_null.safetensors"), observation_space=None
     )
     files["kwargs a list"] = _rewrite(valid, f("kwargs_list.safetensors"), kwargs=[1, 2])
-    for name, value in (("int", 5), ("empty", ""), ("long", "X" * 100_000)):
+    env_ids = (("int", 5), ("empty", ""), ("long", "X" * 100_000), ("module", "evilmod:Foo-v0"))
+    for name, value in env_ids:
         files[f"env_id {name}"] = _rewrite(valid, f(f"env_id_{name}.safetensors"), env_id=value)
+    # integrity: a checksum deleted, metadata changed after sealing, the older format claimed
+    files["metadata checksum deleted"] = _rewrite(
+        valid, f("no_checksum.safetensors"), reseal=False, **{CHECKSUM_KEY: None}
+    )
+    files["tensor checksum deleted"] = _rewrite(
+        valid, f("no_tensor_checksum.safetensors"), tensor_sha256=None
+    )
+    files["bounds changed after sealing"] = _rewrite(
+        valid,
+        f("unsealed_bounds.safetensors"),
+        reseal=False,
+        action_space={**meta["action_space"], "high": [1e30] * len(meta["action_space"]["high"])},
+    )
+    files["format 1 claimed with a metadata checksum"] = _rewrite(
+        valid, f("downgraded.safetensors"), format_version=1
+    )
     for name, value in (("true", True), ("1.0", 1.0), ('"1"', "1"), ("999", 999)):
         files[f"format_version {name}"] = _rewrite(
             valid, f(f"version_{len(files)}.safetensors"), format_version=value

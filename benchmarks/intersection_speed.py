@@ -2,7 +2,7 @@
 
 Collects N episodes (default 20) of 20 steps in which both cars are driven by the Boltzmann
 demonstrator (one robot and one human decision per step), once with the vectorized
-``rollout_demonstrators`` (all episodes in parallel) and once with the original-style
+:func:`rollout_demonstrators` (all episodes in parallel) and once with the original-style
 per-candidate loop (:mod:`benchmarks.reference.intersection`). Also times the vectorized sampler
 used one decision at a time (B=1, as inside ``IntersectionEnv.step``) and ``Demos.collect``.
 
@@ -27,9 +27,48 @@ from benchmarks.reference.intersection import reference_rollout_demonstrators
 from benchmarks.report import md_head, md_row
 from sb3_decil import Demos, IntersectionExpert
 from sb3_decil.envs import INTERSECTION_ID
-from sb3_decil.envs.intersection import rollout_demonstrators
+from sb3_decil.envs.intersection import HUMAN_GOAL, HUMAN_MODELS, ROBOT_GOAL, boltzmann_actions
 
 HORIZON = 20  # steps per episode
+
+
+def rollout_demonstrators(
+    x0: np.ndarray,
+    y0: np.ndarray,
+    rng: np.random.Generator,
+    horizon: int = 20,
+    human: str = "boltzmann",
+    beta: float = 20.0,
+    n_candidates: int = 100,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Roll out B episodes in parallel with both cars driven by the demonstrator (the
+    vectorized ``boltzmann_actions`` of :mod:`sb3_decil.envs.intersection`).
+
+    :param x0: robot start positions, shape ``(B, 2)``.
+    :param y0: human start positions, shape ``(B, 2)``.
+    :param rng: generator for all demonstrator decisions.
+    :return: ``(states, robot_actions, human_actions)`` with shapes ``(B, horizon + 1, 4)``,
+        ``(B, horizon, 2)``, ``(B, horizon, 2)`` (float64); ``states[:, t] = [x_t, y_t]``.
+    """
+    if human not in HUMAN_MODELS:
+        raise ValueError(f"human must be one of {HUMAN_MODELS}, got {human!r}")
+    x = np.array(x0, dtype=np.float64, ndmin=2)
+    y = np.array(y0, dtype=np.float64, ndmin=2)
+    n = x.shape[0]
+    states = np.empty((n, horizon + 1, 4))
+    robot = np.empty((n, horizon, 2))
+    hum = np.empty((n, horizon, 2))
+    for t in range(horizon):
+        states[:, t, :2], states[:, t, 2:] = x, y
+        robot[:, t] = boltzmann_actions(x, y, ROBOT_GOAL, rng, beta=beta, n_candidates=n_candidates)
+        other = None if human == "self_centered" else x
+        hum[:, t] = boltzmann_actions(
+            y, other, HUMAN_GOAL, rng, beta=beta, n_candidates=n_candidates
+        )
+        x = x + robot[:, t]
+        y = y + hum[:, t]
+    states[:, horizon, :2], states[:, horizon, 2:] = x, y
+    return states, robot, hum
 
 
 def _starts(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -18,7 +18,7 @@ StableBC model-free with ``controlled_dims=(0, 1)`` as the paper; DeCIL as the p
 also sees the demos' rewards). DART gets the same number of expert labels as the others: the
 first ``max(1, n // 5)`` demos, then up to 4 rounds of noise-injected expert episodes. BC,
 NoisyBC, JointBC and DeCIL train their 10 runs as one batched model
-(``sb3_decil.batched.learn_many``, equal to training each alone up to float rounding); DART's
+(``sb3_decil.trainer.learn_many``, equal to training each alone up to float rounding); DART's
 10 runs go in lockstep, each round's 10 learners batched
 (``sb3_decil.algorithms.dart.learn_many_from_expert``, likewise); the other methods train one
 run after another. The ``Expert`` cell evaluates the demonstrator per case as the package runs
@@ -69,24 +69,23 @@ from sb3_decil import (
     StableBC,
 )
 from sb3_decil.algorithms.dart import learn_many_from_demos, learn_many_from_expert
-from sb3_decil.batched import BATCHED, learn_many
-from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.envs import INTERSECTION_CASES, INTERSECTION_ID
 from sb3_decil.envs.intersection import intersection_step_cost
 from sb3_decil.evaluation import evaluate
+from sb3_decil.trainer import learn_many
 
 DEFAULT_OUT = RESULTS / "intersection_tables"
 NOTES = "intersection_tables_notes.md"
 """Findings in words, written by hand beside the report and included at its top."""
+BATCHED_CLASSES = (BC, NoisyBC, JointBC, DeCIL)
+"""The classes whose 10 runs this study trains as one model (the others one after another)."""
 DEMO_COUNTS = (10, 2, 5, 20, 50)
 """Numbers of demos of the paper's tables, in run order (10 first: the closing-note column)."""
 N_RUNS = 10
 EVAL_EPISODES, EVAL_SEED = 200, 10_000
 EXPERT_EPISODES = 2000
-CASES: dict[str, dict[str, str]] = {
-    "case 1": {},
-    "case 2": {"human": "self_centered"},
-    "case 3": {"start": "shifted"},
-}
+CASES: dict[str, dict[str, str]] = {**INTERSECTION_CASES, "case 3": {"start": "shifted"}}
+"""The paper's three Intersection cases: the registered two, and the shifted start."""
 NETWORK = {"hidden_dim": 64, "n_layers": 2}
 """The authors' Intersection MLP size (spec 1.10)."""
 EXPERT = "Expert"
@@ -156,7 +155,7 @@ def _train(
     ]
     n_epochs = 3 if quick else None  # None: each method's default budget
     k, start = len(policies), time.perf_counter()
-    if type(policies[0]) in BATCHED:
+    if type(policies[0]) in BATCHED_CLASSES:
         learn_many(policies, list(demos), n_epochs=n_epochs)
         return policies, [(time.perf_counter() - start) / k] * k, True
     if variant.policy is DART:  # the runs in lockstep, each round's learners batched

@@ -126,8 +126,8 @@ MUTATIONS = (
     Mutation(
         "load() skips the weights",
         "sb3_decil/policies/base.py",
-        "            policy.load_state_dict(tensors, strict=True)",
-        "            pass",
+        "        policy.load_state_dict(tensors, strict=True)",
+        "        pass",
         ("tests/test_checkpoint.py::test_normalizer_buffers_saved_with_policy", "tests/test_checkpoint.py::test_checkpoint_of_format_1_before_qualified_names_loads"),
     ),
     Mutation(
@@ -140,8 +140,8 @@ MUTATIONS = (
     Mutation(
         "BC's actor ignores the observation",
         "sb3_decil/policies/bc.py",
-        "        loss = F.mse_loss(self.actor(batch.obs), batch.act)",
-        "        loss = F.mse_loss(self.actor(torch.zeros_like(batch.obs)), batch.act)",
+        "        loss = batch.action_loss(self.actor(batch.obs))",
+        "        loss = batch.action_loss(self.actor(torch.zeros_like(batch.obs)))",
         ("tests/policies/test_harness.py::test_beats_a_goal_only_controller_on_the_same_episodes[BC]",),
     ),
     Mutation(
@@ -175,7 +175,7 @@ MUTATIONS = (
     Mutation(
         "eval CLI ignores --noise-on (noise on both sides)",
         "sb3_decil/cli.py",
-        "    act_mode = args.noise_mode if args.noise_on != \"observations\" else None",
+        "    act_mode = args.noise_mode if noise_on != \"observations\" else None",
         "    act_mode = args.noise_mode",
         ("tests/test_cli.py::test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise",),
     ),
@@ -252,8 +252,8 @@ MUTATIONS = (
     Mutation(
         "MOReL's threshold ignores threshold_scale",
         "sb3_decil/algorithms/morel.py",
-        "        self.threshold.fill_(float(disagreement.max()) * self.threshold_scale)",
-        "        self.threshold.fill_(float(disagreement.max()))",
+        "        policy.threshold.fill_(float(disagreement.max()) * policy.threshold_scale)",
+        "        policy.threshold.fill_(float(disagreement.max()))",
         ("tests/algorithms/test_morel.py::test_the_threshold_is_scaled_and_set_on_the_executed_steps_only",),
     ),
     Mutation(

@@ -1,13 +1,22 @@
 """Robustness to sensor and actuator noise: DeCIL's modes against the baselines a user tries first.
 
 Each cell trains one method on one task and seed (10 expert demos) and evaluates its final
-weights under three noise blocks, the expert under the same noise as the reference row:
+weights under the noise blocks of its group (:data:`GROUPS`), the expert under the same noise
+as the reference row. Group ``iid``, the cell ``<task>__<method>__standard__s<seed>.json``:
 
 - ``sensor``: i.i.d. Gaussian noise of ``k`` x each dim's demo std on observations only;
 - ``actuator``: the same on actions only (``k`` x each action dim's demo std);
 - ``mix``: the paper's protocol on observations and actions (``x <- (1 - n) x + n * sample``).
 
-    python -m benchmarks.robustness run [--tasks ...] [--methods ...] [--seeds 3] [--workers 2]
+Group ``noniid``, a cell of its own under ``cells/noniid/`` (so that the cells stored before
+it existed stay valid), with noise that is not i.i.d. on observations only:
+
+- ``sensor-ou``: an Ornstein-Uhlenbeck drift of stationary std ``k`` x each dim's demo std and
+  time constant :data:`sb3_decil.wrappers.DEFAULT_TIME_CONSTANT` steps (mode ``"ou"``);
+- ``sensor-outliers``: each dim of a reading off by +-6 ``k`` x its demo std with probability
+  3%, exact otherwise (mode ``"outliers"``).
+
+    python -m benchmarks.robustness run [--tasks ...] [--methods ...] [--groups ...] [--seeds 3]
     python -m benchmarks.robustness run --quick --out /tmp/robustness   # smoke test (~1 min)
     python -m benchmarks.robustness report
 
@@ -31,6 +40,7 @@ import hashlib
 import json
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +58,16 @@ from benchmarks.common import (
     study_parser,
 )
 from benchmarks.report import Entry, Key, Series, aggregate, csv_lines, md_head, md_row, pyplot
-from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, IntersectionExpert, NoisyBC, load_policy
+from sb3_decil import (
+    BC,
+    DeCIL,
+    Demos,
+    DiffusionPolicy,
+    IntersectionExpert,
+    NoisyBC,
+    RecurrentBC,
+    load_policy,
+)
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.evaluation import evaluate_under_noise
 from sb3_decil.smoothing import FrameStack, ObservationEMA, stack_frames, stacked_space
@@ -62,14 +81,39 @@ TASKS = (
     "coffee-pull-v3",
     "door-open-v3",
     "push-v3",
+    "faucet-open-v3",
+    "plate-slide-v3",
 )
+FRESH_TASKS = ("faucet-open-v3", "plate-slide-v3")
+"""The MetaWorld tasks added in round 3, chosen (``robustness_notes.md``) before their first
+cell ran, to check that a configuration chosen on the other tasks transfers; the report
+judges the goal on them apart."""
 BLOCKS = {
     "sensor": (0.0, 0.25, 0.5, 1.0, 2.0, 4.0),
     "actuator": (0.0, 0.25, 0.5, 1.0, 2.0, 4.0),
     "mix": (0.0, 2e-3, 1e-2, 3e-2, 1e-1),
+    "sensor-ou": (0.0, 1.0, 2.0),
+    "sensor-outliers": (0.0, 1.0, 2.0),
 }
-"""Noise levels of each block: std multipliers (sensor, actuator) or mix fractions; each block
-starts with the clean level 0, evaluated once per cell."""
+"""Noise levels of each block: std multipliers (sensor, actuator, sensor-ou, sensor-outliers)
+or mix fractions; each block starts with the clean level 0, evaluated once per cell."""
+GROUPS = {"iid": ("sensor", "actuator", "mix"), "noniid": ("sensor-ou", "sensor-outliers")}
+"""The blocks each cell evaluates, by the cell's group."""
+GOAL_BLOCKS = ("sensor", "sensor-ou", "sensor-outliers")
+"""The blocks the goal is judged on, each on its own."""
+
+
+@dataclass(frozen=True)
+class StudyCell(Cell):
+    """A :class:`Cell` of one group of :data:`GROUPS`; a ``noniid`` cell's file is
+    ``noniid/<the iid cell's name>.json`` in the cell folder."""
+
+    group: str = "iid"
+
+    @property
+    def name(self) -> str:
+        return super().name if self.group == "iid" else f"{self.group}/{super().name}"
+
 
 VARIANTS = {
     variant.name: variant
@@ -79,6 +123,12 @@ VARIANTS = {
         Variant("BC-stack3", BC),
         Variant("NoisyBC", NoisyBC),
         Variant("NoisyBC-1.0", NoisyBC, {"noise_std": 1.0}),
+        Variant(
+            "NoisyBC-range",
+            NoisyBC,
+            {"noise_std": 0.1, "noise_std_max": 4.0, "clean_fraction": 0.2},
+        ),
+        Variant("RecurrentBC", RecurrentBC),
         Variant("DiffusionPolicy", DiffusionPolicy),
         Variant("DeCIL", DeCIL),
         Variant("DeCIL-filter", DeCIL, {"inference": "filter", "context_noise_std": 0.2}),
@@ -97,7 +147,10 @@ VARIANTS = {
 }
 """Trained methods: BC, BC behind a moving average of its observations, BC on its last 3
 observations (frame stack), NoisyBC with its
-default noise and with noise matched to k = 1, DiffusionPolicy, DeCIL as the paper runs it
+default noise, with noise matched to k = 1 and over a range of levels (log-uniform in [0.1, 4]
+x the demo spread, a fifth of the rows clean: it never knows the test level), RecurrentBC (its
+defaults: a GRU over the last 10 observations, trained with the same noise range per window),
+DiffusionPolicy, DeCIL as the paper runs it
 (one step), DeCIL as a learned state filter (two training-noise settings), and DeCIL trained as
 the paper trains it, run as the filter with the gain it sets from the noise it measures
 (``inference="adaptive_filter"``: without noise it acts as the one-step policy does), also
@@ -208,14 +261,17 @@ def _train(
 
 def noise_settings(demos: Demos) -> dict[str, dict[str, Any]]:
     """``evaluate_under_noise``'s noise keywords of each block: Gaussian noise of k x each dim's
-    demo std on the observations only (sensor) or on the actions only (actuator), and the
-    paper's mix on both."""
+    demo std on the observations only (sensor) or on the actions only (actuator), the paper's
+    mix on both, and the drift and the outliers of k x each dim's demo std on the observations
+    only (sensor-ou, sensor-outliers)."""
     obs_std, act_std = demos.states().std(axis=0), demos.actions.std(axis=0)
     gaussian = {"obs_mode": "gaussian", "act_mode": "gaussian"}
     return {
         "sensor": {**gaussian, "obs_std": obs_std, "act_std": np.zeros_like(act_std)},
         "actuator": {**gaussian, "obs_std": np.zeros_like(obs_std), "act_std": act_std},
         "mix": {"obs_mode": "mix", "act_mode": "mix"},
+        "sensor-ou": {"obs_mode": "ou", "act_mode": None, "obs_std": obs_std},
+        "sensor-outliers": {"obs_mode": "outliers", "act_mode": None, "obs_std": obs_std},
     }
 
 
@@ -247,7 +303,8 @@ def evaluate_blocks(
 
 def run_cell(cell: Cell, quick: bool = False, trained_dir: Path | None = None) -> dict[str, Any]:
     """Train ``cell.method`` on the cell's demos (none for the expert; with ``trained_dir``,
-    shared trainings are reused: :func:`_train`), evaluate every block."""
+    shared trainings are reused: :func:`_train`), evaluate the blocks of the cell's group
+    (a plain :class:`Cell`: ``iid``)."""
     demos, expert = demos_and_expert(cell.task, cell.seed, quick)
     spaces = task_spaces(cell.task)
     train_seconds, trained_by = 0.0, None
@@ -259,7 +316,7 @@ def run_cell(cell: Cell, quick: bool = False, trained_dir: Path | None = None) -
         if n_frames is not None:
             policy = FrameStack(policy, n_frames, spaces[0])
         policy = EVAL_WRAPPERS.get(cell.method, lambda p: p)(policy)
-    evaluations = evaluate_blocks(policy, cell, demos, quick)
+    evaluations = evaluate_blocks(policy, cell, demos, quick, GROUPS[getattr(cell, "group", "iid")])
     return {
         "cell": cell.__dict__,
         "train_seconds": train_seconds,
@@ -268,13 +325,20 @@ def run_cell(cell: Cell, quick: bool = False, trained_dir: Path | None = None) -
     }
 
 
-def plan(tasks: tuple[str, ...], methods: tuple[str, ...], seeds: int) -> list[Cell]:
-    """Every (task, method, seed) cell, seed-major so that a partial run covers every method."""
+def plan(
+    tasks: tuple[str, ...],
+    methods: tuple[str, ...],
+    seeds: int,
+    groups: tuple[str, ...] = tuple(GROUPS),
+) -> list[StudyCell]:
+    """Every (task, method, seed, group) cell, seed-major so that a partial run covers every
+    method; a method's groups in a row (the later ones load the first one's weights)."""
     return [
-        Cell(task, method, "standard", seed)
+        StudyCell(task, method, "standard", seed, group=group)
         for seed in range(seeds)
         for task in tasks
         for method in methods
+        for group in groups
     ]
 
 
@@ -287,23 +351,23 @@ def _fmt(entry: Entry | None, with_success: bool) -> str:
 
 
 def goal_verdicts(
-    table: dict[Key, Entry], task: str, methods: list[str]
+    table: dict[Key, Entry], task: str, methods: list[str], block: str = "sensor"
 ) -> dict[str, list[tuple[float, bool, str]]]:
-    """The study's goal on the sensor block of ``task``, for each DeCIL configuration on its
-    own (one configuration for all tasks, not the best per level): ``{configuration:
+    """The study's goal on ``block`` (one of :data:`GOAL_BLOCKS`) of ``task``, for each DeCIL
+    configuration on its own (one configuration for all tasks, not the best per level): ``{configuration:
     [(level, met, verdict text), ...]}``. Clean (k = 0): within 2% of BC's return. Each noisy
     level: at least the best other method within 1 SEM, and > 2 SEM above BC where BC lost a
     quarter of its clean return. Levels without BC or another method are left out."""
 
     def at(method: str, level: float) -> Entry | None:
-        return table.get(Key(task, method, "standard", None, "sensor", level))
+        return table.get(Key(task, method, "standard", None, block, level))
 
     others = [m for m in methods if not m.startswith("DeCIL") and m != EXPERT]
     bc_clean = at("BC", 0.0)
     verdicts: dict[str, list[tuple[float, bool, str]]] = {}
     for mode in (m for m in methods if m.startswith("DeCIL")):
         rows = verdicts.setdefault(mode, [])
-        for level in BLOCKS["sensor"]:
+        for level in BLOCKS[block]:
             ours, bc = at(mode, level), at("BC", level)
             rivals = [(m, at(m, level)) for m in others if at(m, level) is not None]
             if ours is None or not rivals or bc is None or bc_clean is None:
@@ -332,26 +396,28 @@ def goal_verdicts(
     return verdicts
 
 
-def goal_check(table: dict[Key, Entry], task: str, methods: list[str]) -> list[str]:
-    """:func:`goal_verdicts` as report lines: one per configuration and level, then one per
-    configuration with the levels met."""
-    verdicts = goal_verdicts(table, task, methods)
+def goal_check(
+    table: dict[Key, Entry], task: str, methods: list[str], block: str = "sensor"
+) -> list[str]:
+    """:func:`goal_verdicts` on ``block`` as report lines: one per configuration and level, then
+    one per configuration with the levels met."""
+    verdicts = goal_verdicts(table, task, methods, block)
     lines = [f"- k = {level:g}: {text}" for rows in verdicts.values() for level, _, text in rows]
     summary = [
-        f"- **{mode}: goal met at {sum(met for _, met, _ in rows)} of {len(rows)} sensor levels**"
+        f"- **{mode}: goal met at {sum(met for _, met, _ in rows)} of {len(rows)} {block} levels**"
         for mode, rows in verdicts.items()
     ]
     return lines + summary
 
 
-def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
+def goal_overview(table: dict[Key, Entry], tasks: list[str], block: str = "sensor") -> list[str]:
     """One line per DeCIL configuration over every task of ``tasks``: the (task, level) pairs
-    where the goal is met, and those where it is not."""
+    of ``block`` where the goal is met, and those where it is not."""
     failed: dict[str, list[str]] = {}
     counts: dict[str, list[int]] = {}
     for task in tasks:
         methods = [m for m in REPORTED if any(k.task == task and k.method == m for k in table)]
-        for mode, rows in goal_verdicts(table, task, methods).items():
+        for mode, rows in goal_verdicts(table, task, methods, block).items():
             count = counts.setdefault(mode, [0, 0])
             count[0] += sum(met for _, met, _ in rows)
             count[1] += len(rows)
@@ -396,23 +462,27 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str]) -> list[str]:
 PAIRED = ("DeCIL-adaptive", "DeCIL")
 """The pair the report compares seed by seed: the adaptive filter and the one-step policy run
 on the same trained networks (one training, :func:`training_key`) and the same episodes."""
+CHALLENGERS = ("RecurrentBC", "NoisyBC-range")
+"""The round-3 rows the report compares seed by seed with DeCIL-adaptive, on every block of
+:data:`GOAL_BLOCKS` (the same episodes, their own trainings)."""
 
 
 def paired_differences(
-    cells: list[dict[str, Any]], task: str, method: str, baseline: str
+    cells: list[dict[str, Any]], task: str, method: str, baseline: str, block: str = "sensor"
 ) -> dict[float, tuple[float, float, int]]:
-    """Sensor level -> (mean over seeds of ``method``'s return minus ``baseline``'s on the same
-    seed, its SEM, number of seeds) for ``task``: the SEM over seeds of the per-seed differences
-    with two seeds or more, else ``method``'s episode SEM. Levels without a pair are left out."""
+    """Level of ``block`` -> (mean over seeds of ``method``'s return minus ``baseline``'s on the
+    same seed, its SEM, number of seeds) for ``task``: the SEM over seeds of the per-seed
+    differences with two seeds or more, else ``method``'s episode SEM. Levels without a pair
+    are left out."""
     by_seed: dict[int, dict[str, dict[float, dict[str, Any]]]] = {}
     for cell in cells:
         c = cell["cell"]
-        if c["task"] == task and c["method"] in (method, baseline):
-            rows = {row["level"]: row for row in cell["evaluations"]["sensor"]}
+        if c["task"] == task and c["method"] in (method, baseline) and block in cell["evaluations"]:
+            rows = {row["level"]: row for row in cell["evaluations"][block]}
             by_seed.setdefault(c["seed"], {})[c["method"]] = rows
     pairs = [runs for runs in by_seed.values() if len(runs) == 2]
     differences = {}
-    for level in BLOCKS["sensor"]:
+    for level in BLOCKS[block]:
         present = [runs for runs in pairs if level in runs[method] and level in runs[baseline]]
         if not present:
             continue
@@ -427,18 +497,23 @@ def paired_differences(
     return differences
 
 
-def paired_table(cells: list[dict[str, Any]], tasks: list[str]) -> list[str]:
-    """Markdown table of :func:`paired_differences` for :data:`PAIRED`: a row per task, a column
-    per sensor level, "difference ± SEM (difference / SEM)"."""
-    method, baseline = PAIRED
-    lines = md_head("task (seeds)", *(f"k = {level:g}" for level in BLOCKS["sensor"]))
+def paired_table(
+    cells: list[dict[str, Any]],
+    tasks: list[str],
+    pair: tuple[str, str] = PAIRED,
+    block: str = "sensor",
+) -> list[str]:
+    """Markdown table of :func:`paired_differences` for ``pair`` (method, baseline) on
+    ``block``: a row per task, a column per level, "difference ± SEM (difference / SEM)"."""
+    method, baseline = pair
+    lines = md_head("task (seeds)", *(f"k = {level:g}" for level in BLOCKS[block]))
     for task in tasks:
-        differences = paired_differences(cells, task, method, baseline)
+        differences = paired_differences(cells, task, method, baseline, block)
         if not differences:
             continue
         n_seeds = max(n for _, _, n in differences.values())
         entries = []
-        for level in BLOCKS["sensor"]:
+        for level in BLOCKS[block]:
             if level not in differences:
                 entries.append("–")
                 continue
@@ -461,16 +536,20 @@ def seeds_label(cells: list[dict[str, Any]], task: str) -> str:
 
 
 def level_summary(
-    table: dict[Key, Entry], tasks: list[str], seeds: dict[str, str], level: float
+    table: dict[Key, Entry],
+    tasks: list[str],
+    seeds: dict[str, str],
+    level: float,
+    block: str = "sensor",
 ) -> list[str]:
-    """Markdown table of the sensor block at ``level``: a row per method, a column per task
-    (headed with ``seeds[task]``, its :func:`seeds_label`); "–" where a cell is missing."""
+    """Markdown table of ``block`` at ``level``: a row per method, a column per task (headed
+    with ``seeds[task]``, its :func:`seeds_label`); "–" where a cell is missing."""
     methods = [m for m in REPORTED if any(k.method == m for k in table)]
     lines = md_head("method", *(f"{task} ({seeds[task]})" for task in tasks))
     for method in methods:
         entries = [
             _fmt(
-                table.get(Key(task, method, "standard", None, "sensor", level)),
+                table.get(Key(task, method, "standard", None, block, level)),
                 task != INTERSECTION,
             )
             for task in tasks
@@ -496,20 +575,43 @@ def selected_cells(
     ]
 
 
+def clean_agreement(iid: list[dict[str, Any]], noniid: list[dict[str, Any]]) -> str:
+    """A sentence on how many (task, method, seed) have the same clean return in their
+    ``noniid`` cell as in their ``iid`` cell (their trainings then gave the same weights: a
+    ``noniid`` cell retrains unless the same commit's weights are stored)."""
+
+    def key(cell: dict[str, Any]) -> tuple[str, str, int]:
+        return cell["cell"]["task"], cell["cell"]["method"], cell["cell"]["seed"]
+
+    def clean_return(cell: dict[str, Any]) -> float:  # every block starts with level 0
+        return next(iter(cell["evaluations"].values()))[0]["mean_return"]
+
+    clean = {key(cell): clean_return(cell) for cell in iid}
+    pairs = [(clean[key(cell)], clean_return(cell)) for cell in noniid if key(cell) in clean]
+    same = sum(a == b for a, b in pairs)
+    return (
+        f"The clean return of a `noniid` cell equals its `iid` cell's at {same} of {len(pairs)} "
+        "(task, method, seed) with both (equal: the same trained weights)."
+    )
+
+
 def write_report(out: Path) -> Path:
-    """robustness.md (the goal overview, then a table per task and block with its goal check),
-    robustness.csv and robustness.png beside ``out`` from the cells in ``out/cells`` (and the
-    :data:`SELECTED` row from the choices stored in ``out/../context_noise_selection/cells``);
-    returns the markdown's path."""
-    cells = load_cells(out / "cells")
+    """robustness.md (the goal overviews, then a table per task and block with its goal
+    checks), robustness.csv and robustness.png beside ``out`` from the cells in ``out/cells``
+    and ``out/cells/noniid`` (and the :data:`SELECTED` row from the choices stored in
+    ``out/../context_noise_selection/cells``); returns the markdown's path."""
+    iid = load_cells(out / "cells")
+    noniid = load_cells(out / "cells" / "noniid")
     selections = load_cells(out.parent / "context_noise_selection" / "cells")
     chosen = {(c["cell"]["task"], c["cell"]["seed"]): c["chosen"] for c in selections}
     unknown = {key: method for key, method in chosen.items() if method not in SELECTION_CHOICES}
     if unknown:
         raise ValueError(f"selection cells chose rows outside {SELECTION_CHOICES}: {unknown}")
-    cells += selected_cells(cells, chosen)
+    cells = [*iid, *selected_cells(iid, chosen), *noniid, *selected_cells(noniid, chosen)]
     table = aggregate(cells)
     tasks = [t for t in TASKS if any(c["cell"]["task"] == t for c in cells)]
+    study_tasks = [t for t in tasks if t not in FRESH_TASKS]
+    fresh = [t for t in tasks if t in FRESH_TASKS]
     lines = [
         "# Robustness to sensor and actuator noise",
         "",
@@ -525,24 +627,35 @@ def write_report(out: Path) -> Path:
         "rule was designed after seeing both rows on Intersection and on seed 1 of",
         "button-press-topdown and coffee-pull (`benchmarks/results/robustness_notes.md`).",
         "",
-        "## The goal (sensor block, every task)",
+        "Round 3 adds the rows NoisyBC-range and RecurrentBC, the blocks sensor-ou (an",
+        "Ornstein-Uhlenbeck drift of time constant 10 steps and stationary std k x each dim's",
+        "demo std) and sensor-outliers (each dim of a reading off by +-6 k x its demo std with",
+        "probability 3%), stored as cells of their own under `cells/noniid/`, and the tasks",
+        f"{' and '.join(FRESH_TASKS)}, chosen before their first cell ran",
+        "(`robustness_notes.md`), whose goal is judged apart. " + clean_agreement(iid, noniid),
         "",
         "Each DeCIL configuration on its own, with the same settings on every task: clean",
         "return within 2% of BC's; at each noisy level at least the best other method within",
-        "1 SEM, and more than 2 SEM above BC where BC lost a quarter of its clean return (the",
-        "per-task sections below give each verdict).",
-        "",
-        *goal_overview(table, tasks),
+        "1 SEM (RecurrentBC and NoisyBC-range included), and more than 2 SEM above BC where BC",
+        "lost a quarter of its clean return (the per-task sections below give each verdict).",
         "",
     ]
+    for block in GOAL_BLOCKS:
+        for label, group in (("every study task", study_tasks), ("the fresh tasks", fresh)):
+            overview = goal_overview(table, group, block)
+            if overview:
+                lines += [f"## The goal ({block} block, {label})", "", *overview, ""]
     seeds = {task: seeds_label(cells, task) for task in tasks}
-    for level in SUMMARY_LEVELS:
-        lines += [
-            f"## Sensor noise at k = {level:g}, every task",
-            "",
-            *level_summary(table, tasks, seeds, level),
-            "",
-        ]
+    for block in GOAL_BLOCKS:
+        if not any(key.mode == block for key in table):
+            continue
+        for level in SUMMARY_LEVELS:
+            lines += [
+                f"## {block.capitalize()} noise at k = {level:g}, every task",
+                "",
+                *level_summary(table, tasks, seeds, level, block),
+                "",
+            ]
     lines += [
         f"## {PAIRED[0]} minus {PAIRED[1]}, seed by seed (sensor block)",
         "",
@@ -553,10 +666,24 @@ def write_report(out: Path) -> Path:
         *paired_table(cells, tasks),
         "",
     ]
+    for challenger in CHALLENGERS:
+        lines += [
+            f"## {challenger} minus {PAIRED[0]}, seed by seed",
+            "",
+            "The same episodes, each row's own training; as above (with one seed: the "
+            f"{challenger} row's episode SEM).",
+            "",
+        ]
+        for block in GOAL_BLOCKS:
+            table_lines = paired_table(cells, tasks, (challenger, PAIRED[0]), block)
+            if len(table_lines) > 2:
+                lines += [f"### {block}", "", *table_lines, ""]
     for task in tasks:
         methods = [m for m in REPORTED if any(k.task == task and k.method == m for k in table)]
         lines += [f"## {task} ({seeds[task]})", ""]
         for block, levels in BLOCKS.items():
+            if not any(key.task == task and key.mode == block for key in table):
+                continue
             lines += [f"### {block}", "", *md_head("method", *(f"{x:g}" for x in levels))]
             for method in methods:
                 series = Series(task, method, "standard", None, block)
@@ -567,7 +694,10 @@ def write_report(out: Path) -> Path:
                     )
                 )
             lines.append("")
-        lines += ["### Goal check (sensor block)", "", *goal_check(table, task, methods), ""]
+        for block in GOAL_BLOCKS:
+            check = goal_check(table, task, methods, block)
+            if check:
+                lines += [f"### Goal check ({block} block)", "", *check, ""]
     out.mkdir(parents=True, exist_ok=True)
     (out.parent / "robustness.md").write_text("\n".join(lines))
     (out.parent / "robustness.csv").write_text("\n".join(csv_lines(table)) + "\n")
@@ -580,6 +710,8 @@ PLOTTED = (
     ("sensor", "success"),
     ("actuator", "return"),
     ("actuator", "success"),
+    ("sensor-ou", "return"),
+    ("sensor-outliers", "return"),
 )
 """The PNG's columns: (block, quantity); a row per task (success: the any-step rate, MetaWorld,
 since door-open's final-step rate is 0 for every method, the expert included)."""
@@ -587,8 +719,8 @@ since door-open's final-step rate is 0 for every method, the expert included).""
 
 LINE_STYLES = {EXPERT: "--", SELECTED: ":"}
 """Dashed: the expert; dotted: the SELECTED row, drawn over the row it copies per seed."""
-_COLORS = (*(f"C{i}" for i in range(10)), "black", "lime", "magenta")
-"""A color per method in REPORTED order (matplotlib's ten, then three more)."""
+_COLORS = (*(f"C{i}" for i in range(10)), "black", "lime", "magenta", "gold", "navy")
+"""A color per method in REPORTED order (matplotlib's ten, then five more)."""
 
 
 def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
@@ -640,7 +772,7 @@ def _plot(table: dict[Key, Entry], tasks: list[str], path: Path) -> None:
 
 def _job(args: argparse.Namespace) -> tuple[list[Cell], RunCell]:
     tasks = tuple(args.tasks[:1]) if args.quick else tuple(args.tasks)
-    cells = plan(tasks, tuple(args.methods), 1 if args.quick else args.seeds)
+    cells = plan(tasks, tuple(args.methods), 1 if args.quick else args.seeds, tuple(args.groups))
     return cells, functools.partial(run_cell, quick=args.quick, trained_dir=args.out / "trained")
 
 
@@ -648,6 +780,7 @@ def main() -> None:
     parser, run = study_parser("robustness", __doc__, DEFAULT_OUT, "3 demos, 20 epochs, 2 levels")
     run.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     run.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    run.add_argument("--groups", nargs="+", default=list(GROUPS), choices=GROUPS)
     run_study(parser, _job, write_report)
 
 

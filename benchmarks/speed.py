@@ -3,7 +3,7 @@
 Rows: BC and DeCIL epoch time vs a hand-written PyTorch loop on the same data; ``predict`` of
 one observation vs the raw MLP forward of the same weights; DeCIL batch of 8 vs one; every other
 policy's ``predict``; the policy's share of MetaWorld evaluation wall time with 1 and 10 envs;
-peak RSS of a DeCIL training; K runs trained as one batched model (``sb3_decil.batched``) vs
+peak RSS of a DeCIL training; K runs trained as one batched model (``sb3_decil.trainer.learn_many``) vs
 one after another, on Intersection (tiny nets) and on 4000 MetaWorld transitions; imitation's
 BC when ``imitation`` imports. One torch thread; repeats interleaved, medians reported, every
 ratio against a baseline timed in the same run.
@@ -416,8 +416,8 @@ def batched_rows(
 ) -> list[dict]:
     """K runs one after another (``learn_from_demos``) vs as one model (``learn_many``), for
     each policy class named in ``classes``."""
-    from sb3_decil.batched import learn_many
     from sb3_decil.policies import policy_class
+    from sb3_decil.trainer import learn_many
 
     rows = []
     k = len(runs)

@@ -15,7 +15,6 @@ from sb3_decil.errors import (
     HyperparameterError,
     SpaceMismatchError,
 )
-from sb3_decil.integrations import register_experts_as_sb3_policies
 from sb3_decil.policies import (
     BC,
     DeCIL,
@@ -24,6 +23,7 @@ from sb3_decil.policies import (
     ImitationPolicy,
     JointBC,
     NoisyBC,
+    RecurrentBC,
     StableBC,
     load_policy,
 )
@@ -31,7 +31,6 @@ from sb3_decil.selection import Selection, select_by_heldout_error
 from sb3_decil.version import __version__
 
 register_envs()
-register_experts_as_sb3_policies()
 
 __all__ = [
     "BC",
@@ -49,6 +48,7 @@ __all__ = [
     "JointBC",
     "MOReL",
     "NoisyBC",
+    "RecurrentBC",
     "Selection",
     "SensitivityRatio",
     "SpaceMismatchError",

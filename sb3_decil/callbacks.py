@@ -25,8 +25,9 @@ an epoch function. :class:`SB3CallbackHooks` turns them into the training loop's
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -43,9 +44,20 @@ from sb3_decil.training import EpochCallback, TrainingHooks, as_hooks
 if TYPE_CHECKING:
     import torch
 
-    from sb3_decil.policies.base import ImitationPolicy
-
 CHECKPOINT_SUFFIX = ".safetensors"
+
+
+class LearningPolicy(Protocol):
+    """What the callbacks use of the policy being trained (every sb3_decil policy has it):
+    its spaces and device, SB3's ``predict`` and a ``save(path)`` that ``load_policy`` reads."""
+
+    observation_space: gym.Space
+    action_space: gym.Space
+    device: torch.device
+    predict: Callable[..., tuple[np.ndarray, tuple[np.ndarray, ...] | None]]
+    """SB3's ``predict(observation, state, episode_start, deterministic)``."""
+
+    def save(self, path: str | os.PathLike) -> None: ...
 
 
 class NoTrainingEnv(gym.Env):
@@ -90,7 +102,7 @@ class DemoLearner:
         env: the :class:`NoTrainingEnv` placeholder, in a ``DummyVecEnv``.
     """
 
-    def __init__(self, policy: ImitationPolicy, logger: Logger | None = None) -> None:
+    def __init__(self, policy: LearningPolicy, logger: Logger | None = None) -> None:
         self.policy = policy
         self.num_timesteps = 0
         self._total_timesteps = 0
@@ -148,7 +160,7 @@ class SB3CallbackHooks(TrainingHooks):
     def __init__(
         self,
         callback: BaseCallback | list[BaseCallback],
-        policy: ImitationPolicy,
+        policy: LearningPolicy,
         logger: Logger | None = None,
     ) -> None:
         if isinstance(callback, list):
@@ -213,7 +225,7 @@ def _refuse_rollout_callbacks(callback: BaseCallback | list[BaseCallback]) -> No
 
 def as_training_hooks(
     callback: EpochCallback | BaseCallback | list[BaseCallback] | TrainingHooks | None,
-    policy: ImitationPolicy,
+    policy: LearningPolicy,
 ) -> TrainingHooks | None:
     """What ``learn_from_demos`` accepts as ``callback``, as training-loop hooks (checked
     before anything is fitted or trained): None; an SB3 ``BaseCallback`` or a non-empty list

@@ -1,212 +1,39 @@
 """Checkpoint files: safetensors tensors plus JSON metadata; no pickle anywhere.
 
 A checkpoint holds the policy's ``state_dict`` and, under the metadata key ``sb3_decil``, a
-JSON document with the policy class, its constructor arguments, the spaces, the format version
-and the package version. Saves are atomic: the new file is written beside the target and then
-renamed over it, so a crash mid-save leaves the previous file intact.
+JSON document with the policy class, its constructor arguments, the spaces (as
+:mod:`sb3_decil.spaces` describes them), the format version, the package version, a checksum
+of the tensors and one of the metadata (format 2: both required; format-1 files, written before
+the metadata checksum, are read with their tensor checksum alone). Files are written with :func:`sb3_decil.files.atomic_write`, so a crash mid-save
+leaves the previous file intact.
 """
 
 from __future__ import annotations
 
-import glob
 import hashlib
 import json
-import math
 import os
-import secrets
-import time
 import zipfile
-from collections.abc import Callable, Collection
+from collections.abc import Collection
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
-import numpy as np
 import torch
-from gymnasium import spaces
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save as save_tensors_to_bytes
 
-from sb3_decil.errors import CheckpointError, SaveError, SpaceMismatchError
+from sb3_decil.errors import CheckpointError, SaveError, short_repr
+from sb3_decil.files import as_path, atomic_write
 from sb3_decil.version import __version__
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
+"""The format versions :func:`read_header` reads (1: no metadata checksum)."""
 METADATA_KEY = "sb3_decil"
+CHECKSUM_KEY = "sha256"
+"""The metadata entry holding :func:`metadata_checksum` (format 2)."""
 
 
-STALE_TEMP_SECONDS = 3600
-"""A leftover temp file of a killed save is removed by the next save of the same target when
-its writer process is gone or it is older than this."""
-
-
-def _temp_files(path: Path) -> list[Path]:
-    return list(path.parent.glob(f".{glob.escape(path.name)}.*.tmp"))
-
-
-def _remove_stale_temp_files(path: Path) -> None:
-    """Delete temp files of earlier saves of ``path`` whose writer died (pid gone) or that are
-    older than :data:`STALE_TEMP_SECONDS`; a concurrent live save keeps its file."""
-    for temp in _temp_files(path):
-        parts = temp.name[len(path.name) + 2 : -len(".tmp")].split(".")
-        pid = int(parts[0]) if len(parts) == 2 and parts[0].isdigit() else None
-        try:
-            old = time.time() - temp.stat().st_mtime > STALE_TEMP_SECONDS
-            if old or pid is None or not _process_alive(pid):
-                temp.unlink()
-        except OSError:
-            continue  # removed meanwhile, or not ours to remove
-
-
-def _process_alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:
-        return True  # exists, owned by someone else
-    return True
-
-
-def as_path(path: Any, what: str = "path") -> Path:
-    """``path`` (a str or os.PathLike) as a Path; :class:`TypeError` naming ``what`` otherwise."""
-    if not isinstance(path, str | os.PathLike):
-        raise TypeError(f"{what} must be a str or os.PathLike, got {type(path).__name__}")
-    return Path(path)
-
-
-def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> None:
-    """Call ``write(handle)`` on a temp file in the target folder, fsync, then rename it.
-
-    A missing parent folder is created. A symlink is written through (its target is replaced,
-    the link stays). Temp files left by killed earlier saves of the same target are removed.
-    OS failures raise :class:`SaveError` naming ``path``; the previous file is then intact.
-    """
-    path = as_path(path)
-    if path.is_symlink():
-        path = Path(os.path.realpath(path))
-    if path.is_dir():
-        raise SaveError(f"cannot save to {path}: it is a folder")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        _remove_stale_temp_files(path)
-        # Not tempfile.mkstemp: it creates the file with mode 0600, which os.replace would keep.
-        # Mode 0o666 lets the umask apply, as for a plain open(path, "wb").
-        temp_name = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(8)}.tmp"
-        descriptor = os.open(
-            temp_name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666
-        )
-    except OSError as error:
-        raise SaveError(f"cannot save to {path}: {error.strerror or error}") from error
-    try:
-        with os.fdopen(descriptor, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temp_name, path)
-    except BaseException as error:
-        Path(temp_name).unlink(missing_ok=True)
-        if isinstance(error, OSError) and not isinstance(error, SaveError):
-            raise SaveError(f"cannot save to {path}: {error.strerror or error}") from error
-        raise
-
-
-# ---------------------------------------------------------------------- spaces as JSON
-def space_to_json(space: spaces.Space) -> dict[str, Any]:
-    """Describe a Box space as JSON (bounds as lists; inf is written as JSON Infinity)."""
-    if not isinstance(space, spaces.Box):
-        raise SpaceMismatchError(f"only Box spaces can be saved, got {space}")
-    return {
-        "type": "Box",
-        "shape": list(space.shape),
-        "dtype": str(space.dtype),
-        "low": space.low.astype(np.float64).reshape(-1).tolist(),
-        "high": space.high.astype(np.float64).reshape(-1).tolist(),
-    }
-
-
-MAX_SPACE_SIZE = 1_000_000
-"""Largest number of elements a stored space may declare."""
-SPACE_DTYPES = ("float32", "float64")
-
-
-def space_from_json(description: Any) -> spaces.Box:
-    """Inverse of :func:`space_to_json`; :class:`CheckpointError` for anything that is not a
-    float Box of at most :data:`MAX_SPACE_SIZE` elements with numeric bounds low <= high."""
-    if not isinstance(description, dict):
-        raise CheckpointError(f"a space must be a JSON object, got {_short(description)}")
-    if description.get("type") != "Box":
-        raise CheckpointError(f"unsupported space description {_short(description.get('type'))}")
-    shape = description.get("shape")
-    if (
-        not isinstance(shape, list)
-        or not 1 <= len(shape) <= 8
-        or not all(type(n) is int and n >= 1 for n in shape)
-        or math.prod(shape) > MAX_SPACE_SIZE
-    ):
-        raise CheckpointError(
-            f"space shape must be a short list of positive ints, got {_short(shape)}"
-        )
-    if description.get("dtype") not in SPACE_DTYPES:
-        raise CheckpointError(
-            f"space dtype must be one of {SPACE_DTYPES}, got {_short(description.get('dtype'))}"
-        )
-    bounds = []
-    for name in ("low", "high"):
-        values = description.get(name)
-        if (
-            not isinstance(values, list)
-            or len(values) != math.prod(shape)
-            or not all(type(v) in (int, float) for v in values)
-            or any(math.isnan(v) for v in values)
-        ):
-            raise CheckpointError(
-                f"space {name} must be a list of {math.prod(shape)} numbers, got {_short(values)}"
-            )
-        bounds.append(np.asarray(values, dtype=np.float64).reshape(shape))
-    low, high = bounds
-    if np.any(low > high):
-        raise CheckpointError("space has low > high in some dim")
-    dtype = np.dtype(description["dtype"])
-    return spaces.Box(
-        low=low.astype(dtype), high=high.astype(dtype), shape=tuple(shape), dtype=dtype
-    )
-
-
-def _short(value: Any, limit: int = 80) -> str:
-    """``repr(value)`` cut to ``limit`` characters (error messages stay one short line)."""
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def spaces_equal(a: spaces.Space, b: spaces.Space) -> bool:
-    """True when two Box spaces have the same shape and bounds (dtype float32/64 ignored)."""
-    return (
-        isinstance(a, spaces.Box)
-        and isinstance(b, spaces.Box)
-        and a.shape == b.shape
-        and np.array_equal(a.low.astype(np.float64), b.low.astype(np.float64))
-        and np.array_equal(a.high.astype(np.float64), b.high.astype(np.float64))
-    )
-
-
-def check_spaces_match(
-    observation_space: spaces.Space,
-    action_space: spaces.Space,
-    env_observation_space: spaces.Space,
-    env_action_space: spaces.Space,
-    what: str = "the environment",
-) -> None:
-    """Raise :class:`SpaceMismatchError` naming the space that differs."""
-    for name, ours, theirs in (
-        ("observation", observation_space, env_observation_space),
-        ("action", action_space, env_action_space),
-    ):
-        if not spaces_equal(ours, theirs):
-            raise SpaceMismatchError(f"policy {name} space {ours} does not match {what}'s {theirs}")
-
-
-# ---------------------------------------------------------------------- files
 MAX_TENSORS = 4096
 """Most tensor entries a checkpoint may hold (a policy has a few dozen)."""
 MAX_HEADER_BYTES = 1_000_000
@@ -223,6 +50,14 @@ def tensor_checksum(tensors: dict[str, torch.Tensor]) -> str:
             tensor.view(-1).view(torch.uint8).numpy().tobytes() if tensor.numel() else b""
         )
     return digest.hexdigest()
+
+
+def metadata_checksum(header: dict[str, Any]) -> str:
+    """sha256 over the metadata document (``tensor_sha256`` included, ``sha256`` itself left
+    out) as canonical JSON: sorted keys, no spaces."""
+    fields = {key: value for key, value in header.items() if key != CHECKSUM_KEY}
+    text = json.dumps(fields, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def non_finite_entry(
@@ -262,6 +97,7 @@ def write_checkpoint(
         **header,
         "tensor_sha256": tensor_checksum(contiguous),
     }
+    header[CHECKSUM_KEY] = metadata_checksum(header)
     payload = save_tensors_to_bytes(contiguous, metadata={METADATA_KEY: json.dumps(header)})
     atomic_write(path, lambda handle: handle.write(payload))
 
@@ -269,16 +105,17 @@ def write_checkpoint(
 TensorLayout = dict[str, tuple[tuple[int, ...], str]]
 """Tensor name -> (shape, dtype name) as declared in a file, read without loading any tensor."""
 
-
-def starts_like_safetensors(path: str | os.PathLike) -> bool:
-    """Whether the file at ``path`` begins as a safetensors file (what policies' ``save``
-    writes): an 8-byte little-endian header length, then the header's JSON object."""
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(9)
-    except OSError:
-        return False
-    return len(head) == 9 and head[8:] == b"{" and int.from_bytes(head[:8], "little") > 1
+SAFETENSORS_DTYPES = {
+    torch.float32: "F32",
+    torch.float64: "F64",
+    torch.float16: "F16",
+    torch.bfloat16: "BF16",
+    torch.bool: "BOOL",
+    torch.int64: "I64",
+    torch.int32: "I32",
+    torch.uint8: "U8",
+}
+"""torch dtypes as a safetensors header (and so :data:`TensorLayout`) names them."""
 
 
 def _unreadable(path: Path, error: Exception) -> CheckpointError:
@@ -289,7 +126,7 @@ def _unreadable(path: Path, error: Exception) -> CheckpointError:
         )
     return CheckpointError(
         f"{path} is not a readable sb3_decil checkpoint (corrupt, truncated or another format): "
-        f"{_short(str(error), 200)}"
+        f"{short_repr(str(error), 200)}"
     )
 
 
@@ -329,13 +166,31 @@ def read_header(path: str | os.PathLike) -> tuple[dict[str, Any], TensorLayout]:
     if not isinstance(header, dict):
         raise CheckpointError(f"{path} has sb3_decil metadata that is not a JSON object")
     version = header.get("format_version")
-    if type(version) is not int or version != FORMAT_VERSION:
+    if type(version) is not int or version not in READABLE_VERSIONS:
         raise CheckpointError(
-            f"{path} has checkpoint format version {_short(version)}"
+            f"{path} has checkpoint format version {short_repr(version)}"
             f"{' (not an integer)' if type(version) is not int else ''}; this sb3_decil "
-            f"({__version__}) reads version {FORMAT_VERSION}"
+            f"({__version__}) reads version {FORMAT_VERSION} (and the older 1)"
         )
+    _check_metadata_checksum(path, header, version)
     return header, layout
+
+
+def _check_metadata_checksum(path: Path, header: dict[str, Any], version: int) -> None:
+    """Format 2: both checksums present and the metadata's matching (nothing in it, bounds or
+    settings, changed since the save). Format 1 predates them: one claiming a metadata checksum
+    is a format-2 file whose version was altered."""
+    if version == 1:
+        if CHECKSUM_KEY in header:
+            raise CheckpointError(
+                f"{path} is corrupt: a format-1 file cannot carry a metadata checksum"
+            )
+        return
+    for key in ("tensor_sha256", CHECKSUM_KEY):
+        if not isinstance(header.get(key), str):
+            raise CheckpointError(f"{path} is corrupt: its metadata has no {key!r} checksum")
+    if header[CHECKSUM_KEY] != metadata_checksum(header):
+        raise CheckpointError(f"{path} is corrupt: its metadata does not match its checksum")
 
 
 def read_tensors(
@@ -344,8 +199,8 @@ def read_tensors(
     device: torch.device | str = "cpu",
     may_be_infinite: Collection[str] = (),
 ) -> dict[str, torch.Tensor]:
-    """Every tensor of ``path``; verified against the header's checksum when it has one (files
-    written before 0.2 have none) and refused when a float tensor holds NaN, or inf outside
+    """Every tensor of ``path``; verified against the header's tensor checksum (format 2 always
+    has one, format-1 files written before 0.2 have none) and refused when a float tensor holds NaN, or inf outside
     ``may_be_infinite``."""
     path = as_path(path)
     try:

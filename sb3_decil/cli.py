@@ -16,18 +16,26 @@ import gymnasium as gym
 import torch
 
 from sb3_decil.algorithms import DART
-from sb3_decil.checkpoint import check_spaces_match
 from sb3_decil.data import Demos, collect_demos
-from sb3_decil.envs import ENVS, INTERSECTION_ID, IntersectionExpert, make_expert, metaworld_env_id
+from sb3_decil.envs import (
+    ENVS,
+    INTERSECTION_ID,
+    METAWORLD_ALIAS_PREFIX,
+    IntersectionExpert,
+    canonical_env_id,
+    make_expert,
+    metaworld_env_id,
+)
 from sb3_decil.errors import SpaceMismatchError, UsageError, missing_extra
 from sb3_decil.evaluation import EvalResult, evaluate, evaluate_under_noise, format_table
 from sb3_decil.policies import BC, DeCIL, ImitationPolicy, load_policy, policy_class
 from sb3_decil.policies.base import builtin_policy_names
 from sb3_decil.policies.decil import INFERENCE_MODES
+from sb3_decil.spaces import check_spaces_match
 
-METAWORLD_PREFIX = "metaworld/"
-"""Short spelling of the MetaWorld ids: ``metaworld/<task>`` is ``sb3_decil/MetaWorld-<task>``."""
-CASES = {"case 1": {}, "case 2": {"human": "self_centered"}}
+METAWORLD_PREFIX = METAWORLD_ALIAS_PREFIX
+"""Short spelling of the MetaWorld ids: ``metaworld/<task>`` is ``sb3_decil/MetaWorld-<task>``
+(both are registered gymnasium ids)."""
 EVAL_SEED = 10_000
 """Evaluation episodes are seeded from here on, disjoint from the demo seeds 0, 1, ..."""
 
@@ -55,9 +63,21 @@ def _policy_class(name: str) -> type[ImitationPolicy]:
 
 def _env_id(name: str) -> str:
     """A registered env id, with ``metaworld/<task>`` read as ``sb3_decil/MetaWorld-<task>``."""
-    if name.startswith(METAWORLD_PREFIX):
-        return metaworld_env_id(name[len(METAWORLD_PREFIX) :])
-    return name
+    return canonical_env_id(name)
+
+
+def _recorded_env(env_id: str | None, path: Any, default: str) -> tuple[str, str]:
+    """(the env to use, where it came from, for messages): the id recorded in the file at
+    ``path``, else ``default``. UsageError for a recorded id that is not registered here (an
+    id read from a file is never imported from: files refuse ``module:Id`` ids on load)."""
+    if env_id is None:
+        return default, " (the default)"
+    if env_id not in gym.registry:
+        raise UsageError(
+            f"{path} records the env {env_id!r}, which is not registered here (install the "
+            "package that registers it, or pass --env)"
+        )
+    return env_id, f" (recorded in {path})"
 
 
 def results_table(results: dict[str, dict[str, EvalResult]]) -> str:
@@ -102,10 +122,12 @@ def plot_results(results: dict[str, dict[str, EvalResult]], path: Path) -> bool:
     return True
 
 
-def _evaluate_cases(policy: Any, episodes: int, seed: int) -> dict[str, EvalResult]:
+def _evaluate_cases(policy: Any, env_id: str, episodes: int, seed: int) -> dict[str, EvalResult]:
+    """One evaluation per case that ``env_id``'s registration declares
+    (:attr:`sb3_decil.envs.EnvEntry.evaluation_cases`)."""
     return {
-        case: evaluate(policy, INTERSECTION_ID, episodes, seed=seed, env_kwargs=kw)
-        for case, kw in CASES.items()
+        case: evaluate(policy, env_id, episodes, seed=seed, env_kwargs=dict(kw))
+        for case, kw in ENVS[env_id].evaluation_cases.items()
     }
 
 
@@ -118,12 +140,14 @@ def cmd_demo(args: argparse.Namespace) -> None:
     demos = Demos.collect(env, IntersectionExpert(), n_episodes=args.n_demos, seed=args.seed)
     demos.save(out / "demos.npz")
     print(f"collected {demos}")
-    results = {"expert": _evaluate_cases(IntersectionExpert(), args.episodes, EVAL_SEED)}
+    results = {
+        "expert": _evaluate_cases(IntersectionExpert(), INTERSECTION_ID, args.episodes, EVAL_SEED)
+    }
     for name, cls in (("BC", BC), ("DeCIL", DeCIL)):
         policy = cls(env.observation_space, env.action_space, seed=args.seed)
         policy.learn_from_demos(demos, n_epochs=args.n_epochs, progress_bar=not args.no_progress)
         policy.save(out / f"{name.lower()}.safetensors")
-        results[name] = _evaluate_cases(policy, args.episodes, EVAL_SEED)
+        results[name] = _evaluate_cases(policy, INTERSECTION_ID, args.episodes, EVAL_SEED)
     table = results_table(results)
     elapsed = time.perf_counter() - start
     summary = (
@@ -184,8 +208,11 @@ def _naming_env(env: str, source: str = "") -> Iterator[None]:
 
 def cmd_train(args: argparse.Namespace) -> None:
     demos = Demos.load(args.demos)
-    env = gym.make(_env_id(args.env), **_parse_kwargs(args.env_kwargs))
-    with _naming_env(args.env, " (the default)" if args.env == INTERSECTION_ID else ""):
+    env_name, source = args.env, ""
+    if env_name is None:
+        env_name, source = _recorded_env(demos.env_id, args.demos, INTERSECTION_ID)
+    env = gym.make(_env_id(env_name), **_parse_kwargs(args.env_kwargs))
+    with _naming_env(env_name, source):
         demos.check_spaces(env.observation_space, env.action_space)
     cls = _policy_class(args.method)
     kwargs = _parse_kwargs(args.kwargs)
@@ -204,23 +231,23 @@ def cmd_train(args: argparse.Namespace) -> None:
         gradient_steps=args.gradient_steps,
     )
     if isinstance(policy, DART) and args.dart_iterations:
-        _run_dart(policy, args)
-    policy.env_id = _env_id(args.env)
+        _run_dart(policy, env_name, args)
+    policy.env_id = _env_id(env_name)
     policy.save(args.out)
     last = {k: round(v, 6) for k, v in log[-1].items()} if log else {}
     print(f"trained {cls.__name__} on {demos}; last epoch: {last}; saved to {args.out}")
 
 
-def _run_dart(policy: DART, args: argparse.Namespace) -> None:
+def _run_dart(policy: DART, env_name: str, args: argparse.Namespace) -> None:
     """DART's iterations after its initial demos: the env's scripted expert is queried."""
-    env_id = _env_id(args.env)
+    env_id = _env_id(env_name)
     if env_id not in ENVS:
         raise UsageError(
-            f"DART queries an expert, and {args.env!r} ships none; use {INTERSECTION_ID} "
+            f"DART queries an expert, and {env_name!r} ships none; use {INTERSECTION_ID} "
             f"or {METAWORLD_PREFIX}<task>, or --dart-iterations 0 (the learner on the demos only)"
         )
     history = policy.learn_from_expert(
-        _env_factory(args.env, _parse_kwargs(args.env_kwargs)),
+        _env_factory(env_name, _parse_kwargs(args.env_kwargs)),
         make_expert(env_id),
         n_iterations=args.dart_iterations,
         episodes_per_iteration=args.dart_episodes,
@@ -280,9 +307,7 @@ def _eval_env(
     episode runs."""
     env_name, source = args.env, ""
     if env_name is None:
-        env_name, source = INTERSECTION_ID, " (the default)"
-        if policy.env_id is not None:
-            env_name, source = policy.env_id, " (recorded in the checkpoint)"
+        env_name, source = _recorded_env(policy.env_id, args.policy, INTERSECTION_ID)
     make_env = _env_factory(env_name, _parse_kwargs(args.env_kwargs))
     probe = make_env(args.seed)
     try:
@@ -315,8 +340,16 @@ def cmd_eval(args: argparse.Namespace) -> None:
         obs_std, act_std = _noise_scales(args.noise_scale, policy)
     levels = args.noise_levels or [0.0]
     scale = " x each dim's demo std" if args.noise_scale is not None else ""
-    obs_mode = args.noise_mode if args.noise_on != "actions" else None
-    act_mode = args.noise_mode if args.noise_on != "observations" else None
+    noise_on = args.noise_on
+    if isinstance(policy.action_space, gym.spaces.Discrete) and noise_on != "observations":
+        if noise_on == "actions":
+            raise UsageError(
+                f"{args.policy} acts in {policy.action_space}, whose actions take no noise: "
+                "use --noise-on observations"
+            )
+        noise_on = "observations"  # the default "both": noise on what can take it
+    obs_mode = args.noise_mode if noise_on != "actions" else None
+    act_mode = args.noise_mode if noise_on != "observations" else None
     for index, mode in enumerate(modes):
         if mode is not None:
             policy.set_inference(mode)
@@ -335,7 +368,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
         inference = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""
         print(
             ("\n" if index else "") + f"{type(policy).__name__}{inference} on {env_name} "
-            f"({args.noise_mode} noise{scale} on {NOISE_SIDES[args.noise_on]})"
+            f"({args.noise_mode} noise{scale} on {NOISE_SIDES[noise_on]})"
         )
         print(format_table(rows))
 
@@ -437,7 +470,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     train.add_argument("--out", required=True, help="checkpoint path (.safetensors)")
     train.add_argument(
-        "--env", default=INTERSECTION_ID, help=f"gives the spaces (default: {INTERSECTION_ID})"
+        "--env",
+        default=None,
+        help="the env to train for (it gives the spaces; the checkpoint records it); default: "
+        f"the env the demos were collected on, else {INTERSECTION_ID}",
     )
     train.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
     train.add_argument(
@@ -451,8 +487,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--gradient-steps",
         type=_positive_int,
         default=None,
-        help="the budget in gradient steps instead (1500 matched 6000 for BC, NoisyBC and "
-        "DeCIL on MetaWorld: benchmarks/results/budget.md)",
+        help="the budget in gradient steps instead of --n-epochs",
     )
     train.add_argument("--batch-size", type=_positive_int, default=1024)
     train.add_argument("--val-episodes", type=_nonnegative_int, default=0)

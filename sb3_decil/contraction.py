@@ -220,7 +220,7 @@ def decil_sensitivity_ratio(
     """
     if not isinstance(policy, DeCIL):
         raise TypeError(f"policy must be a DeCIL, got {type(policy).__name__}")
-    if not bool(policy.obs_normalizer.fitted):
+    if not policy.is_fitted:
         raise RuntimeError("the DeCIL is not trained yet: call learn_from_demos first")
     if isinstance(data, Demos):
         states, next_states = data.observations, data.next_observations

@@ -1,5 +1,6 @@
 """Exceptions raised by sb3_decil (the input errors subclass ``ValueError``, so callers can
-catch them broadly) and :func:`is_int`, the check behind the count and seed errors."""
+catch them broadly), :func:`is_int`, the check behind the count and seed errors, and
+:func:`short_repr`, how error messages quote a value."""
 
 from __future__ import annotations
 
@@ -11,6 +12,31 @@ def is_int(value: Any) -> bool:
     """Whether ``value`` is an integer (Python or NumPy), not a bool: the test behind every
     count and seed argument's error."""
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def short_repr(value: Any, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters (``...`` marks a cut), so an error message
+    quoting a value read from a file stays one short line."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+MAX_ENV_ID_LENGTH = 200
+
+
+def env_id_problem(env_id: Any) -> str | None:
+    """Why ``env_id`` cannot be an env id recorded in a file (demos, checkpoints), or None when
+    it can: a non-empty string of at most :data:`MAX_ENV_ID_LENGTH` characters without ``:``
+    (``gymnasium.make("module:Id")`` imports ``module``, which an id read from a file must
+    never make it do)."""
+    if not isinstance(env_id, str) or not 0 < len(env_id) <= MAX_ENV_ID_LENGTH:
+        return f"an env id must be a string of 1 to {MAX_ENV_ID_LENGTH} characters, got {short_repr(env_id)}"
+    if ":" in env_id:
+        return (
+            f"{short_repr(env_id)} is in gymnasium's module:Id form, which imports a module: "
+            "record the registered id alone (the part after ':')"
+        )
+    return None
 
 
 class DemosError(ValueError):

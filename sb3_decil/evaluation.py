@@ -14,8 +14,10 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from tqdm.auto import tqdm
 
-from sb3_decil.checkpoint import check_spaces_match
+from sb3_decil.data.rollout import seed_expert
 from sb3_decil.errors import is_int
+from sb3_decil.spaces import check_spaces_match, warn_if_vec_normalize
+from sb3_decil.wrappers import ActionNoise, ObservationNoise, check_noise_level
 
 
 @dataclass(frozen=True)
@@ -52,8 +54,7 @@ def _seed_run(policy: Any, venv: VecEnv, seed: int) -> None:
     """Check the spaces, then seed ``venv`` (sub-env ``i`` with ``seed + i``) and a policy that
     has a ``seed`` method (a stochastic expert) with ``seed``."""
     _check_policy_spaces(policy, venv)
-    if hasattr(policy, "seed") and callable(policy.seed):
-        policy.seed(seed)
+    seed_expert(policy, seed)
     venv.seed(seed)
 
 
@@ -64,7 +65,7 @@ def make_vec_env(make_env: Callable[[], gym.Env], n_envs: int) -> DummyVecEnv:
 
 def evaluate(
     policy: Any,
-    make_env: Callable[[], gym.Env] | str,
+    make_env: Callable[[], gym.Env] | str | VecEnv,
     n_episodes: int = 100,
     seed: int = 0,
     n_envs: int = 10,
@@ -73,12 +74,18 @@ def evaluate(
 ) -> EvalResult:
     """Mean return of ``policy`` over ``n_episodes`` seeded episodes, run ``n_envs`` at a time.
 
-    ``make_env`` is a Gymnasium id or a callable returning a fresh env. Sub-env ``i`` is
-    seeded with ``seed + i``; a policy with a ``seed`` method (an expert) is seeded too.
-    Spaces are checked against the policy's when it has them.
+    ``make_env`` is a Gymnasium id, a callable returning a fresh env, or an SB3 VecEnv (used
+    as it is, ``n_envs`` aside, and left open; a warning if it normalizes observations with
+    ``VecNormalize``). Sub-env ``i`` is seeded with ``seed + i``; a policy with a ``seed``
+    method (an expert) is seeded too. Spaces are checked against the policy's when it has
+    them.
     """
     if n_episodes < 1 or n_envs < 1:
         raise ValueError(f"n_episodes and n_envs must be >= 1, got {n_episodes}, {n_envs}")
+    if isinstance(make_env, VecEnv):
+        _seed_run(policy, make_env, seed)
+        returns = run_episodes(policy, make_env, n_episodes, deterministic)["returns"]
+        return EvalResult(np.asarray(returns, dtype=np.float64))
     if isinstance(make_env, str):
         env_id, kwargs = make_env, dict(env_kwargs or {})
         make_env = lambda: gym.make(env_id, **kwargs)  # noqa: E731
@@ -143,10 +150,13 @@ def _check_noise_arguments(
     act_noise: tuple[str | None, np.ndarray | None],
 ) -> Callable[[int], gym.Env]:
     """:func:`evaluate_under_noise`'s checks; returns ``make_env`` as a ``make_env(seed)``."""
-    from sb3_decil.wrappers import check_noise_level
-
     if not callable(getattr(policy, "predict", None)):
         raise TypeError(f"policy must have a predict method, got {type(policy).__name__}")
+    if isinstance(getattr(policy, "action_space", None), gym.spaces.Discrete) and act_noise[0]:
+        raise ValueError(
+            f"the policy's actions are {policy.action_space}, class indices that take no "
+            f"noise, but act_mode is {act_noise[0]!r}: pass act_mode=None (sensor noise only)"
+        )
     make_env = seeded_env_factory(make_env)
     for name, count in (("n_episodes", n_episodes), ("n_envs", n_envs)):
         if not is_int(count):
@@ -158,7 +168,7 @@ def _check_noise_arguments(
     if len(levels) == 0:
         raise ValueError("levels is empty")
     for side, (mode, std) in (("obs", obs_noise), ("act", act_noise)):
-        if std is not None and mode != "gaussian":
+        if std is not None and mode in (None, "mix"):  # every other mode scales by std
             raise ValueError(
                 f"{side}_std scales Gaussian noise, but {side}_mode is {mode!r}, which ignores "
                 f"it: pass {side}_mode='gaussian'"
@@ -182,8 +192,6 @@ def _noisy_vec_env(
 ) -> VecEnv:
     """A VecEnv whose sub-env ``i`` is ``make_base_env(i)`` under fresh noise wrappers (none on
     the side whose mode is None)."""
-    from sb3_decil.wrappers import ActionNoise, ObservationNoise
-
     def factory(index: int) -> Callable[[], gym.Env]:
         def build() -> gym.Env:
             env = make_base_env(index)
@@ -207,8 +215,10 @@ def run_episodes(
     Sub-env ``i`` contributes ``(n_episodes + i) // n_envs`` episodes (as SB3's
     ``evaluate_policy``), so no env's short episodes are over-represented. Returns arrays of
     per-episode ``returns``, ``lengths``, ``success_any`` and ``success_final`` (NaN where the env
-    never reports ``info["success"]``, as Intersection).
+    never reports ``info["success"]``, as Intersection). A ``VecNormalize``-wrapped ``venv``
+    gets a warning (sb3_decil policies normalize their own inputs).
     """
+    warn_if_vec_normalize(venv, stacklevel=4)
     n_envs = venv.num_envs
     targets = np.array([(n_episodes + i) // n_envs for i in range(n_envs)])
     counts = np.zeros(n_envs, dtype=int)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -10,8 +12,9 @@ from torch import nn
 NORMALIZATIONS = ("standard", "paper", "none")
 PAPER_EPS = 1e-8
 NORMALIZED_LIMIT = 1e20
-"""Normalized values are clamped to this magnitude; no data or noise level of the studies comes
-within twelve orders of magnitude of it (the paper's normalization reaches ~1e8)."""
+"""Normalized values are clamped to this magnitude, far beyond real data (the paper's
+normalization, dividing by ``std + 1e-8``, maps a unit change on a dim that is constant in the
+demos to 1e8)."""
 
 
 class SkipSumMLP(nn.Module):
@@ -33,16 +36,19 @@ class SkipSumMLP(nn.Module):
             nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:], strict=True)
         )
         self.head = nn.Linear(hidden_dim, out_dim)
+        # the layers' parameter dicts, read at each call (what is swapped in there is used)
+        self._layer_parameters = [layer._parameters for layer in self.hidden]
+        self._head_parameters = self.head._parameters
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # F.linear on the layers' weights: what nn.Linear runs, without a module call per layer
-        # (~2 us each, a third of a one-observation predict's overhead)
-        total = 0.0
-        for layer in self.hidden:
-            x = torch.relu(F.linear(x, layer.weight, layer.bias))
-            total = total + x
-        head = self.head
-        return F.linear(torch.tanh(total), head.weight, head.bias)
+        # F.linear on the layers' weights: what nn.Linear runs, without a module call or a
+        # Module.__getattr__ per layer (together half of a one-observation forward's Python time)
+        total = None
+        for parameters in self._layer_parameters:
+            x = torch.relu(F.linear(x, parameters["weight"], parameters["bias"]))
+            total = x if total is None else total + x
+        head = self._head_parameters
+        return F.linear(torch.tanh(total), head["weight"], head["bias"])
 
 
 class Normalizer(nn.Module):
@@ -69,6 +75,8 @@ class Normalizer(nn.Module):
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("scale", torch.ones(dim))
         self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
+        self.is_fitted = False
+        """``fitted`` as a Python bool (kept in step by ``fit`` and ``load_state_dict``)."""
 
     def fit(self, data: np.ndarray) -> None:
         """Set mean and scale from ``data`` of shape (N, dim) (population std, ddof=0)."""
@@ -83,6 +91,12 @@ class Normalizer(nn.Module):
         self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
         self.scale.copy_(torch.as_tensor(scale, dtype=torch.float32))
         self.fitted.fill_(True)
+        self.is_fitted = True
+
+    def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: Any) -> None:
+        super()._load_from_state_dict(state_dict, prefix, *args)
+        if self.fitted.device.type != "meta":
+            self.is_fitted = bool(self.fitted)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Raw units -> normalized units, clamped to +-:data:`NORMALIZED_LIMIT` (an input near
@@ -96,90 +110,3 @@ class Normalizer(nn.Module):
 
     def extra_repr(self) -> str:
         return f"dim={self.mean.numel()}, mode={self.mode!r}, std_floor={self.std_floor}"
-
-
-SMALL_GEMM = 8192
-"""Below this many multiply-adds per model (rows x in x out), or with one output, torch's CPU
-``addmm`` (``nn.Linear``) leaves the BLAS gemm that ``baddbmm`` runs, measured up to 384 with
-torch 2.13 on an Intel CPU; :class:`BatchedSkipSumMLP` then runs ``F.linear`` per model to stay
-bit-identical there (other CPUs' kernels may differ in the last bits)."""
-
-
-class BatchedSkipSumMLP(nn.Module):
-    """``n_models`` independent :class:`SkipSumMLP` of one shape as one module: stacked weights
-    and batched matmuls (``torch.baddbmm``), so K small runs cost one kernel per layer.
-
-    Shapes: input (K, B, in_dim) -> output (K, B, out_dim); model k sees only ``x[k]``.
-    Parameters ``weight_i`` (K, out, in) and ``bias_i`` (K, 1, out), i over the hidden layers
-    and then the head. On CPU each model's output and gradients equal its ``SkipSumMLP``'s bit
-    for bit (``baddbmm`` runs the same GEMM per model as ``nn.Linear``'s ``addmm``; layers below
-    :data:`SMALL_GEMM` run ``F.linear`` per model).
-    """
-
-    def __init__(
-        self, n_models: int, in_dim: int, out_dim: int, hidden_dim: int = 256, n_layers: int = 4
-    ) -> None:
-        super().__init__()
-        if n_models < 1 or n_layers < 1 or hidden_dim < 1:
-            raise ValueError(
-                f"need n_models, n_layers, hidden_dim >= 1, got {n_models}, {n_layers}, "
-                f"{hidden_dim}"
-            )
-        widths = [in_dim] + [hidden_dim] * n_layers + [out_dim]
-        self.n_models, self.n_layers = n_models, n_layers
-        for i, (a, b) in enumerate(zip(widths[:-1], widths[1:], strict=True)):
-            self.register_parameter(f"weight_{i}", nn.Parameter(torch.empty(n_models, b, a)))
-            self.register_parameter(f"bias_{i}", nn.Parameter(torch.zeros(n_models, 1, b)))
-
-    def _layer(self, i: int, x: torch.Tensor) -> torch.Tensor:
-        weight, bias = getattr(self, f"weight_{i}"), getattr(self, f"bias_{i}")
-        out_dim, in_dim = weight.shape[1:]
-        if out_dim == 1 or x.shape[1] * in_dim * out_dim <= SMALL_GEMM:
-            # addmm takes other kernels (gemv, a small-size gemm) here: run it per model
-            return torch.stack(
-                [F.linear(x[k], weight[k], bias[k, 0]) for k in range(self.n_models)]
-            )
-        return torch.baddbmm(bias, x, weight.transpose(1, 2))
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        total = 0.0
-        for i in range(self.n_layers):
-            x = torch.relu(self._layer(i, x))
-            total = total + x
-        return self._layer(self.n_layers, torch.tanh(total))
-
-    def _linears(self, mlp: SkipSumMLP) -> list[nn.Linear]:
-        linears = [*mlp.hidden, mlp.head]
-        if len(linears) != self.n_layers + 1:
-            raise ValueError(f"expected {self.n_layers} hidden layers, got {len(mlp.hidden)}")
-        return linears
-
-    @torch.no_grad()
-    def load_model(self, k: int, mlp: SkipSumMLP) -> None:
-        """Copy ``mlp``'s weights into model ``k`` (shapes must match)."""
-        for i, linear in enumerate(self._linears(mlp)):
-            getattr(self, f"weight_{i}")[k].copy_(linear.weight)
-            getattr(self, f"bias_{i}")[k, 0].copy_(linear.bias)
-
-    @torch.no_grad()
-    def export_model(self, k: int, mlp: SkipSumMLP) -> SkipSumMLP:
-        """Copy model ``k``'s weights into ``mlp`` (an ordinary SkipSumMLP) and return it."""
-        for i, linear in enumerate(self._linears(mlp)):
-            linear.weight.copy_(getattr(self, f"weight_{i}")[k])
-            linear.bias.copy_(getattr(self, f"bias_{i}")[k, 0])
-        return mlp
-
-    @classmethod
-    def stack(cls, mlps: list[SkipSumMLP]) -> BatchedSkipSumMLP:
-        """The K ``mlps`` (same shape) as one batched module, weights copied, on their device."""
-        first = mlps[0]
-        batched = cls(
-            len(mlps),
-            first.hidden[0].in_features,
-            first.head.out_features,
-            first.hidden[0].out_features,
-            len(first.hidden),
-        ).to(first.head.weight.device)
-        for k, mlp in enumerate(mlps):
-            batched.load_model(k, mlp)
-        return batched

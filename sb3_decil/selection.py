@@ -1,8 +1,7 @@
 """Choose between policy configurations from the demos alone, by held-out action error.
 
 No rollouts: each candidate is trained on all but ``val_episodes`` demo episodes and scored on
-the held-out ones. The robustness study uses it to choose DeCIL's context noise per task
-(``benchmarks/results/context_noise_selection.md``).
+the held-out ones, e.g. to choose DeCIL's ``context_noise_std`` for a task.
 """
 
 from __future__ import annotations
@@ -34,8 +33,11 @@ def heldout_action_error(policy: Any, demos: Demos, action_scale: np.ndarray) ->
     scale, 1 is as far off as always predicting their mean. Every observation is scored on its
     own, without a recurrent state: a DeCIL filter mode is scored as its one-step policy, so
     this cannot tell run-time modes of one training apart. Predictions are clipped to the
-    action space, the demo actions are not."""
+    action space, the demo actions are not. For discrete actions it is the share of
+    observations whose predicted action differs from the demo's (``action_scale`` unused)."""
     actions, _ = policy.predict(demos.observations.astype(np.float32), deterministic=True)
+    if demos.discrete_actions:
+        return float(np.mean(actions != demos.actions))
     return float((((actions - demos.actions) / action_scale) ** 2).mean())
 
 
@@ -50,7 +52,7 @@ def select_by_heldout_error(
     """Train ``candidates[name]()`` (an untrained policy) on ``demos`` (Demos or imitation
     data) less ``val_episodes`` held-out episodes and choose the one with the lowest
     :func:`heldout_action_error` on those, scaled by each action dim's std over the training
-    episodes (1 where that std is 0). A non-finite error never wins; a tie goes to the first
+    episodes (1 where that std is 0; discrete actions: the share of wrong actions). A non-finite error never wins; a tie goes to the first
     candidate. ``seed`` draws the held-out episodes (None: the last ones, :meth:`Demos.split`);
     each candidate's own ``seed`` sets its training. With ``refit`` (default) a fresh build of
     the chosen one is trained on all of ``demos`` and returned as ``Selection.policy``.

@@ -254,7 +254,7 @@ def train(
             give ``n_epochs`` or ``gradient_steps``, not both.
         batch_size: rows per gradient step (capped at the data size).
         seed: seeds the one generator of batch order and noise; K seeds (a batched model of
-            K runs, :mod:`sb3_decil.batched`) give K generators, (K, b) batch rows and a list
+            K runs, :func:`sb3_decil.trainer.learn_many`) give K generators, (K, b) batch rows and a list
             of K generators passed to ``loss_fn``; its parts other than ``"loss"`` (the scalar
             minimized) may then be (K,), logged as lists.
         progress_bar: a tqdm bar over epochs.
@@ -280,7 +280,7 @@ def train(
         n_epochs = default_epochs(n, batch_size) if n_epochs is None else int(n_epochs)
         total_steps = n_epochs * steps_per_epoch
     hooks = as_hooks(callback)
-    device = train_data.obs.device
+    device = train_data.device
     val_interval = max(1, n_epochs // MAX_VALIDATIONS)
     generator = _generators(seed, device)
     log: list[dict[str, float]] = []

@@ -6,19 +6,31 @@ Two wrappers reproduce the DeCIL paper's noise protocol (CCIL ``evaluate_on_envi
   ``reset`` and ``step``); the simulator state is untouched, so the noise is not cumulative.
 * :class:`ActionNoise` perturbs the action before it reaches the wrapped env.
 
-Both support two modes (``n`` is ``level``):
+Both support four modes (``n`` is ``level``; ``std`` a per-dim scale of the space's shape in
+its raw units, default ones, used by every mode but ``"mix"``):
 
 * ``"mix"`` (the paper's protocol): ``x <- (1 - n) * x + n * s`` where ``s`` is a sample of the
   wrapper's Box space drawn like ``gymnasium.spaces.Box.sample``: uniform on dims bounded on both
   sides, ``N(0, 1)`` on unbounded dims, ``low + Exp(1)`` on dims bounded below only and
   ``high - Exp(1)`` on dims bounded above only. Requires ``0 <= n <= 1``.
-* ``"gaussian"``: ``x <- x + n * std * N(0, I)`` in the space's raw units, ``std`` a per-dim scale
-  of the space's shape (default ones). Requires ``n >= 0``.
+* ``"gaussian"``: ``x <- x + n * std * N(0, I)``, i.i.d. over steps. Requires ``n >= 0``.
+* ``"ou"`` (a drifting sensor): ``x_t <- x_t + n * std * z_t`` where each dim of ``z`` is an
+  Ornstein-Uhlenbeck process sampled once per step, ``z_t = rho * z_{t-1} + sqrt(1 - rho**2) *
+  N(0, 1)`` with ``rho = exp(-1 / time_constant)`` (``time_constant`` in steps, default
+  :data:`DEFAULT_TIME_CONSTANT`), started at ``z_0 ~ N(0, 1)`` after every ``reset``: a
+  stationary std of ``n * std`` per dim, as the Gaussian mode's, and a lag-k autocorrelation of
+  ``rho**k``. Requires ``n >= 0``.
+* ``"outliers"`` (a spiking sensor): each dim of each reading is, independently with
+  probability ``outlier_rate`` (default :data:`DEFAULT_OUTLIER_RATE`), off by
+  ``+-outlier_scale * n * std`` (default scale :data:`DEFAULT_OUTLIER_SCALE`, either sign with
+  probability 1/2), and exact otherwise: a mean squared error per dim of ``outlier_rate *
+  outlier_scale**2 * (n * std)**2``. Requires ``n >= 0``.
 
 Samples come from the wrapper's own ``np.random.Generator`` (never the space's or the env's), so
 the env's randomness is unchanged. ``reset(seed=s)`` re-creates that generator from ``s`` (mixed
 with a per-class constant, so observation and action streams differ) and passes ``s`` on to the
-wrapped env; ``reset()`` without a seed keeps the stream running. ``level == 0`` is the exact
+wrapped env; ``reset()`` without a seed keeps the stream running. Every ``reset`` restarts the
+``"ou"`` process (the other modes keep no state between readings). ``level == 0`` is the exact
 identity and draws nothing. Outputs have the space's dtype. Spaces and ``info`` are passed through.
 """
 
@@ -31,10 +43,28 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["NOISE_MODES", "ActionNoise", "ObservationNoise", "check_noise_level", "sample_box"]
+__all__ = [
+    "DEFAULT_OUTLIER_RATE",
+    "DEFAULT_OUTLIER_SCALE",
+    "DEFAULT_TIME_CONSTANT",
+    "NOISE_MODES",
+    "SCALED_NOISE_MODES",
+    "ActionNoise",
+    "ObservationNoise",
+    "check_noise_level",
+    "sample_box",
+]
 
 #: The noise modes accepted by :class:`ObservationNoise` and :class:`ActionNoise`.
-NOISE_MODES = ("mix", "gaussian")
+NOISE_MODES = ("mix", "gaussian", "ou", "outliers")
+#: The modes that ``std`` scales (all but ``"mix"``).
+SCALED_NOISE_MODES = ("gaussian", "ou", "outliers")
+#: Time constant of mode ``"ou"``, in steps: the noise's autocorrelation decays as exp(-lag / 10).
+DEFAULT_TIME_CONSTANT = 10.0
+#: Share of readings (per dim) that mode ``"outliers"`` corrupts.
+DEFAULT_OUTLIER_RATE = 0.03
+#: Error of a corrupted reading in mode ``"outliers"``, in units of ``level * std``.
+DEFAULT_OUTLIER_SCALE = 6.0
 
 
 def check_noise_level(level: Any, mode: Any, owner: str) -> float:
@@ -86,6 +116,36 @@ def sample_box(space: spaces.Box, rng: np.random.Generator) -> np.ndarray:
     return sample
 
 
+def _mode_setting(
+    owner: str,
+    name: str,
+    value: Any,
+    default: float,
+    mode: str,
+    wanted: str,
+    high: float | None = None,
+) -> float | None:
+    """A setting of mode ``wanted`` only: ``value`` checked as a finite number > 0 (<= ``high``)
+    or ``default`` when None, in mode ``wanted``; None in another mode, where a value given is
+    a ValueError naming ``name``."""
+    if mode != wanted:
+        if value is not None:
+            raise ValueError(f"{owner}: {name} sets mode {wanted!r} only; mode {mode!r} ignores it")
+        return None
+    if value is None:
+        return default
+    if isinstance(value, bool | np.bool_ | str | bytes):
+        raise ValueError(f"{owner}: {name} must be a number, got {value!r}")
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}: {name} must be a number, got {value!r}") from None
+    if not math.isfinite(number) or number <= 0.0 or (high is not None and number > high):
+        bound = "" if high is None else f" and <= {high:g}"
+        raise ValueError(f"{owner}: {name} must be a finite number > 0{bound}, got {value!r}")
+    return number
+
+
 class _NoiseWrapper(gym.Wrapper):
     """Shared machinery of :class:`ObservationNoise` and :class:`ActionNoise`."""
 
@@ -100,6 +160,10 @@ class _NoiseWrapper(gym.Wrapper):
         level: float,
         mode: str = "mix",
         std: np.ndarray | None = None,
+        *,
+        time_constant: float | None = None,
+        outlier_rate: float | None = None,
+        outlier_scale: float | None = None,
     ) -> None:
         super().__init__(env)
         space = self._noise_space()
@@ -115,8 +179,20 @@ class _NoiseWrapper(gym.Wrapper):
                 f"{self._WHAT} space dtype {space.dtype}"
             )
         level_f = check_noise_level(level, mode, name)
-        if std is not None and mode != "gaussian":
-            raise ValueError(f"{name}: std scales mode 'gaussian' only; mode {mode!r} ignores it")
+        if std is not None and mode not in SCALED_NOISE_MODES:
+            raise ValueError(
+                f"{name}: std scales modes {', '.join(map(repr, SCALED_NOISE_MODES))} only; "
+                f"mode {mode!r} ignores it"
+            )
+        self._time_constant = _mode_setting(
+            name, "time_constant", time_constant, DEFAULT_TIME_CONSTANT, mode, "ou"
+        )
+        self._outlier_rate = _mode_setting(
+            name, "outlier_rate", outlier_rate, DEFAULT_OUTLIER_RATE, mode, "outliers", high=1.0
+        )
+        self._outlier_scale = _mode_setting(
+            name, "outlier_scale", outlier_scale, DEFAULT_OUTLIER_SCALE, mode, "outliers"
+        )
 
         std_arr: np.ndarray | None = None
         if std is not None:
@@ -135,6 +211,7 @@ class _NoiseWrapper(gym.Wrapper):
         self._mode = mode
         self._std = std_arr
         self._rng = np.random.default_rng()
+        self._drift: np.ndarray | None = None  # mode "ou": z_t, None until the episode's first
 
     # -- to be provided by subclasses -------------------------------------------------------------
     def _noise_space(self) -> gym.Space:
@@ -143,18 +220,33 @@ class _NoiseWrapper(gym.Wrapper):
     # -- public read-only attributes --------------------------------------------------------------
     @property
     def level(self) -> float:
-        """The noise level ``n`` (a fraction in mix mode, a std multiplier in gaussian mode)."""
+        """The noise level ``n`` (a fraction in mix mode, a std multiplier in the others)."""
         return self._level
 
     @property
     def mode(self) -> str:
-        """``"mix"`` or ``"gaussian"``."""
+        """One of :data:`NOISE_MODES`."""
         return self._mode
 
     @property
     def std(self) -> np.ndarray | None:
-        """Per-dim scale for gaussian mode (shape of the space, raw units), or None for ones."""
+        """Per-dim scale of the modes but mix (shape of the space, raw units), or None for ones."""
         return self._std
+
+    @property
+    def time_constant(self) -> float | None:
+        """Mode ``"ou"``: the drift's time constant in steps (None in the other modes)."""
+        return self._time_constant
+
+    @property
+    def outlier_rate(self) -> float | None:
+        """Mode ``"outliers"``: the probability that a reading's dim is corrupted (else None)."""
+        return self._outlier_rate
+
+    @property
+    def outlier_scale(self) -> float | None:
+        """Mode ``"outliers"``: a corrupted dim's error in units of ``level * std`` (else None)."""
+        return self._outlier_scale
 
     @property
     def noise_rng(self) -> np.random.Generator:
@@ -183,7 +275,12 @@ class _NoiseWrapper(gym.Wrapper):
         if self._mode == "mix":
             out = (1.0 - n) * arr + n * sample_box(space, self._rng)
         else:
-            noise = self._rng.standard_normal(size=space.shape)
+            if self._mode == "gaussian":
+                noise = self._rng.standard_normal(size=space.shape)
+            elif self._mode == "ou":
+                noise = self._next_drift()
+            else:
+                noise = self._outlier_errors()
             if self._std is not None:
                 noise = self._std * noise
             out = arr + n * noise
@@ -191,11 +288,30 @@ class _NoiseWrapper(gym.Wrapper):
         limit = np.finfo(space.dtype).max
         return np.clip(out, -limit, limit).astype(space.dtype, copy=False)
 
+    def _next_drift(self) -> np.ndarray:
+        """Mode ``"ou"``: the unit process z_t of this reading (float64, the space's shape)."""
+        shock = self._rng.standard_normal(size=self._space.shape)
+        if self._drift is None:  # the episode's first reading: the stationary N(0, 1)
+            self._drift = shock
+        else:
+            rho = math.exp(-1.0 / self._time_constant)
+            self._drift = rho * self._drift + math.sqrt(1.0 - rho * rho) * shock
+        return self._drift
+
+    def _outlier_errors(self) -> np.ndarray:
+        """Mode ``"outliers"``: +-outlier_scale on the dims hit (probability outlier_rate each,
+        either sign alike), 0 elsewhere (float64, the space's shape)."""
+        u = self._rng.random(size=self._space.shape)
+        rate = self._outlier_rate
+        sign = np.where(u < 0.5 * rate, 1.0, -1.0)
+        return np.where(u < rate, sign * self._outlier_scale, 0.0)
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         if seed is not None:
             self._seed_noise(seed)
+        self._drift = None  # an episode's noise process starts afresh
         return self.env.reset(seed=seed, options=options)
 
     def __repr__(self) -> str:
@@ -211,11 +327,18 @@ class ObservationNoise(_NoiseWrapper):
 
     Args:
         env: the env to wrap; its ``observation_space`` must be a float ``Box``.
-        level: noise level ``n``: in ``[0, 1]`` for ``"mix"``, ``>= 0`` for ``"gaussian"``.
-        mode: ``"mix"`` (``(1 - n) * obs + n * observation_space sample``) or ``"gaussian"``
-            (``obs + n * std * N(0, I)``).
-        std: per-dim scale of shape ``observation_space.shape`` in raw observation units, used in
-            gaussian mode (default ones); a ValueError in mix mode.
+        level: noise level ``n``: in ``[0, 1]`` for ``"mix"``, ``>= 0`` for the other modes.
+        mode: ``"mix"`` (``(1 - n) * obs + n * observation_space sample``), ``"gaussian"``
+            (``obs + n * std * N(0, I)``), ``"ou"`` (drift) or ``"outliers"`` (spikes); see
+            :mod:`sb3_decil.wrappers`.
+        std: per-dim scale of shape ``observation_space.shape`` in raw observation units, used by
+            every mode but mix (default ones); a ValueError in mix mode.
+        time_constant: mode ``"ou"``: the drift's time constant in steps, > 0 (default
+            :data:`DEFAULT_TIME_CONSTANT`); a ValueError in another mode.
+        outlier_rate: mode ``"outliers"``: the probability that a dim of a reading is corrupted,
+            in (0, 1] (default :data:`DEFAULT_OUTLIER_RATE`); a ValueError in another mode.
+        outlier_scale: mode ``"outliers"``: a corrupted dim's error in units of ``n * std``, > 0
+            (default :data:`DEFAULT_OUTLIER_SCALE`); a ValueError in another mode.
     """
 
     _SEED_SALT = 0x6F6273  # "obs"
@@ -243,11 +366,13 @@ class ActionNoise(_NoiseWrapper):
 
     Args:
         env: the env to wrap; its ``action_space`` must be a float ``Box``.
-        level: noise level ``n``: in ``[0, 1]`` for ``"mix"``, ``>= 0`` for ``"gaussian"``.
-        mode: ``"mix"`` (``(1 - n) * action + n * action_space sample``) or ``"gaussian"``
-            (``action + n * std * N(0, I)``).
-        std: per-dim scale of shape ``action_space.shape`` in raw action units, used in gaussian
-            mode (default ones); a ValueError in mix mode.
+        level: noise level ``n``: in ``[0, 1]`` for ``"mix"``, ``>= 0`` for the other modes.
+        mode: ``"mix"`` (``(1 - n) * action + n * action_space sample``), ``"gaussian"``
+            (``action + n * std * N(0, I)``), ``"ou"`` or ``"outliers"``: see
+            :class:`ObservationNoise` and :mod:`sb3_decil.wrappers`.
+        std: per-dim scale of shape ``action_space.shape`` in raw action units, used by every
+            mode but mix (default ones); a ValueError in mix mode.
+        time_constant, outlier_rate, outlier_scale: as for :class:`ObservationNoise`.
     """
 
     _SEED_SALT = 0x616374  # "act"

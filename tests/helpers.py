@@ -12,7 +12,16 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from sb3_decil import BC, DeCIL, DiffusionPolicy, ImitationPolicy, JointBC, NoisyBC, StableBC
+from sb3_decil import (
+    BC,
+    DeCIL,
+    DiffusionPolicy,
+    ImitationPolicy,
+    JointBC,
+    NoisyBC,
+    RecurrentBC,
+    StableBC,
+)
 from sb3_decil.algorithms import DART, MOReL
 from sb3_decil.data import TransitionBatch
 
@@ -41,6 +50,8 @@ POLICY_FACTORIES: dict[str, Callable[..., ImitationPolicy]] = {
         obs_space, act_space, **kw
     ),
     "NoisyBC": lambda obs_space, act_space, **kw: NoisyBC(obs_space, act_space, **kw),
+    # recurrent through predict's state (its window of observations)
+    "RecurrentBC": lambda obs_space, act_space, **kw: RecurrentBC(obs_space, act_space, **kw),
     "JointBC": lambda obs_space, act_space, **kw: JointBC(obs_space, act_space, **kw),
     "StableBC": lambda obs_space, act_space, **kw: StableBC(
         obs_space, act_space, controlled_dims=[0, 1], **kw
@@ -55,8 +66,12 @@ POLICY_FACTORIES: dict[str, Callable[..., ImitationPolicy]] = {
     "MOReL": lambda obs_space, act_space, **kw: MOReL(obs_space, act_space, rl_steps=2048, **kw),
 }
 """Every policy the shared harness runs; later methods add themselves here."""
-RECURRENT_POLICIES = ("DeCIL-adaptive",)
+RECURRENT_POLICIES = ("DeCIL-adaptive", "RecurrentBC")
 """Those of POLICY_FACTORIES whose ``predict`` returns a state to pass back."""
+
+DISCRETE_POLICIES = ("BC", "DeCIL", "DeCIL-adaptive", "NoisyBC")
+"""Those of POLICY_FACTORIES that take Discrete action spaces (tests/policies/test_discrete.py
+runs them on CartPole)."""
 
 SUPERVISED_POLICIES = (
     "BC",

@@ -1,5 +1,5 @@
-"""SB3's own callbacks during ``learn_from_demos`` (sb3_decil.callbacks), and the README's
-"Using SB3 callbacks" section."""
+"""SB3's own callbacks during ``learn_from_demos`` (sb3_decil.callbacks), and the docs'
+callbacks example (docs/guide/training.md)."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from sb3_decil.callbacks import DemoLearner, NoTrainingEnv, checkpoint_path
 from sb3_decil.envs import INTERSECTION_ID
 from tests.helpers import TINY
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+TRAINING_PAGE = Path(__file__).resolve().parents[1] / "docs" / "guide" / "training.md"
 
 
 class StepRecorder(BaseCallback):
@@ -221,8 +221,8 @@ def test_the_learner_seen_by_callbacks():
 
 
 @pytest.mark.slow
-def test_readme_sb3_callbacks_section_runs(tmp_path, monkeypatch):
-    text = README.read_text().split("## Using SB3 callbacks", 1)[1]
+def test_the_docs_callbacks_example_runs(tmp_path, monkeypatch):
+    text = TRAINING_PAGE.read_text().split("## Callbacks and progress", 1)[1]
     code = re.search(r"```python\n(.*?)```", text, flags=re.S).group(1)
     monkeypatch.chdir(tmp_path)
     namespace: dict = {"__name__": "__readme__"}

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 
 import gymnasium
 import numpy as np
@@ -22,17 +21,18 @@ from sb3_decil import (
     SpaceMismatchError,
     __version__,
     checkpoint,
+    files,
     load_policy,
 )
 from sb3_decil.checkpoint import (
+    CHECKSUM_KEY,
     FORMAT_VERSION,
     METADATA_KEY,
-    atomic_write,
+    metadata_checksum,
     read_checkpoint,
-    space_from_json,
-    space_to_json,
     tensor_checksum,
 )
+from sb3_decil.spaces import space_from_json, spaces_equal
 
 OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)
 ACT_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -66,54 +66,6 @@ def header_of(path) -> dict:
         return json.loads(handle.metadata()[METADATA_KEY])
 
 
-# ---------------------------------------------------------------------- atomic_write
-def test_atomic_write_writes_and_replaces(tmp_path):
-    path = tmp_path / "sub" / "file.bin"  # the folder is created
-    atomic_write(path, lambda handle: handle.write(b"first"))
-    assert path.read_bytes() == b"first"
-    atomic_write(path, lambda handle: handle.write(b"second"))
-    assert path.read_bytes() == b"second"
-    assert os.listdir(path.parent) == ["file.bin"]
-
-
-@pytest.mark.parametrize("exception", [RuntimeError, KeyboardInterrupt])
-def test_atomic_write_failure_keeps_previous_content(tmp_path, exception):
-    path = tmp_path / "file.bin"
-    path.write_bytes(b"previous content")
-
-    def write(handle):
-        handle.write(b"half of the new cont")
-        raise exception("crash while writing")
-
-    with pytest.raises(exception, match="crash while writing"):
-        atomic_write(path, write)
-    assert path.read_bytes() == b"previous content"
-    assert os.listdir(tmp_path) == ["file.bin"]  # no temp file left behind
-
-
-def test_atomic_write_failure_without_previous_file_leaves_nothing(tmp_path):
-    def write(handle):
-        handle.write(b"partial")
-        raise OSError("disk full")
-
-    with pytest.raises(OSError, match="disk full"):
-        atomic_write(tmp_path / "file.bin", write)
-    assert os.listdir(tmp_path) == []
-
-
-@pytest.mark.skipif(sys.platform == "win32", reason="POSIX permissions")
-def test_atomic_write_file_mode_follows_umask(tmp_path):
-    old_umask = os.umask(0o022)
-    try:
-        atomic_write(tmp_path / "file.bin", lambda handle: handle.write(b"x"))
-        with open(tmp_path / "plain.bin", "wb") as handle:
-            handle.write(b"x")
-    finally:
-        os.umask(old_umask)
-    mode = (tmp_path / "file.bin").stat().st_mode & 0o777
-    assert mode == (tmp_path / "plain.bin").stat().st_mode & 0o777 == 0o644
-
-
 # ---------------------------------------------------------------------- crash during a policy save
 def _fail_serialization(monkeypatch):
     def boom(*args, **kwargs):
@@ -127,7 +79,7 @@ def _fail_after_partial_write(monkeypatch):
     def boom(fd):
         raise RuntimeError("simulated crash before the rename")
 
-    monkeypatch.setattr(checkpoint.os, "fsync", boom)
+    monkeypatch.setattr(files.os, "fsync", boom)
 
 
 @pytest.mark.parametrize("crash", [_fail_serialization, _fail_after_partial_write])
@@ -219,14 +171,17 @@ def test_safetensors_without_our_metadata(tmp_path, reader):
         reader(path)
 
 
-def rewrite_header(source, target, **changes) -> None:
-    """Copy a checkpoint with its sb3_decil metadata changed (None deletes a key)."""
+def rewrite_header(source, target, reseal=True, **changes) -> None:
+    """Copy a checkpoint with its sb3_decil metadata changed (None deletes a key); its metadata
+    checksum recomputed (``reseal``), so that only the intended defect remains."""
     tensors, header = read_checkpoint(source)
     for key, value in changes.items():
         if value is None:
             header.pop(key)
         else:
             header[key] = value
+    if reseal and CHECKSUM_KEY not in changes:
+        header[CHECKSUM_KEY] = metadata_checksum(header)
     save_file(tensors, str(target), metadata={METADATA_KEY: json.dumps(header)})
 
 
@@ -243,6 +198,47 @@ def test_unsupported_format_version(tmp_path, saved_bc, reader):
     rewrite_header(saved_bc, path, format_version=None)
     with pytest.raises(CheckpointError, match="format version None"):
         reader(path)
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({CHECKSUM_KEY: None}, "no 'sha256' checksum"),
+        ({"tensor_sha256": None}, "no 'tensor_sha256' checksum"),
+        ({"action_space": "SEE BELOW"}, "metadata does not match its checksum"),
+        ({"kwargs": "SEE BELOW"}, "metadata does not match its checksum"),
+        ({"format_version": 1}, "a format-1 file cannot carry a metadata checksum"),
+    ],
+    ids=["checksum deleted", "tensor checksum deleted", "bounds changed", "settings changed",
+         "downgraded to format 1"],
+)  # fmt: skip
+def test_integrity_cannot_be_switched_off_or_bypassed(tmp_path, saved_bc, changes, message):
+    # the metadata checksum covers everything in the metadata, bounds and settings included;
+    # deleting a checksum or claiming the older format does not turn the checks off
+    _, header = read_checkpoint(saved_bc)
+    if "action_space" in changes:
+        changes = {"action_space": {**header["action_space"], "high": [1e30] * 2}}
+    if "kwargs" in changes:
+        changes = {"kwargs": {**header["kwargs"], "hidden_dim": 9}}
+    rewrite_header(saved_bc, tmp_path / "tampered.safetensors", reseal=False, **changes)
+    for reader in (read_checkpoint, load_policy):
+        with pytest.raises(CheckpointError, match=message):
+            reader(tmp_path / "tampered.safetensors")
+
+
+def test_a_format_1_file_still_loads_with_its_tensor_checksum(tmp_path, saved_bc):
+    tensors, header = read_checkpoint(saved_bc)
+    header = {key: value for key, value in header.items() if key != CHECKSUM_KEY}
+    header["format_version"] = 1
+    save_file(tensors, str(tmp_path / "v1.safetensors"), metadata={METADATA_KEY: json.dumps(header)})
+    obs = np.zeros((2, 3), np.float32)
+    np.testing.assert_array_equal(
+        load_policy(tmp_path / "v1.safetensors").predict(obs)[0], load_policy(saved_bc).predict(obs)[0]
+    )
+    tensors["actor.head.bias"] = tensors["actor.head.bias"] + 1
+    save_file(tensors, str(tmp_path / "v1.safetensors"), metadata={METADATA_KEY: json.dumps(header)})
+    with pytest.raises(CheckpointError, match="tensors do not match their checksum"):
+        load_policy(tmp_path / "v1.safetensors")
 
 
 @pytest.mark.parametrize(
@@ -331,47 +327,6 @@ def test_load_with_env_of_other_spaces(saved_bc, env, message):
         load_policy(saved_bc, env=env)
 
 
-@pytest.mark.parametrize(
-    "space",
-    [
-        spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32),
-        spaces.Box(
-            low=np.array([-1.0, -np.inf, 0.0]), high=np.array([np.inf, 2.5, 1e-3]), dtype=np.float64
-        ),
-        spaces.Box(-1.0, 1.0, shape=(2, 2), dtype=np.float32),
-    ],
-    ids=["infinite", "mixed_float64", "2d"],
-)
-def test_space_json_round_trip(space):
-    description = space_to_json(space)
-    text = json.dumps(description)  # as stored in the checkpoint metadata
-    restored = space_from_json(json.loads(text))
-    assert isinstance(restored, spaces.Box)
-    assert restored.shape == space.shape
-    assert restored.dtype == space.dtype
-    np.testing.assert_array_equal(restored.low, space.low)
-    np.testing.assert_array_equal(restored.high, space.high)
-    assert checkpoint.spaces_equal(restored, space)
-    # Infinite bounds are stored as floats (JSON Infinity), not clipped to a finite value.
-    np.testing.assert_array_equal(np.isinf(description["low"]), np.isinf(space.low).reshape(-1))
-    np.testing.assert_array_equal(np.isinf(description["high"]), np.isinf(space.high).reshape(-1))
-
-
-def test_space_json_errors():
-    with pytest.raises(SpaceMismatchError, match="only Box spaces"):
-        space_to_json(spaces.Discrete(3))
-    with pytest.raises(CheckpointError, match="unsupported space description 'Discrete'"):
-        space_from_json({"type": "Discrete", "n": 3})
-
-
-def test_spaces_equal_ignores_float_width_only():
-    a = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
-    assert checkpoint.spaces_equal(a, spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float64))
-    assert not checkpoint.spaces_equal(a, spaces.Box(-1.0, 2.0, shape=(2,), dtype=np.float32))
-    assert not checkpoint.spaces_equal(a, spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32))
-    assert not checkpoint.spaces_equal(a, spaces.Discrete(2))
-
-
 # ---------------------------------------------------------------------- file format
 def test_checkpoint_is_safetensors_not_pickle(saved_bc):
     raw = saved_bc.read_bytes()
@@ -404,7 +359,7 @@ def test_metadata_content(saved_bc):
     assert {"learning_rate", "weight_decay", "std_floor"} <= kwargs.keys()
     assert "device" not in kwargs and "observation_space" not in kwargs
     assert space_from_json(header["observation_space"]).shape == (3,)
-    assert checkpoint.spaces_equal(space_from_json(header["action_space"]), ACT_SPACE)
+    assert spaces_equal(space_from_json(header["action_space"]), ACT_SPACE)
 
 
 def test_env_id_is_saved_when_set_and_checked_on_load(tmp_path, saved_bc):
@@ -413,9 +368,10 @@ def test_env_id_is_saved_when_set_and_checked_on_load(tmp_path, saved_bc):
     policy.env_id = "Pendulum-v1"
     policy.save(tmp_path / "with_env.safetensors")
     assert load_policy(tmp_path / "with_env.safetensors").env_id == "Pendulum-v1"
-    for value in (5, "", "X" * 1000):
+    # "module:Id" is gymnasium.make's import form: an id from a file must never import code
+    for value in (5, "", "X" * 1000, "evilmod:Foo-v0", "os:system"):
         rewrite_header(saved_bc, tmp_path / "bad.safetensors", env_id=value)
-        with pytest.raises(CheckpointError, match=r"valid BC \(env id\): .not an env id"):
+        with pytest.raises(CheckpointError, match=r"valid BC \(env id\): .not a registered env id"):
             load_policy(tmp_path / "bad.safetensors")
 
 
@@ -526,6 +482,7 @@ def test_nan_is_refused_even_where_inf_is_allowed(tmp_path):
     )
     tensors["threshold"] = torch.tensor(float("nan"))
     header["tensor_sha256"] = tensor_checksum(tensors)
+    header[CHECKSUM_KEY] = metadata_checksum(header)
     save_file(
         tensors, str(tmp_path / "nan.safetensors"), metadata={METADATA_KEY: json.dumps(header)}
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 
@@ -9,9 +10,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from sb3_decil import Demos, load_policy
+from sb3_decil import BC, Demos, load_policy, make_expert
 from sb3_decil.cli import EVAL_SEED, main
-from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.envs import ENVS, INTERSECTION_ID
 from sb3_decil.evaluation import evaluate_under_noise
 
 
@@ -43,6 +44,19 @@ def test_demo_writes_checkpoints_table_and_plot(tmp_path, capsys):
     ):
         assert (out / name).stat().st_size > 0, name
     assert (out / "results.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_reports_the_cases_the_env_registration_declares(tmp_path, capsys, monkeypatch):
+    entry = dataclasses.replace(
+        ENVS[INTERSECTION_ID], evaluation_cases={"shifted start": {"start": "shifted"}}
+    )
+    monkeypatch.setitem(ENVS, INTERSECTION_ID, entry)
+    out = tmp_path / "demo"
+    argv = ["demo", "--out", str(out), "--n-demos", "2", "--episodes", "2", "--n-epochs", "1"]
+    assert main([*argv, "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "| method | shifted start |" in printed and "case 1" not in printed
+    assert (out / "results.csv").read_text().count(",shifted start,") == 3  # expert, BC, DeCIL
 
 
 def test_collect_train_eval_round_trip(tmp_path, capsys):
@@ -172,6 +186,34 @@ def test_eval_defaults_to_the_env_train_recorded(tmp_path, capsys):
     assert f"--env {INTERSECTION_ID} does not fit" in capsys.readouterr().err
 
 
+def test_eval_never_imports_a_module_named_by_a_checkpoint(tmp_path, capsys, monkeypatch):
+    # gymnasium.make("evilmod:Foo-v0") would import evilmod.py from the working directory
+    (tmp_path / "evilmod.py").write_text(
+        "import pathlib\npathlib.Path(__file__).with_name('ran').write_text('x')\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    policy = BC(*pendulum_spaces(), seed=0, hidden_dim=8, n_layers=1)
+    rows = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32)
+    policy.learn_from_demos(
+        Demos(rows, np.tanh(rows[:, :1]), rows, np.repeat(np.arange(2), 10)), gradient_steps=1
+    )
+    for env_id, message in (
+        ("evilmod:Foo-v0", "not a registered env id"),
+        ("Nope-v0", "not registered"),
+    ):
+        policy.env_id = env_id
+        policy.save(tmp_path / "p.safetensors")
+        assert main(["eval", str(tmp_path / "p.safetensors"), "--episodes", "1"]) == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "ran").exists()
+
+
+def pendulum_spaces():
+    env = gym.make("Pendulum-v1")
+    return env.observation_space, env.action_space
+
+
 def test_eval_of_a_file_that_is_not_a_checkpoint_fails_cleanly(tmp_path, capsys):
     bogus = tmp_path / "bogus.safetensors"
     bogus.write_bytes(b"not a checkpoint at all")
@@ -201,3 +243,65 @@ def test_python_dash_m_runs_the_cli():
     )
     for command in ("demo", "collect", "train", "eval"):
         assert command in result.stdout
+
+
+def test_cartpole_goes_from_collect_to_eval_without_repeating_the_env(tmp_path, capsys):
+    demos, policy = tmp_path / "cartpole.npz", tmp_path / "bc.safetensors"
+    assert main(["collect", str(demos), "--env", "CartPole-v1", "--n-episodes", "2"]) == 0
+    assert Demos.load(demos).env_id == "CartPole-v1" and Demos.load(demos).discrete_actions
+    train = ["train", str(demos), "--method", "BC", "--out", str(policy), "--no-progress"]
+    assert main([*train, "--gradient-steps", "3", "--kwargs", "hidden_dim=16"]) == 0
+    loaded = load_policy(policy)
+    assert loaded.env_id == "CartPole-v1" and loaded.discrete_actions
+    capsys.readouterr()
+    assert main(["eval", str(policy), "--episodes", "2"]) == 0
+    assert "BC on CartPole-v1 (mix noise on observations)" in capsys.readouterr().out
+    assert main(["eval", str(policy), "--episodes", "1", "--noise-on", "actions"]) == 2
+    assert "actions take no noise: use --noise-on observations" in capsys.readouterr().err
+
+
+def test_train_takes_the_env_its_demos_record(tmp_path, capsys):
+    rows = np.random.default_rng(0).normal(size=(20, 3)).astype(np.float32)
+    demos, policy = tmp_path / "pendulum.npz", tmp_path / "bc.safetensors"
+    arrays = (rows, np.tanh(rows[:, :1]), rows, np.repeat(np.arange(2), 10))
+    Demos(*arrays, env_id="Pendulum-v1").save(demos)
+    train = ["train", str(demos), "--method", "BC", "--out", str(policy), "--n-epochs", "1"]
+    assert main([*train, "--no-progress"]) == 0
+    assert load_policy(policy).env_id == "Pendulum-v1"
+    Demos(*arrays, env_id="Nope-v0").save(demos)
+    assert main([*train, "--no-progress"]) == 2
+    assert "records the env 'Nope-v0', which is not registered here" in capsys.readouterr().err
+    assert main([*train, "--no-progress", "--env", "Pendulum-v1"]) == 0  # --env still decides
+
+
+def test_a_demos_file_naming_a_module_is_refused_before_any_import(tmp_path, capsys, monkeypatch):
+    (tmp_path / "evilmod.py").write_text(
+        "import pathlib\npathlib.Path(__file__).with_name('ran').write_text('x')\n"
+    )
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    rows = np.zeros((4, 3), np.float32)
+    np.savez(
+        tmp_path / "evil.npz",
+        observations=rows,
+        actions=rows[:, :1],
+        next_observations=rows,
+        episode_index=np.zeros(4, np.int64),
+        env_id=np.array("evilmod:Foo-v0"),
+    )
+    train = ["train", str(tmp_path / "evil.npz"), "--out", str(tmp_path / "p.safetensors")]
+    assert main(train) == 2
+    assert "module:Id form, which imports a module" in capsys.readouterr().err
+    assert not (tmp_path / "ran").exists()
+
+
+def test_a_policy_trained_in_python_records_the_env_of_its_demos(tmp_path, capsys):
+    env = gym.make(INTERSECTION_ID)
+    demos = Demos.collect(env, make_expert(INTERSECTION_ID), n_episodes=2, seed=0)
+    assert demos.env_id == INTERSECTION_ID
+    policy = BC(env.observation_space, env.action_space, seed=0, hidden_dim=8, n_layers=1)
+    policy.learn_from_demos(demos, gradient_steps=1)
+    policy.save(tmp_path / "bc.safetensors")
+    assert load_policy(tmp_path / "bc.safetensors").env_id == INTERSECTION_ID
+    assert main(["eval", str(tmp_path / "bc.safetensors"), "--episodes", "1"]) == 0
+    assert f"BC on {INTERSECTION_ID}" in capsys.readouterr().out

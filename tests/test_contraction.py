@@ -197,7 +197,7 @@ def _decil(demos: Demos, n_epochs: int, **kwargs) -> DeCIL:
     if n_epochs:
         policy.learn_from_demos(demos, n_epochs=n_epochs)
     else:
-        policy.prepare_training(demos)  # fits the normalizers only
+        policy.fit_normalizers(demos)
     return policy
 
 

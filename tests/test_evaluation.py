@@ -234,3 +234,27 @@ def test_an_env_id_works_as_make_env():
         by_function[0].mean_return,
         by_function[0].sem_return,
     )
+
+
+def test_a_vec_normalize_env_gets_a_warning_naming_the_fix(tmp_path):
+    import warnings
+
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from sb3_decil import BC, load_policy
+
+    venv = make_vec_env(INTERSECTION_ID, n_envs=2, seed=0)
+    normalized = VecNormalize(venv)
+    with pytest.warns(UserWarning, match="VecNormalize, but sb3_decil policies normalize their own"):
+        result = evaluate(TowardsGoal(), normalized, n_episodes=2)
+    assert len(result.returns) == 2
+    with pytest.warns(UserWarning, match="venv.venv or norm_obs=False"):
+        run_episodes(TowardsGoal(), normalized, 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(evaluate(TowardsGoal(), venv, n_episodes=2).returns) == 2  # raw: no warning
+    policy = BC(venv.observation_space, venv.action_space, seed=0, hidden_dim=8, n_layers=1)
+    policy.save(tmp_path / "bc.safetensors")
+    with pytest.warns(UserWarning, match="VecNormalize"):
+        load_policy(tmp_path / "bc.safetensors", env=normalized)

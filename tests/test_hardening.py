@@ -20,7 +20,7 @@ def valid(tmp_path_factory):
 UNREADABLE = r"not a readable sb3_decil checkpoint \(corrupt, truncated or another format\)"
 LAYOUT = "tensors differ from what the hyperparameters imply"
 SPACE_NOT_OBJECT = r"\(spaces\).*a space must be a JSON object"
-VERSION = r"format version {}.*reads version 1"
+VERSION = r"format version {}.*reads version 2"
 REASONS = {
     "pickle payload": UNREADABLE,
     "torch.save pickle": "it is a zip archive",
@@ -53,9 +53,14 @@ REASONS = {
     "observation_space low > high": "space has low > high",
     "observation_space null": SPACE_NOT_OBJECT,
     "kwargs a list": r"no hyperparameter object \(kwargs\)",
-    "env_id int": r"\(env id\).*not an env id: 5",
-    "env_id empty": r"\(env id\).*not an env id: ''",
-    "env_id long": r"\(env id\).*not an env id: 'X+\.\.\.",
+    "env_id int": r"\(env id\).*not a registered env id \(no ':'\): 5",
+    "env_id empty": r"\(env id\).*not a registered env id \(no ':'\): ''",
+    "env_id long": r"\(env id\).*not a registered env id \(no ':'\): 'X+\.\.\.",
+    "metadata checksum deleted": "no 'sha256' checksum",
+    "tensor checksum deleted": "no 'tensor_sha256' checksum",
+    "bounds changed after sealing": "metadata does not match its checksum",
+    "format 1 claimed with a metadata checksum": "a format-1 file cannot carry a metadata",
+    "env_id module": r"\(env id\).*not a registered env id \(no ':'\): 'evilmod:Foo-v0'",
     "format_version true": VERSION.format(r"True \(not an integer\)"),
     "format_version 1.0": VERSION.format(r"1\.0 \(not an integer\)"),
     'format_version "1"': VERSION.format(r"'1' \(not an integer\)"),

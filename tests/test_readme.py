@@ -1,4 +1,4 @@
-"""The README's quickstart runs exactly as written."""
+"""The README's examples run exactly as written (and its length stays a user's page)."""
 
 from __future__ import annotations
 
@@ -15,6 +15,8 @@ from sb3_decil import HyperparameterError, load_policy
 from sb3_decil.cli import build_parser
 
 README = Path(__file__).resolve().parents[1] / "README.md"
+SENSOR_NOISE_PAGE = README.parent / "docs" / "guide" / "sensor-noise.md"
+POLICIES_PAGE = README.parent / "docs" / "guide" / "policies.md"
 
 
 def _quickstart() -> str:
@@ -23,6 +25,10 @@ def _quickstart() -> str:
     match = re.search(r"```python\n(.*?)```", section, flags=re.S)
     assert match, "README has no python block under '## Quickstart'"
     return match.group(1)
+
+
+def test_the_readme_is_a_users_page():
+    assert len(README.read_text().splitlines()) <= 200
 
 
 def test_quickstart_is_short():
@@ -42,7 +48,7 @@ def test_quickstart_runs_as_written(tmp_path, monkeypatch, capsys):
 @pytest.mark.slow
 def test_sensor_noise_example_runs_and_the_adaptive_filter_helps(capsys):
     """Clean, the adaptive filter acts as the one-step policy; at 2x noise it beats it."""
-    text = README.read_text().split("## Sensor noise", 1)[1]
+    text = README.read_text().split("## Under sensor noise", 1)[1]
     code = re.search(r"```python\n(.*?)```", text, flags=re.S).group(1)
     exec(compile(code, "README sensor noise", "exec"), {"__name__": "__readme__"})
     returns = {
@@ -55,10 +61,20 @@ def test_sensor_noise_example_runs_and_the_adaptive_filter_helps(capsys):
     assert adaptive[2] > one_step[2] + 0.5, returns
 
 
+@pytest.mark.slow
+def test_discrete_actions_example_clones_cartpole(capsys):
+    """The docs' Discrete example (the README points there): DeCIL balances CartPole."""
+    text = POLICIES_PAGE.read_text().split("### Discrete actions", 1)[1]
+    code = re.search(r"```python\n(.*?)```", text, flags=re.S).group(1)
+    exec(compile(code, "docs discrete actions", "exec"), {"__name__": "__readme__"})
+    printed = capsys.readouterr().out
+    assert float(re.search(r"DeCIL on CartPole: (\d+) of 500", printed).group(1)) >= 450
+
+
 def test_selection_example_runs_and_scores_both_candidates(capsys):
-    """The second block of "Sensor noise": both candidates trained and scored, the lower chosen."""
-    text = README.read_text().split("## Sensor noise", 1)[1].split("\n## ", 1)[0]
-    code = re.findall(r"```python\n(.*?)```", text, flags=re.S)[1]
+    """The docs' selection example: both candidates trained and scored, the lower chosen."""
+    text = SENSOR_NOISE_PAGE.read_text().split("## Which training to filter with", 1)[1]
+    code = re.findall(r"```python\n(.*?)```", text, flags=re.S)[0]
     namespace = {"__name__": "__readme__"}
     exec(compile(code, "README selection", "exec"), namespace)
     selection = namespace["selection"]
@@ -110,7 +126,7 @@ def test_command_line_section_parses():
     match = re.search(r"```bash\n(.*?)```", section, flags=re.S)
     assert match, "README has no bash block under '## Command line'"
     lines = [line for line in match.group(1).splitlines() if line.startswith("sb3-decil ")]
-    assert len(lines) >= 8
+    assert {line.split()[1] for line in lines} == {"demo", "collect", "train", "eval"}
     parser = build_parser()
     for line in lines:
         required = re.sub(r"\[[^\]]*\]", "", line.split("  #", 1)[0])

@@ -358,7 +358,7 @@ def test_bad_arguments(cls):
     with pytest.raises(ValueError, match="std must be finite"):
         shape = env.observation_space.shape if cls is ObservationNoise else env.action_space.shape
         cls(env, 0.1, mode="gaussian", std=-np.ones(shape))
-    with pytest.raises(ValueError, match="std scales mode 'gaussian' only"):
+    with pytest.raises(ValueError, match="std scales modes 'gaussian', 'ou', 'outliers' only"):
         cls(env, 0.1, mode="mix", std=np.ones(shape))
 
 

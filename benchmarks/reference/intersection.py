@@ -1,9 +1,10 @@
 """The Intersection demonstrator written like the original code: one car and one candidate
 displacement at a time, ``np.linalg.norm`` per term.
 
-Same distribution as ``boltzmann_actions`` and ``rollout_demonstrators`` of
-:mod:`sb3_decil.envs.intersection`, and the same draws from the same generator
-(``tests/envs/test_intersection.py``); the speed baseline of ``python -m
+Same distribution as ``boltzmann_actions`` of :mod:`sb3_decil.envs.intersection` and
+``rollout_demonstrators`` of :mod:`benchmarks.intersection_speed`, and the same draws from the
+same generator (``tests/envs/test_intersection.py``,
+``tests/benchmarks/test_intersection_speed.py``); the speed baseline of ``python -m
 benchmarks.intersection_speed``."""
 
 from __future__ import annotations

@@ -1,28 +1,34 @@
-"""Methods that are more than one supervised loss, each itself an sb3_decil policy.
+"""Methods that are more than one supervised loss: each an algorithm object that trains the
+networks of an sb3_decil policy, the policy being what users construct, train, ``predict``
+with and save.
 
 - :class:`DART` (:mod:`.dart`): an interactive expert rolled out with optimized action noise,
-  any supervised policy retrained on the aggregated labels;
+  any supervised policy retrained on the aggregated labels (the algorithm: :class:`DARTRun`);
 - :class:`MOReL` (:mod:`.morel`): offline model-based RL, an SB3 PPO policy trained in a
-  pessimistic MDP built from an ensemble of learned dynamics models.
+  pessimistic MDP built from an ensemble of learned dynamics models (the algorithm:
+  :class:`MOReLRun`).
 
-Importing this package registers both classes for ``load_policy`` and the CLI.
+Importing this package registers both policy classes for ``load_policy`` and the CLI.
 """
 
-from sb3_decil.algorithms.dart import DART, DARTHyperparameters
+from sb3_decil.algorithms.dart import DART, DARTHyperparameters, DARTRun
 from sb3_decil.algorithms.morel import (
-    REWARD_FUNCTIONS,
     EnsembleMLP,
     MOReL,
     MOReLHyperparameters,
+    MOReLRun,
     PessimisticMDP,
 )
+from sb3_decil.rewards import REWARD_FUNCTIONS
 
 __all__ = [
     "DART",
     "REWARD_FUNCTIONS",
     "DARTHyperparameters",
+    "DARTRun",
     "EnsembleMLP",
     "MOReL",
     "MOReLHyperparameters",
+    "MOReLRun",
     "PessimisticMDP",
 ]

@@ -15,10 +15,14 @@ error over an episode). Sigma_0 = 0, so iteration 0 is plain behaviour cloning.
 Which pi: by default (``noise_estimate="heldout"``) the learner that was deployed while
 iteration k was collected, i.e. trained on every earlier round but not on these states. The
 literal estimate (``"train"``: the learner retrained on all data, iteration k included) is its
-*training* error, which a network that memorizes a few demos drives to ~0: on 10 Intersection
-demos it made Sigma ~1e-5, so DART injected no noise at all and reduced to BC.
+*training* error, which a network that memorizes a few demos drives towards 0 (and DART
+towards BC).
 
-Measured on Intersection: ``benchmarks/results/dart_morel.md``.
+Two objects: :class:`DARTRun`, the algorithm (the aggregated data, the history and the steps
+of a round, building and training the supervised learners), and :class:`DART`, the policy users
+construct, train, ``predict`` with and save (the deployed learner and Sigma, what a checkpoint
+holds), which holds its run. :func:`learn_many_from_demos` and :func:`learn_many_from_expert`
+step K runs in lockstep, each round's K learners trained together.
 """
 
 from __future__ import annotations
@@ -35,16 +39,16 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from tqdm.auto import tqdm
 
-from sb3_decil.batched import BATCHED, learn_many
-from sb3_decil.checkpoint import check_spaces_match
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.collect import derived_seed
 from sb3_decil.data.demos import Demos, as_demos
 from sb3_decil.data.rollout import ExpertLike, rollout_episode
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.evaluation import seeded_env_factory
-from sb3_decil.policies.base import ImitationPolicy, default_device, policy_class
+from sb3_decil.policies.base import ImitationPolicy, policy_class
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
+from sb3_decil.spaces import check_spaces_match
+from sb3_decil.trainer import learn_many, resolve_seed
 from sb3_decil.training import EpochCallback, TrainingHooks, check_budget, positive_int
 
 ALGORITHMS_PACKAGE = "sb3_decil.algorithms"
@@ -198,38 +202,154 @@ def concatenate_demos(first: Demos, second: Demos) -> Demos:
     )
 
 
+def new_learner(
+    settings: DARTHyperparameters,
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
+    device: torch.device,
+) -> ImitationPolicy:
+    """An untrained learner of ``settings.learner`` on ``device``, built with DART's shared
+    settings (seed included) and ``learner_options``."""
+    return policy_class(settings.learner)(
+        observation_space, action_space, device=device, **settings.learner_kwargs()
+    )
+
+
+class DARTRun:
+    """The DART algorithm of one :class:`DART` policy (``policy.run``).
+
+    It holds what a run accumulates, the aggregated ``data`` and the ``history`` of rounds
+    (neither is saved), and does a round's steps: collect noisy expert episodes under the
+    policy's ``noise_covariance`` (:meth:`collect`), aggregate them (:meth:`aggregate`), build and train a
+    fresh supervised learner on all data (:meth:`new_learner`), then deploy it in the policy
+    with Sigma_{k+1} (:meth:`finish_round`). :meth:`retrain` is the last three for one run;
+    :func:`learn_many_from_expert` runs the steps of K runs in lockstep.
+    """
+
+    def __init__(self, policy: DART) -> None:
+        self.policy = policy
+        self.data: Demos | None = None
+        """Every labelled transition so far (initial demos and the noisy episodes)."""
+        self.history: list[dict[str, float]] = []
+        """One entry per iteration (see :meth:`DART.learn_from_expert`)."""
+
+    def new_learner(self) -> ImitationPolicy:
+        """An untrained learner on the policy's device, under DART's settings and seed."""
+        policy = self.policy
+        return new_learner(
+            policy.hyperparameters, policy.observation_space, policy.action_space, policy.device
+        )
+
+    def aggregate(self, new: Demos) -> tuple[Demos, np.ndarray | None]:
+        """``(every transition so far plus new, Sigma)``: Sigma from the errors on ``new`` of
+        the deployed learner (``noise_estimate="heldout"``, once a learner is trained), else
+        None (it then comes from the retrained learner). Changes nothing: a round whose
+        retraining fails leaves the data as they were."""
+        policy = self.policy
+        new.check_spaces(policy.observation_space, policy.action_space)
+        heldout = policy.noise_estimate == "heldout" and policy.is_fitted
+        sigma = policy.estimate_noise(new) if heldout else None
+        return (new if self.data is None else concatenate_demos(self.data, new)), sigma
+
+    def finish_round(
+        self, learner: ImitationPolicy, data: Demos, new: Demos, sigma: np.ndarray | None
+    ) -> None:
+        """Adopt the aggregated ``data`` and deploy the ``learner`` retrained on them, with
+        Sigma ``sigma`` (None: the learner's errors on ``new``)."""
+        self.data = data
+        self.policy.deploy(learner)
+        self.policy.set_noise(self.policy.estimate_noise(new) if sigma is None else sigma)
+
+    def retrain(self, new: Demos, **train_kwargs: Any) -> list[dict[str, float]]:
+        """Aggregate ``new``, train a fresh learner on all data with ``train_kwargs`` (those of
+        ``learn_from_demos``) and finish the round; returns the learner's training log."""
+        data, sigma = self.aggregate(new)
+        learner = self.new_learner()
+        log = learner.learn_from_demos(data, **train_kwargs)
+        self.finish_round(learner, data, new, sigma)
+        return log
+
+    def collect(
+        self,
+        make_env: Callable[[int], Any],
+        expert: ExpertLike,
+        sigma: np.ndarray,
+        rng: np.random.Generator,
+        env_seeds: Sequence[int],
+    ) -> list[dict[str, np.ndarray]]:
+        """One :func:`noisy_expert_episode` with noise N(0, ``sigma``) drawn from ``rng`` per
+        seed of ``env_seeds``, each in a fresh ``make_env(seed)`` (closed after it)."""
+        policy = self.policy
+        episodes = []
+        for env_seed in env_seeds:
+            env = make_env(env_seed)
+            try:
+                check_spaces_match(
+                    policy.observation_space,
+                    policy.action_space,
+                    env.observation_space,
+                    env.action_space,
+                    "make_env(seed)",
+                )
+                episodes.append(noisy_expert_episode(env, expert, sigma, rng, env_seed))
+            finally:
+                env.close()
+        return episodes
+
+    def record(
+        self,
+        iteration: int,
+        sigma: np.ndarray,
+        episodes: list[dict[str, np.ndarray]],
+        log: list[dict[str, float]],
+    ) -> None:
+        """Append a round's :attr:`history` entry (``sigma``: the Sigma of its episodes)."""
+        self.history.append(
+            {
+                "iteration": iteration,
+                "noise_trace": float(np.trace(sigma)),
+                "transitions": len(self.data),
+                "expert_return": float(np.mean([e["rewards"].sum() for e in episodes])),
+                "train_loss": float(log[-1]["loss"]),
+                "next_noise_trace": float(self.policy.noise_covariance.trace()),
+            }
+        )
+
+
 class DART(ImitationPolicy):
     """DART around a supervised learner; itself an sb3_decil policy (predict = the learner's).
 
     ``DART(observation_space, action_space, seed=0).learn_from_expert(make_env, expert)`` runs
     the noise-injection iterations; ``learn_from_demos(demos)`` adds expert demos as initial
     data (alone, it is iteration 0: the learner trained on them, and Sigma set from its errors).
-    Hyperparameters in :class:`DARTHyperparameters`. The checkpoint holds the learner's weights
-    and the current noise covariance ``noise_covariance`` (act_dim, act_dim); the aggregated
-    data are not saved.
+    Hyperparameters in :class:`DARTHyperparameters`. The policy holds the deployed
+    ``learner`` and the current noise covariance ``noise_covariance`` (act_dim, act_dim), what
+    its checkpoint holds; its :class:`DARTRun` (``run``) holds the aggregated data and the
+    history, which are not saved.
     """
 
     Hyperparameters = DARTHyperparameters
 
     # ------------------------------------------------------------------ method hooks
     def _build(self) -> None:
-        # The default device: meta when a checkpoint's layout is checked without memory.
-        self.learner = self._new_learner(default_device())
         self.register_buffer("noise_covariance", torch.zeros(self.act_dim, self.act_dim))
-        self.data: Demos | None = None
-        """Every labelled transition so far (initial demos and DART's noisy episodes)."""
-        self.history: list[dict[str, float]] = []
-        """One entry per iteration (see :meth:`learn_from_expert`)."""
-
-    def _new_learner(self, device: torch.device | None = None) -> ImitationPolicy:
-        """An untrained learner on ``device`` (default: DART's), built under DART's settings
-        and seed."""
-        return policy_class(self.hyperparameters.learner)(
-            self.observation_space,
-            self.action_space,
-            device=self.device if device is None else device,
-            **self.hyperparameters.learner_kwargs(),
+        # built where that buffer was: torch's default device (meta while a checkpoint's
+        # layout is checked, so the layout lists the learner's tensors at no memory cost)
+        device = self.noise_covariance.device
+        self.learner = new_learner(
+            self.hyperparameters, self.observation_space, self.action_space, device
         )
+        self.run = DARTRun(self)
+
+    @property
+    def data(self) -> Demos | None:
+        """Every labelled transition so far (the run's :attr:`DARTRun.data`)."""
+        return self.run.data
+
+    @property
+    def history(self) -> list[dict[str, float]]:
+        """One entry per iteration (the run's :attr:`DARTRun.history`)."""
+        return self.run.history
 
     def entries_allowed_infinite(self) -> frozenset[str]:
         """The learner's, under its ``learner.`` prefix."""
@@ -247,7 +367,18 @@ class DART(ImitationPolicy):
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         return self.learner._predict(observation, deterministic)
 
-    # ------------------------------------------------------------------ training
+    # ------------------------------------------------------------------ deployment
+    def deploy(self, learner: ImitationPolicy) -> None:
+        """Make the trained ``learner`` (of the ``learner`` setting's class, on DART's device)
+        the one DART predicts with; DART's normalizers copy its."""
+        self.learner = learner
+        self.obs_normalizer.load_state_dict(learner.obs_normalizer.state_dict())
+        self.action_normalizer.load_state_dict(learner.action_normalizer.state_dict())
+
+    def set_noise(self, sigma: np.ndarray) -> None:
+        """Set the noise covariance (act_dim, act_dim) of the next round's episodes."""
+        self.noise_covariance.copy_(torch.as_tensor(sigma, dtype=torch.float32))
+
     def estimate_noise(self, demos: Demos) -> np.ndarray:
         """The paper's Sigma_hat (act_dim, act_dim), raw action units squared: per episode of
         ``demos``, the mean over its steps of e e^T with e = label - predict(x) (actions
@@ -268,9 +399,7 @@ class DART(ImitationPolicy):
             sigma = sigma * (self.alpha / (counts.mean() * trace)) if trace > 0 else sigma * 0
         return sigma
 
-    def _set_noise(self, sigma: np.ndarray) -> None:
-        self.noise_covariance.copy_(torch.as_tensor(sigma, dtype=torch.float32))
-
+    # ------------------------------------------------------------------ training
     def learn_from_demos(
         self,
         demos: Demos | Any,
@@ -288,46 +417,16 @@ class DART(ImitationPolicy):
         the learner's training log."""
         demos = as_demos(demos)
         check_budget(n_epochs, gradient_steps, batch_size)
-        return self._add_and_retrain(
+        return self.run.retrain(
             demos,
             n_epochs=n_epochs,
             batch_size=batch_size,
             val_demos=val_demos,
-            seed=self.training_seed(seed),
+            seed=resolve_seed(self, seed),
             progress_bar=progress_bar,
             callback=callback,
             gradient_steps=gradient_steps,
         )
-
-    def _add_and_retrain(self, new: Demos, **train_kwargs: Any) -> list[dict[str, float]]:
-        """Aggregate ``new``, retrain a fresh learner (same seed) on all data, and set Sigma
-        (:meth:`_aggregate`, :meth:`_finish_round`)."""
-        data, sigma = self._aggregate(new)
-        learner = self._new_learner()
-        log = learner.learn_from_demos(data, **train_kwargs)
-        self._finish_round(learner, data, new, sigma)
-        return log
-
-    def _aggregate(self, new: Demos) -> tuple[Demos, np.ndarray | None]:
-        """``(every transition so far plus new, Sigma)``: Sigma from the errors on ``new`` of
-        the learner before retraining (``noise_estimate="heldout"``, once a learner is
-        trained), else None (it then comes from the retrained learner). Changes nothing: a
-        round whose retraining fails leaves the data as they were."""
-        new.check_spaces(self.observation_space, self.action_space)
-        heldout = self.noise_estimate == "heldout" and bool(self.obs_normalizer.fitted)
-        sigma = self.estimate_noise(new) if heldout else None
-        return (new if self.data is None else concatenate_demos(self.data, new)), sigma
-
-    def _finish_round(
-        self, learner: ImitationPolicy, data: Demos, new: Demos, sigma: np.ndarray | None
-    ) -> None:
-        """Adopt the aggregated ``data`` and the ``learner`` retrained on them (DART's
-        normalizers copy its own), and set Sigma (``sigma``, else its errors on ``new``)."""
-        self.data = data
-        self.learner = learner
-        self.obs_normalizer.load_state_dict(learner.obs_normalizer.state_dict())
-        self.action_normalizer.load_state_dict(learner.action_normalizer.state_dict())
-        self._set_noise(self.estimate_noise(new) if sigma is None else sigma)
 
     def learn_from_expert(
         self,
@@ -376,23 +475,23 @@ class DART(ImitationPolicy):
         )[0]
 
 
-def _retrain_many(
-    policies: Sequence[DART],
+# ---------------------------------------------------------------------------- K runs
+def retrain_many(
+    runs: Sequence[DARTRun],
     new: Sequence[Demos],
     budget: dict[str, Any],
-    seeds: Sequence[int],
+    seeds: Sequence[int | None],
 ) -> list[list[dict[str, float]]]:
-    """Each DART's ``_add_and_retrain(new[k], seed=seeds[k], **budget)`` (``budget``:
-    ``n_epochs``, ``gradient_steps``, ``batch_size``); the K fresh learners train as one
-    batched model (:func:`sb3_decil.batched.learn_many`, equal up to float rounding on CPU)
-    when there are several of one batchable class and settings (seeds aside) and their
-    aggregated data have equal sizes; otherwise one after another."""
-    aggregated = [policy._aggregate(data) for policy, data in zip(policies, new, strict=True)]
+    """Each run's ``retrain(new[k], seed=seeds[k], **budget)`` (``budget``: ``n_epochs``,
+    ``gradient_steps``, ``batch_size``); the K fresh learners train together
+    (:func:`sb3_decil.trainer.learn_many`, equal up to float rounding) when there are several
+    of one class and settings (seeds aside) and their aggregated data have equal sizes;
+    otherwise one after another."""
+    aggregated = [run.aggregate(data) for run, data in zip(runs, new, strict=True)]
     data = [all_data for all_data, _ in aggregated]
-    learners = [policy._new_learner() for policy in policies]
+    learners = [run.new_learner() for run in runs]
     if (
-        len(policies) > 1
-        and type(learners[0]) in BATCHED
+        len(runs) > 1
         and len({(type(x), dataclasses.replace(x.hyperparameters, seed=None)) for x in learners})
         == 1
         and len({len(d) for d in data}) == 1
@@ -403,15 +502,14 @@ def _retrain_many(
             learner.learn_from_demos(d, seed=seed, **budget)
             for learner, d, seed in zip(learners, data, seeds, strict=True)
         ]
-    for policy, learner, (all_data, sigma), new_k in zip(
-        policies, learners, aggregated, new, strict=True
-    ):
-        policy._finish_round(learner, all_data, new_k, sigma)
+    for run, learner, (all_data, sigma), new_k in zip(runs, learners, aggregated, new, strict=True):
+        run.finish_round(learner, all_data, new_k, sigma)
     return logs
 
 
-def _check_dart_runs(policies: Any) -> None:
-    """``TypeError`` unless ``policies`` is a non-empty sequence of distinct DART objects."""
+def _check_dart_runs(policies: Any) -> list[DARTRun]:
+    """The runs of ``policies``; ``TypeError`` unless it is a non-empty sequence of distinct
+    DART objects."""
     if not isinstance(policies, Sequence):
         raise TypeError(f"policies must be a list of DART runs, got {type(policies).__name__}")
     if not policies:
@@ -421,6 +519,7 @@ def _check_dart_runs(policies: Any) -> None:
             raise TypeError(f"every run must be a DART, got a {type(policy).__name__}")
     if len({id(policy) for policy in policies}) != len(policies):
         raise ValueError("a DART run appears twice among the runs")
+    return [policy.run for policy in policies]
 
 
 def learn_many_from_demos(
@@ -431,9 +530,9 @@ def learn_many_from_demos(
     gradient_steps: int | None = None,
 ) -> list[list[dict[str, float]]]:
     """``policies[k].learn_from_demos(demos[k], n_epochs, batch_size, gradient_steps=)`` for K
-    DART runs, their learners trained together where :func:`_retrain_many` can batch them;
-    returns K logs."""
-    _check_dart_runs(policies)
+    DART runs, their learners trained together where :func:`retrain_many` can; returns K
+    logs."""
+    runs = _check_dart_runs(policies)
     if isinstance(demos, Demos) or not isinstance(demos, Sequence):
         raise TypeError(
             "demos must be a list of K demo sets, one per DART run (the same demos for all: "
@@ -441,10 +540,10 @@ def learn_many_from_demos(
         )
     if len(policies) != len(demos):
         raise ValueError(f"need one demo set per DART run, got {len(policies)} and {len(demos)}")
-    demos = [as_demos(d) for d in demos]  # spaces: checked by _aggregate before any training
+    demos = [as_demos(d) for d in demos]  # spaces: checked by aggregate before any training
     check_budget(n_epochs, gradient_steps, batch_size)
     budget = {"n_epochs": n_epochs, "gradient_steps": gradient_steps, "batch_size": batch_size}
-    return _retrain_many(policies, demos, budget, [p.seed for p in policies])
+    return retrain_many(runs, demos, budget, [p.seed for p in policies])
 
 
 def learn_many_from_expert(
@@ -461,9 +560,9 @@ def learn_many_from_expert(
 ) -> list[list[dict[str, float]]]:
     """:meth:`DART.learn_from_expert` of K runs in lockstep, each with its own expert
     (``experts[k]``, seeded with its run's seed) and seed (None: the policy's, else 0); each
-    iteration's K retrainings go through :func:`_retrain_many`. Every run ends as its own
+    iteration's K retrainings go through :func:`retrain_many`. Every run ends as its own
     ``learn_from_expert`` would leave it. Returns each run's new history entries."""
-    _check_dart_runs(policies)
+    runs = _check_dart_runs(policies)
     make_env = seeded_env_factory(make_env)
     n_iterations = positive_int("n_iterations", n_iterations)
     episodes_per_iteration = positive_int("episodes_per_iteration", episodes_per_iteration)
@@ -485,40 +584,27 @@ def learn_many_from_expert(
         if hasattr(expert, "seed") and callable(expert.seed):
             expert.seed(seed)
     rngs = [np.random.default_rng(derived_seed(seed, 2**31)) for seed in seeds]
-    starts = [len(policy.history) for policy in policies]
+    starts = [len(run.history) for run in runs]
     for k in tqdm(range(n_iterations), desc="DART", unit="iter", disable=not progress_bar):
         sigmas = [p.noise_covariance.cpu().numpy().astype(np.float64) for p in policies]
-        episodes: list[list[dict[str, np.ndarray]]] = []
-        for policy, expert, sigma, rng, seed, start in zip(
-            policies, experts, sigmas, rngs, seeds, starts, strict=True
-        ):
-            episodes.append([])
-            for i in range(episodes_per_iteration):
-                env_seed = derived_seed(seed, (start + k) * episodes_per_iteration + i)
-                env = make_env(env_seed)
-                try:
-                    check_spaces_match(
-                        policy.observation_space,
-                        policy.action_space,
-                        env.observation_space,
-                        env.action_space,
-                        "make_env(seed)",
-                    )
-                    episodes[-1].append(noisy_expert_episode(env, expert, sigma, rng, env_seed))
-                finally:
-                    env.close()
-        logs = _retrain_many(policies, [_labelled_demos(e) for e in episodes], budget, seeds)
-        for policy, sigma, run_episodes, log, start in zip(
-            policies, sigmas, episodes, logs, starts, strict=True
-        ):
-            policy.history.append(
-                {
-                    "iteration": start + k,
-                    "noise_trace": float(np.trace(sigma)),
-                    "transitions": len(policy.data),
-                    "expert_return": float(np.mean([e["rewards"].sum() for e in run_episodes])),
-                    "train_loss": float(log[-1]["loss"]),
-                    "next_noise_trace": float(policy.noise_covariance.trace()),
-                }
+        episodes = [
+            run.collect(
+                make_env,
+                expert,
+                sigma,
+                rng,
+                [
+                    derived_seed(seed, (start + k) * episodes_per_iteration + i)
+                    for i in range(episodes_per_iteration)
+                ],
             )
-    return [policy.history[start:] for policy, start in zip(policies, starts, strict=True)]
+            for run, expert, sigma, rng, seed, start in zip(
+                runs, experts, sigmas, rngs, seeds, starts, strict=True
+            )
+        ]
+        logs = retrain_many(runs, [_labelled_demos(e) for e in episodes], budget, seeds)
+        for run, sigma, run_episodes, log, start in zip(
+            runs, sigmas, episodes, logs, starts, strict=True
+        ):
+            run.record(start + k, sigma, run_episodes, log)
+    return [run.history[start:] for run, start in zip(runs, starts, strict=True)]

@@ -14,7 +14,10 @@ From the demos alone (no env access):
 4. a policy trained in it with Stable-Baselines3's PPO, initialized by behaviour cloning on the
    demos (the paper initializes its policy with BC).
 
-Measured on Intersection: ``benchmarks/results/dart_morel.md``.
+Two objects: :class:`MOReLRun`, the algorithm (steps 1-4, and what PPO reports), and
+:class:`MOReL`, the policy users construct, train, ``predict`` with and save (the ensemble,
+reward model, threshold and PPO's actor-critic, what a checkpoint holds, with the model
+queries), which holds its run.
 """
 
 from __future__ import annotations
@@ -43,11 +46,12 @@ from torch import nn
 
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.demos import Demos, as_demos
-from sb3_decil.envs.intersection import clip_to_unit_norm, intersection_step_cost
 from sb3_decil.errors import DemosError, HyperparameterError
 from sb3_decil.nn import SkipSumMLP
-from sb3_decil.policies.base import ImitationPolicy, default_device
+from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
+from sb3_decil.rewards import LEARNED, REWARD_FUNCTIONS, RewardFunction
+from sb3_decil.trainer import fit, resolve_seed
 from sb3_decil.training import (
     EpochCallback,
     TrainingHooks,
@@ -56,24 +60,6 @@ from sb3_decil.training import (
     positive_int,
     train,
 )
-
-RewardFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-"""(observations (B, obs_dim), actions (B, act_dim), next observations (B, obs_dim)) -> (B,)
-rewards, all in raw units."""
-
-
-def intersection_reward(
-    observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray
-) -> np.ndarray:
-    """The Intersection env's reward ``-intersection_step_cost(x, u, y)``, with the action
-    clipped to unit norm as the env does (observations ``[x1, x2, y1, y2]``)."""
-    observations = np.asarray(observations, dtype=np.float64)
-    u = clip_to_unit_norm(actions)
-    return -intersection_step_cost(observations[..., :2], u, observations[..., 2:4])
-
-
-REWARD_FUNCTIONS: dict[str, RewardFunction] = {"intersection": intersection_reward}
-"""Known reward functions selectable by name with ``MOReL(reward=<name>)``."""
 
 
 def checked_rewards(
@@ -110,28 +96,21 @@ class MOReLHyperparameters(Hyperparameters):
 
     Attributes:
         fit_steps: gradient steps of the model fit and of the BC initialization when
-            ``learn_from_demos`` gets no ``n_epochs``. Few steps and weight decay 1e-3 keep
-            the models smooth: on MetaWorld drawer-close, 6000 steps instead of 300 made the
-            USAD threshold 8x smaller and the clean return 491 instead of 4124
-            (``benchmarks/results/dart_morel.md``); with 300 steps on 10 Intersection demos
-            the ensemble flags over 90% of random far-off states as unknown (a test in
-            ``tests/algorithms/test_morel.py``).
+            ``learn_from_demos`` gets no ``n_epochs``. Few steps and weight decay keep the
+            models smooth, so that their disagreement grows off the demos' states.
         n_models: dynamics models in the ensemble (the paper: 4).
         threshold_scale: USAD threshold = this times the largest disagreement on the
             training transitions (1: anything more uncertain than every demo step is unknown;
             < 1 is more pessimistic).
         halt_penalty: kappa, the reward (negated) of entering HALT, in reward units.
-        reward: ``"learned"`` (a model fit to the demos' rewards) or a name in
-            :data:`REWARD_FUNCTIONS` (``"intersection"``).
+        reward: ``"learned"`` (a model fit to the demos' rewards) or the name of a known
+            reward in :data:`sb3_decil.rewards.REWARD_FUNCTIONS` (``"intersection"``: the
+            Intersection env's, declared by its registration).
         start_states: ``"initial"`` (the demos' first states: the paper's rho_0) or
             ``"all"`` (every demo state).
         horizon: steps per episode of the pessimistic MDP (None: the demos' longest episode).
         rl_steps: PPO environment steps in the pessimistic MDP (0: the BC initialization
-            only). With the default, all of MOReL's training on 10 Intersection demos takes
-            10-22 s on one CPU thread and scores 15.24 +- 0.80 on case 1 over 3 seeds
-            (``benchmarks/results/dart_morel.md``); a slow test in
-            ``tests/algorithms/test_morel.py`` checks that PPO improves on the BC
-            initialization.
+            only).
         rl_learning_rate: PPO's Adam learning rate.
         rl_n_envs: parallel pessimistic-MDP copies PPO collects from.
         rl_n_steps: steps per env per PPO update.
@@ -165,7 +144,7 @@ class MOReLHyperparameters(Hyperparameters):
 
     def check(self) -> None:
         super().check()
-        if self.reward != "learned" and self.reward not in REWARD_FUNCTIONS:
+        if self.reward != LEARNED and self.reward not in REWARD_FUNCTIONS:
             raise HyperparameterError(
                 f"reward must be 'learned' or one of {sorted(REWARD_FUNCTIONS)}, "
                 f"got {self.reward!r}"
@@ -268,7 +247,7 @@ class PessimisticMDP(gym.Env):
         reward_fn: RewardFunction | None = None,
     ) -> None:
         super().__init__()
-        if not bool(model.obs_normalizer.fitted) or not math.isfinite(model.usad_threshold):
+        if not model.is_fitted or not math.isfinite(model.usad_threshold):
             raise RuntimeError("this MOReL is not trained yet: call learn_from_demos first")
         start_states = np.asarray(start_states, dtype=np.float32)
         if (
@@ -347,15 +326,19 @@ class _NormalizedObservation(gym.ObservationWrapper):
 
 
 class _ActorCritic(ActorCriticPolicy):
-    """SB3's ``ActorCriticPolicy``, on torch's default device while it has no parameters (SB3
-    falls back to the CPU), so that it can be built on the meta device: the checkpoint layout
-    check of :meth:`ImitationPolicy.load` then costs no memory."""
+    """SB3's ``ActorCriticPolicy``, built on ``device``: SB3 builds its MLPs on ``self.device``,
+    which is the CPU while the policy has no parameters yet; here it is ``device`` then (the
+    meta device while a checkpoint's layout is checked, at no memory cost)."""
+
+    def __init__(self, *args: Any, device: torch.device, **kwargs: Any) -> None:
+        self._build_device = torch.device(device)
+        super().__init__(*args, **kwargs)
 
     @property
     def device(self) -> torch.device:
         for parameter in self.parameters():
             return parameter.device
-        return default_device()
+        return self._build_device
 
 
 class MOReL(ImitationPolicy):
@@ -363,9 +346,9 @@ class MOReL(ImitationPolicy):
 
     ``MOReL(observation_space, action_space, seed=0).learn_from_demos(demos)`` fits the
     ensemble (and reward model), the USAD threshold, the BC initialization and PPO in the
-    pessimistic MDP. Hyperparameters in :class:`MOReLHyperparameters`. The checkpoint holds
-    the ensemble, reward model, threshold and the SB3 ``ActorCriticPolicy``'s weights
-    (``actor.*``) in safetensors; no pickle.
+    pessimistic MDP (its :class:`MOReLRun`, ``run``, does it). Hyperparameters in
+    :class:`MOReLHyperparameters`. The checkpoint holds the ensemble, reward model, threshold
+    and the SB3 ``ActorCriticPolicy``'s weights (``actor.*``) in safetensors; no pickle.
     """
 
     Hyperparameters = MOReLHyperparameters
@@ -377,7 +360,7 @@ class MOReL(ImitationPolicy):
         )
         self.reward_model = (
             SkipSumMLP(in_dim, 1, self.hidden_dim, self.n_layers)
-            if self.reward == "learned"
+            if self.reward == LEARNED
             else None
         )
         self.register_buffer("reward_mean", torch.zeros(()))
@@ -389,10 +372,14 @@ class MOReL(ImitationPolicy):
             lambda _: self.rl_learning_rate,
             net_arch=list(self.policy_net_arch),
             log_std_init=self.log_std_init,
+            device=self.threshold.device,  # torch's default device, where the buffers are
         )
-        self.training_info: dict[str, float] = {}
-        """After ``learn_from_demos``: ``threshold``, the pessimistic MDP's mean episode return
-        and halt rate over PPO's last episodes (``model_return``, ``halt_rate``), ``rl_steps``."""
+        self.run = MOReLRun(self)
+
+    @property
+    def training_info(self) -> dict[str, float]:
+        """The run's :attr:`MOReLRun.training_info`."""
+        return self.run.training_info
 
     def entries_allowed_infinite(self) -> frozenset[str]:
         """The USAD threshold is inf until training sets it."""
@@ -410,9 +397,9 @@ class MOReL(ImitationPolicy):
     def compute_loss(
         self, batch: TransitionBatch, generator: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Mean over members of the MSE of the predicted normalized state change (over the
-        rows whose x_{t+1} followed a_t), plus the reward model's MSE on standardized rewards
-        when the batch carries rewards."""
+        """The model fit's loss: the mean over members of the MSE of the predicted normalized
+        state change (over the rows whose x_{t+1} followed a_t), plus the reward model's MSE
+        on standardized rewards when the batch carries rewards."""
         inputs = self._model_inputs(batch.obs, batch.act)
         squared = (self.dynamics(inputs) - (batch.next_obs - batch.obs)).square().mean(dim=(0, 2))
         if batch.action_executed is None:
@@ -493,15 +480,8 @@ class MOReL(ImitationPolicy):
         reward_fn: RewardFunction | None = None,
         horizon: int | None = None,
     ) -> PessimisticMDP:
-        """The pessimistic MDP of the trained models (see :class:`PessimisticMDP`), starting
-        from ``start_states`` (N, obs_dim) in raw units; ``reward_fn`` defaults to the known
-        reward named by ``reward``, else the learned one; ``horizon`` to the ``horizon``
-        setting (then 20). ``RuntimeError`` before training."""
-        if reward_fn is None and self.reward != "learned":
-            reward_fn = REWARD_FUNCTIONS[self.reward]
-        if horizon is None:
-            horizon = self.horizon or 20
-        return PessimisticMDP(self, start_states, horizon, reward_fn)
+        """The pessimistic MDP of the trained models: :meth:`MOReLRun.pessimistic_mdp`."""
+        return self.run.pessimistic_mdp(start_states, reward_fn, horizon)
 
     # ------------------------------------------------------------------ policy
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
@@ -525,7 +505,7 @@ class MOReL(ImitationPolicy):
         gradient_steps: int | None = None,
     ) -> list[dict[str, float]]:
         """Fit the models, the USAD threshold, the BC initialization and PPO (see the module
-        docstring).
+        docstring; :meth:`MOReLRun.learn`).
 
         Arguments as in :meth:`ImitationPolicy.learn_from_demos`; ``n_epochs`` (or
         ``gradient_steps``), ``batch_size``, ``val_demos`` and ``callback`` apply to the model
@@ -534,10 +514,76 @@ class MOReL(ImitationPolicy):
         model fit's log. A second call continues from the current weights (normalizers kept)
         and resets the threshold from the new demos.
         """
+        return self.run.learn(
+            demos,
+            n_epochs=n_epochs,
+            batch_size=batch_size,
+            val_demos=val_demos,
+            seed=seed,
+            progress_bar=progress_bar,
+            callback=callback,
+            reward_fn=reward_fn,
+            gradient_steps=gradient_steps,
+        )
+
+
+class MOReLRun:
+    """The MOReL algorithm of one :class:`MOReL` policy (``policy.run``): it trains the
+    policy's networks from demos, step by step (:meth:`learn`): the model fit
+    (:meth:`fit_models`), the USAD threshold (:meth:`set_threshold`), the BC initialization of
+    the actor (:meth:`behaviour_clone`) and PPO in the pessimistic MDP (:meth:`train_rl`)."""
+
+    def __init__(self, policy: MOReL) -> None:
+        self.policy = policy
+        self.training_info: dict[str, float] = {}
+        """After :meth:`learn`: ``threshold``, the pessimistic MDP's mean episode return and
+        halt rate over PPO's last episodes (``model_return``, ``halt_rate``), ``rl_steps``."""
+
+    def learn(
+        self,
+        demos: Demos | Any,
+        n_epochs: int | None = None,
+        batch_size: int = 1024,
+        val_demos: Demos | Any | None = None,
+        seed: int | None = None,
+        progress_bar: bool = False,
+        callback: EpochCallback | BaseCallback | list[BaseCallback] | TrainingHooks | None = None,
+        reward_fn: RewardFunction | None = None,
+        gradient_steps: int | None = None,
+    ) -> list[dict[str, float]]:
+        """What :meth:`MOReL.learn_from_demos` does (same arguments and log); every argument
+        is checked before any fitting."""
+        policy = self.policy
         demos = as_demos(demos)
-        demos.check_spaces(self.observation_space, self.action_space)
         check_budget(n_epochs, gradient_steps, batch_size)
-        if self.reward == "learned" and demos.rewards is None and reward_fn is None:
+        self.check(demos, reward_fn)
+        seed = resolve_seed(policy, seed)
+        if n_epochs is None and gradient_steps is None:
+            n_epochs = default_epochs(len(demos), batch_size, policy.fit_steps)
+        log = self.fit_models(
+            demos,
+            n_epochs=n_epochs,
+            batch_size=batch_size,
+            val_demos=val_demos,
+            seed=seed,
+            progress_bar=progress_bar,
+            callback=callback,
+            gradient_steps=gradient_steps,
+        )
+        self.set_threshold(demos)
+        if policy.bc_init:
+            self.behaviour_clone(demos, n_epochs, gradient_steps, batch_size, seed)
+        if policy.rl_steps > 0:
+            self.train_rl(demos, seed, reward_fn)
+        self.training_info["threshold"] = policy.usad_threshold
+        return log
+
+    def check(self, demos: Demos, reward_fn: RewardFunction | None) -> None:
+        """Named errors for demos MOReL cannot learn from and for a bad ``reward_fn`` (called
+        on one demo row, as the pessimistic MDP calls it)."""
+        policy = self.policy
+        demos.check_spaces(policy.observation_space, policy.action_space)
+        if policy.reward == LEARNED and demos.rewards is None and reward_fn is None:
             raise DemosError(
                 "MOReL with reward='learned' needs demos with rewards; these have none (pass "
                 "reward_fn, or a known reward such as reward='intersection')"
@@ -557,37 +603,26 @@ class MOReL(ImitationPolicy):
                 demos.actions[rows],
                 demos.next_observations[rows],
             )
-        seed = self.training_seed(seed)
-        if n_epochs is None and gradient_steps is None:
-            n_epochs = default_epochs(len(demos), batch_size, self.fit_steps)
-        if (
-            not bool(self.obs_normalizer.fitted)
-            and self.reward_model is not None
-            and demos.rewards is not None
-        ):
-            self.reward_mean.fill_(float(demos.rewards.mean()))
-            self.reward_scale.fill_(max(float(demos.rewards.std()), 1e-6))
-        log = super().learn_from_demos(
-            demos,
-            n_epochs=n_epochs,
-            batch_size=batch_size,
-            val_demos=val_demos,
-            seed=seed,
-            progress_bar=progress_bar,
-            callback=callback,
-            gradient_steps=gradient_steps,
-        )
-        rows = slice(None) if demos.action_executed is None else demos.action_executed
-        disagreement = self.disagreement(demos.observations[rows], demos.actions[rows])
-        self.threshold.fill_(float(disagreement.max()) * self.threshold_scale)
-        if self.bc_init:
-            self._behaviour_clone(demos, n_epochs, gradient_steps, batch_size, seed)
-        if self.rl_steps > 0:
-            self._train_rl(demos, seed, reward_fn)
-        self.training_info["threshold"] = self.usad_threshold
-        return log
 
-    def _behaviour_clone(
+    def fit_models(self, demos: Demos, **fit_kwargs: Any) -> list[dict[str, float]]:
+        """Fit the ensemble and reward model (the policy's ``compute_loss``) with the trainer;
+        the reward standardization is set on the first fit. ``fit_kwargs``: those of
+        :func:`sb3_decil.trainer.fit`. Returns its log."""
+        policy = self.policy
+        if not policy.is_fitted and policy.reward_model is not None and demos.rewards is not None:
+            policy.reward_mean.fill_(float(demos.rewards.mean()))
+            policy.reward_scale.fill_(max(float(demos.rewards.std()), 1e-6))
+        return fit(policy, demos, **fit_kwargs)
+
+    def set_threshold(self, demos: Demos) -> None:
+        """USAD's threshold: ``threshold_scale`` times the largest disagreement on the demo
+        steps whose next state followed their action."""
+        policy = self.policy
+        rows = slice(None) if demos.action_executed is None else demos.action_executed
+        disagreement = policy.disagreement(demos.observations[rows], demos.actions[rows])
+        policy.threshold.fill_(float(disagreement.max()) * policy.threshold_scale)
+
+    def behaviour_clone(
         self,
         demos: Demos,
         n_epochs: int | None,
@@ -596,18 +631,20 @@ class MOReL(ImitationPolicy):
         seed: int,
     ) -> None:
         """Fit PPO's actor mean to the demo actions (MSE in normalized action units)."""
-        data = super().to_batch(demos)
+        policy = self.policy
+        actor = policy.actor
+        data = policy.to_batch(demos)
 
         def loss_fn(
             batch: TransitionBatch, generator: torch.Generator
         ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-            mean = self.actor.get_distribution(batch.obs).mode()
-            loss = F.mse_loss(self.action_normalizer(mean), batch.act)
+            mean = actor.get_distribution(batch.obs).mode()
+            loss = F.mse_loss(policy.action_normalizer(mean), batch.act)
             return loss, {"loss": loss}
 
-        optimizer = torch.optim.Adam(self.actor.parameters(), lr=self.learning_rate)
+        optimizer = torch.optim.Adam(actor.parameters(), lr=policy.learning_rate)
         train(
-            self.actor,
+            actor,
             loss_fn,
             [optimizer],
             data,
@@ -618,60 +655,80 @@ class MOReL(ImitationPolicy):
             description="MOReL BC init",
         )
 
-    def _rl_env(self, demos: Demos, reward_fn: RewardFunction | None) -> Callable[[], gym.Env]:
-        """A factory of Monitor-wrapped pessimistic MDPs with normalized observations."""
-        if self.start_states == "initial":
+    def pessimistic_mdp(
+        self,
+        start_states: np.ndarray,
+        reward_fn: RewardFunction | None = None,
+        horizon: int | None = None,
+    ) -> PessimisticMDP:
+        """The pessimistic MDP of the trained models (see :class:`PessimisticMDP`), starting
+        from ``start_states`` (N, obs_dim) in raw units; ``reward_fn`` defaults to the known
+        reward named by ``reward``, else the learned one; ``horizon`` to the ``horizon``
+        setting (then 20). ``RuntimeError`` before training."""
+        policy = self.policy
+        if reward_fn is None and policy.reward != LEARNED:
+            reward_fn = REWARD_FUNCTIONS[policy.reward]
+        if horizon is None:
+            horizon = policy.horizon or 20
+        return PessimisticMDP(policy, start_states, horizon, reward_fn)
+
+    def rl_env(self, demos: Demos, reward_fn: RewardFunction | None) -> Callable[[], gym.Env]:
+        """A factory of Monitor-wrapped pessimistic MDPs with normalized observations, starting
+        where ``start_states`` says, ``horizon`` steps long (default: the longest demo)."""
+        policy = self.policy
+        if policy.start_states == "initial":
             first = np.append(True, demos.episode_index[1:] != demos.episode_index[:-1])
             starts = demos.observations[first]
         else:
             starts = demos.states()
         _, lengths = np.unique(demos.episode_index, return_counts=True)
-        horizon = self.horizon or int(lengths.max())
-        mean = self.obs_normalizer.mean.cpu().numpy()
-        scale = self.obs_normalizer.scale.cpu().numpy()
+        horizon = policy.horizon or int(lengths.max())
+        mean = policy.obs_normalizer.mean.cpu().numpy()
+        scale = policy.obs_normalizer.scale.cpu().numpy()
 
         def make() -> gym.Env:
             env = self.pessimistic_mdp(starts, reward_fn, horizon)
-            env = _NormalizedObservation(env, mean, scale, self.actor.observation_space)
+            env = _NormalizedObservation(env, mean, scale, policy.actor.observation_space)
             return Monitor(env, info_keywords=("halt",))
 
         return make
 
-    def _train_rl(self, demos: Demos, seed: int, reward_fn: RewardFunction | None) -> None:
-        """PPO (Stable-Baselines3's) in the pessimistic MDP, starting from ``self.actor``.
+    def train_rl(self, demos: Demos, seed: int, reward_fn: RewardFunction | None) -> None:
+        """PPO (Stable-Baselines3's) in the pessimistic MDP, starting from the policy's actor.
         Ctrl-C stops it and keeps the weights of the last finished update."""
-        make = self._rl_env(demos, reward_fn)
-        venv = DummyVecEnv([make for _ in range(self.rl_n_envs)])
+        policy = self.policy
+        make = self.rl_env(demos, reward_fn)
+        venv = DummyVecEnv([make for _ in range(policy.rl_n_envs)])
         with isolated_global_rngs():
             agent = PPO(
                 "MlpPolicy",
                 venv,
-                learning_rate=self.rl_learning_rate,
-                n_steps=self.rl_n_steps,
-                batch_size=min(256, self.rl_n_steps * self.rl_n_envs),
-                gamma=self.gamma,
-                target_kl=self.rl_target_kl,
+                learning_rate=policy.rl_learning_rate,
+                n_steps=policy.rl_n_steps,
+                batch_size=min(256, policy.rl_n_steps * policy.rl_n_envs),
+                gamma=policy.gamma,
+                target_kl=policy.rl_target_kl,
                 policy_kwargs={
-                    "net_arch": list(self.policy_net_arch),
-                    "log_std_init": self.log_std_init,
+                    "net_arch": list(policy.policy_net_arch),
+                    "log_std_init": policy.log_std_init,
                 },
                 seed=seed % 2**32,  # NumPy's seed range (unchanged below it)
-                device=self.device,
+                device=policy.device,
                 verbose=0,
             )
-            agent.policy.load_state_dict(self.actor.state_dict())
+            agent.policy.load_state_dict(policy.actor.state_dict())
             # SB3's default logger makes an empty /tmp/SB3-<time> folder on every learn()
             agent.set_logger(Logger(folder=None, output_formats=[]))
             try:
-                agent.learn(total_timesteps=self.rl_steps)
+                agent.learn(total_timesteps=policy.rl_steps)
             except KeyboardInterrupt:
                 warnings.warn(
-                    f"PPO interrupted after {agent.num_timesteps} of {self.rl_steps} steps; the "
-                    "policy keeps the weights trained so far",
-                    stacklevel=3,
+                    f"PPO interrupted after {agent.num_timesteps} of {policy.rl_steps} steps; "
+                    "the policy keeps the weights trained so far",
+                    stacklevel=4,
                 )
-        self.actor.load_state_dict(agent.policy.state_dict())
-        self.actor.set_training_mode(False)
+        policy.actor.load_state_dict(agent.policy.state_dict())
+        policy.actor.set_training_mode(False)
         episodes = list(agent.ep_info_buffer)
         venv.close()
         self.training_info.update(

@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_decil.data.demos import Demos, check_collection
-from sb3_decil.data.rollout import ExpertLike, rollout_episode
+from sb3_decil.data.demos import Demos, check_collection, recorded_env_id
+from sb3_decil.data.rollout import ExpertLike, rollout_episode, seed_expert
 from sb3_decil.errors import DemoCollectionError, DemosError, is_int
 
 
@@ -41,9 +41,11 @@ def collect_demos(
     for attempt k = 0, 1, ...
 
     Args:
-        make_env: seed -> a Gymnasium env (closed after its episode).
-        expert: a callable obs -> action or an SB3-style policy; seeded with ``seed`` first
-            when it has a ``seed`` method.
+        make_env: seed -> a Gymnasium env (closed after its episode; Box or Discrete
+            actions; not a VecEnv).
+        expert: an SB3 algorithm or policy (its deterministic ``predict``), an sb3_decil
+            policy or scripted expert, or a callable obs -> action; seeded with ``seed``
+            first when it has a ``seed`` method.
         n_episodes: episodes to keep.
         seed: base seed; the same arguments give the same demos.
         only_successful: keep an episode only if ``info["success"]`` was set at some step.
@@ -51,6 +53,8 @@ def collect_demos(
         cache_path: an ``.npz`` file: loaded when it exists, else written (atomically).
         reset_with_seed: reset each env with its seed too (False: with ``None``, for envs
             seeded at construction).
+
+    The demos record the env's registered id (``env.spec.id``) as ``env_id``.
 
     Raises:
         DemosError: ``n_episodes`` not an int >= 1, ``seed`` not an int >= 0, or
@@ -64,14 +68,15 @@ def collect_demos(
         )
     if cache_path is not None and Path(cache_path).exists():
         return Demos.load(cache_path)
-    if hasattr(expert, "seed") and callable(expert.seed):
-        expert.seed(seed)
+    seed_expert(expert, seed)
     attempts = 3 * n_episodes if max_attempts is None else int(max_attempts)
     episodes: list[dict[str, np.ndarray]] = []
+    env_id: str | None = None
     attempt = 0
     while len(episodes) < n_episodes and attempt < attempts:
         env_seed = derived_seed(seed, attempt)
         env = make_env(env_seed)
+        env_id = env_id or recorded_env_id(env)
         try:
             episode = rollout_episode(env, expert, seed=env_seed if reset_with_seed else None)
         finally:
@@ -85,7 +90,7 @@ def collect_demos(
             f"{n_episodes} successful episodes were requested. Pass a larger max_attempts or "
             "only_successful=False."
         )
-    demos = Demos.from_episodes(episodes)
+    demos = Demos.from_episodes(episodes).with_env_id(env_id)
     if cache_path is not None:
         Path(cache_path).parent.mkdir(parents=True, exist_ok=True)
         demos.save(cache_path)

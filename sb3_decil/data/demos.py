@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from sb3_decil.checkpoint import atomic_write, starts_like_safetensors
-from sb3_decil.data.rollout import ExpertLike, rollout_episode
-from sb3_decil.errors import DemosError, SpaceMismatchError, is_int
+from sb3_decil.data.rollout import ExpertLike, check_single_env, rollout_episode, seed_expert
+from sb3_decil.errors import DemosError, SpaceMismatchError, env_id_problem, is_int
+from sb3_decil.files import atomic_write, starts_like_safetensors
 
 _ARRAY_FIELDS = (
     "observations",
@@ -24,6 +24,10 @@ _ARRAY_FIELDS = (
     "successes",
     "action_executed",
 )
+
+ENV_ID_KEY = "env_id"
+"""The ``.npz`` member holding the env id the demos were collected on (absent in files written
+before it was recorded, and when unknown)."""
 
 EXECUTED_ACTION_KEY = "executed_action"
 """Info key of the action a VecEnv really executed (written by
@@ -77,6 +81,15 @@ def _as_float_matrix(name: str, value: Any) -> np.ndarray:
     return array
 
 
+def _as_actions(name: str, value: Any) -> np.ndarray:
+    """Actions as (N,) int64 when given as a 1-D array of integers (the actions of a Discrete
+    space), else as :func:`_as_float_matrix` makes them (continuous actions, (N, act_dim))."""
+    array = _as_array(name, value)
+    if array.ndim == 1 and np.issubdtype(array.dtype, np.integer):
+        return array.astype(np.int64)
+    return _as_float_matrix(name, array)
+
+
 def _as_vector(name: str, value: Any, kind: str) -> np.ndarray:
     """A (N,) per-transition array: ``kind`` is ``"float"`` (finite rewards), ``"bool"`` (flags:
     bools or 0/1 numbers) or ``"index"`` (non-negative integer values)."""
@@ -105,6 +118,14 @@ def _as_vector(name: str, value: Any, kind: str) -> np.ndarray:
     return array.astype(np.int64)
 
 
+def recorded_env_id(env: Any) -> str | None:
+    """The registered id of a Gymnasium env made with ``gymnasium.make`` (``env.spec.id``),
+    None for an env made otherwise."""
+    spec = getattr(env, "spec", None)
+    env_id = getattr(spec, "id", None)
+    return env_id if isinstance(env_id, str) and env_id_problem(env_id) is None else None
+
+
 def check_collection(n_episodes: Any, seed: Any, seed_optional: bool = True) -> None:
     """DemosError unless ``n_episodes`` is an int >= 1 and ``seed`` an int >= 0 (or None
     where ``seed_optional``): the arguments of every demo collection."""
@@ -120,7 +141,9 @@ class Demos:
 
     Attributes:
         observations: (N, obs_dim) float32, the states x_t.
-        actions: (N, act_dim) float32, the expert actions a_t.
+        actions: (N, act_dim) float32, the expert actions a_t; or (N,) int64 for a Discrete
+            action space (the actions as the env takes them, ``start`` included). A 1-D
+            array of integers is read as discrete actions, any other array as continuous ones.
         next_observations: (N, obs_dim) float32, the states x_{t+1} reached from x_t.
         episode_index: (N,) int64 >= 0, the episode each transition belongs to (ids as given;
             ``collect``, ``from_episodes`` and ``select_episodes`` number them 0..n_episodes-1).
@@ -131,6 +154,10 @@ class Demos:
             False marks a DAgger step where the learner's action was executed and a_t is only
             the expert's label: policies then learn next-state targets from the other rows
             only (actions from all). None: every transition was.
+        env_id: the registered Gymnasium id of the env the demos come from (``collect`` and
+            ``collect_demos`` record it; saved in the ``.npz``), or None when unknown.
+            ``learn_from_demos`` gives it to a policy that has none and ``sb3-decil train``
+            trains for it. Never in ``gymnasium.make``'s ``module:Id`` form (DemosError).
     """
 
     def __init__(
@@ -142,9 +169,13 @@ class Demos:
         rewards: np.ndarray | None = None,
         successes: np.ndarray | None = None,
         action_executed: np.ndarray | None = None,
+        env_id: str | None = None,
     ) -> None:
+        if env_id is not None and (problem := env_id_problem(env_id)) is not None:
+            raise DemosError(f"env_id: {problem}")
+        self.env_id = env_id
         self.observations = _as_float_matrix("observations", observations)
-        self.actions = _as_float_matrix("actions", actions)
+        self.actions = _as_actions("actions", actions)
         self.next_observations = _as_float_matrix("next_observations", next_observations)
         self.episode_index = _as_vector("episode_index", episode_index, "index")
         self.rewards = None if rewards is None else _as_vector("rewards", rewards, "float")
@@ -196,6 +227,7 @@ class Demos:
         rewards: np.ndarray | None = None,
         successes: np.ndarray | None = None,
         action_executed: np.ndarray | None = None,
+        env_id: str | None = None,
     ) -> Demos:
         """Build from transition arrays; without ``episode_index`` all rows are one episode."""
         if episode_index is None:
@@ -208,6 +240,7 @@ class Demos:
             rewards,
             successes,
             action_executed,
+            env_id,
         )
 
     @classmethod
@@ -239,7 +272,7 @@ class Demos:
                     f"episode {number} must be a dict with 'observations' and 'actions'"
                 )
             obs = _as_float_matrix(f"episode {number} observations", episode["observations"])
-            act = _as_float_matrix(f"episode {number} actions", episode["actions"])
+            act = _as_actions(f"episode {number} actions", episode["actions"])
             if len(obs) == len(act) + 1:
                 n_steps = len(act)
             elif len(obs) == len(act):
@@ -279,7 +312,7 @@ class Demos:
         if not obs_parts:
             raise DemosError("demos are empty: no episodes given")
         dims = {part.shape[1] for part in obs_parts}
-        act_dims = {part.shape[1] for part in act_parts}
+        act_dims = {part.shape[1:] for part in act_parts}
         if len(dims) != 1 or len(act_dims) != 1:
             raise DemosError(f"episodes disagree on dims: observations {dims}, actions {act_dims}")
         return cls(
@@ -293,68 +326,136 @@ class Demos:
 
     @classmethod
     def from_imitation(cls, data: Any) -> Demos:
-        """Build from imitation's ``Trajectory`` sequence or ``Transitions`` (duck typed).
+        """Build from any form of demonstrations imitation's ``BC`` takes (duck typed: imitation
+        need not be installed).
 
-        Trajectories have ``obs`` (T+1, dim) and ``acts`` (T, dim), one episode each.
-        Transitions have ``obs``, ``acts``, ``next_obs`` and ``dones``; an episode ends after
-        each ``done`` and wherever ``obs[i + 1] != next_obs[i]`` (a trajectory that was cut,
-        e.g. ``terminal=False``, stays its own episode). Per-step ``infos`` carrying
-        :data:`EXECUTED_ACTION_KEY` set ``action_executed``; rewards (``rews``) are kept.
+        - a sequence or iterable of ``Trajectory`` / ``TrajectoryWithRew``: ``obs`` (T+1, dim)
+          and ``acts`` (T, dim), one episode each;
+        - ``Transitions``: ``obs``, ``acts``, ``next_obs`` and ``dones``; an episode ends after
+          each ``done`` and wherever ``obs[i + 1] != next_obs[i]`` (a trajectory that was cut,
+          e.g. ``terminal=False``, stays its own episode);
+        - a torch ``DataLoader`` over ``Transitions``: its whole dataset (the loader's batch
+          size and shuffling do not apply);
+        - an iterable of dict batches with ``obs``, ``acts`` and ``next_obs`` (optional
+          ``dones``, ``infos``, ``rews``), read once and concatenated, then split as
+          ``Transitions``.
+
+        Per-step ``infos`` carrying :data:`EXECUTED_ACTION_KEY` set ``action_executed``;
+        rewards (``rews``) are kept. :class:`DemosError` for ``TransitionsMinimal`` (no
+        ``next_obs``), empty data and anything else.
         """
-        if hasattr(data, "next_obs") and hasattr(data, "dones"):
-            obs = _as_float_matrix("obs", data.obs)
-            next_obs = _as_float_matrix("next_obs", data.next_obs)
-            dones = np.asarray(data.dones, dtype=bool).reshape(-1)
-            if not len(obs) == len(next_obs) == len(dones):
-                raise DemosError(
-                    f"Transitions have {len(obs)} obs, {len(next_obs)} next_obs and "
-                    f"{len(dones)} dones"
-                )
-            ends = dones[:-1] | np.any(obs[1:] != next_obs[:-1], axis=1)
-            episode_index = np.concatenate([[0], np.cumsum(ends)]).astype(np.int64)
-            return cls(
-                obs,
+        if _is_transitions(data):
+            return cls._from_transitions(
+                data.obs,
                 data.acts,
-                next_obs,
-                episode_index,
+                data.next_obs,
+                data.dones,
                 getattr(data, "rews", None),
-                action_executed=_executed_flags(getattr(data, "infos", None), data.acts),
+                getattr(data, "infos", None),
             )
-        if isinstance(data, Sequence) and all(
-            hasattr(t, "obs") and hasattr(t, "acts") for t in data
-        ):
-            demos = cls.from_episodes(
-                {"observations": t.obs, "actions": t.acts, "rewards": getattr(t, "rews", None)}
-                for t in data
+        if _is_transitions(getattr(data, "dataset", None)):  # a DataLoader
+            return cls.from_imitation(data.dataset)
+        if hasattr(data, "acts") and not hasattr(data, "terminal"):
+            raise DemosError(
+                "TransitionsMinimal have no next_obs, which sb3_decil policies learn from: "
+                "give Transitions (e.g. rollout.flatten_trajectories) or Trajectories"
             )
-            flags = [_executed_flags(getattr(t, "infos", None), t.acts) for t in data]
-            if all(f is None for f in flags):
-                return demos
-            executed = [
-                np.ones(len(t.acts), bool) if f is None else f
-                for f, t in zip(flags, data, strict=True)
-            ]
-            return cls.from_arrays(
-                demos.observations,
-                demos.actions,
-                demos.next_observations,
-                demos.episode_index,
-                demos.rewards,
-                action_executed=np.concatenate(executed),
-            )
+        if isinstance(data, Iterable) and not isinstance(data, str | bytes | Mapping):
+            items = list(data)
+            if not items:
+                raise DemosError("demonstrations are empty")
+            if _is_trajectory(items[0]):
+                return cls._from_trajectories(items)
+            if isinstance(items[0], Mapping):
+                return cls._from_batches(items)
         raise DemosError(
-            "expected imitation Transitions (obs, acts, next_obs, dones) or a sequence of "
-            f"Trajectory objects (obs, acts), got {type(data).__name__}"
+            "expected imitation Transitions (obs, acts, next_obs, dones), a sequence of "
+            "Trajectory objects (obs, acts), a DataLoader over Transitions or dict batches "
+            "(obs, acts, next_obs), got "
+            f"{type(data).__name__}"
+            + (": pass a list of Trajectories" if _is_trajectory(data) else "")
+        )
+
+    @classmethod
+    def _from_transitions(
+        cls, obs: Any, acts: Any, next_obs: Any, dones: Any, rews: Any, infos: Any
+    ) -> Demos:
+        obs = _as_float_matrix("obs", obs)
+        next_obs = _as_float_matrix("next_obs", next_obs)
+        dones = np.asarray(dones, dtype=bool).reshape(-1)
+        if not len(obs) == len(next_obs) == len(dones):
+            raise DemosError(
+                f"Transitions have {len(obs)} obs, {len(next_obs)} next_obs and {len(dones)} dones"
+            )
+        ends = dones[:-1] | np.any(obs[1:] != next_obs[:-1], axis=1)
+        episode_index = np.concatenate([[0], np.cumsum(ends)]).astype(np.int64)
+        return cls(
+            obs, acts, next_obs, episode_index, rews, action_executed=_executed_flags(infos, acts)
+        )
+
+    @classmethod
+    def _from_trajectories(cls, trajectories: list[Any]) -> Demos:
+        for number, trajectory in enumerate(trajectories):
+            if not _is_trajectory(trajectory):
+                raise DemosError(
+                    f"item {number} is a {type(trajectory).__name__}, not a Trajectory"
+                )
+        demos = cls.from_episodes(
+            {"observations": t.obs, "actions": t.acts, "rewards": getattr(t, "rews", None)}
+            for t in trajectories
+        )
+        flags = [_executed_flags(getattr(t, "infos", None), t.acts) for t in trajectories]
+        if all(f is None for f in flags):
+            return demos
+        executed = [
+            np.ones(len(t.acts), bool) if f is None else f
+            for f, t in zip(flags, trajectories, strict=True)
+        ]
+        return cls.from_arrays(
+            demos.observations,
+            demos.actions,
+            demos.next_observations,
+            demos.episode_index,
+            demos.rewards,
+            action_executed=np.concatenate(executed),
+        )
+
+    @classmethod
+    def _from_batches(cls, batches: list[Any]) -> Demos:
+        """Dict batches (``obs``, ``acts``, ``next_obs``; optional ``dones``, ``infos``,
+        ``rews``: what imitation's data loaders yield) as one run of Transitions."""
+        parts: dict[str, list[Any]] = {key: [] for key in ("obs", "acts", "next_obs", "dones")}
+        rewards: list[Any] = []
+        infos: list[Any] = []
+        for number, batch in enumerate(batches):
+            if not isinstance(batch, Mapping):
+                raise DemosError(f"batch {number} is a {type(batch).__name__}, not a dict")
+            missing = [key for key in ("obs", "acts", "next_obs") if key not in batch]
+            if missing:
+                raise DemosError(
+                    f"batch {number} has no {missing}: sb3_decil policies learn from (obs, acts, "
+                    "next_obs), so give Transitions or Trajectories rather than TransitionsMinimal"
+                )
+            n = len(batch["obs"])
+            for key in ("obs", "acts", "next_obs"):
+                parts[key].append(np.asarray(batch[key]))
+            parts["dones"].append(np.asarray(batch.get("dones", np.zeros(n)), dtype=bool))
+            rewards.append(batch.get("rews"))
+            infos.extend([{}] * n if batch.get("infos") is None else list(batch["infos"]))
+        return cls._from_transitions(
+            *(np.concatenate(parts[key]) for key in ("obs", "acts", "next_obs", "dones")),
+            None if any(r is None for r in rewards) else np.concatenate(rewards),
+            infos,
         )
 
     @classmethod
     def from_minari(cls, dataset: Any) -> Demos:
         """Build from a Minari dataset (a ``MinariDataset`` or the id of a local one), one
         episode per Minari episode; needs the ``[minari]`` extra. See
-        :func:`sb3_decil.integrations.minari.demos_from_minari`."""
-        from sb3_decil.integrations.minari import demos_from_minari
+        :func:`sb3_decil.integrations.minari.minari_episodes`."""
+        from sb3_decil.integrations.minari import minari_episodes
 
-        return demos_from_minari(dataset)
+        return cls.from_episodes(minari_episodes(dataset))
 
     @classmethod
     def collect(
@@ -364,15 +465,20 @@ class Demos:
         n_episodes: int,
         seed: int | None = None,
     ) -> Demos:
-        """Roll out ``expert`` (a callable obs -> action or an SB3-style policy) in a Gymnasium
-        ``env`` (or a Gymnasium id, made and closed here) for ``n_episodes`` (an int >= 1).
+        """Roll out ``expert`` in a Gymnasium ``env`` (or a Gymnasium id, made and closed here)
+        for ``n_episodes`` (an int >= 1).
 
-        Episode ``i`` is reset with seed ``seed + i`` (an int >= 0, or None); an expert with a
-        ``seed`` method is seeded with ``seed`` first, so the same seed gives the same demos.
-        DemosError for a bad ``n_episodes`` or ``seed``, TypeError for an env without
-        ``reset`` and ``step``.
+        ``expert``: an SB3 algorithm (a trained ``PPO``, ``SAC``, ...) or SB3 policy (its
+        deterministic ``predict``), an sb3_decil policy or scripted expert, or a callable
+        obs -> action. Box and Discrete action spaces are supported (discrete actions are kept
+        as (N,) int64). Episode ``i`` is reset with seed ``seed + i`` (an int >= 0, or None);
+        an expert with a ``seed`` method is seeded with ``seed`` first, so the same seed gives
+        the same demos. DemosError for a bad ``n_episodes`` or ``seed``, TypeError for an SB3
+        VecEnv (pass one env) or an env without ``reset`` and ``step``. The demos record the
+        env's registered id (``env.spec.id``) as ``env_id``.
         """
         check_collection(n_episodes, seed)
+        check_single_env(env)
         if isinstance(env, str):
             import gymnasium as gym
 
@@ -380,14 +486,18 @@ class Demos:
                 return cls.collect(made, expert, n_episodes, seed)
         if not (callable(getattr(env, "reset", None)) and callable(getattr(env, "step", None))):
             raise TypeError(f"env must be a Gymnasium env or id, got {type(env).__name__}")
-        if seed is not None and hasattr(expert, "seed"):
-            expert.seed(seed)
+        seed_expert(expert, seed)
         episodes = []
         for i in range(n_episodes):
             episode = rollout_episode(env, expert, seed=None if seed is None else seed + i)
             del episode["successes"]  # generic envs report none
             episodes.append(episode)
-        return cls.from_episodes(episodes)
+        return cls.from_episodes(episodes).with_env_id(recorded_env_id(env))
+
+    def with_env_id(self, env_id: str | None) -> Demos:
+        """These demos (the same arrays, not copied) recording ``env_id``; DemosError for an
+        id in ``module:Id`` form."""
+        return Demos(**{name: getattr(self, name) for name in _ARRAY_FIELDS}, env_id=env_id)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -402,8 +512,13 @@ class Demos:
 
     @property
     def act_dim(self) -> int:
-        """Action size (the second dim of ``actions``)."""
-        return self.actions.shape[1]
+        """Action size (the second dim of ``actions``; 1 for discrete actions)."""
+        return 1 if self.discrete_actions else self.actions.shape[1]
+
+    @property
+    def discrete_actions(self) -> bool:
+        """Whether the actions are discrete ((N,) int64) rather than continuous vectors."""
+        return self.actions.ndim == 1
 
     def states(self) -> np.ndarray:
         """(N + n_episodes, obs_dim) every visited state once: all x_t plus each episode's last x_{t+1}."""
@@ -421,9 +536,11 @@ class Demos:
         return len(self.observations)
 
     def __repr__(self) -> str:
+        actions = "discrete actions" if self.discrete_actions else f"act_dim={self.act_dim}"
+        env = "" if self.env_id is None else f", env_id={self.env_id!r}"
         return (
             f"Demos(n_episodes={self.n_episodes}, n_transitions={len(self)}, "
-            f"obs_dim={self.obs_dim}, act_dim={self.act_dim})"
+            f"obs_dim={self.obs_dim}, {actions}{env})"
         )
 
     # ------------------------------------------------------------------ operations
@@ -455,6 +572,7 @@ class Demos:
             None if self.rewards is None else self.rewards[rows],
             None if self.successes is None else self.successes[rows],
             None if self.action_executed is None else self.action_executed[rows],
+            self.env_id,
         )
 
     def split(self, val_episodes: int, seed: int | None = None) -> tuple[Demos, Demos]:
@@ -475,39 +593,72 @@ class Demos:
         return self.select_episodes(ids[:-val_episodes]), self.select_episodes(ids[-val_episodes:])
 
     def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
-        """Raise :class:`SpaceMismatchError` if the dims do not match flat Box spaces."""
-        for what, dim, space in (
-            ("observation", self.obs_dim, observation_space),
-            ("action", self.act_dim, action_space),
-        ):
+        """Raise :class:`SpaceMismatchError` if the dims do not match flat Box spaces, or the
+        actions are not those of a Discrete action space (integers in its range)."""
+        self._check_action_kind(action_space)
+        checks = [("observation", self.obs_dim, observation_space)]
+        if not self.discrete_actions:
+            checks.append(("action", self.act_dim, action_space))
+        for what, dim, space in checks:
             expected = int(np.prod(space.shape)) if space.shape else None
             if expected != dim:
                 raise SpaceMismatchError(
                     f"demos have {what} dim {dim} but the {what} space is {space} (dim {expected})"
                 )
 
+    def _check_action_kind(self, action_space: spaces.Space) -> None:
+        """SpaceMismatchError unless discrete demos meet a Discrete space (values in range)
+        and continuous ones any other space."""
+        if isinstance(action_space, spaces.Discrete):
+            if not self.discrete_actions:
+                raise SpaceMismatchError(
+                    f"demos have continuous actions of shape {self.actions.shape} but the action "
+                    f"space is {action_space}: discrete demos hold one integer action per "
+                    "transition, (N,) int64 (collect them in the Discrete env, or pass "
+                    "actions=array.astype(np.int64) of shape (N,))"
+                )
+            low, high = int(action_space.start), int(action_space.start + action_space.n - 1)
+            outside = (self.actions < low) | (self.actions > high)
+            if outside.any():
+                row = int(np.argmax(outside))
+                raise SpaceMismatchError(
+                    f"demos have action {int(self.actions[row])} (row {row}), outside the action "
+                    f"space {action_space} (actions {low}..{high})"
+                )
+        elif self.discrete_actions:
+            raise SpaceMismatchError(
+                f"demos have discrete actions ((N,) integers) but the action space is "
+                f"{action_space}: for a continuous space pass float actions of shape (N, "
+                "act_dim), e.g. actions.astype(np.float32)[:, None]"
+            )
+
     # ------------------------------------------------------------------ persistence
     def checked(self) -> Demos:
         """These demos checked again as the constructor checks them (their arrays may have
         been changed since): a new Demos, or DemosError. ``save`` and every
         ``learn_from_demos`` call it."""
-        return Demos(**{name: getattr(self, name) for name in _ARRAY_FIELDS})
+        return Demos(**{name: getattr(self, name) for name in _ARRAY_FIELDS}, env_id=self.env_id)
 
     def save(self, path: str | os.PathLike) -> None:
         """Write an ``.npz`` file atomically (a crash never leaves a half-written file); demos
-        that no longer pass the constructor's checks raise DemosError and write nothing."""
+        that no longer pass the constructor's checks raise DemosError and write nothing. The
+        ``env_id``, when known, is the member ``env_id`` (a 0-d string array)."""
         checked = self.checked()
         arrays = {
             name: getattr(checked, name)
             for name in _ARRAY_FIELDS
             if getattr(checked, name) is not None
         }
+        if checked.env_id is not None:
+            arrays[ENV_ID_KEY] = np.array(checked.env_id)
         atomic_write(path, lambda handle: np.savez(handle, **arrays))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Demos:
         """Read a file written by :meth:`save`; no pickle is executed, and an array whose
-        declared size exceeds what the file holds is refused before anything is allocated."""
+        declared size exceeds what the file holds is refused before anything is allocated.
+        Files without an ``env_id`` (written before it was recorded) load with None; one in
+        ``module:Id`` form, or not a string, is a DemosError."""
         if os.path.isfile(path) and not zipfile.is_zipfile(path):
             checkpoint = starts_like_safetensors(path)
             raise DemosError(
@@ -525,11 +676,30 @@ class Demos:
                 missing = [n for n in _ARRAY_FIELDS[:4] if n not in data.files]
                 if missing:
                     raise DemosError(f"{path} is not an sb3_decil demos file: missing {missing}")
-                return cls(**{n: data[n] for n in _ARRAY_FIELDS if n in data.files})
+                return cls(
+                    **{n: data[n] for n in _ARRAY_FIELDS if n in data.files},
+                    env_id=_stored_env_id(data, path),
+                )
         except (OSError, ValueError, EOFError, MemoryError, zipfile.BadZipFile) as error:
             if isinstance(error, DemosError):
                 raise
             raise DemosError(f"could not read demos from {path}: {str(error)[:200]}") from error
+
+
+def _stored_env_id(data: Any, path: Any) -> str | None:
+    """The ``env_id`` member of an opened demos archive (None when absent)."""
+    if ENV_ID_KEY not in data.files:
+        return None
+    stored = data[ENV_ID_KEY]
+    if stored.shape != () or stored.dtype.kind != "U":
+        raise DemosError(
+            f"{path}: member {ENV_ID_KEY!r} must be a string, got {stored.dtype} of shape "
+            f"{stored.shape}"
+        )
+    env_id = str(stored)
+    if (problem := env_id_problem(env_id)) is not None:
+        raise DemosError(f"{path} records an env id that is refused: {problem}")
+    return env_id
 
 
 MAX_EXPANSION = 1000
@@ -581,6 +751,16 @@ def _executed_flags(infos: Any, actions: Any) -> np.ndarray | None:
     return flags
 
 
+def _is_transitions(data: Any) -> bool:
+    """Whether ``data`` looks like imitation's ``Transitions`` (obs, acts, next_obs, dones)."""
+    return all(hasattr(data, name) for name in ("obs", "acts", "next_obs", "dones"))
+
+
+def _is_trajectory(data: Any) -> bool:
+    """Whether ``data`` looks like imitation's ``Trajectory`` (obs, acts, no next_obs)."""
+    return hasattr(data, "obs") and hasattr(data, "acts") and not hasattr(data, "next_obs")
+
+
 def as_demos(data: Any) -> Demos:
     """``data`` as :class:`Demos`: Demos checked again (:meth:`Demos.checked`); imitation's
     Trajectory sequences and Transitions through :meth:`Demos.from_imitation`;
@@ -589,12 +769,9 @@ def as_demos(data: Any) -> Demos:
         return data.checked()
     if isinstance(data, Sequence) and not isinstance(data, str) and len(data) == 0:
         raise DemosError(f"demos are empty: got an empty {type(data).__name__}")
-    looks_like_imitation = (hasattr(data, "next_obs") and hasattr(data, "dones")) or (
-        isinstance(data, Sequence)
-        and len(data) > 0
-        and all(hasattr(t, "obs") and hasattr(t, "acts") for t in data)
-    )
-    if looks_like_imitation:
+    if _is_transitions(data) or (
+        isinstance(data, Sequence) and len(data) > 0 and all(_is_trajectory(t) for t in data)
+    ):
         return Demos.from_imitation(data)
     raise TypeError(
         "demos must be a sb3_decil.Demos, a sequence of imitation Trajectory objects or "

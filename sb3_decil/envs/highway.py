@@ -18,7 +18,9 @@ with:
   crash, 1 on arrival; 0 off the road);
 * episode: terminates on a crash or on arrival (25 m into the exit lane), truncates after
   ``duration`` seconds; ``info`` has ``crashed``, ``arrived``, ``success`` (arrived without a
-  crash) and ``speed`` (m/s); no rendering.
+  crash) and ``speed`` (m/s);
+* rendering: ``render_mode="rgb_array"`` gives highway-env's top view, (600, 600, 3) uint8,
+  drawn off-screen (no display needed).
 
 Config defaults changed from ``intersection-v0``'s (see :data:`DEFAULT_CONFIG`): continuous
 actions instead of discrete speed targets; ``policy_frequency`` 5 Hz instead of 1 Hz (continuous
@@ -33,12 +35,7 @@ arrival at any exit; ``success`` needs the ``destination`` exit.
 Speed: highway-env spends most of a step in its right-of-way rule, which predicts every pair
 of vehicles' trajectories anew (``RegulatedRoad.is_conflict_possible``: 2 predictions per pair,
 O(N²) per call). :class:`ConflictCachingRoad` predicts each vehicle once per call and reuses
-it for its pairs; the conflicts found are the same (a test checks it on random scenes).
-Measured on one core of an idle machine (``benchmarks/results/highway_intersection_speed.md``;
-a loaded one was 4-5x slower): this env 156 steps/s with a constant action, 146 with its
-expert, 107 in a 10-env evaluation of a BC policy (1.9 episodes/s); ``intersection-v0`` with
-the same settings 62 steps/s, with its own defaults 21. The expert over 200 seeded episodes:
-success 0.76, crash 0.04, time-out 0.21.
+it for its pairs; the conflicts found are the same.
 """
 
 from __future__ import annotations
@@ -233,9 +230,11 @@ class FlatKinematics(ObservationType):
 class _Simulator(HighwayEnvIntersection):
     """highway-env's intersection with the caching road and the numpy observation."""
 
-    def __init__(self, config: dict[str, Any], vehicles_count: int) -> None:
+    def __init__(
+        self, config: dict[str, Any], vehicles_count: int, render_mode: str | None = None
+    ) -> None:
         self._vehicles_count = vehicles_count
-        super().__init__(config=config)
+        super().__init__(config=config, render_mode=render_mode)
 
     def define_spaces(self) -> None:
         super().define_spaces()
@@ -273,23 +272,30 @@ class HighwayIntersectionEnv(gym.Env):
     Args:
         config: overrides of :data:`DEFAULT_CONFIG` (unknown keys or bad values raise a
             ``ValueError`` naming the key).
-        render_mode: only ``None`` (this env does not render).
+        render_mode: ``None`` or ``"rgb_array"`` (:meth:`render` returns highway-env's top
+            view, (600, 600, 3) uint8, drawn off-screen); ``ValueError`` for another mode.
 
     Observation: float32 ``(7 * vehicles_count,)`` (56 by default), see the module docstring.
     Action: float32 ``(2,)`` ``[acceleration, steering]`` in [-1, 1].
     ``reset(seed=s)`` reproduces the episode of seed ``s`` for the same actions.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": DEFAULT_CONFIG["policy_frequency"]}
 
-    def __init__(self, config: Mapping[str, Any] | None = None, render_mode: None = None) -> None:
+    def __init__(
+        self, config: Mapping[str, Any] | None = None, render_mode: str | None = None
+    ) -> None:
         super().__init__()
-        if render_mode is not None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
-                f"HighwayIntersectionEnv does not render; got render_mode={render_mode!r}"
+                f"render_mode must be None or one of {self.metadata['render_modes']} (drawn "
+                f"off-screen), got {render_mode!r}"
             )
+        self.render_mode = render_mode
         self.config = validate_config(config)
-        self._sim = _Simulator(_highway_config(self.config), self.config["vehicles_count"])
+        self._sim = _Simulator(
+            _highway_config(self.config), self.config["vehicles_count"], render_mode=render_mode
+        )
         self.observation_space = self._sim.observation_space
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
@@ -327,6 +333,12 @@ class HighwayIntersectionEnv(gym.Env):
             "success": arrived and not crashed,
             "speed": float(ego.speed),
         }
+
+    def render(self) -> np.ndarray | None:
+        """The top view as (600, 600, 3) uint8 with ``render_mode="rgb_array"``, else None."""
+        if self.render_mode is None:
+            return None
+        return self._sim.render()
 
     def close(self) -> None:
         self._sim.close()
@@ -400,10 +412,13 @@ class HighwayIntersectionExpert(ScriptedExpert):
         acceleration: float = 4.0,
         heading_gain: float = 2.5,
     ) -> None:
-        self.config = validate_config(config)
-        low, high = observation_bounds(self.config["vehicles_count"])
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        config = validate_config(config)
+        low, high = observation_bounds(config["vehicles_count"])
+        super().__init__(
+            spaces.Box(low, high, dtype=np.float32),
+            spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32),
+        )
+        self.config = config
         self.target_speed = float(target_speed)
         self.acceleration = float(acceleration)
         self.times = np.arange(0.0, float(horizon) + 1e-9, 0.25)

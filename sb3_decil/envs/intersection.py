@@ -156,6 +156,17 @@ def clip_to_unit_norm(u: np.ndarray) -> np.ndarray:
     return np.where(norms > 1.0, u / np.maximum(norms, 1e-12), u)
 
 
+def intersection_reward(
+    observations: np.ndarray, actions: np.ndarray, next_observations: np.ndarray
+) -> np.ndarray:
+    """The env's reward ``-intersection_step_cost(x, u, y)`` for (B, 4) observations
+    ``[x1, x2, y1, y2]`` and (B, 2) actions, clipped to unit norm as the env does (a
+    :data:`sb3_decil.rewards.RewardFunction`; ``next_observations`` unused)."""
+    observations = np.asarray(observations, dtype=np.float64)
+    u = clip_to_unit_norm(actions)
+    return -intersection_step_cost(observations[..., :2], u, observations[..., 2:4])
+
+
 def intersection_spaces() -> tuple[spaces.Box, spaces.Box]:
     """(observation space ``[x1, x2, y1, y2]`` unbounded, action space [-1, 1]^2), float32."""
     return (
@@ -323,43 +334,6 @@ def _check_human(human: str) -> None:
         raise ValueError(f"human must be one of {HUMAN_MODELS}, got {human!r}")
 
 
-def rollout_demonstrators(
-    x0: np.ndarray,
-    y0: np.ndarray,
-    rng: np.random.Generator,
-    horizon: int = 20,
-    human: str = "boltzmann",
-    beta: float = 20.0,
-    n_candidates: int = 100,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Roll out B episodes in parallel with both cars driven by the demonstrator.
-
-    :param x0: robot start positions, shape ``(B, 2)``.
-    :param y0: human start positions, shape ``(B, 2)``.
-    :param rng: generator for all demonstrator decisions.
-    :return: ``(states, robot_actions, human_actions)`` with shapes ``(B, horizon + 1, 4)``,
-        ``(B, horizon, 2)``, ``(B, horizon, 2)`` (float64); ``states[:, t] = [x_t, y_t]``.
-    """
-    _check_human(human)
-    x = np.array(x0, dtype=np.float64, ndmin=2)
-    y = np.array(y0, dtype=np.float64, ndmin=2)
-    n = x.shape[0]
-    states = np.empty((n, horizon + 1, 4))
-    robot = np.empty((n, horizon, 2))
-    hum = np.empty((n, horizon, 2))
-    for t in range(horizon):
-        states[:, t, :2], states[:, t, 2:] = x, y
-        robot[:, t] = boltzmann_actions(x, y, ROBOT_GOAL, rng, beta=beta, n_candidates=n_candidates)
-        other = None if human == "self_centered" else x
-        hum[:, t] = boltzmann_actions(
-            y, other, HUMAN_GOAL, rng, beta=beta, n_candidates=n_candidates
-        )
-        x = x + robot[:, t]
-        y = y + hum[:, t]
-    states[:, horizon, :2], states[:, horizon, 2:] = x, y
-    return states, robot, hum
-
-
 class IntersectionExpert(ScriptedExpert):
     """Boltzmann-rational robot demonstrator of the Intersection task.
 
@@ -376,7 +350,7 @@ class IntersectionExpert(ScriptedExpert):
     def __init__(
         self, seed: int | None = None, beta: float = 20.0, n_candidates: int = 100
     ) -> None:
-        self.observation_space, self.action_space = intersection_spaces()
+        super().__init__(*intersection_spaces())
         self.beta = float(beta)
         self.n_candidates = int(n_candidates)
         self.rng = np.random.default_rng(seed)

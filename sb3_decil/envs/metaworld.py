@@ -204,8 +204,16 @@ def _check_make_seed(seed: Any) -> None:
         )
 
 
+METAWORLD_RENDER_MODES = ("rgb_array", "depth_array")
+"""The render modes passed on to MetaWorld (MuJoCo's off-screen renderer: without a display it
+needs ``MUJOCO_GL=egl`` or ``osmesa`` and that library)."""
+
+
 def make_metaworld_env(
-    task: str, seed: int = 0, max_episode_steps: int = MAX_EPISODE_STEPS
+    task: str,
+    seed: int = 0,
+    max_episode_steps: int = MAX_EPISODE_STEPS,
+    render_mode: str | None = None,
 ) -> gym.Env:
     """Make the MetaWorld v3 task ``task`` (e.g. ``"drawer-close-v3"``) seeded with ``seed``.
 
@@ -215,23 +223,36 @@ def make_metaworld_env(
             positions are re-drawn from the env's seeded RNG at each reset).
         max_episode_steps: episodes are truncated after this many steps (MetaWorld's 500 by
             default); they never terminate.
+        render_mode: None or one of :data:`METAWORLD_RENDER_MODES`, passed to MetaWorld
+            (what SB3's ``make_vec_env`` asks for by default; nothing is drawn before
+            ``render()``).
 
     Returns:
         A Gymnasium env with observation space ``Box((39,), float32)`` and action space
         ``Box(-1, 1, (4,), float32)``; ``info["success"]`` is 1.0 on a successful step.
 
     Raises:
-        ValueError: unknown task, ``seed`` not an int in [0, 2**32) or ``max_episode_steps``
-            not an int >= 1.
+        ValueError: unknown task, ``seed`` not an int in [0, 2**32), ``max_episode_steps``
+            not an int >= 1 or another ``render_mode``.
         ImportError: MetaWorld is not installed.
     """
     _check_task(task)
     _check_make_seed(seed)
     if not is_int(max_episode_steps) or max_episode_steps < 1:
         raise ValueError(f"max_episode_steps must be an int >= 1, got {max_episode_steps!r}")
+    if render_mode is not None and render_mode not in METAWORLD_RENDER_MODES:
+        raise ValueError(
+            f"render_mode must be None or one of {METAWORLD_RENDER_MODES}, got {render_mode!r}"
+        )
     from metaworld.wrappers import RandomTaskSelectWrapper
 
-    env = gym.make("Meta-World/MT1", env_name=task, seed=int(seed), disable_env_checker=True)
+    env = gym.make(
+        "Meta-World/MT1",
+        env_name=task,
+        seed=int(seed),
+        render_mode=render_mode,
+        disable_env_checker=True,
+    )
     # Stop MT1's per-reset choice among its 50 fixed tasks (it would freeze the configuration
     # again); set one task once so that the goal is observable and the task data is loaded.
     selector = _find_wrapper(env, RandomTaskSelectWrapper)
@@ -312,14 +333,23 @@ def _policy_class(task: str) -> type:
     raise ValueError(f"metaworld.policies has no scripted policy for task {task!r}")
 
 
+def _refuse_space(space: Any) -> None:
+    """The setter of a MetaWorld expert's spaces: ``BasePolicy.__init__`` assigns None (the
+    spaces are then read from an env on first access); any other value is refused."""
+    if space is not None:
+        raise AttributeError("a MetaWorld expert's spaces are those of its task's env")
+
+
 class MetaWorldExpert(ScriptedExpert):
     """Scripted MetaWorld expert: obs (39,) or (B, 39) -> action (4,) or (B, 4), float32,
     clipped to [-1, 1] (the scripted policies may exceed the range). Its spaces are those of
     :func:`make_metaworld_env` (read from one env of the task on first access)."""
 
     def __init__(self, task: str) -> None:
+        policy = _policy_class(task)()
+        super().__init__(None, None)  # type: ignore[arg-type]  # read on first access
         self.task = task
-        self.policy = _policy_class(task)()
+        self.policy = policy
 
     @functools.cached_property
     def _spaces(self) -> tuple[spaces.Box, spaces.Box]:
@@ -333,9 +363,17 @@ class MetaWorldExpert(ScriptedExpert):
     def observation_space(self) -> spaces.Box:  # type: ignore[override]
         return self._spaces[0]
 
+    @observation_space.setter
+    def observation_space(self, space: None) -> None:
+        _refuse_space(space)
+
     @property
     def action_space(self) -> spaces.Box:  # type: ignore[override]
         return self._spaces[1]
+
+    @action_space.setter
+    def action_space(self, space: None) -> None:
+        _refuse_space(space)
 
     obs_dim = OBS_DIM  # known without making an env
 

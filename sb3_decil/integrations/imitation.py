@@ -26,10 +26,9 @@ sb3-decil: imitation 1.0.1 pins gymnasium 0.29 and stable-baselines3 2.2.1).
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -41,7 +40,6 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 try:
     from imitation.algorithms import base as imitation_base
     from imitation.algorithms import bc as imitation_bc
-    from imitation.data import types as imitation_types
     from imitation.util import logger as imitation_logger
 except ImportError as error:  # pragma: no cover - depends on the environment
     raise ImportError(
@@ -52,7 +50,7 @@ except ImportError as error:  # pragma: no cover - depends on the environment
     ) from error
 
 from sb3_decil.data.demos import EXECUTED_ACTION_KEY, Demos
-from sb3_decil.errors import DemosError, SpaceMismatchError
+from sb3_decil.errors import SpaceMismatchError
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.decil import DeCIL
 from sb3_decil.training import TrainingHooks, positive_int
@@ -60,7 +58,6 @@ from sb3_decil.training import TrainingHooks, positive_int
 __all__ = [
     "ImitationTrainer",
     "RecordExecutedActions",
-    "demos_from_imitation_data",
     "reconstruct_dagger_trainer",
 ]
 
@@ -96,85 +93,6 @@ class RecordExecutedActions(VecEnvWrapper):
         for info, action in zip(infos, self._actions, strict=True):
             info[EXECUTED_ACTION_KEY] = np.asarray(action, dtype=np.float64).reshape(-1).tolist()
         return obs, rewards, dones, infos
-
-
-def _to_numpy(value: Any) -> np.ndarray:
-    if isinstance(value, torch.Tensor):
-        return value.detach().cpu().numpy()
-    return np.asarray(value)
-
-
-def _from_batches(batches: Iterable[Mapping[str, Any]]) -> Demos:
-    """Concatenate dict batches (``obs``, ``acts``, ``next_obs``; optional ``dones``,
-    ``infos``: what imitation's data loaders yield) into Demos."""
-    parts: dict[str, list[Any]] = {"obs": [], "acts": [], "next_obs": [], "dones": [], "infos": []}
-    for number, batch in enumerate(batches):
-        if not isinstance(batch, Mapping):
-            raise DemosError(f"batch {number} is a {type(batch).__name__}, not a dict")
-        missing = [key for key in ("obs", "acts", "next_obs") if key not in batch]
-        if missing:
-            raise DemosError(
-                f"batch {number} has no {missing}: sb3_decil policies learn from (obs, acts, "
-                "next_obs), so give Transitions or Trajectories rather than TransitionsMinimal"
-            )
-        n = len(batch["obs"])
-        for key in ("obs", "acts", "next_obs"):
-            parts[key].append(_to_numpy(batch[key]))
-        parts["dones"].append(
-            _to_numpy(batch["dones"]).astype(bool) if "dones" in batch else np.zeros(n, bool)
-        )
-        infos = batch.get("infos")
-        parts["infos"].extend([{}] * n if infos is None else list(infos))
-    if not parts["obs"]:
-        raise DemosError("demonstrations yielded no batch")
-    transitions = imitation_types.Transitions(
-        obs=np.concatenate(parts["obs"]),
-        acts=np.concatenate(parts["acts"]),
-        next_obs=np.concatenate(parts["next_obs"]),
-        dones=np.concatenate(parts["dones"]),
-        infos=np.array(parts["infos"], dtype=object),
-    )
-    return Demos.from_imitation(transitions)
-
-
-def demos_from_imitation_data(demonstrations: Any) -> Demos:
-    """Everything imitation's ``BC`` accepts as demonstrations, as :class:`Demos`.
-
-    Accepted: a sequence (or iterable) of ``Trajectory`` / ``TrajectoryWithRew``;
-    ``Transitions`` (episodes split at ``dones`` and discontinuities); a torch ``DataLoader``
-    over ``Transitions`` (its whole dataset is used, as DAgger builds it; the loader's own
-    batch size and shuffling do not apply); any other iterable of dict batches with ``obs``,
-    ``acts`` and ``next_obs`` (read once, concatenated); and Demos. ``TransitionsMinimal``
-    without ``next_obs`` raises :class:`DemosError`, anything else ``TypeError``.
-    """
-    if isinstance(demonstrations, Demos):
-        return demonstrations
-    if isinstance(demonstrations, torch.utils.data.DataLoader) and isinstance(
-        demonstrations.dataset, imitation_types.TransitionsMinimal
-    ):
-        demonstrations = demonstrations.dataset
-    if isinstance(demonstrations, imitation_types.TransitionsMinimal):
-        if not isinstance(demonstrations, imitation_types.Transitions):
-            raise DemosError(
-                "TransitionsMinimal have no next_obs, which sb3_decil policies learn from: "
-                "give Transitions (e.g. rollout.flatten_trajectories) or Trajectories"
-            )
-        return Demos.from_imitation(demonstrations)
-    if isinstance(demonstrations, Iterable) and not isinstance(demonstrations, str | bytes):
-        iterator = iter(demonstrations)
-        try:
-            first = next(iterator)
-        except StopIteration:
-            raise DemosError("demonstrations are empty") from None
-        items = itertools.chain([first], iterator)
-        if isinstance(first, imitation_types.Trajectory):
-            return Demos.from_imitation(list(items))
-        if isinstance(first, Mapping):
-            return _from_batches(items)
-    raise TypeError(
-        "demonstrations must be Trajectories, Transitions, a DataLoader or iterable of dict "
-        f"batches (obs, acts, next_obs), or Demos; got {type(demonstrations).__name__}"
-    )
 
 
 class _BCLogHooks(TrainingHooks):
@@ -252,7 +170,7 @@ class ImitationTrainer(imitation_bc.BC):
         rng: numpy Generator; each ``train`` call draws its training seed from it.
         policy: any sb3_decil :class:`ImitationPolicy` (default: ``DeCIL`` with default
             settings); it is the trained ``.policy``.
-        demonstrations: optional, anything :func:`demos_from_imitation_data` accepts.
+        demonstrations: optional: Demos, or anything :meth:`Demos.from_imitation` takes.
         batch_size: transitions per gradient step (default 32, imitation's; capped at the
             data size). ``minibatch_size`` must be None or equal to it (no accumulation).
         device: where the policy trains (``"auto"``: CUDA when available).
@@ -325,6 +243,9 @@ class ImitationTrainer(imitation_bc.BC):
         self._policy = policy.to(get_device(device))
         self._demos: Demos | None = None
         self._tensorboard_step = 0
+        self.training_log: list[dict[str, float]] = []
+        """The per-epoch log of the last :meth:`train` call (what ``learn_from_demos``
+        returns: ``epoch``, ``steps`` and the loss parts); empty before any."""
         imitation_base.DemonstrationAlgorithm.__init__(
             self, demonstrations=demonstrations, custom_logger=custom_logger
         )
@@ -351,9 +272,13 @@ class ImitationTrainer(imitation_bc.BC):
         return self._demos
 
     def set_demonstrations(self, demonstrations: Any) -> None:
-        """Replace the training data with ``demonstrations`` (see
-        :func:`demos_from_imitation_data`); dims are checked against the spaces here."""
-        demos = demos_from_imitation_data(demonstrations)
+        """Replace the training data with ``demonstrations`` (Demos, or any form imitation's
+        ``BC`` takes: :meth:`Demos.from_imitation`); dims are checked against the spaces here."""
+        demos = (
+            demonstrations
+            if isinstance(demonstrations, Demos)
+            else Demos.from_imitation(demonstrations)
+        )
         demos.check_spaces(self.observation_space, self.action_space)
         self._demos = demos
 
@@ -369,7 +294,7 @@ class ImitationTrainer(imitation_bc.BC):
         log_rollouts_n_episodes: int = 5,
         progress_bar: bool = True,
         reset_tensorboard: bool = False,
-    ) -> list[dict[str, float]]:
+    ) -> None:
         """Train the policy on the demonstrations, with ``BC.train``'s arguments.
 
         Exactly one of ``n_epochs`` (passes over the data) and ``n_batches`` (gradient steps)
@@ -378,7 +303,8 @@ class ImitationTrainer(imitation_bc.BC):
         policy's other loss parts as ``bc/<name>``, ``bc/l2_norm``, and with
         ``log_rollouts_venv`` the ``rollout/return_*`` stats of ``log_rollouts_n_episodes``
         episodes, then dumps. ``on_epoch_end`` / ``on_batch_end`` take no arguments, as in
-        imitation. Returns ``learn_from_demos``'s per-epoch log.
+        imitation. Returns None, as ``bc.BC.train`` does; ``learn_from_demos``'s per-epoch log
+        is kept as :attr:`training_log`.
         """
         if (n_epochs is None) == (n_batches is None):
             raise ValueError("Must provide exactly one of `n_epochs` and `n_batches` arguments.")
@@ -400,7 +326,7 @@ class ImitationTrainer(imitation_bc.BC):
             log_interval,
             imitation_bc.RolloutStatsComputer(log_rollouts_venv, log_rollouts_n_episodes),
         )
-        return self.policy.learn_from_demos(
+        self.training_log = self.policy.learn_from_demos(
             self._demos,
             n_epochs=n_epochs,
             batch_size=self.batch_size,

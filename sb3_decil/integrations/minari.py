@@ -1,8 +1,9 @@
-"""Minari datasets as :class:`~sb3_decil.data.demos.Demos` (``pip install -e ".[minari]"``).
+"""Minari datasets as episodes (``pip install -e ".[minari]"``), what ``Demos.from_minari`` reads.
 
-``demos_from_minari(dataset)`` (also ``Demos.from_minari``) takes a ``MinariDataset`` or the id
-of a dataset on this machine (under ``$MINARI_DATASETS_PATH``, default ``~/.minari/datasets``;
-nothing is downloaded). Minari is imported when the function runs.
+``minari_episodes(dataset)`` takes a ``MinariDataset`` or the id of a dataset on this machine
+(under ``$MINARI_DATASETS_PATH``, default ``~/.minari/datasets``; nothing is downloaded) and
+returns its episodes as the dicts ``Demos.from_episodes`` takes. Minari is imported when the
+function runs.
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from sb3_decil.data.demos import Demos
 from sb3_decil.errors import DemosError, missing_extra
 
 
@@ -24,17 +24,17 @@ def _import_minari() -> Any:
     return minari
 
 
-def demos_from_minari(dataset: Any) -> Demos:
-    """Every episode of a Minari dataset, in its order, as one Demos episode each.
+def minari_episodes(dataset: Any) -> list[dict[str, Any]]:
+    """Every episode of a Minari dataset, in its order, as a dict for ``Demos.from_episodes``.
 
     Args:
         dataset: a ``minari.MinariDataset``, or the id of a local one (e.g.
             ``"sb3_decil/intersection-expert-v0"``).
 
     Returns:
-        Demos with ``observations`` (T+1 per episode in Minari, T transitions), ``actions``,
-        ``rewards`` and, when the episodes' infos have ``success``, ``successes`` (the flag
-        after each step). Observations and actions must be flat vectors (1-D Box spaces):
+        One dict per episode with ``observations`` (T+1), ``actions`` (T), ``rewards`` (T)
+        and, when the episode's infos have ``success``, ``successes`` (T, the flag after each
+        step). Observations and actions must be flat vectors (1-D Box spaces):
         :class:`DemosError` otherwise.
     """
     minari = _import_minari()
@@ -75,4 +75,4 @@ def demos_from_minari(dataset: Any) -> Demos:
         episodes.append(record)
     if not episodes:
         raise DemosError(f"Minari dataset {dataset.spec.dataset_id!r} has no episodes")
-    return Demos.from_episodes(episodes)
+    return episodes

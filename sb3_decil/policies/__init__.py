@@ -12,6 +12,7 @@ from sb3_decil.policies.diffusion import DiffusionPolicy
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 from sb3_decil.policies.joint_bc import JointBC
 from sb3_decil.policies.noisy_bc import NoisyBC
+from sb3_decil.policies.recurrent_bc import RecurrentBC
 from sb3_decil.policies.stable_bc import StableBC
 
 __all__ = [
@@ -23,6 +24,7 @@ __all__ = [
     "ImitationPolicy",
     "JointBC",
     "NoisyBC",
+    "RecurrentBC",
     "StableBC",
     "hyperparameter",
     "load_policy",

@@ -2,8 +2,8 @@
 
 A method declares its :class:`~sb3_decil.policies.hyperparameters.Hyperparameters`, builds its
 networks (``_build``), defines its loss (``compute_loss``) and its inference in normalized
-units (``_act``). Normalizers, input checks, ``learn_from_demos`` (through the generic
-:func:`sb3_decil.training.train`), ``predict`` and checkpoints live here, once.
+units (``_act``). Normalizers, input checks, ``predict`` and checkpoints live here, once;
+``learn_from_demos`` is the entry point to :func:`sb3_decil.trainer.fit`.
 """
 
 from __future__ import annotations
@@ -22,14 +22,29 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import get_device
 
-from sb3_decil import checkpoint
-from sb3_decil.callbacks import as_training_hooks
+import sb3_decil.checkpoint as checkpoint
+import sb3_decil.trainer as trainer
+from sb3_decil.checkpoint import SAFETENSORS_DTYPES
 from sb3_decil.data.batch import TransitionBatch
-from sb3_decil.data.demos import Demos, as_demos
-from sb3_decil.errors import CheckpointError, HyperparameterError, SpaceMismatchError
+from sb3_decil.data.demos import Demos
+from sb3_decil.errors import (
+    CheckpointError,
+    HyperparameterError,
+    SpaceMismatchError,
+    env_id_problem,
+    is_int,
+    short_repr,
+)
+from sb3_decil.files import as_path
 from sb3_decil.nn import Normalizer
 from sb3_decil.policies.hyperparameters import Hyperparameters
-from sb3_decil.training import EpochCallback, TrainingHooks, check_budget, train
+from sb3_decil.spaces import (
+    check_spaces_match,
+    space_from_json,
+    space_to_json,
+    warn_if_vec_normalize,
+)
+from sb3_decil.training import EpochCallback, TrainingHooks
 
 PolicyT = TypeVar("PolicyT", bound="ImitationPolicy")
 
@@ -71,14 +86,26 @@ def builtin_policy_names() -> list[str]:
 def _check_box(space: spaces.Space, what: str) -> int:
     """Return the dim of a 1-D Box space or raise a clear error."""
     if not isinstance(space, spaces.Box):
+        fix = (
+            "wrap the env in gymnasium.wrappers.FlattenObservation, which makes one Box of "
+            "Dict, Tuple and (one-hot) Discrete observations"
+            if what == "observation"
+            else "use a Box action space, or Discrete with BC, DeCIL or NoisyBC"
+        )
         raise SpaceMismatchError(
             f"sb3_decil supports only gymnasium.spaces.Box {what} spaces (continuous vectors); "
-            f"got {type(space).__name__}: {space}"
+            f"got {type(space).__name__}: {space} ({fix})"
         )
     if len(space.shape) != 1:
+        fix = (
+            "flatten it with gymnasium.wrappers.FlattenObservation"
+            if what == "observation"
+            else "wrap the env in a gymnasium.ActionWrapper whose action_space is the flat "
+            f"Box of {int(np.prod(space.shape))} dims and whose action() reshapes to "
+            f"{space.shape}"
+        )
         raise SpaceMismatchError(
-            f"sb3_decil supports only 1-D Box {what} spaces; got shape {space.shape} "
-            "(flatten it with gymnasium.wrappers.FlattenObservation)"
+            f"sb3_decil supports only 1-D Box {what} spaces; got shape {space.shape} ({fix})"
         )
     if space.shape[0] < 1:
         raise SpaceMismatchError(f"the {what} space has no dims: {space}")
@@ -87,10 +114,36 @@ def _check_box(space: spaces.Space, what: str) -> int:
     return int(space.shape[0])
 
 
-def default_device() -> torch.device:
-    """torch's current default device: the meta device inside ``with torch.device("meta")``
-    (where checkpoint layouts are checked), else the CPU; on every torch >= 2.0."""
-    return torch.empty(0).device
+def discrete_policy_names() -> list[str]:
+    """The bare names of the package's policy classes that take Discrete action spaces."""
+    return [
+        name
+        for name in builtin_policy_names()
+        if POLICY_CLASSES[BUILTIN_PREFIX + name].supports_discrete_actions
+    ]
+
+
+def _check_action_space(cls: type[ImitationPolicy], space: spaces.Space) -> int:
+    """The number of action outputs of ``cls``'s networks for ``space``: a 1-D Box's dim, or a
+    Discrete space's ``n`` (one logit per action) where ``cls`` supports it; else a clear
+    :class:`SpaceMismatchError`."""
+    names = discrete_policy_names()
+    supported = " or ".join([", ".join(names[:-1]), names[-1]] if len(names) > 1 else names)
+    if isinstance(space, spaces.Discrete):
+        if not cls.supports_discrete_actions:
+            raise SpaceMismatchError(
+                f"{cls.__name__} supports only gymnasium.spaces.Box action spaces; got "
+                f"Discrete: {space}. The policies that take Discrete actions (logits and "
+                f"cross-entropy) are {supported}"
+            )
+        return int(space.n)
+    if isinstance(space, spaces.MultiDiscrete | spaces.MultiBinary):
+        raise SpaceMismatchError(
+            f"{type(space).__name__} action spaces are not supported; got {space}. Wrap the env "
+            "in a gymnasium.ActionWrapper whose action_space is one Discrete space of every "
+            f"combination (Discrete(prod(nvec))) and train {supported} on it, or use a Box space"
+        )
+    return _check_box(space, "action")
 
 
 def resolve_device(device: torch.device | str) -> torch.device:
@@ -126,24 +179,63 @@ def episode_starts(episode_start: Any, n: int) -> np.ndarray:
     return np.broadcast_to(starts.astype(bool), (n,)).copy()
 
 
+class _Setting:
+    """A hyperparameter read as a policy attribute: ``policy.<name>`` is
+    ``policy.hyperparameters.<name>`` (a submodule of the same name, such as DART's
+    ``learner``, comes first); assigning it raises ``AttributeError``."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def __get__(self, policy: Any, owner: type | None = None) -> Any:
+        if policy is None:
+            return self
+        submodule = policy.__dict__.get("_modules", {}).get(self.name)
+        if submodule is not None:
+            return submodule
+        return getattr(policy.hyperparameters, self.name)
+
+    def __set__(self, policy: Any, value: Any) -> None:
+        hint = (
+            "use set_inference(...)"
+            if self.name == "inference" and hasattr(policy, "set_inference")
+            else f"build a new {type(policy).__name__}(..., {self.name}=...)"
+        )
+        raise AttributeError(
+            f"{self.name} is a hyperparameter, fixed when the policy is built (see "
+            f"policy.hyperparameters): {hint}"
+        )
+
+
 class ImitationPolicy(BasePolicy):
     """Base class of sb3_decil policies: a Stable-Baselines3 ``BasePolicy`` trained from demos.
 
-    ``Policy(observation_space, action_space, *, device="auto", **hyperparameters)``: both
-    spaces are 1-D Boxes; the keyword arguments are the fields of the class's
+    ``Policy(observation_space, action_space, *, device="auto", **hyperparameters)``: the
+    observation space is a 1-D Box, the action space a 1-D Box or, for the classes with
+    :attr:`supports_discrete_actions` (BC, NoisyBC, DeCIL), a Discrete space; the keyword arguments are the fields of the class's
     :attr:`Hyperparameters` (validated on construction, readable as read-only attributes and
     as ``policy.hyperparameters``); ``device`` is ``"auto"`` (CUDA when available), ``"cpu"``...
     """
 
     Hyperparameters: ClassVar[type[Hyperparameters]] = Hyperparameters
     registry_name: ClassVar[str]
-    _hyperparameter_names: ClassVar[frozenset[str]]
+    supports_discrete_actions: ClassVar[bool] = False
+    """Whether the class takes a Discrete action space (its loss calls
+    ``TransitionBatch.action_loss`` on its action outputs and ``_act`` returns logits). Not
+    inherited: each class that supports it says so itself."""
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         cls.registry_name = _registry_name(cls)
+        cls.supports_discrete_actions = bool(cls.__dict__.get("supports_discrete_actions", False))
         cls.__signature__ = _signature(cls)
-        cls._hyperparameter_names = frozenset(cls.Hyperparameters.names())
+        for name in cls.Hyperparameters.names():
+            if not isinstance(inspect.getattr_static(cls, name, _Setting(name)), _Setting):
+                raise TypeError(
+                    f"{cls.__qualname__}'s hyperparameter {name!r} hides an attribute of the "
+                    "same name: rename the setting"
+                )
+            setattr(cls, name, _Setting(name))
         if inspect.isabstract(cls):
             return
         previous = POLICY_CLASSES.get(cls.registry_name)
@@ -167,15 +259,23 @@ class ImitationPolicy(BasePolicy):
         **hyperparameters: Any,
     ) -> None:
         obs_dim = _check_box(observation_space, "observation")
-        act_dim = _check_box(action_space, "action")
+        act_dim = _check_action_space(type(self), action_space)
         config = self.Hyperparameters.from_dict(hyperparameters)
         super().__init__(observation_space, action_space, squash_output=False)
-        self.hyperparameters = config
-        self.__dict__.update({name: getattr(config, name) for name in config.names()})
+        self._hyperparameters = config
         self.obs_dim, self.act_dim = obs_dim, act_dim
+        """``act_dim``: the networks' action outputs, the Box's dim or a Discrete space's ``n``
+        (one logit per action)."""
+        self.discrete_actions = isinstance(action_space, spaces.Discrete)
+        self._action_start = int(action_space.start) if self.discrete_actions else 0
+        self._sampling_seed = config.seed
+        self._sampling_generators: dict[torch.device, torch.Generator] = {}
+        self._warned_untrained = False
         self.env_id: str | None = None
-        """Gymnasium id of the env the policy is for, when known (``sb3-decil train`` sets it;
-        ``save`` records it and ``sb3-decil eval`` defaults to it)."""
+        """Gymnasium id of the env the policy is for, when known: the first training takes it
+        from its demos (``Demos.env_id``, recorded where they were collected) and ``sb3-decil
+        train`` from the env it trains for; ``save`` records it and ``sb3-decil eval``
+        defaults to it."""
         self.obs_normalizer = Normalizer(obs_dim, config.normalization, config.std_floor)
         self.action_normalizer = Normalizer(act_dim, config.normalization, config.std_floor)
         with torch.random.fork_rng(devices=[]):  # the caller's global generator is untouched
@@ -186,29 +286,20 @@ class ImitationPolicy(BasePolicy):
             self._build()
         self.to(resolve_device(device))
         self.set_training_mode(False)
-        self.__dict__["_settings_frozen"] = True  # see __setattr__
 
-    def __setattr__(self, name: str, value: Any) -> None:
-        # A hyperparameter read as an attribute is a copy of policy.hyperparameters: assigning
-        # it would change the behaviour behind the settings that save records.
-        frozen = self.__dict__.get("_settings_frozen", False)
-        if frozen and name == "hyperparameters":
-            raise AttributeError(
-                "policy.hyperparameters is fixed when the policy is built: build a new "
-                f"{type(self).__name__}(...) with other settings"
-                + (", or use set_inference(...)" if hasattr(self, "set_inference") else "")
-            )
-        if frozen and name in self._hyperparameter_names and name in self.__dict__:
-            hint = (
-                "use set_inference(...)"
-                if name == "inference" and hasattr(self, "set_inference")
-                else f"build a new {type(self).__name__}(..., {name}=...)"
-            )
-            raise AttributeError(
-                f"{name} is a hyperparameter, fixed when the policy is built (see "
-                f"policy.hyperparameters): {hint}"
-            )
-        super().__setattr__(name, value)
+    @property
+    def hyperparameters(self) -> Hyperparameters:
+        """The validated settings (an instance of the class's :attr:`Hyperparameters`), fixed
+        when the policy is built; each is also a read-only attribute (``policy.hidden_dim``)."""
+        return self._hyperparameters
+
+    @hyperparameters.setter
+    def hyperparameters(self, value: Any) -> None:
+        raise AttributeError(
+            "policy.hyperparameters is fixed when the policy is built: build a new "
+            f"{type(self).__name__}(...) with other settings"
+            + (", or use set_inference(...)" if hasattr(self, "set_inference") else "")
+        )
 
     # ------------------------------------------------------------------ method hooks
     @abstractmethod
@@ -224,7 +315,8 @@ class ImitationPolicy(BasePolicy):
 
     @abstractmethod
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
-        """Normalized observations (B, obs_dim) -> normalized actions (B, act_dim)."""
+        """Normalized observations (B, obs_dim) -> normalized actions (B, act_dim), or logits
+        (B, n) for a Discrete action space."""
 
     def _prepare(self, train_data: TransitionBatch) -> None:
         """Called once per training run after normalization; e.g. to set noise scales."""
@@ -239,16 +331,23 @@ class ImitationPolicy(BasePolicy):
 
     # ------------------------------------------------------------------ training
     def to_batch(self, demos: Demos) -> TransitionBatch:
-        """``demos`` as normalized tensors on the policy's device."""
+        """``demos`` as normalized tensors on the policy's device; Discrete actions become
+        int64 class indices (B,) in [0, n)."""
 
         def to_device(array: np.ndarray) -> torch.Tensor:
             return torch.as_tensor(array, dtype=torch.float32, device=self.device)
 
         executed = demos.action_executed
         with torch.no_grad():
+            if self.discrete_actions:
+                act = torch.as_tensor(
+                    demos.actions - self._action_start, dtype=torch.int64, device=self.device
+                )
+            else:
+                act = self.action_normalizer(to_device(demos.actions))
             return TransitionBatch(
                 obs=self.obs_normalizer(to_device(demos.observations)),
-                act=self.action_normalizer(to_device(demos.actions)),
+                act=act,
                 next_obs=self.obs_normalizer(to_device(demos.next_observations)),
                 action_executed=None
                 if executed is None or executed.all()
@@ -280,58 +379,36 @@ class ImitationPolicy(BasePolicy):
                 ``CallbackList``, ...; see :mod:`sb3_decil.callbacks`: ``num_timesteps`` counts
                 gradient steps) or a list of them, or a function called with each epoch's log
                 entry (returning False stops training), or :class:`TrainingHooks`.
-            gradient_steps: the budget in gradient steps instead of ``n_epochs`` (not both);
-                e.g. 1500 reached the 6000-step return of BC, NoisyBC and DeCIL on three
-                MetaWorld tasks (``benchmarks/results/budget.md``).
+            gradient_steps: the budget in gradient steps instead of ``n_epochs`` (not both).
 
         Returns:
             One dict per epoch: ``epoch``, ``steps``, training losses, and ``val_*`` losses on
             the epochs where validation ran.
         """
-        hooks = as_training_hooks(callback, self)  # a wrong type fails before any fitting
-        check_budget(n_epochs, gradient_steps, batch_size)
-        train_data, val_data, seed = self.prepare_training(demos, val_demos, seed)
-        return train(
+        return trainer.fit(
             self,
-            self.compute_loss,
-            self.configure_optimizers(),
-            train_data,
-            val_data,
+            demos,
             n_epochs=n_epochs,
-            gradient_steps=gradient_steps,
             batch_size=batch_size,
+            val_demos=val_demos,
             seed=seed,
             progress_bar=progress_bar,
-            callback=hooks,
+            callback=callback,
+            gradient_steps=gradient_steps,
         )
 
-    def prepare_training(
-        self, demos: Demos | Any, val_demos: Demos | Any | None = None, seed: int | None = None
-    ) -> tuple[TransitionBatch, TransitionBatch | None, int]:
-        """What ``learn_from_demos`` does before its loop: check the demos against the spaces,
-        resolve the seed (given, else the policy's, else fresh entropy), fit the normalizers
-        (first call only), ``_prepare``. Returns (train batch, validation batch or None, seed)."""
-        demos = as_demos(demos)
-        val_demos = None if val_demos is None else as_demos(val_demos)
-        for data in (demos, val_demos):
-            if data is not None:
-                data.check_spaces(self.observation_space, self.action_space)
-        seed = self.training_seed(seed)
-        if not bool(self.obs_normalizer.fitted):
-            self.obs_normalizer.fit(demos.states())
-            self.action_normalizer.fit(demos.actions)
-        train_data = self.to_batch(demos)
-        self._prepare(train_data)
-        return train_data, None if val_demos is None else self.to_batch(val_demos), seed
+    @property
+    def is_fitted(self) -> bool:
+        """Whether the normalizers are fitted (by the first training, or a loaded checkpoint)."""
+        return self.obs_normalizer.is_fitted
 
-    def training_seed(self, seed: Any = None) -> int:
-        """``seed`` checked as the policy's own seed is (an int >= 0), else the policy's seed,
-        else fresh entropy in [0, 2**31)."""
-        if seed is not None:
-            return Hyperparameters(seed=seed).seed
-        if self.seed is not None:
-            return self.seed
-        return int(np.random.SeedSequence().entropy % 2**31)
+    def fit_normalizers(self, demos: Demos) -> None:
+        """Fit the observation and action normalizers on ``demos`` (the trainer calls it on
+        the first training only); Discrete actions are not normalized (the action normalizer
+        stays the identity)."""
+        self.obs_normalizer.fit(demos.states())
+        if not self.discrete_actions:
+            self.action_normalizer.fit(demos.actions)
 
     def evaluate_actions(self, obs: torch.Tensor, actions: torch.Tensor) -> Any:
         """Not available: what imitation's ``bc.BC`` calls for a log-likelihood loss."""
@@ -343,8 +420,49 @@ class ImitationPolicy(BasePolicy):
 
     # ------------------------------------------------------------------ inference
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        """Raw observations (B, obs_dim) -> raw actions (B, act_dim)."""
-        return self.action_normalizer.unnormalize(self._act(self.obs_normalizer(observation)))
+        """Raw observations (B, obs_dim) -> raw actions (B, act_dim), or (B,) int64 actions for
+        a Discrete action space (:meth:`actions_from_output`)."""
+        return self.actions_from_output(self._act(self.obs_normalizer(observation)), deterministic)
+
+    def actions_from_output(self, output: torch.Tensor, deterministic: bool) -> torch.Tensor:
+        """The networks' action output (B, act_dim) -> raw actions: for a Box action space the
+        output unnormalized (B, act_dim); for a Discrete one, output is logits (B, n) and the
+        action (B,) int64 (with the space's ``start`` added) is their argmax when
+        ``deterministic``, else a sample from their softmax. Samples come from the policy's
+        own torch generator (one per device), seeded with the ``seed`` setting when the
+        policy is built or loaded (fresh entropy when it is None) and reseeded by
+        :meth:`set_sampling_seed`; torch's global generator is never used."""
+        if not self.discrete_actions:
+            return self.action_normalizer.unnormalize(output)
+        if deterministic:
+            index = output.argmax(dim=-1)
+        else:
+            probabilities = torch.softmax(output.float(), dim=-1)
+            generator = self._sampling_generator(output.device)
+            index = torch.multinomial(probabilities, 1, generator=generator)[:, 0]
+        return index + self._action_start
+
+    def _sampling_generator(self, device: torch.device) -> torch.Generator:
+        if device not in self._sampling_generators:
+            generator = torch.Generator(device=device)
+            if self._sampling_seed is None:
+                generator.seed()
+            else:
+                generator.manual_seed(self._sampling_seed)
+            self._sampling_generators[device] = generator
+        return self._sampling_generators[device]
+
+    def set_sampling_seed(self, seed: int | None) -> None:
+        """Reseed the generator behind ``predict(deterministic=False)``'s sampled Discrete
+        actions (an int in [0, 2**63 - 1]; None: fresh entropy). Box policies ignore it (their
+        ``predict`` does not sample, except DiffusionPolicy, whose noise is torch's global
+        generator's)."""
+        if seed is not None and not (is_int(seed) and 0 <= seed <= 2**63 - 1):
+            raise HyperparameterError(
+                f"seed must be None or an int in [0, 2**63 - 1], got {short_repr(seed)}"
+            )
+        self._sampling_seed = None if seed is None else int(seed)
+        self._sampling_generators.clear()
 
     def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
         """Return (float32 batch (B, obs_dim), was_batched) or raise ValueError.
@@ -383,15 +501,16 @@ class ImitationPolicy(BasePolicy):
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """Actions for one observation (obs_dim,) or a batch (n_envs, obs_dim), as in SB3.
 
-        Actions are clipped to the action space's bounds. A recurrent policy (e.g.
-        ``DeCIL(inference="filter")``) returns its new ``state``, to pass back on the next call
-        with ``episode_start`` (n_envs,) marking the envs whose episode just began; the others
-        pass ``state`` through unchanged.
+        Box actions are float32 (act_dim,) or (n_envs, act_dim), clipped to the action space's
+        bounds; Discrete actions are int64 of shape () or (n_envs,), the argmax of the logits
+        with ``deterministic=True`` and a sample otherwise (:meth:`actions_from_output`). A
+        recurrent policy (e.g. ``DeCIL(inference="filter")``) returns its new ``state``, to
+        pass back on the next call with ``episode_start`` (n_envs,) marking the envs whose
+        episode just began; the others pass ``state`` through unchanged. An untrained policy
+        predicts with identity normalizers and its initial weights (a warning says so once).
         """
-        if not bool(self.obs_normalizer.fitted):
-            raise RuntimeError(
-                f"{type(self).__name__} is not trained yet: call learn_from_demos first"
-            )
+        if not self.is_fitted:
+            self._warn_untrained()
         batch, batched = self._check_observation(observation)
         if self.training:  # train(False) walks every submodule: only when a mode switch is due
             self.set_training_mode(False)
@@ -406,10 +525,42 @@ class ImitationPolicy(BasePolicy):
                 else torch.as_tensor(batch, device=device)
             )
             actions, state = self._predict_with_state(tensor, state, episode_start, deterministic)
+            if self.discrete_actions:
+                actions = actions.cpu().numpy().astype(np.int64, copy=False).reshape(-1)
+                return (actions if batched else actions.reshape(())), state
             actions = actions.cpu().numpy().reshape(-1, self.act_dim)
         # np.clip's result, without its dispatch overhead (same dtype promotion and NaN handling)
         actions = np.minimum(np.maximum(actions, self.action_space.low), self.action_space.high)
         return (actions if batched else actions[0]), state
+
+    def forward(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        """SB3's ``forward``: raw observations (B, obs_dim), a float tensor on the policy's
+        device -> actions as a tensor: (B, act_dim) raw actions, not clipped to the bounds
+        (``predict`` clips), or (B,) int64 for a Discrete action space (argmax with
+        ``deterministic``, else sampled as in ``predict``). ``policy(obs)`` calls it. It keeps
+        no state: a DeCIL filter mode acts as its one-step policy here (the filter's estimate
+        travels in ``predict``'s ``state``). Autograd is not disabled (train mode is the
+        caller's). ValueError for another shape."""
+        if not isinstance(obs, torch.Tensor) or obs.dim() != 2 or obs.shape[1] != self.obs_dim:
+            shape = tuple(obs.shape) if isinstance(obs, torch.Tensor) else type(obs).__name__
+            raise ValueError(
+                f"forward takes a tensor of shape (B, {self.obs_dim}), got {shape}; for one "
+                "observation or NumPy arrays use predict"
+            )
+        if not self.is_fitted:
+            self._warn_untrained()
+        return self._predict(obs.to(torch.float32), deterministic)
+
+    def _warn_untrained(self) -> None:
+        """Warn, once per policy, that it acts before any training."""
+        if not self._warned_untrained:
+            self._warned_untrained = True
+            warnings.warn(
+                f"{type(self).__name__} is not trained yet: it acts with identity normalizers "
+                "and its initial weights (call learn_from_demos, or load a checkpoint, first)",
+                UserWarning,
+                stacklevel=3,
+            )
 
     def _predict_with_state(
         self,
@@ -470,12 +621,12 @@ class ImitationPolicy(BasePolicy):
         """Write one atomic safetensors file (weights, normalizers, hyperparameters, spaces and
         ``env_id`` when set). :class:`SaveError`, with the previous file kept, when a weight
         is NaN or inf (what :meth:`load` refuses)."""
-        path = checkpoint.as_path(path)
+        path = as_path(path)
         header = {
             "class": self.registry_name,
             "kwargs": self._get_constructor_parameters(),
-            "observation_space": checkpoint.space_to_json(self.observation_space),
-            "action_space": checkpoint.space_to_json(self.action_space),
+            "observation_space": space_to_json(self.observation_space),
+            "action_space": space_to_json(self.action_space),
         }
         if self.env_id is not None:
             header["env_id"] = self.env_id
@@ -514,7 +665,7 @@ class ImitationPolicy(BasePolicy):
             policy_cls = None
         if policy_cls is None:
             raise CheckpointError(
-                f"{path} holds an unknown policy class {checkpoint._short(class_name)}"
+                f"{path} holds an unknown policy class {short_repr(class_name)}"
             )
         if not issubclass(policy_cls, cls):
             raise CheckpointError(
@@ -525,12 +676,15 @@ class ImitationPolicy(BasePolicy):
         def invalid(what: str, error: Exception) -> CheckpointError:
             return CheckpointError(
                 f"{path} does not describe a valid {policy_cls.__name__} ({what}): "
-                f"{checkpoint._short(str(error), 300)}"
+                f"{short_repr(str(error), 300)}"
             )
 
         env_id = header.get("env_id")
-        if env_id is not None and not (isinstance(env_id, str) and 0 < len(env_id) <= 200):
-            raise invalid("env id", ValueError(f"not an env id: {checkpoint._short(env_id)}"))
+        if env_id is not None and env_id_problem(env_id) is not None:
+            # gymnasium.make("module:Id") imports the module: an id read from a file never may
+            raise invalid(
+                "env id", ValueError(f"not a registered env id (no ':'): {short_repr(env_id)}")
+            )
         kwargs = header.get("kwargs")
         if not isinstance(kwargs, dict):
             raise invalid("hyperparameters", TypeError("no hyperparameter object (kwargs)"))
@@ -539,16 +693,16 @@ class ImitationPolicy(BasePolicy):
         except HyperparameterError as error:
             raise invalid("hyperparameters", error) from error
         try:
-            observation_space = checkpoint.space_from_json(header.get("observation_space"))
-            action_space = checkpoint.space_from_json(header.get("action_space"))
+            observation_space = space_from_json(header.get("observation_space"))
+            action_space = space_from_json(header.get("action_space"))
         except CheckpointError as error:
             raise invalid("spaces", error) from error
         settings = hyperparameters.to_dict()
         try:
             expected = _tensor_layout(policy_cls, observation_space, action_space, settings)
-        except (SpaceMismatchError, HyperparameterError, ValueError) as error:
+        except (SpaceMismatchError, HyperparameterError) as error:
             raise invalid("contents", error) from error
-        if expected is not None and expected != layout:
+        if expected != layout:
             differing = sorted(set(expected) ^ set(layout)) or sorted(
                 name for name in expected if expected[name] != layout[name]
             )
@@ -556,23 +710,19 @@ class ImitationPolicy(BasePolicy):
                 "contents",
                 ValueError(f"tensors differ from what the hyperparameters imply: {differing[:5]}"),
             )
-        try:
-            policy = policy_cls(observation_space, action_space, device=device, **settings)
-        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as error:
-            raise invalid("contents", error) from error
+        # the settings, spaces and tensor layout are checked: what fails from here on is a bug
+        policy = policy_cls(observation_space, action_space, device=device, **settings)
         tensors = checkpoint.read_tensors(
             path, header, device=device, may_be_infinite=policy.entries_allowed_infinite()
         )
-        try:
-            policy.load_state_dict(tensors, strict=True)
-        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as error:
-            raise invalid("contents", error) from error
+        policy.load_state_dict(tensors, strict=True)
         for normalizer in (policy.obs_normalizer, policy.action_normalizer):
             if bool(normalizer.fitted) and not bool((normalizer.scale > 0).all()):
                 raise invalid("contents", ValueError("a normalizer scale is <= 0"))
         policy.env_id = env_id
         if env is not None:
-            checkpoint.check_spaces_match(
+            warn_if_vec_normalize(env)
+            check_spaces_match(
                 policy.observation_space,
                 policy.action_space,
                 env.observation_space,
@@ -586,34 +736,16 @@ def _tensor_layout(
     observation_space: spaces.Box,
     action_space: spaces.Box,
     settings: dict[str, Any],
-) -> checkpoint.TensorLayout | None:
+) -> checkpoint.TensorLayout:
     """Names, shapes and dtypes of the state dict of ``policy_cls`` with these settings, from a
-    skeleton on the meta device (no memory, however large the settings); None for a class that
-    cannot be built there (its file is then checked by the strict load alone)."""
-    try:
-        with torch.device("meta"):
-            skeleton = policy_cls(observation_space, action_space, device="meta", **settings)
-    except (SpaceMismatchError, HyperparameterError):
-        raise
-    except Exception:  # noqa: BLE001 - a class whose construction needs real tensors
-        return None
+    skeleton on the meta device (no memory, however large the settings). Every policy class
+    must build there; settings that do not fit the spaces raise their named error."""
+    with torch.device("meta"):
+        skeleton = policy_cls(observation_space, action_space, device="meta", **settings)
     return {
-        name: (tuple(tensor.shape), _SAFETENSORS_DTYPES.get(tensor.dtype, str(tensor.dtype)))
+        name: (tuple(tensor.shape), SAFETENSORS_DTYPES.get(tensor.dtype, str(tensor.dtype)))
         for name, tensor in skeleton.state_dict().items()
     }
-
-
-_SAFETENSORS_DTYPES = {
-    torch.float32: "F32",
-    torch.float64: "F64",
-    torch.float16: "F16",
-    torch.bfloat16: "BF16",
-    torch.bool: "BOOL",
-    torch.int64: "I64",
-    torch.int32: "I32",
-    torch.uint8: "U8",
-}
-"""torch dtypes as the safetensors header names them."""
 
 
 def _signature(cls: type[ImitationPolicy]) -> inspect.Signature:

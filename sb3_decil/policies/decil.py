@@ -10,6 +10,10 @@ Two networks trained together from expert transitions (x_t, a_t, x_{t+1}):
 At run time the action is ``d([x, f(x)])[:act_dim]``. The denoiser maps predicted next states
 back towards the demonstrations, which contracts errors (paper Sec. III). Everything is in
 normalized units; the noise is redrawn every batch.
+
+With a Discrete action space (``variant="state_only"`` only), d's action block is one logit
+per action, trained with cross-entropy in place of the action MSE; f and d's state block are
+unchanged, so d still denoises the next state.
 """
 
 from __future__ import annotations
@@ -46,22 +50,19 @@ class DeCILHyperparameters(Hyperparameters):
             Intersection: f predicts [a_t, x_{t+1}], d also sees a noisy action).
         noise_std: sigma of the Gaussian added to the next state, in normalized units, times
             each target dim's std in normalized units (~1; 0 on dims constant in the demos).
-            Default 0.2: tied-best in the MetaWorld sweep and the smallest value whose
-            denoiser beats the identity on held-out Intersection episodes
-            (``benchmarks/results/defaults.md``).
+            Default 0.2.
         noise_std_max: when set, each training row draws its sigma log-uniformly from
             [noise_std, noise_std_max], so that d denoises a range of noise levels.
         action_noise_std: sigma for the noisy action of the joint variant (None: noise_std).
         context_noise_std: sigma of Gaussian noise on d's context x_t during training (same
             units as noise_std); at run time in ``"filter"`` mode the context is an estimate.
         action_loss_weight: w in d's loss ``(1 - w) * MSE_state + w * MSE_action``, each MSE a
-            mean over its own dims.
+            mean over its own dims (for Discrete actions MSE_action is the cross-entropy of
+            d's logits).
         residual: what d's state output adds its correction to: ``"next_state"`` (the corrupted
             next state, the paper's residual view x = y - eps(x, y)), ``"state"`` (d's context
             x_t: the correction is the step x_{t+1} - x_t) or ``"none"`` (direct output; the
-            authors' code). Default ``"state"``: on held-out Intersection episodes it is the
-            one whose denoised next state beats both its inputs, at equal return
-            (``benchmarks/results/defaults.md``). Checkpoints storing True / False (before
+            authors' code). Default ``"state"``. Checkpoints storing True / False (before
             0.2) mean "next_state" / "none".
         inference: ``"one_step"`` (the paper: a_t = d(o_t, f(o_t)) on the current
             observation), ``"filter"`` (d as a learned state filter: x_hat_t =
@@ -99,6 +100,7 @@ class DeCIL(ImitationPolicy):
     ``episode_start``."""
 
     Hyperparameters = DeCILHyperparameters
+    supports_discrete_actions = True
 
     @property
     def _target_dim(self) -> int:
@@ -106,6 +108,13 @@ class DeCIL(ImitationPolicy):
         return self.obs_dim + (self.act_dim if self.variant == "joint" else 0)
 
     def _build(self) -> None:
+        if self.discrete_actions and self.variant == "joint":
+            raise HyperparameterError(
+                f"variant='joint' needs a Box action space, got {self.action_space}: its "
+                "dynamics model predicts the action and its denoiser takes a noisy one, and a "
+                "Discrete action is a class index, not a vector to add noise to; use "
+                "variant='state_only' (the default) with Discrete actions"
+            )
         self.dynamics = SkipSumMLP(self.obs_dim, self._target_dim, self.hidden_dim, self.n_layers)
         self.denoiser = SkipSumMLP(
             self.obs_dim + self._target_dim,
@@ -114,6 +123,8 @@ class DeCIL(ImitationPolicy):
             self.n_layers,
         )
         self.register_buffer("target_noise_std", torch.zeros(self._target_dim))
+        # each dim's spread of x_t, the unit of context noise (set per training run, not saved)
+        self.register_buffer("state_spread", torch.ones(self.obs_dim), persistent=False)
 
     def _target(self, batch: TransitionBatch) -> torch.Tensor:
         if self.variant == "joint":
@@ -129,11 +140,11 @@ class DeCIL(ImitationPolicy):
                 self.noise_std if self.action_noise_std is None else self.action_noise_std
             )
         self.target_noise_std.copy_(sigma * spread)
-        # Context noise is relative to each dim's spread of x_t (training only, not saved).
-        self._state_spread = train_data.obs.std(dim=0, unbiased=False)
+        self.state_spread.copy_(train_data.obs.std(dim=0, unbiased=False))
 
     def _weighted_loss(self, output: torch.Tensor, batch: TransitionBatch) -> torch.Tensor:
-        """w * MSE over the action block [:act_dim] + (1 - w) * MSE over the next-state block
+        """w * the action block's loss (MSE over [:act_dim], or the cross-entropy of its logits
+        for Discrete actions) + (1 - w) * MSE over the next-state block
         (:meth:`TransitionBatch.joint_mse`)."""
         return batch.joint_mse(output, self.action_loss_weight)[0]
 
@@ -164,15 +175,15 @@ class DeCIL(ImitationPolicy):
     def corrupt(
         self, batch: TransitionBatch, target: torch.Tensor, generator: torch.Generator
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """d's training inputs: (context x_t, with context noise when set; target + noise),
-        drawn from ``generator`` in a fixed order (the batched trainer relies on it)."""
+        """d's training inputs: (context x_t, with context noise when set; target + noise), the
+        noise drawn from ``generator``."""
         device = target.device
         noise = torch.randn(target.shape, generator=generator, device=device)
         scale = self._noise_scale(len(target), generator, device) * self.target_noise_std
         context = batch.obs
         if self.context_noise_std > 0:
             context_noise = torch.randn(context.shape, generator=generator, device=device)
-            context = context + context_noise * self.context_noise_std * self._state_spread
+            context = context + context_noise * self.context_noise_std * self.state_spread
         return context, target + noise * scale
 
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
@@ -189,7 +200,7 @@ class DeCIL(ImitationPolicy):
     ) -> torch.Tensor:
         """The denoiser's raw ``out`` (..., act_dim + obs_dim) with ``residual``'s base added
         to its state block: x_t (``obs``), the corrupted next state (last obs_dim of
-        ``corrupted``) or nothing; any leading dims (the batched trainer's (K, B))."""
+        ``corrupted``) or nothing; any leading dims."""
         if self.residual == "none":
             return out
         base = corrupted[..., -self.obs_dim :] if self.residual == "next_state" else obs
@@ -207,10 +218,7 @@ class DeCIL(ImitationPolicy):
         """Switch a policy's run-time mode (one of :data:`INFERENCE_MODES`); the same trained
         networks serve every mode and ``save`` records the new one. Raises
         HyperparameterError for an unknown mode."""
-        hyperparameters = dataclasses.replace(self.hyperparameters, inference=inference)
-        # both are read-only attributes (ImitationPolicy.__setattr__)
-        self.__dict__["hyperparameters"] = hyperparameters
-        self.__dict__["inference"] = hyperparameters.inference
+        self._hyperparameters = dataclasses.replace(self.hyperparameters, inference=inference)
 
     def adaptive_filter_step(
         self, memory: tuple[torch.Tensor, ...], obs: torch.Tensor
@@ -276,7 +284,7 @@ class DeCIL(ImitationPolicy):
                 for start, new in zip(fresh, updated, strict=True)
             )
         estimate = memory[0]
-        actions = self.action_normalizer.unnormalize(self._act(estimate))
+        actions = self.actions_from_output(self._act(estimate), deterministic)
         arrays = (self.obs_normalizer.unnormalize(estimate), *memory[1:])
         return actions, tuple(array.cpu().numpy() for array in arrays)
 
@@ -293,7 +301,8 @@ class DeCIL(ImitationPolicy):
             next_observations: (B, obs_dim) candidate next states, e.g. x_{t+1} + noise.
             actions: (B, act_dim) candidate actions, joint variant only (default: f's).
         Returns:
-            (actions (B, act_dim), next_observations (B, obs_dim)) recovered by d.
+            (actions (B, act_dim), next_observations (B, obs_dim)) recovered by d; for a
+            Discrete action space the actions are (B,) int64, the argmax of d's logits.
         """
         obs, _ = self._check_observation(observations)
         next_obs, _ = self._check_observation(next_observations)
@@ -319,7 +328,7 @@ class DeCIL(ImitationPolicy):
                     a = self.action_normalizer(torch.as_tensor(actions, device=self.device))
                 y = torch.cat([a, y], dim=1)
             out = self._denoise(x, y)
-            act = self.action_normalizer.unnormalize(out[:, : self.act_dim])
+            act = self.actions_from_output(out[:, : self.act_dim], deterministic=True)
             state = self.obs_normalizer.unnormalize(out[:, self.act_dim :])
         return act.cpu().numpy(), state.cpu().numpy()
 

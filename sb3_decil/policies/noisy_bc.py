@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
 
 from sb3_decil.data.batch import TransitionBatch
+from sb3_decil.errors import HyperparameterError
 from sb3_decil.policies.bc import BC
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 
@@ -18,15 +18,59 @@ class NoisyBCHyperparameters(Hyperparameters):
 
     Attributes:
         noise_std: std of the input noise in normalized units (0.1 is a tenth of a dim's demo
-            spread). Default 0.1; an Intersection sweep over 0.05-1.0 found a small gain over
-            BC below ~0.2 and harm at 1.0 (``benchmarks/results/defaults.md``).
+            spread). Default 0.1; 0 is plain BC.
+        noise_std_max: when set, each training row draws its std log-uniformly from
+            [noise_std, noise_std_max] (same units; needs 0 < noise_std <= noise_std_max), so
+            that one policy trains over a range of noise levels. Default None: every row has
+            noise_std.
+        clean_fraction: probability that a training row gets no noise at all (std 0), drawn
+            per row, in [0, 1]. Default 0.
     """
 
     noise_std: float = hyperparameter(0.1, low=0.0)
+    noise_std_max: float | None = hyperparameter(None, low=0.0, low_inclusive=False)
+    clean_fraction: float = hyperparameter(0.0, low=0.0, high=1.0)
+
+    def check(self) -> None:
+        check_noise_range(self)
+
+
+def check_noise_range(settings: NoisyBCHyperparameters) -> None:
+    """HyperparameterError unless ``noise_std_max``, when set, has 0 < noise_std <=
+    noise_std_max (a log-uniform range needs both ends > 0)."""
+    if settings.noise_std_max is not None and not settings.noise_std_max >= settings.noise_std > 0:
+        raise HyperparameterError(
+            f"noise_std_max needs 0 < noise_std <= noise_std_max, got noise_std="
+            f"{settings.noise_std}, noise_std_max={settings.noise_std_max}"
+        )
+
+
+def row_noise_std(
+    settings: NoisyBCHyperparameters,
+    like: torch.Tensor,
+    shape: tuple[int, ...],
+    generator: torch.Generator,
+) -> torch.Tensor:
+    """The input-noise std of each training row, in normalized units: a tensor of ``shape``
+    (the rows' leading dims of ``like``, then 1s that broadcast over the rest) on ``like``'s
+    device and dtype, log-uniform in [noise_std, noise_std_max] when ``noise_std_max`` is set
+    (else noise_std), times 0 with probability ``clean_fraction``. Drawn from ``generator``
+    only, in that order (nothing without a range or clean rows)."""
+    options = {"generator": generator, "device": like.device, "dtype": like.dtype}
+    if settings.noise_std_max is None:
+        std = torch.full(shape, settings.noise_std, device=like.device, dtype=like.dtype)
+    else:
+        ratio = settings.noise_std_max / settings.noise_std
+        std = settings.noise_std * ratio ** torch.rand(shape, **options)
+    if settings.clean_fraction > 0.0:
+        std = std * (torch.rand(shape, **options) >= settings.clean_fraction)
+    return std
 
 
 class NoisyBC(BC):
-    """BC trained on ``x + noise_std * N(0, I)``, in normalized units, noise redrawn every batch.
+    """BC trained on ``x + noise_std * N(0, I)``, in normalized units, noise redrawn every batch
+    (with ``noise_std_max`` / ``clean_fraction``: a std drawn per row, see
+    :class:`NoisyBCHyperparameters`).
 
     This is the intended version of the authors' NoisyBC: their code adds
     ``multiplier * raw_std`` to *normalized* states, which makes the noise about 100x weaker
@@ -36,14 +80,19 @@ class NoisyBC(BC):
     """
 
     Hyperparameters = NoisyBCHyperparameters
+    supports_discrete_actions = True
 
     def _noisy(self, obs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-        """``obs + noise_std * N(0, I)``, with the noise drawn from ``generator``."""
+        """``obs + std * N(0, I)``, std per row from :func:`row_noise_std` (``noise_std``
+        without a range or clean rows), every draw from ``generator``."""
         noise = torch.randn(obs.shape, generator=generator, device=obs.device, dtype=obs.dtype)
-        return obs + self.noise_std * noise
+        if self.noise_std_max is None and self.clean_fraction == 0.0:
+            return obs + self.noise_std * noise
+        std = row_noise_std(self.hyperparameters, obs, (*obs.shape[:-1], 1), generator)
+        return obs + std * noise
 
     def compute_loss(
         self, batch: TransitionBatch, generator: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        loss = F.mse_loss(self.actor(self._noisy(batch.obs, generator)), batch.act)
+        loss = batch.action_loss(self.actor(self._noisy(batch.obs, generator)))
         return loss, {"loss": loss}

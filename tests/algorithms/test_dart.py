@@ -21,9 +21,9 @@ from sb3_decil import (
 from sb3_decil.algorithms import DART
 from sb3_decil.algorithms import dart as dart_module
 from sb3_decil.algorithms.dart import learn_many_from_demos, learn_many_from_expert
-from sb3_decil.batched import learn_many
 from sb3_decil.envs import IntersectionEnv
 from sb3_decil.envs.intersection import ROBOT_GOAL, clip_to_unit_norm
+from sb3_decil.trainer import learn_many
 from tests.helpers import TINY, assert_same_logs, assert_same_training
 
 
@@ -59,8 +59,12 @@ class RecordingFactory:
         return np.concatenate([np.stack(env.received) for env in self.envs])
 
 
+def _spaces(env) -> tuple[gym.Space, gym.Space]:
+    return env.observation_space, env.action_space
+
+
 def _dart(env, **kwargs) -> DART:
-    return DART(env.observation_space, env.action_space, seed=0, **{**TINY, **kwargs})
+    return DART(*_spaces(env), seed=0, **{**TINY, **kwargs})
 
 
 def _rows_after(dart: DART, start: int) -> Demos:
@@ -406,3 +410,33 @@ def test_runs_in_lockstep_end_as_each_run_alone(
     with pytest.raises(ValueError, match="own expert"):
         expert = IntersectionExpert()
         learn_many_from_expert(together[:2], make_env, [expert, expert], n_iterations=1)
+
+
+def test_the_run_holds_the_data_and_history_and_the_policy_what_it_deploys(
+    intersection_env, intersection_demos
+):
+    dart = _dart(intersection_env)
+    assert isinstance(dart.run, dart_module.DARTRun) and dart.run.policy is dart
+    dart.learn_from_demos(intersection_demos, gradient_steps=3)
+    dart.learn_from_expert(lambda seed: IntersectionEnv(), IntersectionExpert(), 1, 1, n_epochs=1)
+    assert dart.data is dart.run.data and dart.history is dart.run.history
+    assert len(dart.history) == 1 and len(dart.data) == len(intersection_demos) + 20
+    # what a checkpoint holds: the deployed learner, Sigma and the normalizers (copies of the
+    # learner's); not the data or the history
+    keys = set(dart.state_dict())
+    assert {"noise_covariance", "obs_normalizer.mean"} <= keys
+    assert {f"learner.{key}" for key in dart.learner.state_dict()} <= keys
+    torch.testing.assert_close(dart.obs_normalizer.mean, dart.learner.obs_normalizer.mean)
+
+
+@pytest.mark.parametrize("learner", ["BC", "DeCIL"])
+def test_dart_builds_on_the_meta_device_with_its_learner(intersection_env, learner):
+    # what load_policy's layout check builds: every tensor, the learner's included, on meta
+    with torch.device("meta"):
+        skeleton = DART(*_spaces(intersection_env), device="meta", learner=learner, **TINY)
+    assert skeleton.learner.device.type == "meta"
+    real = _dart(intersection_env, learner=learner)
+    assert {k: v.shape for k, v in skeleton.state_dict().items()} == {
+        k: v.shape for k, v in real.state_dict().items()
+    }
+    assert all(v.device.type == "meta" for v in skeleton.state_dict().values())

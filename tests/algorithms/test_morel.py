@@ -3,8 +3,10 @@ the SB3 actor in our checkpoint format."""
 
 from __future__ import annotations
 
+import ast
 import json
 import tempfile
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -13,11 +15,14 @@ import torch
 from gymnasium.utils.env_checker import check_env
 from safetensors import safe_open
 
-from sb3_decil import Demos, DemosError, load_policy
-from sb3_decil.algorithms import EnsembleMLP, MOReL, PessimisticMDP
-from sb3_decil.algorithms.morel import intersection_reward, max_pairwise_distance
-from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil import Demos, DemosError, HyperparameterError, load_policy, rewards
+from sb3_decil.algorithms import REWARD_FUNCTIONS, EnsembleMLP, MOReL, MOReLRun, PessimisticMDP
+from sb3_decil.algorithms import morel as morel_module
+from sb3_decil.algorithms.morel import max_pairwise_distance
+from sb3_decil.envs import ENVS, INTERSECTION_ID, EnvEntry, register_env
+from sb3_decil.envs.intersection import intersection_reward
 from sb3_decil.evaluation import evaluate
+from sb3_decil.rewards import KnownReward
 
 FAR = np.random.default_rng(1).uniform(-40, 40, (500, 4)).astype(np.float32)
 """Random states mostly far outside the demos' region (robot x in [-10, 10] there)."""
@@ -286,7 +291,7 @@ def test_the_pessimistic_mdp_starts_where_start_states_says(
 ):
     policy = _small_morel(intersection_env, seed=0, start_states=start_states, rl_steps=0)
     policy.learn_from_demos(intersection_demos, gradient_steps=2)
-    env = policy._rl_env(intersection_demos, None)()
+    env = policy.run.rl_env(intersection_demos, None)()
     scale = policy.obs_normalizer.scale.numpy()
     mean = policy.obs_normalizer.mean.numpy()
     starts = {tuple(np.round(env.reset(seed=s)[0] * scale + mean, 3)) for s in range(200)}
@@ -331,3 +336,66 @@ def test_default_morel_improves_on_its_bc_initialization(intersection_env, inter
     after = evaluate(full, INTERSECTION_ID, 100, seed=10_000)
     # measured (seed 0, 200 episodes): BC initialization 14.60, after PPO 15.58
     assert after.mean > before.mean + 0.3, (before, after)
+
+
+def test_the_run_trains_the_policys_networks(intersection_env, intersection_demos):
+    policy = _small_morel(intersection_env, seed=0)
+    assert isinstance(policy.run, MOReLRun) and policy.run.policy is policy
+    log = policy.learn_from_demos(intersection_demos, gradient_steps=2)
+    assert log[-1]["steps"] == 2 and policy.training_info is policy.run.training_info
+    assert policy.training_info["threshold"] == policy.usad_threshold < np.inf
+    assert not any(key.startswith("run.") for key in policy.state_dict())
+
+
+def test_morel_builds_on_the_meta_device_with_its_actor(intersection_env):
+    # what load_policy's layout check builds: every tensor, SB3's actor-critic included, on meta
+    spaces = (intersection_env.observation_space, intersection_env.action_space)
+    with torch.device("meta"):
+        skeleton = MOReL(*spaces, device="meta", n_models=2, hidden_dim=8)
+    assert skeleton.actor.device.type == "meta"
+    real = MOReL(*spaces, n_models=2, hidden_dim=8)
+    assert {k: v.shape for k, v in skeleton.state_dict().items()} == {
+        k: v.shape for k, v in real.state_dict().items()
+    }
+    assert any(key.startswith("actor.mlp_extractor.") for key in skeleton.state_dict())
+    assert all(v.device.type == "meta" for v in skeleton.state_dict().values())
+
+
+def test_a_reward_declared_by_an_env_registration_is_known_to_morel(
+    intersection_env, intersection_demos, monkeypatch
+):
+    assert ENVS[INTERSECTION_ID].reward.function is REWARD_FUNCTIONS["intersection"]
+
+    def zero_reward(observations, actions, next_observations):
+        return np.zeros(len(observations))
+
+    env_id = "sb3_decil_test/ZeroReward-v0"
+    for registry in (REWARD_FUNCTIONS, ENVS, gym.registry):  # restored after the test
+        monkeypatch.setitem(registry, "zero" if registry is REWARD_FUNCTIONS else env_id, None)
+    entry = EnvEntry(make_expert=lambda: None, reward=KnownReward("zero", zero_reward))
+    register_env(env_id, "sb3_decil.envs.intersection:IntersectionEnv", entry)
+    assert REWARD_FUNCTIONS["zero"] is zero_reward
+    policy = _small_morel(intersection_env, seed=0, reward="zero", rl_steps=0)
+    assert policy.reward_model is None
+    policy.learn_from_demos(intersection_demos, gradient_steps=2)
+    env = policy.pessimistic_mdp(intersection_demos.observations[:1], horizon=3)
+    env.reset(seed=0)
+    assert env.step(intersection_demos.actions[0])[1] == 0.0
+    with pytest.raises(
+        HyperparameterError, match=r"'learned' or one of \['intersection', 'zero'\]"
+    ):
+        _small_morel(intersection_env, reward="nope")
+    with pytest.raises(ValueError, match="other than 'learned'"):
+        KnownReward("learned", zero_reward)
+
+
+def test_morel_and_the_reward_registry_import_no_env_module():
+    for module in (morel_module, rewards):
+        tree = ast.parse(Path(module.__file__).read_text())
+        imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)} | {
+            alias.name
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Import)
+            for alias in node.names
+        }
+        assert not {name for name in imported if name and name.startswith("sb3_decil.envs")}

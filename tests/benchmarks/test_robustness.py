@@ -20,13 +20,22 @@ def test_quick_run_writes_cells_and_a_report_and_resumes(tmp_path):
     first = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert first.returncode == 0, first.stderr[-3000:]
     assert len(list((out / "cells").glob("*.json"))) == len(robustness.METHODS)
+    # the non-i.i.d. blocks: a cell of their own per method, in a folder of their own
+    assert len(list((out / "cells" / "noniid").glob("*.json"))) == len(robustness.METHODS)
     report = (tmp_path / "robustness.md").read_text()
     assert "## intersection" in report and "### sensor" in report and "DeCIL-filter" in report
-    assert "## The goal (sensor block, every task)" in report
+    for block in robustness.GOAL_BLOCKS:
+        assert f"## The goal ({block} block, every study task)" in report
+        assert f"### Goal check ({block} block)" in report
+    assert "| RecurrentBC |" in report and "| NoisyBC-range |" in report
+    assert "## RecurrentBC minus DeCIL-adaptive, seed by seed" in report
+    # quick cells train at no clean commit: each noniid cell trained its method again, on the
+    # same seed, so its clean return is the iid cell's
+    assert f"at {len(robustness.METHODS)} of {len(robustness.METHODS)} (task, method" in report
     assert (tmp_path / "robustness.png").stat().st_size > 10_000
     assert (tmp_path / "robustness.csv").read_text().startswith("task,method,")
     second = subprocess.run(command, capture_output=True, text=True, timeout=600)
-    assert f"{len(robustness.METHODS)} done, 0 to run" in second.stdout
+    assert f"{2 * len(robustness.METHODS)} done, 0 to run" in second.stdout
 
 
 def test_cells_with_the_same_training_share_its_weights(tmp_path, monkeypatch):
@@ -73,7 +82,9 @@ def test_a_cell_evaluates_the_clean_level_once_for_all_blocks(monkeypatch):
     cell = Cell(robustness.INTERSECTION, "BC", "standard", 0)
     evaluations = robustness.run_cell(cell, quick=True)["evaluations"]
     assert evaluated.count(0.0) == 1
-    assert evaluated == [0.0] + [levels[1] for levels in robustness.BLOCKS.values()]
+    iid = robustness.GROUPS["iid"]
+    assert evaluated == [0.0] + [robustness.BLOCKS[block][1] for block in iid]
+    assert tuple(evaluations) == iid  # a plain Cell is of group iid
     clean = evaluations["sensor"][0]
     assert clean["level"] == 0.0
     assert all(rows[0] == clean and len(rows) == 2 for rows in evaluations.values())
@@ -219,3 +230,91 @@ def test_the_select_row_copies_the_cell_of_the_row_chosen_per_seed(tmp_path):
     (tmp_path / "context_noise_selection/cells/2.json").write_text(json.dumps(selection))
     with pytest.raises(ValueError, match="outside"):
         robustness.write_report(tmp_path / "robustness")
+
+
+def test_a_noniid_cell_evaluates_its_blocks_on_the_iid_cells_weights(tmp_path, monkeypatch):
+    def cell(group: str) -> robustness.StudyCell:
+        return robustness.StudyCell(
+            robustness.INTERSECTION, "RecurrentBC", "standard", 0, group=group
+        )
+
+    assert cell("iid").name == "intersection__RecurrentBC__standard__s0"
+    assert cell("noniid").name == "noniid/intersection__RecurrentBC__standard__s0"
+    monkeypatch.setattr(robustness, "clean_commit", lambda: "commit-1")
+    iid = robustness.run_cell(cell("iid"), quick=True, trained_dir=tmp_path)
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("trained again")
+
+    monkeypatch.setattr(robustness.RecurrentBC, "learn_from_demos", no_training)
+    noniid = robustness.run_cell(cell("noniid"), quick=True, trained_dir=tmp_path)
+    assert tuple(noniid["evaluations"]) == robustness.GROUPS["noniid"]
+    assert noniid["cell"]["group"] == "noniid" and noniid["trained_by"] == "RecurrentBC"
+    ou, outliers = noniid["evaluations"].values()
+    assert ou[0] is outliers[0]  # one clean evaluation, on the iid cell's weights
+    clean = iid["evaluations"]["sensor"][0]
+    assert (ou[0]["level"], ou[0]["mean_return"]) == (0.0, clean["mean_return"])
+    assert ou[1]["level"] == outliers[1]["level"] == 1.0
+    assert ou[1]["mean_return"] != outliers[1]["mean_return"]
+
+
+def test_the_plan_runs_each_methods_groups_in_a_row_and_new_tasks_after_old_ones():
+    cells = robustness.plan(("intersection", "faucet-open-v3"), ("BC", "RecurrentBC"), 1)
+    assert [(c.task, c.method, c.group) for c in cells] == [
+        ("intersection", "BC", "iid"),
+        ("intersection", "BC", "noniid"),
+        ("intersection", "RecurrentBC", "iid"),
+        ("intersection", "RecurrentBC", "noniid"),
+        ("faucet-open-v3", "BC", "iid"),
+        ("faucet-open-v3", "BC", "noniid"),
+        ("faucet-open-v3", "RecurrentBC", "iid"),
+        ("faucet-open-v3", "RecurrentBC", "noniid"),
+    ]
+    assert [c.group for c in robustness.plan(("push-v3",), ("BC",), 2, ("noniid",))] == [
+        "noniid",
+        "noniid",
+    ]
+    assert set(robustness.FRESH_TASKS) <= set(robustness.TASKS)
+    assert "window-close-v3" not in robustness.TASKS  # reserved for the outside check
+
+
+def test_the_stored_cells_are_the_plans_iid_cells_of_the_earlier_rows_and_tasks():
+    # a run of the full plan counts every committed cell as done: none is run again
+    stored = {path.stem for path in (robustness.DEFAULT_OUT / "cells").glob("*.json")}
+    earlier = [m for m in robustness.METHODS if m not in ("NoisyBC-range", "RecurrentBC")]
+    tasks = [t for t in robustness.TASKS if t not in robustness.FRESH_TASKS]
+    planned = robustness.plan(tuple(tasks), tuple(earlier), 3, ("iid",))
+    assert {cell.name for cell in planned} <= stored
+    assert len(planned) == 216
+    names = {
+        robustness.training_key(Cell("push-v3", method, "standard", 0), quick=False)
+        for method in ("BC", "NoisyBC", "NoisyBC-1.0", "NoisyBC-range", "RecurrentBC")
+    }
+    assert len(names) == 5  # the new rows train weights of their own
+
+
+def test_the_goal_is_judged_per_block_and_the_challengers_are_paired():
+    def cell(method, block, value):
+        rows = [
+            {"level": level, "mean_return": 10.0 if level == 0 else value, "sem_return": 0.1,
+             "success_any": float("nan"), "success_final": float("nan"), "n_episodes": 3,
+             "episodes_per_s": 1.0}
+            for level in robustness.BLOCKS[block]
+        ]  # fmt: skip
+        return {"cell": {"task": "intersection", "method": method, "normalization": "standard",
+                         "seed": 0, "sigma": None}, "evaluations": {block: rows}}  # fmt: skip
+
+    cells = [cell("BC", "sensor-ou", 5.0), cell("RecurrentBC", "sensor-ou", 9.0)]
+    cells.append(cell("DeCIL-adaptive", "sensor-ou", 8.0))
+    table = robustness.aggregate(cells)
+    overview = robustness.goal_overview(table, ["intersection"], "sensor-ou")
+    assert overview[-1].startswith("- **DeCIL-adaptive**: met at 1 of 3 (task, level) pairs")
+    assert robustness.goal_overview(table, ["intersection"], "sensor") == [
+        "No (task, level) pair has BC's cells to check the goal against yet."
+    ]
+    paired = robustness.paired_table(cells, ["intersection"], ("RecurrentBC", "DeCIL-adaptive"),
+                                     "sensor-ou")  # fmt: skip
+    assert (
+        paired[2] == "| intersection (1) | +0.00 ± 0.10 (+0.0) | +1.00 ± 0.10 (+10.0) | "
+        "+1.00 ± 0.10 (+10.0) |"
+    )

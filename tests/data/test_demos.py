@@ -703,3 +703,38 @@ def test_learn_from_demos_needs_demos():
         policy.learn_from_demos([make_episode(0, 3)], n_epochs=1)
     with pytest.raises(DemosError, match="demos are empty: got an empty list"):
         policy.learn_from_demos([], n_epochs=1)
+
+
+# ---------------------------------------------------------------------- the env id
+def test_collected_demos_record_their_env_id_through_files_and_splits(tmp_path):
+    demos = Demos.collect("sb3_decil/Intersection-v0", IntersectionExpert(), 3, seed=0)
+    assert demos.env_id == "sb3_decil/Intersection-v0" and "env_id=" in repr(demos)
+    demos.save(tmp_path / "demos.npz")
+    loaded = Demos.load(tmp_path / "demos.npz")
+    assert loaded.env_id == demos.env_id
+    assert all(part.env_id == demos.env_id for part in loaded.split(val_episodes=1))
+    assert loaded.checked().env_id == demos.env_id
+    # a file written before the id was recorded (no env_id member) still loads
+    arrays = {n: getattr(demos, n) for n in ("observations", "actions", "next_observations")}
+    np.savez(tmp_path / "old.npz", episode_index=demos.episode_index, **arrays)
+    assert Demos.load(tmp_path / "old.npz").env_id is None
+    unmade = Demos.collect(_unregistered_intersection(), IntersectionExpert(), 1, seed=0)
+    assert unmade.env_id is None  # an env not made by gymnasium.make has no registered id
+
+
+def _unregistered_intersection():
+    from sb3_decil.envs import IntersectionEnv
+
+    return IntersectionEnv()
+
+
+def test_an_env_id_in_module_form_is_refused_in_memory_and_in_files(tmp_path):
+    rows = np.zeros((2, 4), np.float32)
+    with pytest.raises(DemosError, match="module:Id form, which imports a module"):
+        Demos.from_arrays(rows, rows[:, :2], rows, env_id="evil:Env-v0")
+    with pytest.raises(DemosError, match="env id must be a string"):
+        Demos.from_arrays(rows, rows[:, :2], rows, env_id=3)
+    arrays = {"observations": rows, "actions": rows[:, :2], "next_observations": rows}
+    np.savez(tmp_path / "numeric.npz", episode_index=np.zeros(2, np.int64), env_id=3, **arrays)
+    with pytest.raises(DemosError, match="member 'env_id' must be a string"):
+        Demos.load(tmp_path / "numeric.npz")

@@ -183,8 +183,8 @@ def test_bad_actions_and_options_raise_named_errors():
         env.step(np.array([np.nan, 0.0]))
     with pytest.raises(ValueError, match="takes no options"):
         env.reset(options={"config": {}})
-    with pytest.raises(ValueError, match="does not render"):
-        HighwayIntersectionEnv(render_mode="rgb_array")
+    with pytest.raises(ValueError, match=r"render_mode must be None or one of \['rgb_array'\]"):
+        HighwayIntersectionEnv(render_mode="human")
 
 
 def test_sb3_decil_imports_without_highway_env_and_names_the_extra():

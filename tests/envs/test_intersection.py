@@ -9,10 +9,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from benchmarks.reference.intersection import (
-    reference_boltzmann_action,
-    reference_rollout_demonstrators,
-)
+from benchmarks.reference.intersection import reference_boltzmann_action
 from sb3_decil import IntersectionExpert
 from sb3_decil.envs import IntersectionEnv, register_envs
 from sb3_decil.envs.intersection import (
@@ -20,7 +17,6 @@ from sb3_decil.envs.intersection import (
     ROBOT_GOAL,
     boltzmann_actions,
     intersection_step_cost,
-    rollout_demonstrators,
 )
 
 register_envs()
@@ -284,26 +280,6 @@ def test_expert_with_sb3_evaluate_policy():
     assert len(returns) == 8 and all(n == 20 for n in lengths)
     # the demonstrator makes clear progress to its goal (paper-scale returns ~ 15)
     assert np.mean(returns) > 8.0
-
-
-@pytest.mark.parametrize("human_model", ["boltzmann", "self_centered"])
-def test_rollout_demonstrators_consistent(human_model):
-    rng = np.random.default_rng(0)
-    x0 = np.c_[rng.uniform(-10, 0, 5), rng.uniform(-10, 10, 5)]
-    y0 = np.c_[rng.uniform(-10, 10, 5), rng.uniform(-10, 0, 5)]
-    for fn in (rollout_demonstrators, reference_rollout_demonstrators):
-        states, robot, human = fn(x0, y0, np.random.default_rng(1), human=human_model)
-        assert (
-            states.shape == (5, 21, 4) and robot.shape == (5, 20, 2) and human.shape == (5, 20, 2)
-        )
-        np.testing.assert_allclose(states[:, 1:, :2] - states[:, :-1, :2], robot, atol=1e-12)
-        np.testing.assert_allclose(states[:, 1:, 2:] - states[:, :-1, 2:], human, atol=1e-12)
-        np.testing.assert_array_equal(states[:, 0, :2], x0)
-    # one episode: both consume the generator identically -> same trajectory
-    a = rollout_demonstrators(x0[:1], y0[:1], np.random.default_rng(3), human=human_model)
-    b = reference_rollout_demonstrators(x0[:1], y0[:1], np.random.default_rng(3), human=human_model)
-    for arr_a, arr_b in zip(a, b, strict=True):
-        np.testing.assert_allclose(arr_a, arr_b, atol=1e-9)
 
 
 def test_render_rgb_array():

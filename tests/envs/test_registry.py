@@ -9,7 +9,14 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_decil import IntersectionExpert, make_expert
-from sb3_decil.envs import ENVS, INTERSECTION_ID, metaworld_env_id
+from sb3_decil.envs import (
+    CARTPOLE_ID,
+    ENVS,
+    INTERSECTION_ID,
+    CartPoleExpert,
+    canonical_env_id,
+    metaworld_env_id,
+)
 from sb3_decil.envs.metaworld import MT50_TASKS
 from sb3_decil.evaluation import evaluate_under_noise
 
@@ -20,8 +27,27 @@ def test_every_mt50_task_and_intersection_are_registered_with_an_expert():
     for task in MT50_TASKS:
         assert metaworld_env_id(task) in gym.registry and metaworld_env_id(task) in ENVS
         assert ENVS[metaworld_env_id(task)].successful_demos_only
-    with pytest.raises(ValueError, match="no scripted expert for env 'CartPole-v1'"):
-        make_expert("CartPole-v1")
+    with pytest.raises(ValueError, match="no scripted expert for env 'MountainCar-v0'"):
+        make_expert("MountainCar-v0")
+
+
+def test_the_cartpole_expert_is_a_discrete_sb3_policy_that_balances_500_steps():
+    expert = make_expert(CARTPOLE_ID)
+    env = gym.make(CARTPOLE_ID)
+    assert isinstance(expert, CartPoleExpert)
+    assert (expert.observation_space, expert.action_space) == (
+        env.observation_space,
+        env.action_space,
+    )
+    obs, _ = env.reset(seed=0)
+    action, state = expert.predict(obs)
+    assert action.shape == () and action.dtype == np.int64 and state is None
+    assert env.action_space.contains(action.item())
+    actions, _ = expert.predict(np.stack([obs, -obs]))
+    assert actions.shape == (2,) and actions.dtype == np.int64 and actions[0] != actions[1]
+    venv = make_vec_env(CARTPOLE_ID, n_envs=4, seed=100)
+    returns, _ = evaluate_policy(expert, venv, n_eval_episodes=20, return_episode_rewards=True)
+    assert min(returns) == 500  # CartPole-v1's cap, on every episode
 
 
 def test_static_task_list_matches_the_installed_metaworld():
@@ -71,3 +97,56 @@ def test_metaworld_id_makes_the_task_and_its_expert_has_the_env_spaces():
     action, _ = expert.predict(obs)
     assert action.shape == (4,) and np.all(np.abs(action) <= 1)
     env.close()
+
+
+def _extra_missing(env_id: str) -> str | None:
+    """The extra ``env_id`` needs when it is not installed, else None."""
+    import importlib.util
+
+    for prefix, module in ((metaworld_env_id(""), "metaworld"), ("sb3_decil/Highway", "highway_env")):
+        if env_id.startswith(prefix) and importlib.util.find_spec(module) is None:
+            return module
+    return None
+
+
+# every id with an expert, but one MetaWorld task for all 50 (same entry point, ~1 s each)
+VEC_ENV_IDS = [
+    env_id
+    for env_id in sorted(ENVS)
+    if not env_id.startswith(metaworld_env_id("")) or env_id == metaworld_env_id("drawer-close-v3")
+]
+
+
+@pytest.mark.parametrize("env_id", VEC_ENV_IDS)
+def test_sb3s_make_vec_env_makes_every_registered_id(env_id):
+    # SB3 asks for render_mode="rgb_array" and falls back only on a TypeError
+    if (missing := _extra_missing(env_id)) is not None:
+        pytest.skip(f"needs {missing}")
+    venv = make_vec_env(env_id, n_envs=2, seed=0)
+    try:
+        assert venv.render_mode == "rgb_array"
+        obs = venv.reset()
+        assert obs.shape == (2, *venv.observation_space.shape)
+        venv.step(np.array([venv.action_space.sample() for _ in range(2)]))
+        if not env_id.startswith(metaworld_env_id("")):  # MuJoCo needs an off-screen GL here
+            frame = venv.env_method("render", indices=0)[0]
+            assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+        unrendered = gym.make(env_id, render_mode=None)  # None, as gymnasium passes it
+        assert unrendered.render_mode is None
+        unrendered.close()
+    finally:
+        venv.close()
+
+
+@pytest.mark.metaworld
+def test_the_clis_metaworld_spelling_is_a_gymnasium_id_too():
+    pytest.importorskip("metaworld")
+    alias = "metaworld/drawer-close-v3"
+    assert canonical_env_id(alias) == metaworld_env_id("drawer-close-v3")
+    assert canonical_env_id(INTERSECTION_ID) == INTERSECTION_ID
+    env = gym.make(alias, seed=3)
+    same = gym.make(metaworld_env_id("drawer-close-v3"), seed=3)
+    np.testing.assert_array_equal(env.reset()[0], same.reset()[0])
+    assert isinstance(make_expert(alias), type(make_expert(metaworld_env_id("drawer-close-v3"))))
+    env.close()
+    same.close()

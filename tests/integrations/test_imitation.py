@@ -33,17 +33,16 @@ from stable_baselines3.common.policies import BasePolicy  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv  # noqa: E402
 
 from sb3_decil import BC, DeCIL, Demos, DemosError, IntersectionExpert  # noqa: E402
-from sb3_decil.envs import INTERSECTION_ID  # noqa: E402
+from sb3_decil.envs import CARTPOLE_ID, INTERSECTION_ID, CartPoleExpert  # noqa: E402
 from sb3_decil.errors import SpaceMismatchError  # noqa: E402
 from sb3_decil.integrations.imitation import (  # noqa: E402
     ImitationTrainer,
     RecordExecutedActions,
-    demos_from_imitation_data,
     reconstruct_dagger_trainer,
 )
 from tests.helpers import POLICY_FACTORIES, SUPERVISED_POLICIES, TINY  # noqa: E402
 
-README = Path(__file__).resolve().parents[2] / "README.md"
+IMITATION_PAGE = Path(__file__).resolve().parents[2] / "docs" / "guide" / "imitation.md"
 
 """DeCIL and every baseline of the paper (the harness's later methods, e.g. MOReL with its PPO
 inner loop, cost seconds per call and are not bc.BC stand-ins)."""
@@ -127,8 +126,8 @@ def test_imitation_bc_and_our_trainer_learn_from_the_same_rollouts(tmp_path, tra
     theirs.train(n_batches=1500, progress_bar=False, log_interval=500)
     policy = DeCIL(obs_space, act_space, seed=0, hidden_dim=64)
     ours = make_trainer(tmp_path, policy, demonstrations=trajectories, batch_size=64)
-    log = ours.train(n_batches=1500, progress_bar=False, log_interval=500)
-    assert log[-1]["steps"] == 1500 and ours.policy is policy
+    assert ours.train(n_batches=1500, progress_bar=False, log_interval=500) is None  # as bc.BC
+    assert ours.training_log[-1]["steps"] == 1500 and ours.policy is policy
     their_return, our_return = mean_return(theirs.policy), mean_return(policy)
     print(f"imitation bc.BC: {their_return:.2f}, ImitationTrainer(DeCIL): {our_return:.2f}")
     their_losses = _csv_column(tmp_path / "theirs" / "progress.csv", "bc/loss")
@@ -196,6 +195,56 @@ def test_simple_dagger_around_decil_improves_on_round_0(tmp_path, trajectories):
         bc_train_kwargs={"n_batches": 5, "progress_bar": False},
     )
     assert restored.round_num == 5 and restored.bc_trainer.logger is logger
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", [BC, DeCIL])
+def test_imitations_cartpole_bc_and_dagger_workflow_runs_through_the_trainer(tmp_path, method):
+    """imitation's BC and DAgger tutorials on CartPole (Discrete actions) with our trainer in
+    place of bc.BC and a scripted expert in place of their PPO. Measured (seed 0): untrained
+    ~9, after training 500 (BC) and 477 (DeCIL), after DAgger 500 (both)."""
+    rng = np.random.default_rng(0)
+    venv = make_vec_env(CARTPOLE_ID, n_envs=4, seed=0, wrapper_class=RolloutInfoWrapper)
+    expert = CartPoleExpert()
+    rollouts = rollout.rollout(expert, venv, rollout.make_sample_until(min_episodes=8), rng=rng)
+    transitions = rollout.flatten_trajectories(rollouts)
+    policy = method(venv.observation_space, venv.action_space, seed=0, hidden_dim=64, n_layers=2)
+    trainer = ImitationTrainer(
+        observation_space=venv.observation_space,
+        action_space=venv.action_space,
+        rng=rng,
+        policy=policy,
+        demonstrations=transitions,
+        batch_size=256,
+        custom_logger=quiet_logger(tmp_path / "log"),
+    )
+    eval_venv = make_vec_env(CARTPOLE_ID, n_envs=4, seed=100)
+    with pytest.warns(UserWarning, match="not trained yet"):  # the tutorial evaluates it first
+        before, _ = evaluate_policy(trainer.policy, eval_venv, 8)
+    trainer.train(n_batches=2000, progress_bar=False)
+    after, _ = evaluate_policy(trainer.policy, eval_venv, 20)
+    assert trainer.demonstrations.discrete_actions
+    assert before < 100 and after >= 450, (before, after)
+    dagger_trainer = dagger.SimpleDAggerTrainer(
+        venv=RecordExecutedActions(venv),
+        scratch_dir=tmp_path / "dagger",
+        expert_policy=expert,
+        bc_trainer=trainer,
+        rng=rng,
+        beta_schedule=dagger.LinearBetaSchedule(2),
+        custom_logger=trainer.logger,
+    )
+    dagger_trainer.train(
+        3000,
+        rollout_round_min_episodes=2,
+        rollout_round_min_timesteps=1000,
+        bc_train_kwargs={"n_batches": 300, "progress_bar": False},
+    )
+    executed = trainer.demonstrations.action_executed
+    assert dagger_trainer.round_num >= 2 and executed is not None and (~executed).any()
+    reward, _ = evaluate_policy(dagger_trainer.policy, eval_venv, 20)
+    print(f"{method.__name__}: untrained {before:.1f}, BC {after:.1f}, DAgger {reward:.1f}")
+    assert reward >= 450
 
 
 def test_low_level_dagger_trainer_rounds(tmp_path):
@@ -314,7 +363,7 @@ def test_imitation_rollouts_carry_a_filter_state_and_restart_it(trajectories):
     assert gap > 1e-3  # the filter's memory changes the actions, so the check above can fail
 
 
-def test_demonstrations_in_every_form_imitation_accepts(trajectories):
+def test_demonstrations_in_every_form_imitation_accepts(tmp_path, trajectories):
     transitions = rollout.flatten_trajectories(trajectories)
     loader = make_data_loader(transitions, 32)
     n = len(transitions)
@@ -325,25 +374,32 @@ def test_demonstrations_in_every_form_imitation_accepts(trajectories):
         "data loader": loader,
         "dict batches": list(loader),
         "dict batches as a generator": iter(list(loader)),
-        "demos": Demos.from_imitation(trajectories),
     }
     for name, data in forms.items():
-        demos = demos_from_imitation_data(data)
+        demos = Demos.from_imitation(data)
         expected = n - n % 32 if "batches" in name else n  # the loader drops the last batch
         assert len(demos) == expected, name
         if "batches" not in name:
             assert demos.n_episodes == len(trajectories), name
+    obs_space, act_space = spaces()
+    trainer = make_trainer(tmp_path, BC(obs_space, act_space, **TINY), demonstrations=loader)
+    assert len(trainer.demonstrations) == n
+    demos = Demos.from_imitation(trajectories)
+    trainer.set_demonstrations(demos)
+    assert trainer.demonstrations is demos
     minimal = types.TransitionsMinimal(
         obs=transitions.obs, acts=transitions.acts, infos=transitions.infos
     )
     with pytest.raises(DemosError, match="TransitionsMinimal have no next_obs"):
-        demos_from_imitation_data(minimal)
+        Demos.from_imitation(minimal)
     with pytest.raises(DemosError, match="no \\['next_obs'\\]"):
-        demos_from_imitation_data([{"obs": transitions.obs, "acts": transitions.acts}])
+        Demos.from_imitation([{"obs": transitions.obs, "acts": transitions.acts}])
     with pytest.raises(DemosError, match="empty"):
-        demos_from_imitation_data([])
-    with pytest.raises(TypeError, match="demonstrations must be"):
-        demos_from_imitation_data(5)
+        Demos.from_imitation([])
+    with pytest.raises(DemosError, match="pass a list of Trajectories"):
+        Demos.from_imitation(trajectories[0])
+    with pytest.raises(DemosError, match="expected imitation Transitions"):
+        trainer.set_demonstrations(5)
 
 
 def test_train_arguments_callbacks_and_logging(tmp_path, trajectories):
@@ -356,7 +412,8 @@ def test_train_arguments_callbacks_and_logging(tmp_path, trajectories):
     with pytest.raises(ValueError, match="exactly one of `n_epochs` and `n_batches`"):
         trainer.train(n_epochs=1, n_batches=1, progress_bar=False)
     calls = {"batch": 0, "epoch": 0}
-    log = trainer.train(
+    assert trainer.training_log == []
+    trainer.train(
         n_batches=7,  # 40 transitions in batches of 32: 2 per epoch
         on_batch_end=lambda: calls.__setitem__("batch", calls["batch"] + 1),
         on_epoch_end=lambda: calls.__setitem__("epoch", calls["epoch"] + 1),
@@ -365,7 +422,7 @@ def test_train_arguments_callbacks_and_logging(tmp_path, trajectories):
         log_rollouts_n_episodes=1,
         progress_bar=False,
     )
-    assert log[-1]["steps"] == 7 and calls == {"batch": 7, "epoch": 3}
+    assert trainer.training_log[-1]["steps"] == 7 and calls == {"batch": 7, "epoch": 3}
     rows = _csv_rows(tmp_path / "log" / "progress.csv")
     assert [int(float(r["bc/batch"])) for r in rows] == [0, 3, 6]
     assert [int(float(r["bc/epoch"])) for r in rows] == [0, 1, 3]
@@ -428,17 +485,20 @@ def test_the_trainer_pickles_without_its_logger(tmp_path, trajectories):
     assert len(restored.demonstrations) == 40
 
 
-# ---------------------------------------------------------------------- README
+# ---------------------------------------------------------------------- the docs' example
 @pytest.mark.slow
-def test_readme_coming_from_imitation_runs(tmp_path, monkeypatch, capsys):
-    text = README.read_text().split("## Coming from imitation", 1)[1]
-    code = re.search(r"```python\n(.*?)```", text, flags=re.S).group(1)
+def test_the_docs_dagger_example_runs(tmp_path, monkeypatch, capsys):
+    """The DAgger block of docs/guide/imitation.md (the README's imitation example moved there;
+    its budget is a smoke run's: 200 + 2 x 100 batches of DeCIL 2x32)."""
+    text = IMITATION_PAGE.read_text().split("## DAgger", 1)[1]
+    code = re.search(r"```python[^\n]*\n(.*?)```", text, flags=re.S).group(1)
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # imitation's default logger folder
-    exec(compile(code, "README imitation", "exec"), {"__name__": "__readme__"})
+    exec(compile(code, "docs imitation", "exec"), {"__name__": "__readme__"})
     printed = capsys.readouterr().out
     mean = float(re.search(r"DeCIL after DAgger: (-?[\d.]+)", printed).group(1))
-    assert mean > DECIL_RETURN
+    print(f"the docs' DAgger example: {mean:.2f}")
+    assert mean > 10.0  # measured 17.52 over its 8 episodes; a policy that does not move ~ -0.5
     assert not list(tmp_path.glob("imitation-*"))  # the logger it configures is used everywhere
     assert (tmp_path / "logs" / "progress.csv").exists()
 

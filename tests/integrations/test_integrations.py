@@ -35,9 +35,10 @@ def test_without_imitation_the_error_says_how_to_install():
         import sb3_decil.integrations.imitation  # noqa: F401
 
 
-def test_scripted_experts_are_sb3_policies_for_isinstance_checks():
+def test_scripted_experts_are_sb3_policies_without_parameters():
     expert = IntersectionExpert(seed=0)
-    assert isinstance(expert, BasePolicy) and issubclass(ScriptedExpert, BasePolicy)
+    assert BasePolicy in ScriptedExpert.__mro__ and isinstance(expert, BasePolicy)
+    assert list(expert.parameters()) == [] and expert.state_dict() == {}
     action, state = expert.predict(np.zeros(4, np.float32), deterministic=True)
     assert action.shape == (2,) and state is None
 

@@ -13,11 +13,18 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_decil import BC, CheckpointError, IntersectionExpert, SpaceMismatchError, load_policy
+from sb3_decil import (
+    BC,
+    CheckpointError,
+    HyperparameterError,
+    IntersectionExpert,
+    SpaceMismatchError,
+    load_policy,
+)
 from sb3_decil.checkpoint import read_checkpoint, write_checkpoint
 from sb3_decil.envs import INTERSECTION_ID
 from sb3_decil.evaluation import evaluate
-from tests.helpers import POLICY_FACTORIES, RECURRENT_POLICIES, TINY
+from tests.helpers import DISCRETE_POLICIES, POLICY_FACTORIES, RECURRENT_POLICIES, TINY
 
 NAMES = sorted(POLICY_FACTORIES)
 EVAL_EPISODES = 100
@@ -71,6 +78,22 @@ def test_predict_single_and_batched(name, trained_policy, intersection_env):
     assert np.all(np.abs(actions) <= 1.0)
     float64_action, _ = policy.predict(obs.astype(np.float64).tolist(), deterministic=True)
     np.testing.assert_array_equal(float64_action, action)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_forward_is_sb3s_tensors_in_tensors_out(name, trained_policy):
+    policy = trained_policy(name)
+    obs = np.random.default_rng(0).uniform(-12, 12, size=(6, 4)).astype(np.float32)
+    with torch.no_grad():
+        actions = policy(torch.as_tensor(obs, device=policy.device), deterministic=True)
+    assert isinstance(actions, torch.Tensor) and actions.shape == (6, 2)
+    clipped = np.clip(actions.cpu().numpy(), policy.action_space.low, policy.action_space.high)
+    # predict is forward clipped to the bounds (a filter mode's first step is its one-step policy)
+    np.testing.assert_allclose(clipped, policy.predict(obs, deterministic=True)[0], atol=1e-6)
+    with pytest.raises(ValueError, match=r"forward takes a tensor of shape \(B, 4\), got \(4,\)"):
+        policy(torch.zeros(4))
+    with pytest.raises(ValueError, match="for one observation or NumPy arrays use predict"):
+        policy(obs)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -226,9 +249,16 @@ def test_bad_observations_raise_clear_errors(name, trained_policy):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_untrained_policy_refuses_to_predict(name, intersection_env):
-    with pytest.raises(RuntimeError, match="not trained yet"):
-        _tiny(name, intersection_env).predict(np.zeros(4, dtype=np.float32))
+def test_an_untrained_policy_predicts_with_one_warning(name, intersection_env):
+    # as every SB3 policy acts before training (imitation's tutorials evaluate it first)
+    policy = _tiny(name, intersection_env)
+    with pytest.warns(UserWarning, match="not trained yet: it acts with identity normalizers"):
+        action, _ = policy.predict(np.zeros(4, dtype=np.float32), deterministic=True)
+    assert action.shape == (2,) and np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per policy
+        actions, _ = policy.predict(np.ones((3, 4), dtype=np.float32), deterministic=True)
+    assert actions.shape == (3, 2) and not policy.is_fitted
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -237,10 +267,12 @@ def test_a_refused_training_call_leaves_the_policy_untrained(
     name, bad, intersection_env, intersection_demos
 ):
     policy = _tiny(name, intersection_env)
+    before = {key: tensor.clone() for key, tensor in policy.state_dict().items()}
     with pytest.raises(ValueError, match=next(iter(bad))):
         policy.learn_from_demos(intersection_demos, gradient_steps=2, **bad)
-    with pytest.raises(RuntimeError, match="not trained yet"):
-        policy.predict(np.zeros(4, dtype=np.float32))
+    assert not policy.is_fitted
+    for key, tensor in policy.state_dict().items():
+        assert torch.equal(tensor, before[key]), key
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -294,14 +326,28 @@ def test_oversized_settings_in_a_checkpoint_are_refused_before_any_network_is_bu
 @pytest.mark.parametrize("name", NAMES)
 def test_unsupported_spaces_are_refused(name):
     box = spaces.Box(-1, 1, (3,), np.float32)
+    if name in DISCRETE_POLICIES:
+        assert POLICY_FACTORIES[name](box, spaces.Discrete(3), **TINY).act_dim == 3
+    elif name == "DeCIL-joint":
+        with pytest.raises(HyperparameterError, match="variant='joint' needs a Box action"):
+            POLICY_FACTORIES[name](box, spaces.Discrete(3))
+    else:
+        with pytest.raises(
+            SpaceMismatchError,
+            match="only gymnasium.spaces.Box action spaces; got Discrete.*BC, DeCIL or NoisyBC",
+        ):
+            POLICY_FACTORIES[name](box, spaces.Discrete(3))
+    with pytest.raises(SpaceMismatchError, match="MultiDiscrete action spaces are not supported"):
+        POLICY_FACTORIES[name](box, spaces.MultiDiscrete([2, 3]))
     with pytest.raises(
-        SpaceMismatchError, match="only gymnasium.spaces.Box action spaces.*Discrete"
+        SpaceMismatchError, match="only gymnasium.spaces.Box observation spaces.*FlattenObservation"
     ):
-        POLICY_FACTORIES[name](box, spaces.Discrete(3))
-    with pytest.raises(SpaceMismatchError, match="only gymnasium.spaces.Box observation spaces"):
         POLICY_FACTORIES[name](spaces.Dict({"x": box}), box)
-    with pytest.raises(SpaceMismatchError, match="1-D Box observation"):
+    with pytest.raises(SpaceMismatchError, match="1-D Box observation.*FlattenObservation"):
         POLICY_FACTORIES[name](spaces.Box(0, 1, (2, 3), np.float32), box)
+    with pytest.raises(SpaceMismatchError, match="1-D Box action.*ActionWrapper") as refused:
+        POLICY_FACTORIES[name](box, spaces.Box(0, 1, (2, 3), np.float32))
+    assert "FlattenObservation" not in str(refused.value)
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -1,4 +1,5 @@
-"""K runs trained as one batched model equal each run trained alone (sb3_decil.batched)."""
+"""The trainer: K runs trained at once (``learn_many``) equal each run trained alone, for the
+package's policies and for one defined here with nothing but ``_build``/``compute_loss``/``_act``."""
 
 from __future__ import annotations
 
@@ -9,9 +10,18 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, JointBC, NoisyBC
-from sb3_decil.batched import learn_many
-from sb3_decil.nn import BatchedSkipSumMLP, SkipSumMLP
+from sb3_decil import (
+    BC,
+    DeCIL,
+    Demos,
+    DiffusionPolicy,
+    ImitationPolicy,
+    JointBC,
+    NoisyBC,
+    StableBC,
+)
+from sb3_decil.nn import SkipSumMLP
+from sb3_decil.trainer import NotBatchableError, RunStack, StackedBatch, learn_many
 from tests.helpers import ROUNDING, assert_same_logs, assert_same_training
 
 OBS, ACT, N = 5, 2, 131  # batch 64: a last batch of 3 rows (the per-model path)
@@ -36,16 +46,84 @@ def _demos(seed: int, executed: bool = False) -> Demos:
     )
 
 
-def test_batched_mlp_matches_each_mlp_bit_for_bit() -> None:
-    torch.manual_seed(0)
-    mlps = [SkipSumMLP(OBS, ACT, 16, 3) for _ in range(3)]
-    batched = BatchedSkipSumMLP.stack(mlps)
-    x = torch.randn(3, 7, OBS)
-    out = batched(x)
-    for k, mlp in enumerate(mlps):
-        assert torch.equal(out[k], mlp(x[k]))
-    exported = batched.export_model(1, SkipSumMLP(OBS, ACT, 16, 3))
-    assert_same_training(exported, mlps[1], exact=True)
+class NoisyTwoHeads(ImitationPolicy):
+    """A method the package does not know: two heads on input noise from ``generator``, drawn
+    the way a user would write it (a tensor of the batch's shape, a per-row scale)."""
+
+    def _build(self) -> None:
+        self.first = SkipSumMLP(self.obs_dim, self.act_dim, self.hidden_dim, self.n_layers)
+        self.second = torch.nn.Linear(self.obs_dim, self.act_dim)
+
+    def compute_loss(self, batch, generator):
+        noise = torch.randn(batch.obs.shape, generator=generator, device=batch.obs.device)
+        scale = torch.rand(len(batch.obs), 1, generator=generator, device=batch.obs.device)
+        noisy = batch.obs + 0.5 * scale * noise
+        first = torch.nn.functional.mse_loss(self.first(noisy), batch.act)
+        second = torch.nn.functional.mse_loss(self.second(noisy), batch.act)
+        loss = first + 0.1 * second
+        return loss, {"loss": loss, "first": first}
+
+    def _act(self, obs):
+        return self.first(obs)
+
+
+class GlobalNoise(NoisyTwoHeads):
+    """Draws from torch's global generator: not each run's own."""
+
+    def compute_loss(self, batch, generator):
+        noisy = batch.obs + torch.randn(batch.obs.shape)
+        loss = torch.nn.functional.mse_loss(self.first(noisy), batch.act)
+        return loss, {"loss": loss}
+
+
+def _train_alone_and_together(cls, seeds, budget, **kwargs):
+    obs_space, act_space = _spaces()
+    demos = [_demos(s) for s in seeds]
+    alone = [cls(obs_space, act_space, seed=s, **SETTINGS, **kwargs) for s in seeds]
+    logs_alone = [
+        p.learn_from_demos(d, gradient_steps=budget, batch_size=64)
+        for p, d in zip(alone, demos, strict=True)
+    ]
+    together = [cls(obs_space, act_space, seed=s, **SETTINGS, **kwargs) for s in seeds]
+    logs = learn_many(together, demos, gradient_steps=budget, batch_size=64)
+    return alone, together, logs_alone, logs, demos
+
+
+def test_a_policy_defined_outside_the_package_trains_as_k_runs() -> None:
+    seeds = [3, 11, 7]
+    alone, together, logs_alone, logs, demos = _train_alone_and_together(NoisyTwoHeads, seeds, 7)
+    for a, b, log_a, log_b in zip(alone, together, logs_alone, logs, strict=True):
+        assert_same_training(a, b)
+        assert_same_logs(log_a, log_b)
+    # the runs differ (own init, data and noise), so the equality above is no accident
+    assert not torch.allclose(together[0].first.head.weight, together[1].first.head.weight)
+
+
+def test_each_run_draws_from_its_own_generator() -> None:
+    """Run k's noise is the one it draws alone: the same noise for all runs (or run 0's for
+    every run) would train runs 1 and 2 differently from alone."""
+    obs_space, act_space = _spaces()
+    policies = [NoisyTwoHeads(obs_space, act_space, seed=s, **SETTINGS) for s in range(3)]
+    for policy, s in zip(policies, range(3), strict=True):
+        policy.fit_normalizers(_demos(s))
+    batches = [p.to_batch(_demos(0)) for p in policies]
+    stack = RunStack(policies)
+    generators = [torch.Generator().manual_seed(100 + k) for k in range(3)]
+    with torch.no_grad():
+        _, parts = stack.loss(StackedBatch.stack(batches), generators)
+    for k, policy in enumerate(policies):
+        with torch.no_grad():
+            _, alone = policy.compute_loss(batches[k], torch.Generator().manual_seed(100 + k))
+        assert float(parts["run_first"][k]) == pytest.approx(float(alone["first"]), rel=1e-6)
+
+
+def test_a_loss_that_cannot_run_batched_trains_one_run_after_another() -> None:
+    obs_space, act_space = _spaces()
+    runs = [GlobalNoise(obs_space, act_space, seed=s, **SETTINGS) for s in (0, 1)]
+    with pytest.warns(UserWarning, match="global generator.*one after another"):
+        logs = learn_many(runs, [_demos(0), _demos(1)], gradient_steps=3, batch_size=64)
+    assert [log[-1]["steps"] for log in logs] == [3, 3]
+    assert issubclass(NotBatchableError, TypeError)
 
 
 @pytest.mark.parametrize(
@@ -57,8 +135,24 @@ def test_batched_mlp_matches_each_mlp_bit_for_bit() -> None:
         (DeCIL, {}, False),
         (DeCIL, {"noise_std_max": 0.6, "context_noise_std": 0.1}, True),
         (DeCIL, {"variant": "joint", "residual": "next_state"}, False),
+        (DiffusionPolicy, {"n_diffusion_steps": 10}, False),
+        pytest.param(
+            StableBC,
+            {"controlled_dims": [0, 1]},
+            False,
+            marks=pytest.mark.filterwarnings("ignore:StableBC's loss cannot run for K runs"),
+        ),
     ],
-    ids=["BC", "NoisyBC", "JointBC-executed", "DeCIL", "DeCIL-noise-range-executed", "DeCIL-joint"],
+    ids=[
+        "BC",
+        "NoisyBC",
+        "JointBC-executed",
+        "DeCIL",
+        "DeCIL-noise-range-executed",
+        "DeCIL-joint",
+        "DiffusionPolicy",
+        "StableBC",
+    ],
 )
 def test_each_run_equals_training_it_alone(cls: type, kwargs: dict, executed: bool) -> None:
     """Equal up to float rounding (``tests.helpers.ROUNDING``): same init (the policy's seed),
@@ -80,7 +174,9 @@ def test_each_run_equals_training_it_alone(cls: type, kwargs: dict, executed: bo
         assert_same_logs(log_a, log_b)
         assert log_b[-1]["steps"] == budget
         obs = d.observations[:4]
-        np.testing.assert_allclose(a.predict(obs)[0], b.predict(obs)[0], **ROUNDING)
+        np.testing.assert_allclose(
+            a.predict(obs, deterministic=True)[0], b.predict(obs, deterministic=True)[0], **ROUNDING
+        )
         assert not b.training
 
 
@@ -102,8 +198,6 @@ def test_learn_many_refuses_mismatched_runs() -> None:
             [BC(obs_space, act_space, hidden_dim=8), BC(obs_space, act_space, hidden_dim=16)],
             [_demos(0), _demos(1)],
         )
-    with pytest.raises(TypeError, match="DiffusionPolicy"):
-        learn_many([DiffusionPolicy(obs_space, act_space, **SETTINGS)], [_demos(0)])
     with pytest.raises(ValueError, match="one demo set per policy"):
         learn_many([BC(obs_space, act_space, **SETTINGS)], [_demos(0), _demos(1)])
     with pytest.raises(TypeError, match="policies must be a list with one entry per run"):
@@ -146,5 +240,6 @@ def test_a_refused_learn_many_leaves_every_run_untrained(second, kwargs, match) 
     with pytest.raises(ValueError, match=match):
         learn_many(runs, [_demos(0), data], **kwargs)
     for run in runs:
-        with pytest.raises(RuntimeError, match="not trained yet"):
+        assert not run.is_fitted
+        with pytest.warns(UserWarning, match="not trained yet"):
             run.predict(np.zeros(OBS, np.float32))

@@ -1,0 +1,175 @@
+"""RecurrentBC: behaviour cloning through a GRU over the last observations, trained on windows
+of demo episodes with sensor noise of a random level per window.
+
+The action at step t is ``head([o_t, h_t])``, ``h_t`` the GRU's output after it has read the
+window ``o_{t-W+1}, ..., o_t`` (W = ``window``) from a zero state, the episode's first
+observation repeated before its start. Training unrolls the GRU over the same windows, one per
+demo transition, and backpropagates through it (truncated BPTT over ``window`` steps); at run
+time the window travels in ``predict``'s ``state``, so every action sees the history it was
+trained on. Everything is in normalized units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from sb3_decil.data.demos import Demos
+from sb3_decil.nn import SkipSumMLP
+from sb3_decil.policies.base import ImitationPolicy
+from sb3_decil.policies.hyperparameters import hyperparameter
+from sb3_decil.policies.noisy_bc import NoisyBCHyperparameters, row_noise_std
+
+
+@dataclass(frozen=True)
+class WindowBatch:
+    """Windows of normalized demo observations, one per transition, on one device.
+
+    Attributes:
+        obs: (B, W, obs_dim) the observations o_{t-W+1}, ..., o_t of each row's episode, oldest
+            first; before the episode's start its first observation is repeated.
+        act: (B, act_dim) the expert actions a_t.
+        pad: (B,) int64, how many leading entries of each window repeat the episode's first
+            observation (0 once the episode has W observations up to t).
+    """
+
+    obs: torch.Tensor
+    act: torch.Tensor
+    pad: torch.Tensor
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+    @property
+    def device(self) -> torch.device:
+        """The device of the tensors."""
+        return self.obs.device
+
+    def __getitem__(self, rows: torch.Tensor | slice) -> WindowBatch:
+        """The rows ``rows`` (an index tensor or a slice) of every field."""
+        return WindowBatch(self.obs[rows], self.act[rows], self.pad[rows])
+
+
+def window_rows(episode_index: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """For transitions grouped by episode (``episode_index`` (N,), as :class:`Demos` holds
+    them): the (N, window) rows of each one's window, oldest first, clamped to its episode's
+    first row, and the (N,) number of clamped leading entries."""
+    index = np.arange(len(episode_index))
+    begins = np.r_[True, episode_index[1:] != episode_index[:-1]]
+    first = np.maximum.accumulate(np.where(begins, index, 0))
+    back = np.arange(window - 1, -1, -1)
+    rows = np.maximum(index[:, None] - back, first[:, None])
+    pad = np.maximum(window - 1 - (index - first), 0)
+    return rows, pad
+
+
+@dataclass(frozen=True)
+class RecurrentBCHyperparameters(NoisyBCHyperparameters):
+    """The shared settings, NoisyBC's noise settings applied per window, plus:
+
+    Attributes:
+        noise_std, noise_std_max, clean_fraction: the sensor-noise augmentation of each
+            training window (as NoisyBC's per row, normalized units): one std per window,
+            log-uniform in [noise_std, noise_std_max] (None: noise_std), 0 with probability
+            clean_fraction, and i.i.d. Gaussian noise of that std on every reading in it.
+            Defaults 0.1, 4.0 and 0.2.
+        window: W, the number of observations each action sees (the current one included);
+            also the truncated-BPTT length. Default 10. With 1 the policy has no memory.
+        recurrent_dim: width of the GRU's state. Default 128.
+    """
+
+    noise_std_max: float | None = hyperparameter(4.0, low=0.0, low_inclusive=False)
+    clean_fraction: float = hyperparameter(0.2, low=0.0, high=1.0)
+    window: int = hyperparameter(10, low=1, high=10_000)
+    recurrent_dim: int = hyperparameter(128, low=1, high=65_536)
+
+
+class RecurrentBC(ImitationPolicy):
+    """A GRU over the last ``window`` observations, then the paper's MLP head on [o_t, h_t];
+    hyperparameters in :class:`RecurrentBCHyperparameters`.
+
+    Recurrent in SB3's sense: ``predict`` returns ``state = (history,)``, history (n_envs,
+    window - 1, obs_dim) the previous observations in raw units, oldest first; pass it back
+    with ``episode_start`` (n_envs,), which restarts an env's history at its new observation
+    (also what ``state=None`` does).
+    """
+
+    Hyperparameters = RecurrentBCHyperparameters
+
+    def _build(self) -> None:
+        self.encoder = nn.GRU(self.obs_dim, self.recurrent_dim, batch_first=True)
+        self.actor = SkipSumMLP(
+            self.obs_dim + self.recurrent_dim, self.act_dim, self.hidden_dim, self.n_layers
+        )
+
+    def act_on_windows(self, windows: torch.Tensor) -> torch.Tensor:
+        """Normalized windows (..., W, obs_dim), oldest first -> normalized actions (...,
+        act_dim) at each window's last observation (any leading dims, e.g. (B,))."""
+        flat = windows.reshape(-1, *windows.shape[-2:])  # the GRU takes (B, W, obs_dim) only
+        outputs, _ = self.encoder(flat)
+        actions = self.actor(torch.cat([flat[:, -1], outputs[:, -1]], dim=-1))
+        return actions.reshape(*windows.shape[:-2], self.act_dim)
+
+    def _act(self, obs: torch.Tensor) -> torch.Tensor:
+        """(B, obs_dim) -> (B, act_dim) as at an episode's first step (the window is ``obs``
+        repeated)."""
+        return self.act_on_windows(obs[:, None].expand(-1, self.window, -1))
+
+    # ------------------------------------------------------------------ training
+    def to_batch(self, demos: Demos) -> WindowBatch:
+        """One window per transition of ``demos`` (:func:`window_rows`), normalized, on the
+        policy's device."""
+        rows, pad = window_rows(demos.episode_index, self.window)
+        device = self.device
+        with torch.no_grad():
+            obs = self.obs_normalizer(torch.as_tensor(demos.observations, device=device))
+            act = self.action_normalizer(torch.as_tensor(demos.actions, device=device))
+        rows_t = torch.as_tensor(rows, device=device)
+        return WindowBatch(obs[rows_t], act, torch.as_tensor(pad, device=device))
+
+    def noisy_windows(self, batch: WindowBatch, generator: torch.Generator) -> torch.Tensor:
+        """``batch.obs`` plus the training noise, drawn from ``generator``: N(0, I) per reading
+        first, then each window's std (:func:`row_noise_std`, shape (B, 1, 1)). A window's
+        leading copies of its episode's first observation get that observation's noise (they
+        are copies of one reading, as at run time)."""
+        windows = batch.obs
+        noise = torch.randn(windows.shape, generator=generator, device=windows.device)
+        std = row_noise_std(self.hyperparameters, windows, (*windows.shape[:-2], 1, 1), generator)
+        if windows.shape[-2] > 1:
+            positions = torch.arange(windows.shape[-2], device=windows.device)
+            source = torch.maximum(positions, batch.pad[..., None])
+            noise = noise.gather(-2, source[..., None].expand(noise.shape))
+        return windows + std * noise
+
+    def compute_loss(
+        self, batch: WindowBatch, generator: torch.Generator
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        loss = F.mse_loss(self.act_on_windows(self.noisy_windows(batch, generator)), batch.act)
+        return loss, {"loss": loss}
+
+    # ------------------------------------------------------------------ inference
+    def _predict_with_state(
+        self,
+        observation: torch.Tensor,
+        state: tuple[np.ndarray, ...] | None,
+        episode_start: np.ndarray | None,
+        deterministic: bool,
+    ) -> tuple[torch.Tensor, tuple[np.ndarray, ...]]:
+        """Raw observations (n, obs_dim) and ``state = (history,)`` (see the class) -> (raw
+        actions (n, act_dim), the new state)."""
+        n = len(observation)
+        shapes = ((self.window - 1, self.obs_dim),)
+        previous, starts = self._recurrent_inputs(state, episode_start, n, shapes)
+        fresh = observation[:, None].expand(n, self.window - 1, self.obs_dim)
+        history = fresh
+        if previous is not None:
+            history = torch.where(starts[:, None, None], fresh, previous[0])
+        window = torch.cat([history, observation[:, None]], dim=1)
+        actions = self.action_normalizer.unnormalize(
+            self.act_on_windows(self.obs_normalizer(window))
+        )
+        return actions, (window[:, 1:].cpu().numpy(),)

@@ -1,0 +1,57 @@
+"""Tests of sb3_decil.files: atomic writes keep the previous file on any failure."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import pytest
+
+from sb3_decil.files import atomic_write
+
+
+def test_atomic_write_writes_and_replaces(tmp_path):
+    path = tmp_path / "sub" / "file.bin"  # the folder is created
+    atomic_write(path, lambda handle: handle.write(b"first"))
+    assert path.read_bytes() == b"first"
+    atomic_write(path, lambda handle: handle.write(b"second"))
+    assert path.read_bytes() == b"second"
+    assert os.listdir(path.parent) == ["file.bin"]
+
+
+@pytest.mark.parametrize("exception", [RuntimeError, KeyboardInterrupt])
+def test_atomic_write_failure_keeps_previous_content(tmp_path, exception):
+    path = tmp_path / "file.bin"
+    path.write_bytes(b"previous content")
+
+    def write(handle):
+        handle.write(b"half of the new cont")
+        raise exception("crash while writing")
+
+    with pytest.raises(exception, match="crash while writing"):
+        atomic_write(path, write)
+    assert path.read_bytes() == b"previous content"
+    assert os.listdir(tmp_path) == ["file.bin"]  # no temp file left behind
+
+
+def test_atomic_write_failure_without_previous_file_leaves_nothing(tmp_path):
+    def write(handle):
+        handle.write(b"partial")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        atomic_write(tmp_path / "file.bin", write)
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX permissions")
+def test_atomic_write_file_mode_follows_umask(tmp_path):
+    old_umask = os.umask(0o022)
+    try:
+        atomic_write(tmp_path / "file.bin", lambda handle: handle.write(b"x"))
+        with open(tmp_path / "plain.bin", "wb") as handle:
+            handle.write(b"x")
+    finally:
+        os.umask(old_umask)
+    mode = (tmp_path / "file.bin").stat().st_mode & 0o777
+    assert mode == (tmp_path / "plain.bin").stat().st_mode & 0o777 == 0o644
