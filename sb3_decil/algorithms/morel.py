@@ -200,15 +200,6 @@ class RewardBatch(TransitionBatch):
 
     rew: torch.Tensor | None = None
 
-    def __getitem__(self, rows: torch.Tensor | slice) -> RewardBatch:
-        return RewardBatch(
-            **{
-                field.name: None if value is None else value[rows]
-                for field in dataclasses.fields(self)
-                for value in (getattr(self, field.name),)
-            }
-        )
-
 
 @contextlib.contextmanager
 def isolated_global_rngs() -> Iterator[None]:

@@ -1,11 +1,17 @@
-"""``TransitionBatch``: normalized transition tensors, the unit every loss consumes."""
+"""``TransitionBatch``: normalized transition tensors, the unit every loss consumes, and the
+rows of training windows over demo episodes."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import TypeVar
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+
+BatchT = TypeVar("BatchT", bound="TransitionBatch")
 
 
 @dataclass(frozen=True)
@@ -34,10 +40,15 @@ class TransitionBatch:
         """The device of the tensors."""
         return self.obs.device
 
-    def __getitem__(self, rows: torch.Tensor | slice) -> TransitionBatch:
-        """The rows ``rows`` (an index tensor or a slice) of every field."""
-        executed = None if self.action_executed is None else self.action_executed[rows]
-        return TransitionBatch(self.obs[rows], self.act[rows], self.next_obs[rows], executed)
+    def __getitem__(self: BatchT, rows: torch.Tensor | slice) -> BatchT:
+        """The rows ``rows`` (an index tensor or a slice) of every field (a subclass's too)."""
+        return type(self)(
+            **{
+                field.name: None if value is None else value[rows]
+                for field in dataclasses.fields(self)
+                for value in (getattr(self, field.name),)
+            }
+        )
 
     def action_loss(self, output: torch.Tensor) -> torch.Tensor:
         """The loss of predicted actions ``output`` (B, act_dim) against ``act``: their MSE for
@@ -66,3 +77,30 @@ class TransitionBatch:
         weight = self.action_executed.to(predicted.dtype)[:, None]
         total = ((predicted - self.next_obs).square() * weight).sum()
         return total / (weight.sum() * predicted.shape[1]).clamp(min=1.0)
+
+
+@dataclass(frozen=True)
+class WindowedTransitionBatch(TransitionBatch):
+    """Normalized transitions plus, per row, the window of clean states that ends at its x_t.
+
+    Attributes:
+        windows: (B, W, obs_dim) x_{t-W+1}, ..., x_t of each row's episode, oldest first; before
+            the episode's start its first state is repeated (:func:`window_rows`).
+        window_pad: (B,) int64, how many leading entries of each window repeat that first state.
+    """
+
+    windows: torch.Tensor | None = None
+    window_pad: torch.Tensor | None = None
+
+
+def window_rows(episode_index: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """For transitions grouped by episode (``episode_index`` (N,), as :class:`Demos` holds
+    them): the (N, window) rows of each one's window, oldest first, clamped to its episode's
+    first row, and the (N,) number of clamped leading entries."""
+    index = np.arange(len(episode_index))
+    begins = np.r_[True, episode_index[1:] != episode_index[:-1]]
+    first = np.maximum.accumulate(np.where(begins, index, 0))
+    back = np.arange(window - 1, -1, -1)
+    rows = np.maximum(index[:, None] - back, first[:, None])
+    pad = np.maximum(window - 1 - (index - first), 0)
+    return rows, pad

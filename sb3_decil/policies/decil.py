@@ -25,7 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from sb3_decil.data.batch import TransitionBatch
+from sb3_decil.data.batch import TransitionBatch, WindowedTransitionBatch, window_rows
+from sb3_decil.data.demos import Demos
+from sb3_decil.data.noise import SensorNoiseRange, noisy_windows
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
@@ -35,6 +37,7 @@ VARIANTS = ("state_only", "joint")
 UNITS = ("normalized", "raw")
 RESIDUALS = ("next_state", "state", "none")
 INFERENCE_MODES = ("one_step", "filter", "adaptive_filter")
+FILTER_MODES = ("filter", "adaptive_filter")
 NOISE_MEMORY = 50
 """Steps over which ``"adaptive_filter"`` averages its noise statistics (a running mean over
 an episode's first 50 updates, an exponential one with rate 1/50 after)."""
@@ -72,6 +75,15 @@ class DeCILHyperparameters(Hyperparameters):
             with a per-dim gain from the noise it measures: x_hat_t = o_t + g_t * (
             d_state(x_hat_{t-1}, o_t) - o_t) that is ~0 without noise (the one-step policy); see
             :meth:`DeCIL.adaptive_filter_step`).
+        unroll: None (default), or a filter mode (``"filter"`` or ``"adaptive_filter"``) to
+            also train d through that recursion as it runs: on windows of ``unroll_window``
+            consecutive demo states seen through sensor noise (one std per window, log-uniform
+            in [unroll_noise_std, unroll_noise_std_max] in normalized units, i.e. multiples of
+            each dim's demo std, and 0 with probability ``unroll_clean_fraction``), the
+            recursion started at each window's first observation; the loss (1 - w) * MSE of
+            the estimates against the clean states + w * the action loss of d(x_hat_t,
+            f(x_hat_t)) at the window's last step is added to the usual one, backpropagated
+            through the whole window (truncated BPTT). Defaults 8, 0.1, 4.0 and 0.2.
     """
 
     variant: str = hyperparameter("state_only", choices=VARIANTS)
@@ -84,12 +96,22 @@ class DeCILHyperparameters(Hyperparameters):
         "state", choices=RESIDUALS, legacy={True: "next_state", False: "none"}
     )
     inference: str = hyperparameter("one_step", choices=INFERENCE_MODES)
+    unroll: str | None = hyperparameter(None, choices=FILTER_MODES)
+    unroll_window: int = hyperparameter(8, low=2, high=1_000)
+    unroll_noise_std: float = hyperparameter(0.1, low=0.0, low_inclusive=False)
+    unroll_noise_std_max: float = hyperparameter(4.0, low=0.0, low_inclusive=False)
+    unroll_clean_fraction: float = hyperparameter(0.2, low=0.0, high=1.0)
 
     def check(self) -> None:
         if self.noise_std_max is not None and not self.noise_std_max >= self.noise_std > 0:
             raise HyperparameterError(
                 f"noise_std_max needs 0 < noise_std <= noise_std_max, got noise_std="
                 f"{self.noise_std}, noise_std_max={self.noise_std_max}"
+            )
+        if self.unroll_noise_std_max < self.unroll_noise_std:
+            raise HyperparameterError(
+                f"unroll_noise_std_max needs unroll_noise_std <= unroll_noise_std_max, got "
+                f"{self.unroll_noise_std} and {self.unroll_noise_std_max}"
             )
 
 
@@ -142,6 +164,20 @@ class DeCIL(ImitationPolicy):
         self.target_noise_std.copy_(sigma * spread)
         self.state_spread.copy_(train_data.obs.std(dim=0, unbiased=False))
 
+    def to_batch(self, demos: Demos) -> TransitionBatch:
+        """The base class's batch; with ``unroll`` set, a :class:`WindowedTransitionBatch`
+        that also holds each transition's window of ``unroll_window`` states."""
+        batch = super().to_batch(demos)
+        if self.unroll is None:
+            return batch
+        rows, pad = window_rows(demos.episode_index, self.unroll_window)
+        fields = {field.name: getattr(batch, field.name) for field in dataclasses.fields(batch)}
+        return WindowedTransitionBatch(
+            **fields,
+            windows=batch.obs[torch.as_tensor(rows, device=batch.device)],
+            window_pad=torch.as_tensor(pad, device=batch.device),
+        )
+
     def _weighted_loss(self, output: torch.Tensor, batch: TransitionBatch) -> torch.Tensor:
         """w * the action block's loss (MSE over [:act_dim], or the cross-entropy of its logits
         for Discrete actions) + (1 - w) * MSE over the next-state block
@@ -169,8 +205,41 @@ class DeCIL(ImitationPolicy):
             dynamics_loss = batch.next_state_mse(predicted)
         denoised = self._denoise(*self.corrupt(batch, target, generator))
         denoiser_loss = self._weighted_loss(denoised, batch)
+        parts = {"dynamics_loss": dynamics_loss, "denoiser_loss": denoiser_loss}
         loss = dynamics_loss + denoiser_loss
-        return loss, {"loss": loss, "dynamics_loss": dynamics_loss, "denoiser_loss": denoiser_loss}
+        if self.unroll is not None:
+            parts["unrolled_loss"] = self.unrolled_loss(batch, generator)
+            loss = loss + parts["unrolled_loss"]
+        return loss, {"loss": loss, **parts}
+
+    def unrolled_loss(self, batch: TransitionBatch, generator: torch.Generator) -> torch.Tensor:
+        """The ``unroll`` loss of a :class:`WindowedTransitionBatch` (see
+        :class:`DeCILHyperparameters`), its sensor noise drawn from ``generator``. Positions
+        that repeat an episode's first state restart the recursion and are left out of the
+        state MSE."""
+        if not isinstance(batch, WindowedTransitionBatch) or batch.windows is None:
+            raise HyperparameterError(
+                f"unroll={self.unroll!r} trains on windows of demo episodes: build the batch "
+                f"with {type(self).__name__}.to_batch(demos) (learn_from_demos does), got a "
+                f"{type(batch).__name__}"
+            )
+        states, pad = batch.windows, batch.window_pad
+        noise = SensorNoiseRange(
+            self.unroll_noise_std, self.unroll_noise_std_max, self.unroll_clean_fraction
+        )
+        observed = noisy_windows(noise, states, pad, generator)
+        memory = self.fresh_memory(observed[:, 0], self.unroll)
+        errors = []
+        for k in range(1, states.shape[1]):
+            obs = observed[:, k]
+            updated = self.update_memory(memory, obs, self.unroll)
+            memory = restart_memory(pad >= k, self.fresh_memory(obs, self.unroll), updated)
+            errors.append((memory[0] - states[:, k]).square().mean(dim=-1))
+        positions = torch.arange(1, states.shape[1], device=states.device)
+        weight = (positions[None] > pad[:, None]).to(states.dtype)
+        state_mse = (torch.stack(errors, dim=1) * weight).sum() / weight.sum().clamp(min=1.0)
+        action_loss = batch.action_loss(self._act(memory[0]))
+        return (1 - self.action_loss_weight) * state_mse + self.action_loss_weight * action_loss
 
     def corrupt(
         self, batch: TransitionBatch, target: torch.Tensor, generator: torch.Generator
@@ -250,6 +319,24 @@ class DeCIL(ImitationPolicy):
         estimate = obs + gain * (denoised - obs)
         return estimate, obs, previous, noise_var, mismatch_var, steps
 
+    def fresh_memory(self, obs: torch.Tensor, mode: str) -> tuple[torch.Tensor, ...]:
+        """A filter's memory at an episode's first observation o_0 (B, obs_dim), normalized:
+        ``(x_hat_0 = o_0,)`` for ``"filter"``; for ``"adaptive_filter"`` also o_{-1} = o_{-2}
+        = o_0, zero variances and zero steps (:meth:`adaptive_filter_step`)."""
+        if mode == "filter":
+            return (obs,)
+        zeros = torch.zeros_like(obs)
+        return obs, obs, obs, zeros, zeros, zeros[:, 0]
+
+    def update_memory(
+        self, memory: tuple[torch.Tensor, ...], obs: torch.Tensor, mode: str
+    ) -> tuple[torch.Tensor, ...]:
+        """One step of filter ``mode`` from ``memory`` (:meth:`fresh_memory`'s layout) on the
+        observation o_t (B, obs_dim), normalized units."""
+        if mode == "adaptive_filter":
+            return self.adaptive_filter_step(memory, obs)
+        return (self.filter_step(memory[0], obs),)
+
     def _predict_with_state(
         self,
         observation: torch.Tensor,
@@ -263,26 +350,15 @@ class DeCIL(ImitationPolicy):
         if self.inference == "one_step":
             return self._predict(observation, deterministic), state
         obs = self.obs_normalizer(observation)
-        adaptive = self.inference == "adaptive_filter"
-        if adaptive:  # the memory of adaptive_filter_step, as at an episode's start
-            zeros = torch.zeros_like(obs)
-            shapes = ((self.obs_dim,),) * 5 + ((),)
-            fresh = (obs, obs, obs, zeros, zeros, zeros[:, 0])
-        else:
-            shapes, fresh = ((self.obs_dim,),), (obs,)
+        fresh = self.fresh_memory(obs, self.inference)
+        shapes = tuple(tuple(tensor.shape[1:]) for tensor in fresh)
         previous, starts = self._recurrent_inputs(state, episode_start, len(obs), shapes)
         if previous is None:
             memory = fresh
         else:
             previous = (self.obs_normalizer(previous[0]), *previous[1:])
-            if adaptive:
-                updated = self.adaptive_filter_step(previous, obs)
-            else:
-                updated = (self.filter_step(previous[0], obs),)
-            memory = tuple(
-                torch.where(starts.view(-1, *[1] * (new.dim() - 1)), start, new)
-                for start, new in zip(fresh, updated, strict=True)
-            )
+            updated = self.update_memory(previous, obs, self.inference)
+            memory = restart_memory(starts, fresh, updated)
         estimate = memory[0]
         actions = self.actions_from_output(self._act(estimate), deterministic)
         arrays = (self.obs_normalizer.unnormalize(estimate), *memory[1:])
@@ -368,3 +444,13 @@ class DeCIL(ImitationPolicy):
                 return to_output(self._denoise(x, y)[:, self.act_dim :])
 
         return dynamics, denoiser
+
+
+def restart_memory(
+    starts: torch.Tensor, fresh: tuple[torch.Tensor, ...], updated: tuple[torch.Tensor, ...]
+) -> tuple[torch.Tensor, ...]:
+    """Filter memories row by row: ``fresh`` where ``starts`` (B,) bool, else ``updated``."""
+    return tuple(
+        torch.where(starts.view(-1, *[1] * (new.dim() - 1)), start, new)
+        for start, new in zip(fresh, updated, strict=True)
+    )

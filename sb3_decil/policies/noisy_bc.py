@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import torch
 
 from sb3_decil.data.batch import TransitionBatch
+from sb3_decil.data.noise import row_noise_std
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.policies.bc import BC
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
@@ -43,28 +44,6 @@ def check_noise_range(settings: NoisyBCHyperparameters) -> None:
             f"noise_std_max needs 0 < noise_std <= noise_std_max, got noise_std="
             f"{settings.noise_std}, noise_std_max={settings.noise_std_max}"
         )
-
-
-def row_noise_std(
-    settings: NoisyBCHyperparameters,
-    like: torch.Tensor,
-    shape: tuple[int, ...],
-    generator: torch.Generator,
-) -> torch.Tensor:
-    """The input-noise std of each training row, in normalized units: a tensor of ``shape``
-    (the rows' leading dims of ``like``, then 1s that broadcast over the rest) on ``like``'s
-    device and dtype, log-uniform in [noise_std, noise_std_max] when ``noise_std_max`` is set
-    (else noise_std), times 0 with probability ``clean_fraction``. Drawn from ``generator``
-    only, in that order (nothing without a range or clean rows)."""
-    options = {"generator": generator, "device": like.device, "dtype": like.dtype}
-    if settings.noise_std_max is None:
-        std = torch.full(shape, settings.noise_std, device=like.device, dtype=like.dtype)
-    else:
-        ratio = settings.noise_std_max / settings.noise_std
-        std = settings.noise_std * ratio ** torch.rand(shape, **options)
-    if settings.clean_fraction > 0.0:
-        std = std * (torch.rand(shape, **options) >= settings.clean_fraction)
-    return std
 
 
 class NoisyBC(BC):

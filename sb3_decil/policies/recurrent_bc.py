@@ -18,11 +18,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sb3_decil.data.batch import window_rows
 from sb3_decil.data.demos import Demos
+from sb3_decil.data.noise import noisy_windows
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.hyperparameters import hyperparameter
-from sb3_decil.policies.noisy_bc import NoisyBCHyperparameters, row_noise_std
+from sb3_decil.policies.noisy_bc import NoisyBCHyperparameters
 
 
 @dataclass(frozen=True)
@@ -52,19 +54,6 @@ class WindowBatch:
     def __getitem__(self, rows: torch.Tensor | slice) -> WindowBatch:
         """The rows ``rows`` (an index tensor or a slice) of every field."""
         return WindowBatch(self.obs[rows], self.act[rows], self.pad[rows])
-
-
-def window_rows(episode_index: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
-    """For transitions grouped by episode (``episode_index`` (N,), as :class:`Demos` holds
-    them): the (N, window) rows of each one's window, oldest first, clamped to its episode's
-    first row, and the (N,) number of clamped leading entries."""
-    index = np.arange(len(episode_index))
-    begins = np.r_[True, episode_index[1:] != episode_index[:-1]]
-    first = np.maximum.accumulate(np.where(begins, index, 0))
-    back = np.arange(window - 1, -1, -1)
-    rows = np.maximum(index[:, None] - back, first[:, None])
-    pad = np.maximum(window - 1 - (index - first), 0)
-    return rows, pad
 
 
 @dataclass(frozen=True)
@@ -132,18 +121,9 @@ class RecurrentBC(ImitationPolicy):
         return WindowBatch(obs[rows_t], act, torch.as_tensor(pad, device=device))
 
     def noisy_windows(self, batch: WindowBatch, generator: torch.Generator) -> torch.Tensor:
-        """``batch.obs`` plus the training noise, drawn from ``generator``: N(0, I) per reading
-        first, then each window's std (:func:`row_noise_std`, shape (B, 1, 1)). A window's
-        leading copies of its episode's first observation get that observation's noise (they
-        are copies of one reading, as at run time)."""
-        windows = batch.obs
-        noise = torch.randn(windows.shape, generator=generator, device=windows.device)
-        std = row_noise_std(self.hyperparameters, windows, (*windows.shape[:-2], 1, 1), generator)
-        if windows.shape[-2] > 1:
-            positions = torch.arange(windows.shape[-2], device=windows.device)
-            source = torch.maximum(positions, batch.pad[..., None])
-            noise = noise.gather(-2, source[..., None].expand(noise.shape))
-        return windows + std * noise
+        """``batch.obs`` plus the training noise, drawn from ``generator``
+        (:func:`sb3_decil.data.noise.noisy_windows` with this policy's noise settings)."""
+        return noisy_windows(self.hyperparameters, batch.obs, batch.pad, generator)
 
     def compute_loss(
         self, batch: WindowBatch, generator: torch.Generator

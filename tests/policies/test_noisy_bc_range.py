@@ -10,7 +10,7 @@ import torch
 
 from sb3_decil import HyperparameterError, NoisyBC, load_policy
 from sb3_decil.checkpoint import read_checkpoint, write_checkpoint
-from sb3_decil.policies.noisy_bc import row_noise_std
+from sb3_decil.data.noise import row_noise_std
 from tests.helpers import TINY, box_space, random_batch
 
 

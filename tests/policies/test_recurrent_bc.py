@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from sb3_decil import BC, Demos, HyperparameterError, RecurrentBC, load_policy
-from sb3_decil.policies.recurrent_bc import WindowBatch, window_rows
+from sb3_decil.data.batch import window_rows
+from sb3_decil.policies.recurrent_bc import WindowBatch
 from sb3_decil.smoothing import stack_frames
 from tests.helpers import TINY, box_space
 

@@ -24,6 +24,7 @@ CONFIGURATIONS = {
     "DiffusionPolicy": (DiffusionPolicy, {"n_diffusion_steps": 20}),
     "DeCIL": (DeCIL, {}),
     "DeCIL-joint-range": (DeCIL, {"variant": "joint", "noise_std_max": 0.5}),
+    "DeCIL-unrolled": (DeCIL, {"unroll": "adaptive_filter", "unroll_window": 4}),
     "RecurrentBC": (RecurrentBC, {"window": 4, "recurrent_dim": 8}),
 }
 """name -> (class, settings beyond BASE): every supervised class, some in two modes."""
@@ -40,12 +41,20 @@ ALTERNATIVE = {
     "n_diffusion_steps": 30,
     "penalty_rows": 8,
     "window": 3,
+    "unroll": "filter",
 }
 """Alternative values where the rule-derived one (another choice, a flipped bool, x2 or / 2
 within the range) does not fit."""
 
+UNROLL_SETTINGS = ("unroll_window", "unroll_noise_std", "unroll_noise_std_max", "unroll_clean_fraction")
 NO_EFFECT = {
     ("DeCIL", "action_noise_std"): "the noisy action exists in the joint variant only",
+    ("DeCIL-unrolled", "action_noise_std"): "the noisy action exists in the joint variant only",
+    **{
+        (name, setting): "the unrolled training's settings need unroll"
+        for name in ("DeCIL", "DeCIL-joint-range")
+        for setting in UNROLL_SETTINGS
+    },
 }
 """(configuration, setting) -> why changing it changes nothing in that configuration."""
 
