@@ -143,6 +143,11 @@ VARIANTS = {
             DeCIL,
             {"inference": "adaptive_filter", "context_noise_std": 0.2},
         ),
+        Variant(
+            "DeCIL-unrolled",
+            DeCIL,
+            {"inference": "adaptive_filter", "unroll": "adaptive_filter"},
+        ),
     )
 }
 """Trained methods: BC, BC behind a moving average of its observations, BC on its last 3
@@ -154,7 +159,9 @@ DiffusionPolicy, DeCIL as the paper runs it
 (one step), DeCIL as a learned state filter (two training-noise settings), and DeCIL trained as
 the paper trains it, run as the filter with the gain it sets from the noise it measures
 (``inference="adaptive_filter"``: without noise it acts as the one-step policy does), also
-trained as DeCIL-filter (context noise 0.2)."""
+trained as DeCIL-filter (context noise 0.2), and DeCIL trained through the adaptive filter as it
+runs (``unroll="adaptive_filter"``: windows of 8 demo states under sensor noise of a random level
+per window, the same range as NoisyBC-range's) and run with it."""
 EVAL_WRAPPERS = {"BC+EMA0.5": functools.partial(ObservationEMA, alpha=0.5)}
 FRAME_STACKS = {"BC-stack3": 3}
 """Methods trained on, and fed, stacked observations: name -> number of frames."""
@@ -462,7 +469,7 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str], block: str = "senso
 PAIRED = ("DeCIL-adaptive", "DeCIL")
 """The pair the report compares seed by seed: the adaptive filter and the one-step policy run
 on the same trained networks (one training, :func:`training_key`) and the same episodes."""
-CHALLENGERS = ("RecurrentBC", "NoisyBC-range")
+CHALLENGERS = ("RecurrentBC", "NoisyBC-range", "DeCIL-unrolled")
 """The round-3 rows the report compares seed by seed with DeCIL-adaptive, on every block of
 :data:`GOAL_BLOCKS` (the same episodes, their own trainings)."""
 
@@ -627,7 +634,7 @@ def write_report(out: Path) -> Path:
         "rule was designed after seeing both rows on Intersection and on seed 1 of",
         "button-press-topdown and coffee-pull (`benchmarks/results/robustness_notes.md`).",
         "",
-        "Round 3 adds the rows NoisyBC-range and RecurrentBC, the blocks sensor-ou (an",
+        "Round 3 adds the rows NoisyBC-range, RecurrentBC and DeCIL-unrolled, the blocks sensor-ou (an",
         "Ornstein-Uhlenbeck drift of time constant 10 steps and stationary std k x each dim's",
         "demo std) and sensor-outliers (each dim of a reading off by +-6 k x its demo std with",
         "probability 3%), stored as cells of their own under `cells/noniid/`, and the tasks",

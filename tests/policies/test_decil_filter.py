@@ -104,6 +104,36 @@ def test_adaptive_filter_measures_the_noise_and_passes_clean_observations(linear
     assert clean_error < 0.05 * plain_clean_error, (clean_error, plain_clean_error)
 
 
+@pytest.mark.slow
+def test_unrolled_training_beats_the_adaptive_filter_of_the_default_training():
+    """Trained through the adaptive filter as it runs (``unroll``), on clean demos only, its
+    estimate on held-out episodes under sensor noise of 1x and 2x the demo std is closer to the
+    true state than the same recursion's on a DeCIL trained without unrolling; clean
+    observations still pass through (estimate error ~0)."""
+    demos = _linear_demos(40, seed=0)
+    errors = {}
+    for unroll in (None, "adaptive_filter"):
+        policy = DeCIL(
+            box_space(2), box_space(2), inference="adaptive_filter", unroll=unroll,
+            hidden_dim=64, n_layers=2, seed=0,
+        )  # fmt: skip
+        policy.learn_from_demos(demos, n_epochs=200, batch_size=256, progress_bar=False)
+        errors[unroll] = [_estimate_errors(policy, demos, k)[1] for k in (0.0, 1.0, 2.0)]
+    default, unrolled = errors[None], errors["adaptive_filter"]
+    assert unrolled[0] < 1e-3, errors
+    assert unrolled[1] < 0.95 * default[1] and unrolled[2] < 0.85 * default[2], errors
+
+
+def test_unroll_needs_windows_and_a_valid_noise_range():
+    policy = DeCIL(box_space(2), box_space(2), unroll="filter", hidden_dim=8, n_layers=1)
+    batch = super(DeCIL, policy).to_batch(_linear_demos(2, seed=0))
+    with pytest.raises(HyperparameterError, match="windows of demo episodes"):
+        policy.compute_loss(batch, torch.Generator().manual_seed(0))
+    with pytest.raises(HyperparameterError, match="unroll_noise_std_max"):
+        DeCIL(box_space(2), box_space(2), unroll="filter", unroll_noise_std=2.0,
+              unroll_noise_std_max=1.0)  # fmt: skip
+
+
 def test_set_inference_checks_the_mode(linear_filter):
     policy = copy.deepcopy(linear_filter[0])
     with pytest.raises(HyperparameterError, match="inference"):
