@@ -417,23 +417,47 @@ def goal_check(
     return lines + summary
 
 
-def goal_overview(table: dict[Key, Entry], tasks: list[str], block: str = "sensor") -> list[str]:
-    """One line per DeCIL configuration over every task of ``tasks``: the (task, level) pairs
-    of ``block`` where the goal is met, and those where it is not."""
-    failed: dict[str, list[str]] = {}
-    counts: dict[str, list[int]] = {}
+def goal_counts(
+    table: dict[Key, Entry], tasks: list[str], block: str = "sensor"
+) -> dict[str, tuple[int, int, list[str]]]:
+    """Each DeCIL configuration's goal on ``block`` over every task of ``tasks``: ``{name: (pairs
+    met, pairs checked, the pairs not met as "task k=level")}``."""
+    counts: dict[str, tuple[int, int, list[str]]] = {}
     for task in tasks:
         methods = [m for m in REPORTED if any(k.task == task and k.method == m for k in table)]
         for mode, rows in goal_verdicts(table, task, methods, block).items():
-            count = counts.setdefault(mode, [0, 0])
-            count[0] += sum(met for _, met, _ in rows)
-            count[1] += len(rows)
-            failed.setdefault(mode, []).extend(
-                f"{task} k={level:g}" for level, met, _ in rows if not met
+            met, checked, failed = counts.get(mode, (0, 0, []))
+            counts[mode] = (
+                met + sum(ok for _, ok, _ in rows),
+                checked + len(rows),
+                failed + [f"{task} k={level:g}" for level, ok, _ in rows if not ok],
             )
+    return counts
+
+
+def best_fixed_configuration(counts: dict[str, tuple[int, int, list[str]]]) -> str | None:
+    """The fixed configuration of :func:`goal_counts` that meets the goal at the most pairs,
+    judged only among those with cells at every pair (fewer cells, fewer fails; SELECTED sets
+    its training per task, so it is no fixed configuration); None when no pair is checked. Ties
+    go to the first in :data:`REPORTED` order."""
+    pairs = max((checked for _, checked, _ in counts.values()), default=0)
+    complete = {
+        mode: met
+        for mode, (met, checked, _) in counts.items()
+        if checked == pairs and mode != SELECTED
+    }
+    if pairs == 0 or not complete:
+        return None
+    return max(complete, key=complete.__getitem__)
+
+
+def goal_overview(table: dict[Key, Entry], tasks: list[str], block: str = "sensor") -> list[str]:
+    """One line per DeCIL configuration over every task of ``tasks``: the (task, level) pairs
+    of ``block`` where the goal is met, and those where it is not."""
+    counts = goal_counts(table, tasks, block)
     if not counts:
         return []
-    pairs = max(checked for _, checked in counts.values())
+    pairs = max(checked for _, checked, _ in counts.values())
     if pairs == 0:
         return ["No (task, level) pair has BC's cells to check the goal against yet."]
     lines = [
@@ -445,23 +469,20 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str], block: str = "senso
         )
         + f": met at {met} of {checked} (task, level) pairs"
         + (f" (it has cells at {checked} of the {pairs} pairs only)" if checked < pairs else "")
-        + (f"; not met at {', '.join(failed[mode])}" if failed[mode] else "")
-        for mode, (met, checked) in counts.items()
+        + (f"; not met at {', '.join(failed)}" if failed else "")
+        for mode, (met, checked, failed) in counts.items()
     ]
-    # a configuration is judged only where it has cells at every pair (fewer cells, fewer
-    # fails); SELECTED sets its training per task, so it is no fixed configuration
-    complete = {
-        mode: met
-        for mode, (met, checked) in counts.items()
-        if checked == pairs and mode != SELECTED
-    }
-    best = max(complete, key=complete.__getitem__)
-    winners = [mode for mode, met in complete.items() if met == pairs]
+    best = best_fixed_configuration(counts)
+    winners = [
+        mode
+        for mode, (met, checked, _) in counts.items()
+        if met == pairs and checked == pairs and mode != SELECTED
+    ]
     verdict = (
         f"**The goal is met by {', '.join(winners)}** on every (task, level) pair stored."
         if winners
         else "**The goal is not met by any fixed configuration** with cells at every (task, "
-        f"level) pair; {best} meets it at the most pairs ({complete[best]} of {pairs})."
+        f"level) pair; {best} meets it at the most pairs ({counts[best][0]} of {pairs})."
     )
     return [verdict, "", *lines]
 
@@ -681,10 +702,15 @@ def write_report(out: Path) -> Path:
             f"{challenger} row's episode SEM).",
             "",
         ]
-        for block in GOAL_BLOCKS:
-            table_lines = paired_table(cells, tasks, (challenger, PAIRED[0]), block)
+        tables = {
+            block: paired_table(cells, tasks, (challenger, PAIRED[0]), block)
+            for block in GOAL_BLOCKS
+        }
+        for block, table_lines in tables.items():
             if len(table_lines) > 2:
                 lines += [f"### {block}", "", *table_lines, ""]
+        if all(len(table_lines) <= 2 for table_lines in tables.values()):
+            lines += ["No pair of cells stored yet.", ""]
     for task in tasks:
         methods = [m for m in REPORTED if any(k.task == task and k.method == m for k in table)]
         lines += [f"## {task} ({seeds[task]})", ""]

@@ -21,9 +21,11 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
+from gymnasium import spaces
 
 from sb3_decil.data.batch import TransitionBatch, WindowedTransitionBatch, window_rows
 from sb3_decil.data.demos import Demos
@@ -38,6 +40,10 @@ UNITS = ("normalized", "raw")
 RESIDUALS = ("next_state", "state", "none")
 INFERENCE_MODES = ("one_step", "filter", "adaptive_filter")
 FILTER_MODES = ("filter", "adaptive_filter")
+ROBUST_SETTINGS: dict[str, Any] = {"inference": "adaptive_filter"}
+"""The settings :meth:`DeCIL.robust` adds to the defaults: the configuration of the robustness
+study that meets its goal at the most (task, level) pairs of the sensor block (docs: the sensor
+noise guide)."""
 NOISE_MEMORY = 50
 """Steps over which ``"adaptive_filter"`` averages its noise statistics (a running mean over
 an episode's first 50 updates, an exponential one with rate 1/50 after)."""
@@ -123,6 +129,14 @@ class DeCIL(ImitationPolicy):
 
     Hyperparameters = DeCILHyperparameters
     supports_discrete_actions = True
+
+    @classmethod
+    def robust(
+        cls, observation_space: spaces.Space, action_space: spaces.Space, **overrides: Any
+    ) -> DeCIL:
+        """A DeCIL with the recommended settings for sensor noise, :data:`ROBUST_SETTINGS`, on
+        top of the defaults; ``overrides`` (any constructor keyword, ``device`` included) win."""
+        return cls(observation_space, action_space, **{**ROBUST_SETTINGS, **overrides})
 
     @property
     def _target_dim(self) -> int:

@@ -281,7 +281,7 @@ def test_the_plan_runs_each_methods_groups_in_a_row_and_new_tasks_after_old_ones
 def test_the_stored_cells_are_the_plans_iid_cells_of_the_earlier_rows_and_tasks():
     # a run of the full plan counts every committed cell as done: none is run again
     stored = {path.stem for path in (robustness.DEFAULT_OUT / "cells").glob("*.json")}
-    earlier = [m for m in robustness.METHODS if m not in ("NoisyBC-range", "RecurrentBC")]
+    earlier = [m for m in robustness.METHODS if m not in robustness.CHALLENGERS]
     tasks = [t for t in robustness.TASKS if t not in robustness.FRESH_TASKS]
     planned = robustness.plan(tuple(tasks), tuple(earlier), 3, ("iid",))
     assert {cell.name for cell in planned} <= stored
@@ -318,3 +318,31 @@ def test_the_goal_is_judged_per_block_and_the_challengers_are_paired():
         paired[2] == "| intersection (1) | +0.00 ± 0.10 (+0.0) | +1.00 ± 0.10 (+10.0) | "
         "+1.00 ± 0.10 (+10.0) |"
     )
+
+
+def test_decil_robust_is_the_configuration_that_meets_the_goal_at_the_most_stored_pairs():
+    # DeCIL.robust must follow the committed cells: when new cells change the study's best
+    # fixed configuration on the sensor block, this fails until ROBUST_SETTINGS follows
+    from benchmarks.common import load_cells
+    from benchmarks.report import aggregate
+    from sb3_decil.policies.decil import ROBUST_SETTINGS
+
+    table = aggregate(load_cells(robustness.DEFAULT_OUT / "cells"))
+    tasks = [t for t in robustness.TASKS if t not in robustness.FRESH_TASKS]
+    counts = robustness.goal_counts(table, tasks, "sensor")
+    best = robustness.best_fixed_configuration(counts)
+    assert best is not None and counts[best][1] == 36
+    variant = robustness.VARIANTS[best]
+    assert variant.policy is DeCIL and not variant.task_kwargs and variant.epoch_factor == 1
+    assert dict(variant.kwargs) == ROBUST_SETTINGS
+
+
+def test_best_fixed_configuration_skips_partial_and_selected_rows():
+    counts = {
+        "DeCIL": (3, 10, []),
+        "DeCIL-adaptive": (6, 10, []),
+        "DeCIL-unrolled": (5, 5, []),  # cells at half the pairs: not judged
+        robustness.SELECTED: (9, 10, []),  # chooses per task: no fixed configuration
+    }
+    assert robustness.best_fixed_configuration(counts) == "DeCIL-adaptive"
+    assert robustness.best_fixed_configuration({"DeCIL": (0, 0, [])}) is None

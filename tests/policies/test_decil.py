@@ -208,3 +208,21 @@ def test_paper_normalization_round_trips(intersection_env, intersection_demos, t
     assert loaded.normalization == "paper" and loaded.variant == "joint"
     obs = intersection_demos.observations[:32]
     np.testing.assert_array_equal(loaded.predict(obs)[0], policy.predict(obs)[0])
+
+
+def test_robust_adds_the_recommended_settings_and_overrides_win(tmp_path):
+    from sb3_decil.errors import HyperparameterError
+    from sb3_decil.policies.decil import ROBUST_SETTINGS
+
+    obs_space, act_space = box_space(4), box_space(2)
+    robust = DeCIL.robust(obs_space, act_space, seed=0)
+    default = DeCIL(obs_space, act_space, seed=0)
+    assert ROBUST_SETTINGS  # differs from the defaults in at least one setting
+    for name, value in ROBUST_SETTINGS.items():
+        assert getattr(robust.hyperparameters, name) == value != getattr(default, name)
+    others = {n: v for n, v in vars(default.hyperparameters).items() if n not in ROBUST_SETTINGS}
+    assert others == {n: getattr(robust.hyperparameters, n) for n in others}
+    mine = DeCIL.robust(obs_space, act_space, inference="one_step", hidden_dim=32, device="cpu")
+    assert (mine.inference, mine.hidden_dim, mine.device.type) == ("one_step", 32, "cpu")
+    with pytest.raises(HyperparameterError, match="hiden_dim"):
+        DeCIL.robust(obs_space, act_space, hiden_dim=32)
