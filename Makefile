@@ -13,7 +13,7 @@ IMITATION_VENV ?= .venv-imitation
 IMITATION_PY := $(IMITATION_VENV)/bin/python
 PACKAGE_FILES := setup.cfg pyproject.toml
 
-.PHONY: demo test test-imitation lint clean mutants reproduce
+.PHONY: demo test test-imitation lint typecheck clean mutants reproduce
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -54,6 +54,10 @@ test-imitation: $(IMITATION_VENV)/.installed
 
 lint: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check sb3_decil tests benchmarks
+
+# mypy over the library, its settings in pyproject.toml ([tool.mypy])
+typecheck: $(VENV)/.installed-test
+	$(PY) -m mypy
 
 clean:
 	rm -rf runs build *.egg-info .pytest_cache
