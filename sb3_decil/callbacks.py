@@ -25,9 +25,8 @@ an epoch function. :class:`SB3CallbackHooks` turns them into the training loop's
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, TypeGuard
 
 import gymnasium as gym
 import numpy as np
@@ -53,9 +52,19 @@ class LearningPolicy(Protocol):
 
     observation_space: gym.Space
     action_space: gym.Space
-    device: torch.device
-    predict: Callable[..., tuple[np.ndarray, tuple[np.ndarray, ...] | None]]
-    """SB3's ``predict(observation, state, episode_start, deterministic)``."""
+
+    @property
+    def device(self) -> torch.device: ...
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """SB3's ``predict(observation, state, episode_start, deterministic)``."""
+        ...
 
     def save(self, path: str | os.PathLike) -> None: ...
 
@@ -172,7 +181,8 @@ class SB3CallbackHooks(TrainingHooks):
     def on_training_start(self, info: dict[str, int]) -> None:
         self.model.num_timesteps = 0
         self.model._total_timesteps = info["total_steps"]
-        self.callback.init_callback(self.model)  # type: ignore[arg-type]  (duck-typed model)
+        # SB3 types the model BaseAlgorithm; a DemoLearner has what callbacks use of one
+        self.callback.init_callback(self.model)  # type: ignore[arg-type]
         self.callback.on_training_start({"total_timesteps": info["total_steps"]}, {})
 
     def on_epoch_start(self, epoch: int) -> None:
@@ -195,7 +205,7 @@ class SB3CallbackHooks(TrainingHooks):
         self.callback.on_training_end()
 
 
-def _is_callback_list(callback: Any) -> bool:
+def _is_callback_list(callback: Any) -> TypeGuard[list[BaseCallback]]:
     return (
         isinstance(callback, list)
         and len(callback) > 0

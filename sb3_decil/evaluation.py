@@ -11,7 +11,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from tqdm.auto import tqdm
 
 from sb3_decil.data.rollout import seed_expert
@@ -188,7 +188,7 @@ def _noisy_vec_env(
     act_mode: str | None,
     obs_std: np.ndarray | None,
     act_std: np.ndarray | None,
-    vec_env_cls: type[VecEnv],
+    vec_env_cls: type[DummyVecEnv | SubprocVecEnv],
 ) -> VecEnv:
     """A VecEnv whose sub-env ``i`` is ``make_base_env(i)`` under fresh noise wrappers (none on
     the side whose mode is None)."""
@@ -274,7 +274,7 @@ def evaluate_under_noise(
     obs_std: np.ndarray | None = None,
     act_std: np.ndarray | None = None,
     deterministic: bool = True,
-    vec_env_cls: type[VecEnv] = DummyVecEnv,
+    vec_env_cls: type[DummyVecEnv | SubprocVecEnv] = DummyVecEnv,
     progress_bar: bool = False,
 ) -> list[NoiseEvalRow]:
     """Evaluate ``policy`` with observation and action noise of each level in ``levels``.

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -37,17 +37,21 @@ class SkipSumMLP(nn.Module):
         )
         self.head = nn.Linear(hidden_dim, out_dim)
         # the layers' parameter dicts, read at each call (what is swapped in there is used)
-        self._layer_parameters = [layer._parameters for layer in self.hidden]
-        self._head_parameters = self.head._parameters
+        # (nn.Linear always holds a "weight"; the dicts' declared values are Parameter | None)
+        self._layer_parameters = [
+            cast(dict[str, torch.Tensor], layer._parameters) for layer in self.hidden
+        ]
+        self._head_parameters = cast(dict[str, torch.Tensor], self.head._parameters)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # F.linear on the layers' weights: what nn.Linear runs, without a module call or a
         # Module.__getattr__ per layer (together half of a one-observation forward's Python time)
-        total = None
+        total: torch.Tensor | None = None
         for parameters in self._layer_parameters:
             x = torch.relu(F.linear(x, parameters["weight"], parameters["bias"]))
             total = x if total is None else total + x
         head = self._head_parameters
+        assert total is not None  # n_layers >= 1
         return F.linear(torch.tanh(total), head["weight"], head["bias"])
 
 
@@ -63,6 +67,10 @@ class Normalizer(nn.Module):
       reaches the network as n * 1e8: this is what makes BC "collapse" at tiny noise levels.
     - ``"none"``: identity.
     """
+
+    mean: torch.Tensor
+    scale: torch.Tensor
+    fitted: torch.Tensor
 
     def __init__(self, dim: int, mode: str = "standard", std_floor: float = 1e-2) -> None:
         super().__init__()

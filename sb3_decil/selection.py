@@ -76,7 +76,8 @@ def select_by_heldout_error(
     train, held_out = demos.split(val_episodes, seed=seed)
     std = train.actions.std(axis=0)
     scale = np.where(std > 0, std, 1.0)
-    errors, built = {}, []
+    errors: dict[str, float] = {}
+    built: list[Any] = []
     for name in candidates:
         policy = _trained(candidates, name, train, learn_kwargs, built)
         errors[name] = heldout_action_error(policy, held_out, scale)

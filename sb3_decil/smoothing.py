@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
+from numpy.typing import DTypeLike
 
 from sb3_decil.data.demos import Demos
 from sb3_decil.errors import is_int
@@ -27,6 +28,11 @@ class ObservationEMA:
         policy: an SB3-style policy (``predict``); its spaces are exposed as this one's.
         alpha: weight of the newest observation, in (0, 1]; 1 is the policy itself.
     """
+
+    policy: Any
+    alpha: float
+    observation_space: spaces.Space
+    action_space: spaces.Space
 
     def __init__(self, policy: Any, alpha: float) -> None:
         _check_policy(policy)
@@ -44,7 +50,7 @@ class ObservationEMA:
         state: tuple[np.ndarray, ...] | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray]]:
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """Actions for (obs_dim,) or (n_envs, obs_dim) observations; ``state`` is
         ``(m, *inner)``, ``m`` of shape (n_envs, obs_dim)."""
         obs = _observation(observation, self.observation_space, np.float64)
@@ -130,7 +136,7 @@ class FrameStack:
         state: tuple[np.ndarray, ...] | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray]]:
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """Actions for (obs_dim,) or (n_envs, obs_dim) observations; ``state`` is
         ``(history, *inner)``, ``history`` of shape (n_envs, n_frames, obs_dim), oldest first."""
         obs = _observation(observation, self.observation_space, np.float32)
@@ -153,7 +159,7 @@ def _check_policy(policy: Any) -> None:
         raise TypeError(f"policy must be an SB3-style policy (predict), got {policy!r}")
 
 
-def _observation(observation: Any, space: spaces.Space, dtype: type) -> np.ndarray:
+def _observation(observation: Any, space: spaces.Space, dtype: DTypeLike) -> np.ndarray:
     """``observation`` as an array of ``dtype``; ValueError unless it is (obs_dim,) or
     (n_envs, obs_dim) for the wrapper's (unstacked) observation ``space``."""
     obs = _as_real_array("observation", observation, dtype)
@@ -165,7 +171,7 @@ def _observation(observation: Any, space: spaces.Space, dtype: type) -> np.ndarr
     return obs
 
 
-def _as_real_array(name: str, value: Any, dtype: type) -> np.ndarray:
+def _as_real_array(name: str, value: Any, dtype: DTypeLike) -> np.ndarray:
     """``value`` as an array of ``dtype``; ValueError naming ``name`` if it holds no numbers."""
     try:
         return np.asarray(value, dtype=dtype)

@@ -18,7 +18,7 @@ import copy
 import dataclasses
 import warnings
 from collections.abc import Callable, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import torch
@@ -52,7 +52,7 @@ def resolve_seed(policy: ImitationPolicy, seed: Any = None) -> int:
         return int(seed)
     if policy.hyperparameters.seed is not None:
         return policy.hyperparameters.seed
-    return int(np.random.SeedSequence().entropy % 2**31)
+    return int(cast(int, np.random.SeedSequence().entropy) % 2**31)  # fresh entropy: an int
 
 
 def prepare(
@@ -291,7 +291,7 @@ class RunStack:
 
         losses, parts = vmap(one_run, randomness="same")(
             *self._stacked,
-            *(batch.fields[name] for name in names),
+            *(cast(torch.Tensor, batch.fields[name]) for name in names),  # the fields not None
             torch.arange(len(generators), device=batch.device),
         )
         total = losses.sum()
@@ -392,7 +392,11 @@ def learn_many(
         for policy, data, seed in zip(policies, demos, seeds, strict=True)
     ]
     resolved = [seed for _, _, seed in prepared]
-    budget = {"n_epochs": n_epochs, "gradient_steps": gradient_steps, "batch_size": batch_size}
+    budget: dict[str, Any] = {
+        "n_epochs": n_epochs,
+        "gradient_steps": gradient_steps,
+        "batch_size": batch_size,
+    }
     try:
         stack = RunStack(policies)
         batch = StackedBatch.stack([train_data for train_data, _, _ in prepared])

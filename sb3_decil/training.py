@@ -14,19 +14,34 @@ import inspect
 import math
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.errors import TrainingDivergedError, is_int
 
-LossFunction = Callable[
-    [TransitionBatch, torch.Generator], tuple[torch.Tensor, dict[str, torch.Tensor]]
-]
-"""(batch, generator) -> (scalar loss to minimize, named parts to log, ``"loss"`` included)."""
+BatchT = TypeVar("BatchT")
+BatchT_co = TypeVar("BatchT_co", covariant=True)
+
+
+class Batch(Protocol[BatchT_co]):
+    """What :func:`train` takes as data: rows of tensors on one device, such as a
+    :class:`~sb3_decil.data.batch.TransitionBatch`; ``batch[rows]`` (an index tensor, or a slice for one run) is what
+    the loss function gets."""
+
+    def __len__(self) -> int: ...
+
+    @property
+    def device(self) -> torch.device: ...
+
+    def __getitem__(self, rows: Any) -> BatchT_co: ...
+
+
+LossFunction = Callable[[BatchT, Any], tuple[torch.Tensor, dict[str, torch.Tensor]]]
+"""(batch, generator) -> (scalar loss to minimize, named parts to log, ``"loss"`` included);
+the generator is a ``torch.Generator``, or a list of K for K runs (:func:`train`'s ``seed``)."""
 
 EpochCallback = Callable[[dict[str, float]], bool | None]
 """Called with each epoch's log entry; returning False stops training."""
@@ -192,7 +207,10 @@ def _epoch_mean(total: torch.Tensor, steps: int) -> float | list[float]:
 
 
 def mean_losses(
-    loss_fn: LossFunction, data: TransitionBatch, generator: torch.Generator, batch_size: int = 4096
+    loss_fn: LossFunction[BatchT],
+    data: Batch[BatchT],
+    generator: torch.Generator,
+    batch_size: int = 4096,
 ) -> dict[str, float]:
     """Loss parts of ``loss_fn`` on all of ``data`` (no gradient), averaged over rows."""
     n = len(data)
@@ -228,10 +246,10 @@ def flush_denormal() -> Iterator[None]:
 
 def train(
     model: nn.Module,
-    loss_fn: LossFunction,
+    loss_fn: LossFunction[BatchT],
     optimizers: Sequence[torch.optim.Optimizer],
-    train_data: TransitionBatch,
-    val_data: TransitionBatch | None = None,
+    train_data: Batch[BatchT],
+    val_data: Batch[BatchT] | None = None,
     *,
     n_epochs: int | None = None,
     gradient_steps: int | None = None,
@@ -344,6 +362,7 @@ def train(
                     (epoch + 1) % val_interval == 0 or epoch + 1 == n_epochs or stop
                 ):
                     model.train(False)
+                    assert not isinstance(seed, Sequence)  # checked above: val_data, one run
                     val_generator = torch.Generator(device=device).manual_seed(seed + 1)
                     val = mean_losses(loss_fn, val_data, val_generator)
                     entry.update({f"val_{key}": value for key, value in val.items()})

@@ -37,7 +37,7 @@ identity and draws nothing. Outputs have the space's dtype. Spaces and ``info`` 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
@@ -285,12 +285,13 @@ class _NoiseWrapper(gym.Wrapper):
                 noise = self._std * noise
             out = arr + n * noise
         # Huge levels saturate at the dtype's largest finite value instead of overflowing to inf.
-        limit = np.finfo(space.dtype).max
+        limit = np.finfo(cast(np.dtype[np.floating], space.dtype)).max  # a float Box (__init__)
         return np.clip(out, -limit, limit).astype(space.dtype, copy=False)
 
     def _next_drift(self) -> np.ndarray:
         """Mode ``"ou"``: the unit process z_t of this reading (float64, the space's shape)."""
         shock = self._rng.standard_normal(size=self._space.shape)
+        assert self._time_constant is not None  # set in mode "ou"
         if self._drift is None:  # the episode's first reading: the stationary N(0, 1)
             self._drift = shock
         else:
@@ -302,9 +303,10 @@ class _NoiseWrapper(gym.Wrapper):
         """Mode ``"outliers"``: +-outlier_scale on the dims hit (probability outlier_rate each,
         either sign alike), 0 elsewhere (float64, the space's shape)."""
         u = self._rng.random(size=self._space.shape)
-        rate = self._outlier_rate
+        rate, scale = self._outlier_rate, self._outlier_scale
+        assert rate is not None and scale is not None  # set in mode "outliers"
         sign = np.where(u < 0.5 * rate, 1.0, -1.0)
-        return np.where(u < rate, sign * self._outlier_scale, 0.0)
+        return np.where(u < rate, sign * scale, 0.0)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -353,7 +355,9 @@ class ObservationNoise(_NoiseWrapper):
         obs, info = super().reset(seed=seed, options=options)
         return self.perturb(obs), info
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         return self.perturb(obs), reward, terminated, truncated, info
 
@@ -381,5 +385,7 @@ class ActionNoise(_NoiseWrapper):
     def _noise_space(self) -> gym.Space:
         return self.env.action_space
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         return self.env.step(self.perturb(action))

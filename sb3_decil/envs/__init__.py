@@ -140,7 +140,7 @@ def register_envs() -> None:
         ),
     )
     for task in MT50_TASKS:
-        settings = {
+        settings: dict[str, Any] = {
             "entry_point": "sb3_decil.envs.metaworld:make_metaworld_env",
             "kwargs": {"task": task},
             "disable_env_checker": True,  # MetaWorld fails gymnasium's checks (float64, seeds)

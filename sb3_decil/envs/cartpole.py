@@ -3,7 +3,10 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
+from gymnasium import spaces
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 
 from sb3_decil.envs.experts import ScriptedExpert
@@ -25,7 +28,10 @@ class CartPoleExpert(ScriptedExpert):
 
     def __init__(self) -> None:
         env = CartPoleEnv()
-        super().__init__(env.observation_space, env.action_space)
+        # CartPole's spaces: a Box of 4 and Discrete(2) (gymnasium types them Space)
+        super().__init__(
+            cast(spaces.Box, env.observation_space), cast(spaces.Discrete, env.action_space)
+        )
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         return (observations @ CARTPOLE_GAINS > 0).astype(np.int64)

@@ -16,6 +16,8 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 
+from sb3_decil.errors import SpaceMismatchError
+
 
 class ScriptedExpert(BasePolicy):
     """A scripted expert over a 1-D Box observation space and a 1-D Box or Discrete action
@@ -59,8 +61,12 @@ class ScriptedExpert(BasePolicy):
         ((B,) int64 for a Discrete action space)."""
         return torch.as_tensor(self(obs.detach().cpu().numpy()))
 
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+    def _predict(
+        self, observation: torch.Tensor | dict[str, torch.Tensor], deterministic: bool = False
+    ) -> torch.Tensor:
         """SB3's hook behind ``BasePolicy.predict``; :meth:`predict` itself skips tensors."""
+        if isinstance(observation, dict):
+            raise SpaceMismatchError(f"{type(self).__name__} takes Box observations, not a dict")
         return self.forward(observation)
 
     def predict(

@@ -176,7 +176,7 @@ class ConflictCachingRoad(RegulatedRoad):
         finally:
             del self._trajectories
 
-    def is_conflict_possible(self, first: Vehicle, second: Vehicle) -> bool:  # type: ignore[override]
+    def is_conflict_possible(self, first: Vehicle, second: Vehicle) -> bool:
         """Whether the 3 s constant-speed predictions of ``first`` and ``second`` overlap (the
         test of ``RegulatedRoad.is_conflict_possible``, on the cached predictions)."""
         positions_1, headings_1 = self._trajectories[id(first)]
@@ -229,6 +229,8 @@ class FlatKinematics(ObservationType):
 
 class _Simulator(HighwayEnvIntersection):
     """highway-env's intersection with the caching road and the numpy observation."""
+
+    road: RegulatedRoad  # built by _make_road
 
     def __init__(
         self, config: dict[str, Any], vehicles_count: int, render_mode: str | None = None

@@ -273,7 +273,7 @@ class IntersectionEnv(gym.Env):
         ``info["cost"]`` is the step cost (= -reward), ``info["human_action"]`` the human's
         displacement (2,) and ``info["robot_action"]`` the unit-norm-clipped robot displacement.
         """
-        if self._x is None:
+        if self._x is None or self._y is None:  # (reset sets both)
             raise RuntimeError("call reset() before step()")
         if self._t >= self.horizon:
             raise RuntimeError("episode is over (truncated); call reset()")
@@ -323,7 +323,7 @@ class IntersectionEnv(gym.Env):
 
         paint(self.robot_goal, (170, 200, 255), 4)
         paint(self.human_goal, (255, 190, 190), 4)
-        if self._x is not None:
+        if self._x is not None and self._y is not None:
             paint(self._x, (30, 60, 220), 3)
             paint(self._y, (220, 40, 40), 3)
         return img

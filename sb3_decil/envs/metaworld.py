@@ -33,18 +33,21 @@ import re
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from sb3_decil.data.collect import collect_demos, default_data_dir
 from sb3_decil.data.demos import Demos, check_collection
 from sb3_decil.envs.experts import ScriptedExpert
 from sb3_decil.errors import is_int, missing_extra
+
+if TYPE_CHECKING:
+    from metaworld.sawyer_xyz_env import SawyerXYZEnv
 
 __all__ = [
     "MetaWorldExpert",
@@ -171,7 +174,8 @@ class MetaWorldWrapper(gym.ObservationWrapper):
 
     def __init__(self, env: gym.Env, seed: int) -> None:
         super().__init__(env)
-        bounds = env.unwrapped.sawyer_observation_space
+        base = cast("SawyerXYZEnv", env.unwrapped)
+        bounds = base.sawyer_observation_space
         self.observation_space = spaces.Box(
             low=bounds.low.astype(np.float32),
             high=bounds.high.astype(np.float32),
@@ -182,7 +186,7 @@ class MetaWorldWrapper(gym.ObservationWrapper):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        base = self.env.unwrapped
+        base = cast("SawyerXYZEnv", self.env.unwrapped)
         if seed is not None:
             base.seed(int(seed))
             self.observation_space.seed(int(seed))
@@ -259,9 +263,10 @@ def make_metaworld_env(
     if selector is None:  # pragma: no cover - guards against MetaWorld layout changes
         raise RuntimeError("unexpected MetaWorld env layout: no RandomTaskSelectWrapper")
     selector.toggle_sample_tasks_on_reset(False)
-    env.unwrapped.set_task(selector.tasks[0])
+    base = cast("SawyerXYZEnv", env.unwrapped)
+    base.set_task(selector.tasks[0])
     # MetaWorld raises when stepping past max_path_length: keep it equal to the time limit.
-    env.unwrapped.max_path_length = int(max_episode_steps)
+    base.max_path_length = int(max_episode_steps)
     time_limit = _find_wrapper(env, gym.wrappers.TimeLimit)
     if time_limit is not None:
         time_limit._max_episode_steps = int(max_episode_steps)
@@ -272,7 +277,7 @@ def make_metaworld_vec_env(
     task: str,
     n_envs: int,
     seed: int,
-    vec_env_cls: type[VecEnv] = DummyVecEnv,
+    vec_env_cls: type[DummyVecEnv | SubprocVecEnv] = DummyVecEnv,
 ) -> VecEnv:
     """An SB3 VecEnv of ``n_envs`` copies of ``task``; sub-env ``i`` has make-seed ``seed + i``.
 
@@ -355,24 +360,25 @@ class MetaWorldExpert(ScriptedExpert):
     def _spaces(self) -> tuple[spaces.Box, spaces.Box]:
         env = make_metaworld_env(self.task, seed=0)
         try:
-            return env.observation_space, env.action_space
+            # Box spaces (make_metaworld_env's; gymnasium types them Space)
+            return cast(spaces.Box, env.observation_space), cast(spaces.Box, env.action_space)
         finally:
             env.close()
 
-    @property
-    def observation_space(self) -> spaces.Box:  # type: ignore[override]
+    @property  # type: ignore[override]  # a read-only Box where SB3 declares a Space
+    def observation_space(self) -> spaces.Box:
         return self._spaces[0]
 
     @observation_space.setter
-    def observation_space(self, space: None) -> None:
+    def observation_space(self, space: Any) -> None:
         _refuse_space(space)
 
-    @property
-    def action_space(self) -> spaces.Box:  # type: ignore[override]
+    @property  # type: ignore[override]  # a read-only Box where SB3 declares a Space
+    def action_space(self) -> spaces.Box:
         return self._spaces[1]
 
     @action_space.setter
-    def action_space(self, space: None) -> None:
+    def action_space(self, space: Any) -> None:
         _refuse_space(space)
 
     obs_dim = OBS_DIM  # known without making an env

@@ -151,9 +151,9 @@ class _BCLogHooks(TrainingHooks):
         with torch.no_grad():
             l2_norm = sum(float(p.square().sum()) for p in trainer.policy.parameters()) / 2
         logger.record("bc/l2_norm", l2_norm)
-        for key, value in self.rollout_stats(trainer.policy, trainer.rng).items():
+        for key, stat in self.rollout_stats(trainer.policy, trainer.rng).items():
             if "return" in key and "monitor" not in key:
-                logger.record("rollout/" + key, value)
+                logger.record("rollout/" + key, stat)
         logger.dump(trainer._tensorboard_step)
         trainer._tensorboard_step += 1
 
@@ -182,6 +182,8 @@ class ImitationTrainer(imitation_bc.BC):
     ``weight_decay`` hyperparameters), so anything but None raises ``ValueError``. Each
     ``train`` call builds fresh optimizers, as ``learn_from_demos`` does.
     """
+
+    _logger: imitation_logger.HierarchicalLogger | None  # logger's store; None after unpickling
 
     def __init__(
         self,
@@ -315,9 +317,9 @@ class ImitationTrainer(imitation_bc.BC):
         if reset_tensorboard:
             self._tensorboard_step = 0
         if n_epochs is None:
-            positive_int("n_batches", n_batches)
+            batches = positive_int("n_batches", n_batches)
             steps_per_epoch = math.ceil(len(self._demos) / min(self.batch_size, len(self._demos)))
-            n_epochs = math.ceil(n_batches / steps_per_epoch)
+            n_epochs = math.ceil(batches / steps_per_epoch)
         hooks = _BCLogHooks(
             self,
             n_batches,

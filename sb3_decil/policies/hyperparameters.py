@@ -39,7 +39,9 @@ def hyperparameter(
     when not ``low_inclusive``) for numbers and their sequences, or membership in ``choices``.
     ``legacy`` maps values of an older declaration (e.g. ``{True: "next_state"}``) to current
     ones, so checkpoints that store them still load."""
-    rule = {"low": low, "high": high, "low_inclusive": low_inclusive, "choices": choices}
+    rule: dict[str, Any] = {
+        "low": low, "high": high, "low_inclusive": low_inclusive, "choices": choices
+    }
     rule["legacy"] = legacy or {}
     return dataclasses.field(default=default, metadata={"rule": rule})
 

@@ -35,6 +35,7 @@ class JointBC(ImitationPolicy):
     """
 
     Hyperparameters = JointBCHyperparameters
+    action_loss_weight: float  # the settings' types, for the attributes that read them
 
     def _build(self) -> None:
         self.model = SkipSumMLP(

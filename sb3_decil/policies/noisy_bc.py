@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, cast
 
 import torch
 
@@ -56,7 +57,7 @@ def row_noise_std(
     device and dtype, log-uniform in [noise_std, noise_std_max] when ``noise_std_max`` is set
     (else noise_std), times 0 with probability ``clean_fraction``. Drawn from ``generator``
     only, in that order (nothing without a range or clean rows)."""
-    options = {"generator": generator, "device": like.device, "dtype": like.dtype}
+    options: dict[str, Any] = {"generator": generator, "device": like.device, "dtype": like.dtype}
     if settings.noise_std_max is None:
         std = torch.full(shape, settings.noise_std, device=like.device, dtype=like.dtype)
     else:
@@ -81,6 +82,10 @@ class NoisyBC(BC):
 
     Hyperparameters = NoisyBCHyperparameters
     supports_discrete_actions = True
+    # the settings' types, for the attributes that read them
+    noise_std: float
+    noise_std_max: float | None
+    clean_fraction: float
 
     def _noisy(self, obs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
         """``obs + std * N(0, I)``, std per row from :func:`row_noise_std` (``noise_std``
@@ -88,7 +93,8 @@ class NoisyBC(BC):
         noise = torch.randn(obs.shape, generator=generator, device=obs.device, dtype=obs.dtype)
         if self.noise_std_max is None and self.clean_fraction == 0.0:
             return obs + self.noise_std * noise
-        std = row_noise_std(self.hyperparameters, obs, (*obs.shape[:-1], 1), generator)
+        settings = cast(NoisyBCHyperparameters, self.hyperparameters)
+        std = row_noise_std(settings, obs, (*obs.shape[:-1], 1), generator)
         return obs + std * noise
 
     def compute_loss(

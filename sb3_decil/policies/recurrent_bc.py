@@ -12,6 +12,7 @@ trained on. Everything is in normalized units.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -99,6 +100,9 @@ class RecurrentBC(ImitationPolicy):
     """
 
     Hyperparameters = RecurrentBCHyperparameters
+    # the settings' types, for the attributes that read them
+    window: int
+    recurrent_dim: int
 
     def _build(self) -> None:
         self.encoder = nn.GRU(self.obs_dim, self.recurrent_dim, batch_first=True)
@@ -138,7 +142,8 @@ class RecurrentBC(ImitationPolicy):
         are copies of one reading, as at run time)."""
         windows = batch.obs
         noise = torch.randn(windows.shape, generator=generator, device=windows.device)
-        std = row_noise_std(self.hyperparameters, windows, (*windows.shape[:-2], 1, 1), generator)
+        settings = cast(RecurrentBCHyperparameters, self.hyperparameters)
+        std = row_noise_std(settings, windows, (*windows.shape[:-2], 1, 1), generator)
         if windows.shape[-2] > 1:
             positions = torch.arange(windows.shape[-2], device=windows.device)
             source = torch.maximum(positions, batch.pad[..., None])

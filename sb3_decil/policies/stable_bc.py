@@ -103,6 +103,12 @@ class StableBC(BC):
     hyperparameters in :class:`StableBCHyperparameters`."""
 
     Hyperparameters = StableBCHyperparameters
+    # the settings' types, for the attributes that read them
+    controlled_dims: tuple[int, ...] | None
+    eigen_weight: float
+    coupling_weight: float
+    dynamics: str
+    penalty_rows: int | None
 
     def _build(self) -> None:
         super()._build()
