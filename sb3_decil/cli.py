@@ -10,7 +10,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import gymnasium as gym
 import torch
@@ -352,6 +352,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
     act_mode = args.noise_mode if noise_on != "observations" else None
     for index, mode in enumerate(modes):
         if mode is not None:
+            assert isinstance(policy, DeCIL)  # modes come from --inference: checked above
             policy.set_inference(mode)
         rows = evaluate_under_noise(
             policy,
@@ -376,7 +377,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit status 2), for the parser and its subcommands."""
 
-    def error(self, message: str) -> None:  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 

@@ -31,7 +31,7 @@ import dataclasses
 import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -236,9 +236,8 @@ class DARTRun:
     def new_learner(self) -> ImitationPolicy:
         """An untrained learner on the policy's device, under DART's settings and seed."""
         policy = self.policy
-        return new_learner(
-            policy.hyperparameters, policy.observation_space, policy.action_space, policy.device
-        )
+        settings = cast(DARTHyperparameters, policy.hyperparameters)
+        return new_learner(settings, policy.observation_space, policy.action_space, policy.device)
 
     def aggregate(self, new: Demos) -> tuple[Demos, np.ndarray | None]:
         """``(every transition so far plus new, Sigma)``: Sigma from the errors on ``new`` of
@@ -304,6 +303,7 @@ class DARTRun:
         log: list[dict[str, float]],
     ) -> None:
         """Append a round's :attr:`history` entry (``sigma``: the Sigma of its episodes)."""
+        assert self.data is not None  # set by finish_round
         self.history.append(
             {
                 "iteration": iteration,
@@ -329,6 +329,10 @@ class DART(ImitationPolicy):
     """
 
     Hyperparameters = DARTHyperparameters
+    # the settings' types, for the attributes that read them (``learner`` is the submodule)
+    alpha: float | None
+    noise_estimate: str
+    noise_covariance: torch.Tensor  # a buffer (_build)
 
     # ------------------------------------------------------------------ method hooks
     def _build(self) -> None:
@@ -336,9 +340,8 @@ class DART(ImitationPolicy):
         # built where that buffer was: torch's default device (meta while a checkpoint's
         # layout is checked, so the layout lists the learner's tensors at no memory cost)
         device = self.noise_covariance.device
-        self.learner = new_learner(
-            self.hyperparameters, self.observation_space, self.action_space, device
-        )
+        settings = cast(DARTHyperparameters, self.hyperparameters)
+        self.learner = new_learner(settings, self.observation_space, self.action_space, device)
         self.run = DARTRun(self)
 
     @property
@@ -364,7 +367,9 @@ class DART(ImitationPolicy):
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
         return self.learner._act(obs)
 
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+    def _predict(
+        self, observation: torch.Tensor | dict[str, torch.Tensor], deterministic: bool = False
+    ) -> torch.Tensor:
         return self.learner._predict(observation, deterministic)
 
     # ------------------------------------------------------------------ deployment
@@ -577,7 +582,7 @@ def learn_many_from_expert(
     check_budget(n_epochs, gradient_steps, batch_size)
     budget = {"n_epochs": n_epochs, "gradient_steps": gradient_steps, "batch_size": batch_size}
     seeds = [
-        (p.seed or 0) if s is None else Hyperparameters(seed=s).seed
+        (p.seed or 0) if s is None else cast(int, Hyperparameters(seed=s).seed)  # s, checked
         for p, s in zip(policies, seeds, strict=True)
     ]
     for expert, seed in zip(experts, seeds, strict=True):

@@ -29,7 +29,7 @@ import random
 import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -202,11 +202,14 @@ class RewardBatch(TransitionBatch):
 
     def __getitem__(self, rows: torch.Tensor | slice) -> RewardBatch:
         return RewardBatch(
-            **{
-                field.name: None if value is None else value[rows]
-                for field in dataclasses.fields(self)
-                for value in (getattr(self, field.name),)
-            }
+            **cast(
+                dict[str, Any],  # the fields' rows (obs, act, next_obs: never None)
+                {
+                    field.name: None if value is None else value[rows]
+                    for field in dataclasses.fields(self)
+                    for value in (getattr(self, field.name),)
+                },
+            )
         )
 
 
@@ -238,6 +241,7 @@ class PessimisticMDP(gym.Env):
     """
 
     metadata = {"render_modes": []}
+    action_space: spaces.Box  # MOReL's (no Discrete actions)
 
     def __init__(
         self,
@@ -315,7 +319,7 @@ class _NormalizedObservation(gym.ObservationWrapper):
     because ``TransformObservation`` changed its signature between gymnasium 0.29 and 1.x)."""
 
     def __init__(
-        self, env: gym.Env, mean: np.ndarray, scale: np.ndarray, space: gym.spaces.Box
+        self, env: gym.Env, mean: np.ndarray, scale: np.ndarray, space: gym.spaces.Space
     ) -> None:
         super().__init__(env)
         self.observation_space = space
@@ -352,6 +356,28 @@ class MOReL(ImitationPolicy):
     """
 
     Hyperparameters = MOReLHyperparameters
+    action_space: spaces.Box  # (no Discrete actions)
+    # the settings' types, for the attributes that read them
+    fit_steps: int
+    n_models: int
+    threshold_scale: float
+    halt_penalty: float
+    reward: str
+    start_states: str
+    horizon: int | None
+    rl_steps: int
+    rl_learning_rate: float
+    rl_n_envs: int
+    rl_n_steps: int
+    rl_target_kl: float | None
+    policy_net_arch: tuple[int, ...]
+    log_std_init: float
+    bc_init: bool
+    gamma: float
+    # buffers (_build)
+    reward_mean: torch.Tensor
+    reward_scale: torch.Tensor
+    threshold: torch.Tensor
 
     def _build(self) -> None:
         in_dim = self.obs_dim + self.act_dim
@@ -428,7 +454,7 @@ class MOReL(ImitationPolicy):
 
     def to_batch(self, demos: Demos) -> TransitionBatch:
         """Normalized transitions, with standardized rewards when the reward is learned."""
-        batch = super().to_batch(demos)
+        batch = cast(TransitionBatch, super().to_batch(demos))  # ImitationPolicy's
         if self.reward_model is None or demos.rewards is None:
             return batch
         rewards = torch.as_tensor(demos.rewards, dtype=torch.float32, device=self.device)
@@ -487,8 +513,11 @@ class MOReL(ImitationPolicy):
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
         return self.action_normalizer(self.actor._predict(obs, deterministic=True))
 
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+    def _predict(
+        self, observation: torch.Tensor | dict[str, torch.Tensor], deterministic: bool = False
+    ) -> torch.Tensor:
         """PPO's mean action (raw units) for raw observations."""
+        assert isinstance(observation, torch.Tensor)  # a Box space (checked when built)
         return self.actor._predict(self.obs_normalizer(observation), deterministic=True)
 
     # ------------------------------------------------------------------ training
@@ -501,8 +530,8 @@ class MOReL(ImitationPolicy):
         seed: int | None = None,
         progress_bar: bool = False,
         callback: EpochCallback | BaseCallback | list[BaseCallback] | TrainingHooks | None = None,
-        reward_fn: RewardFunction | None = None,
         gradient_steps: int | None = None,
+        reward_fn: RewardFunction | None = None,
     ) -> list[dict[str, float]]:
         """Fit the models, the USAD threshold, the BC initialization and PPO (see the module
         docstring; :meth:`MOReLRun.learn`).
@@ -687,7 +716,7 @@ class MOReLRun:
         scale = policy.obs_normalizer.scale.cpu().numpy()
 
         def make() -> gym.Env:
-            env = self.pessimistic_mdp(starts, reward_fn, horizon)
+            env: gym.Env = self.pessimistic_mdp(starts, reward_fn, horizon)
             env = _NormalizedObservation(env, mean, scale, policy.actor.observation_space)
             return Monitor(env, info_keywords=("halt",))
 
@@ -729,6 +758,7 @@ class MOReLRun:
                 )
         policy.actor.load_state_dict(agent.policy.state_dict())
         policy.actor.set_training_mode(False)
+        assert agent.ep_info_buffer is not None  # made by learn
         episodes = list(agent.ep_info_buffer)
         venv.close()
         self.training_info.update(

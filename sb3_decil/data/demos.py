@@ -258,6 +258,9 @@ class Demos:
             raise DemosError(
                 f"episodes must be an iterable of dicts, got {type(episodes).__name__}"
             )
+        index_parts: list[np.ndarray]
+        reward_parts: list[np.ndarray]
+        success_parts: list[np.ndarray]
         obs_parts, act_parts, next_parts, index_parts, reward_parts = [], [], [], [], []
         success_parts = []
         has_rewards = None
@@ -442,8 +445,14 @@ class Demos:
             parts["dones"].append(np.asarray(batch.get("dones", np.zeros(n)), dtype=bool))
             rewards.append(batch.get("rews"))
             infos.extend([{}] * n if batch.get("infos") is None else list(batch["infos"]))
+        obs, acts, next_obs, dones = (
+            np.concatenate(parts[key]) for key in ("obs", "acts", "next_obs", "dones")
+        )
         return cls._from_transitions(
-            *(np.concatenate(parts[key]) for key in ("obs", "acts", "next_obs", "dones")),
+            obs,
+            acts,
+            next_obs,
+            dones,
             None if any(r is None for r in rewards) else np.concatenate(rewards),
             infos,
         )

@@ -16,8 +16,6 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_decil.errors import SpaceMismatchError
-
 
 class ScriptedExpert(BasePolicy):
     """A scripted expert over a 1-D Box observation space and a 1-D Box or Discrete action
@@ -65,8 +63,7 @@ class ScriptedExpert(BasePolicy):
         self, observation: torch.Tensor | dict[str, torch.Tensor], deterministic: bool = False
     ) -> torch.Tensor:
         """SB3's hook behind ``BasePolicy.predict``; :meth:`predict` itself skips tensors."""
-        if isinstance(observation, dict):
-            raise SpaceMismatchError(f"{type(self).__name__} takes Box observations, not a dict")
+        assert isinstance(observation, torch.Tensor)  # a Box space
         return self.forward(observation)
 
     def predict(

@@ -13,7 +13,7 @@ import inspect
 import os
 import warnings
 from abc import abstractmethod
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch
@@ -38,13 +38,14 @@ from sb3_decil.errors import (
 from sb3_decil.files import as_path
 from sb3_decil.nn import Normalizer
 from sb3_decil.policies.hyperparameters import Hyperparameters
+from sb3_decil.policies.hyperparameters import Hyperparameters as _Hyperparameters
 from sb3_decil.spaces import (
     check_spaces_match,
     space_from_json,
     space_to_json,
     warn_if_vec_normalize,
 )
-from sb3_decil.training import EpochCallback, TrainingHooks
+from sb3_decil.training import Batch, EpochCallback, TrainingHooks
 
 PolicyT = TypeVar("PolicyT", bound="ImitationPolicy")
 
@@ -223,6 +224,15 @@ class ImitationPolicy(BasePolicy):
     """Whether the class takes a Discrete action space (its loss calls
     ``TransitionBatch.action_loss`` on its action outputs and ``_act`` returns logits). Not
     inherited: each class that supports it says so itself."""
+    __signature__: ClassVar[inspect.Signature]
+    # the shared settings' types, for the attributes that read them (``self.hidden_dim``)
+    hidden_dim: int
+    n_layers: int
+    learning_rate: float
+    weight_decay: float
+    normalization: str
+    std_floor: float
+    seed: int | None
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -267,7 +277,9 @@ class ImitationPolicy(BasePolicy):
         """``act_dim``: the networks' action outputs, the Box's dim or a Discrete space's ``n``
         (one logit per action)."""
         self.discrete_actions = isinstance(action_space, spaces.Discrete)
-        self._action_start = int(action_space.start) if self.discrete_actions else 0
+        self._action_start = (
+            int(action_space.start) if isinstance(action_space, spaces.Discrete) else 0
+        )
         self._sampling_seed = config.seed
         self._sampling_generators: dict[torch.device, torch.Generator] = {}
         self._warned_untrained = False
@@ -288,7 +300,7 @@ class ImitationPolicy(BasePolicy):
         self.set_training_mode(False)
 
     @property
-    def hyperparameters(self) -> Hyperparameters:
+    def hyperparameters(self) -> _Hyperparameters:  # (the class attribute shadows the name)
         """The validated settings (an instance of the class's :attr:`Hyperparameters`), fixed
         when the policy is built; each is also a read-only attribute (``policy.hidden_dim``)."""
         return self._hyperparameters
@@ -308,17 +320,19 @@ class ImitationPolicy(BasePolicy):
 
     @abstractmethod
     def compute_loss(
-        self, batch: TransitionBatch, generator: torch.Generator
+        self, batch: Any, generator: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Loss of a batch of normalized transitions. Returns the scalar to minimize and named
-        parts to log (``"loss"`` included); ``generator`` is the only source of randomness."""
+        """Loss of a batch of normalized transitions (rows of what :meth:`to_batch` returns: a
+        :class:`TransitionBatch` unless the method has its own batch type). Returns the scalar
+        to minimize and named parts to log (``"loss"`` included); ``generator`` is the only
+        source of randomness."""
 
     @abstractmethod
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
         """Normalized observations (B, obs_dim) -> normalized actions (B, act_dim), or logits
         (B, n) for a Discrete action space."""
 
-    def _prepare(self, train_data: TransitionBatch) -> None:
+    def _prepare(self, train_data: Any) -> None:
         """Called once per training run after normalization; e.g. to set noise scales."""
 
     def configure_optimizers(self) -> list[torch.optim.Optimizer]:
@@ -330,7 +344,7 @@ class ImitationPolicy(BasePolicy):
         ]
 
     # ------------------------------------------------------------------ training
-    def to_batch(self, demos: Demos) -> TransitionBatch:
+    def to_batch(self, demos: Demos) -> Batch[Any]:
         """``demos`` as normalized tensors on the policy's device; Discrete actions become
         int64 class indices (B,) in [0, n)."""
 
@@ -419,9 +433,12 @@ class ImitationPolicy(BasePolicy):
         )
 
     # ------------------------------------------------------------------ inference
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+    def _predict(
+        self, observation: torch.Tensor | dict[str, torch.Tensor], deterministic: bool = False
+    ) -> torch.Tensor:
         """Raw observations (B, obs_dim) -> raw actions (B, act_dim), or (B,) int64 actions for
         a Discrete action space (:meth:`actions_from_output`)."""
+        assert isinstance(observation, torch.Tensor)  # a Box space (checked when built)
         return self.actions_from_output(self._act(self.obs_normalizer(observation)), deterministic)
 
     def actions_from_output(self, output: torch.Tensor, deterministic: bool) -> torch.Tensor:
@@ -494,7 +511,7 @@ class ImitationPolicy(BasePolicy):
 
     def predict(
         self,
-        observation: np.ndarray,
+        observation: np.ndarray | dict[str, np.ndarray],
         state: tuple[np.ndarray, ...] | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
@@ -524,13 +541,14 @@ class ImitationPolicy(BasePolicy):
                 if device.type == "cpu"
                 else torch.as_tensor(batch, device=device)
             )
-            actions, state = self._predict_with_state(tensor, state, episode_start, deterministic)
+            output, state = self._predict_with_state(tensor, state, episode_start, deterministic)
             if self.discrete_actions:
-                actions = actions.cpu().numpy().astype(np.int64, copy=False).reshape(-1)
+                actions: np.ndarray = output.cpu().numpy().astype(np.int64, copy=False).reshape(-1)
                 return (actions if batched else actions.reshape(())), state
-            actions = actions.cpu().numpy().reshape(-1, self.act_dim)
+            actions = output.cpu().numpy().reshape(-1, self.act_dim)
         # np.clip's result, without its dispatch overhead (same dtype promotion and NaN handling)
-        actions = np.minimum(np.maximum(actions, self.action_space.low), self.action_space.high)
+        box = cast(spaces.Box, self.action_space)  # not Discrete (returned above)
+        actions = np.minimum(np.maximum(actions, box.low), box.high)
         return (actions if batched else actions[0]), state
 
     def forward(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
@@ -733,8 +751,8 @@ class ImitationPolicy(BasePolicy):
 
 def _tensor_layout(
     policy_cls: type[ImitationPolicy],
-    observation_space: spaces.Box,
-    action_space: spaces.Box,
+    observation_space: spaces.Space,
+    action_space: spaces.Space,
     settings: dict[str, Any],
 ) -> checkpoint.TensorLayout:
     """Names, shapes and dtypes of the state dict of ``policy_cls`` with these settings, from a

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -101,6 +102,18 @@ class DeCIL(ImitationPolicy):
 
     Hyperparameters = DeCILHyperparameters
     supports_discrete_actions = True
+    # the settings' types, for the attributes that read them
+    variant: str
+    noise_std: float
+    noise_std_max: float | None
+    action_noise_std: float | None
+    context_noise_std: float
+    action_loss_weight: float
+    residual: str
+    inference: str
+    # buffers (_build)
+    target_noise_std: torch.Tensor
+    state_spread: torch.Tensor
 
     @property
     def _target_dim(self) -> int:
@@ -218,7 +231,8 @@ class DeCIL(ImitationPolicy):
         """Switch a policy's run-time mode (one of :data:`INFERENCE_MODES`); the same trained
         networks serve every mode and ``save`` records the new one. Raises
         HyperparameterError for an unknown mode."""
-        self._hyperparameters = dataclasses.replace(self.hyperparameters, inference=inference)
+        settings = cast(DeCILHyperparameters, self.hyperparameters)
+        self._hyperparameters = dataclasses.replace(settings, inference=inference)
 
     def adaptive_filter_step(
         self, memory: tuple[torch.Tensor, ...], obs: torch.Tensor
@@ -266,8 +280,8 @@ class DeCIL(ImitationPolicy):
         adaptive = self.inference == "adaptive_filter"
         if adaptive:  # the memory of adaptive_filter_step, as at an episode's start
             zeros = torch.zeros_like(obs)
-            shapes = ((self.obs_dim,),) * 5 + ((),)
-            fresh = (obs, obs, obs, zeros, zeros, zeros[:, 0])
+            shapes: tuple[tuple[int, ...], ...] = ((self.obs_dim,),) * 5 + ((),)
+            fresh: tuple[torch.Tensor, ...] = (obs, obs, obs, zeros, zeros, zeros[:, 0])
         else:
             shapes, fresh = ((self.obs_dim,),), (obs,)
         previous, starts = self._recurrent_inputs(state, episode_start, len(obs), shapes)

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+from gymnasium import spaces
 from torch import nn
 
 from sb3_decil.data.batch import TransitionBatch
@@ -92,6 +93,18 @@ class DiffusionPolicy(ImitationPolicy):
     docstring); hyperparameters in :class:`DiffusionPolicyHyperparameters`."""
 
     Hyperparameters = DiffusionPolicyHyperparameters
+    action_space: spaces.Box  # (no Discrete actions)
+    # the settings' types, for the attributes that read them
+    n_diffusion_steps: int
+    n_inference_steps: int
+    diffuse_next_state: bool
+    time_embedding_dim: int
+    clip_margin: float | None
+    # buffers (_build)
+    alpha_bar: torch.Tensor
+    fixed_noise: torch.Tensor
+    sample_low: torch.Tensor
+    sample_high: torch.Tensor
 
     @property
     def sample_dim(self) -> int:
@@ -198,6 +211,9 @@ class DiffusionPolicy(ImitationPolicy):
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
         return self._sample_actions(obs, deterministic=True)
 
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+    def _predict(
+        self, observation: torch.Tensor | dict[str, torch.Tensor], deterministic: bool = False
+    ) -> torch.Tensor:
+        assert isinstance(observation, torch.Tensor)  # a Box space (checked when built)
         obs = self.obs_normalizer(observation)
         return self.action_normalizer.unnormalize(self._sample_actions(obs, deterministic))
