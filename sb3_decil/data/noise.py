@@ -4,7 +4,7 @@ on noisy observations (NoisyBC, RecurrentBC, DeCIL's unrolled filter training)."
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import torch
 
@@ -45,7 +45,7 @@ def row_noise_std(
     device and dtype, log-uniform in [noise_std, noise_std_max] when ``noise_std_max`` is set
     (else noise_std), times 0 with probability ``clean_fraction``. Drawn from ``generator``
     only, in that order (nothing without a range or clean rows)."""
-    options = {"generator": generator, "device": like.device, "dtype": like.dtype}
+    options: dict[str, Any] = {"generator": generator, "device": like.device, "dtype": like.dtype}
     if settings.noise_std_max is None:
         std = torch.full(shape, settings.noise_std, device=like.device, dtype=like.dtype)
     else:

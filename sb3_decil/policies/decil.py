@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -129,6 +129,23 @@ class DeCIL(ImitationPolicy):
 
     Hyperparameters = DeCILHyperparameters
     supports_discrete_actions = True
+    # the settings' types, for the attributes that read them
+    variant: str
+    noise_std: float
+    noise_std_max: float | None
+    action_noise_std: float | None
+    context_noise_std: float
+    action_loss_weight: float
+    residual: str
+    inference: str
+    unroll: str | None
+    unroll_window: int
+    unroll_noise_std: float
+    unroll_noise_std_max: float
+    unroll_clean_fraction: float
+    # buffers (_build)
+    target_noise_std: torch.Tensor
+    state_spread: torch.Tensor
 
     @classmethod
     def robust(
@@ -181,7 +198,7 @@ class DeCIL(ImitationPolicy):
     def to_batch(self, demos: Demos) -> TransitionBatch:
         """The base class's batch; with ``unroll`` set, a :class:`WindowedTransitionBatch`
         that also holds each transition's window of ``unroll_window`` states."""
-        batch = super().to_batch(demos)
+        batch = cast(TransitionBatch, super().to_batch(demos))
         if self.unroll is None:
             return batch
         rows, pad = window_rows(demos.episode_index, self.unroll_window)
@@ -231,7 +248,17 @@ class DeCIL(ImitationPolicy):
         :class:`DeCILHyperparameters`), its sensor noise drawn from ``generator``. Positions
         that repeat an episode's first state restart the recursion and are left out of the
         state MSE."""
-        if not isinstance(batch, WindowedTransitionBatch) or batch.windows is None:
+        mode = self.unroll
+        if mode is None:
+            raise HyperparameterError(
+                "unrolled_loss trains through a filter recursion: build the policy with "
+                "unroll='filter' or unroll='adaptive_filter'"
+            )
+        if (
+            not isinstance(batch, WindowedTransitionBatch)
+            or batch.windows is None
+            or batch.window_pad is None
+        ):
             raise HyperparameterError(
                 f"unroll={self.unroll!r} trains on windows of demo episodes: build the batch "
                 f"with {type(self).__name__}.to_batch(demos) (learn_from_demos does), got a "
@@ -242,12 +269,12 @@ class DeCIL(ImitationPolicy):
             self.unroll_noise_std, self.unroll_noise_std_max, self.unroll_clean_fraction
         )
         observed = noisy_windows(noise, states, pad, generator)
-        memory = self.fresh_memory(observed[:, 0], self.unroll)
+        memory = self.fresh_memory(observed[:, 0], mode)
         errors = []
         for k in range(1, states.shape[1]):
             obs = observed[:, k]
-            updated = self.update_memory(memory, obs, self.unroll)
-            memory = restart_memory(pad >= k, self.fresh_memory(obs, self.unroll), updated)
+            updated = self.update_memory(memory, obs, mode)
+            memory = restart_memory(pad >= k, self.fresh_memory(obs, mode), updated)
             errors.append((memory[0] - states[:, k]).square().mean(dim=-1))
         positions = torch.arange(1, states.shape[1], device=states.device)
         weight = (positions[None] > pad[:, None]).to(states.dtype)
@@ -301,7 +328,8 @@ class DeCIL(ImitationPolicy):
         """Switch a policy's run-time mode (one of :data:`INFERENCE_MODES`); the same trained
         networks serve every mode and ``save`` records the new one. Raises
         HyperparameterError for an unknown mode."""
-        self._hyperparameters = dataclasses.replace(self.hyperparameters, inference=inference)
+        settings = cast(DeCILHyperparameters, self.hyperparameters)
+        self._hyperparameters = dataclasses.replace(settings, inference=inference)
 
     def adaptive_filter_step(
         self, memory: tuple[torch.Tensor, ...], obs: torch.Tensor

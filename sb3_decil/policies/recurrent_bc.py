@@ -12,6 +12,7 @@ trained on. Everything is in normalized units.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch
@@ -88,6 +89,9 @@ class RecurrentBC(ImitationPolicy):
     """
 
     Hyperparameters = RecurrentBCHyperparameters
+    # the settings' types, for the attributes that read them
+    window: int
+    recurrent_dim: int
 
     def _build(self) -> None:
         self.encoder = nn.GRU(self.obs_dim, self.recurrent_dim, batch_first=True)
@@ -123,7 +127,8 @@ class RecurrentBC(ImitationPolicy):
     def noisy_windows(self, batch: WindowBatch, generator: torch.Generator) -> torch.Tensor:
         """``batch.obs`` plus the training noise, drawn from ``generator``
         (:func:`sb3_decil.data.noise.noisy_windows` with this policy's noise settings)."""
-        return noisy_windows(self.hyperparameters, batch.obs, batch.pad, generator)
+        settings = cast(RecurrentBCHyperparameters, self.hyperparameters)
+        return noisy_windows(settings, batch.obs, batch.pad, generator)
 
     def compute_loss(
         self, batch: WindowBatch, generator: torch.Generator

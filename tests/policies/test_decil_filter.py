@@ -129,6 +129,9 @@ def test_unroll_needs_windows_and_a_valid_noise_range():
     batch = super(DeCIL, policy).to_batch(_linear_demos(2, seed=0))
     with pytest.raises(HyperparameterError, match="windows of demo episodes"):
         policy.compute_loss(batch, torch.Generator().manual_seed(0))
+    plain = DeCIL(box_space(2), box_space(2), hidden_dim=8, n_layers=1)
+    with pytest.raises(HyperparameterError, match="unroll='filter'"):
+        plain.unrolled_loss(policy.to_batch(_linear_demos(2, seed=0)), torch.Generator())
     with pytest.raises(HyperparameterError, match="unroll_noise_std_max"):
         DeCIL(box_space(2), box_space(2), unroll="filter", unroll_noise_std=2.0,
               unroll_noise_std_max=1.0)  # fmt: skip
