@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_decil.errors import CheckpointError, SpaceMismatchError, short_repr
 
@@ -122,6 +121,8 @@ def warn_if_vec_normalize(env: Any, stacklevel: int = 3) -> None:
     """Warn when ``env`` is (or wraps) SB3's ``VecNormalize``: sb3_decil policies normalize
     their own inputs with their demos' statistics (saved in the policy), so observations that
     VecNormalize has normalized again reach them in other units."""
+    from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
+
     if isinstance(env, VecEnv) and unwrap_vec_normalize(env) is not None:
         warnings.warn(
             "the env is wrapped in VecNormalize, but sb3_decil policies normalize their own "

@@ -318,7 +318,9 @@ def _namespace(module_name: str) -> tuple[dict[str, str], set[str], set[str]]:
         if not _is_private(alias.asname or alias.name)
     }
     defined = {
-        node.name for node in tree.body if isinstance(node, ast.FunctionDef | ast.ClassDef)
+        node.name
+        for node in tree.body
+        if isinstance(node, ast.FunctionDef | ast.ClassDef) and not node.name.startswith("__")
     } | {
         target.id
         for node in tree.body
@@ -336,8 +338,17 @@ def _namespace(module_name: str) -> tuple[dict[str, str], set[str], set[str]]:
     return imported, {n for n in defined if not _is_private(n)}, called
 
 
-PURE_REEXPORTS = ("sb3_decil", "sb3_decil.algorithms", "sb3_decil.data", "sb3_decil.policies")
-"""Packages whose ``__init__`` only gathers names from their modules."""
+PURE_REEXPORTS = (
+    "sb3_decil",
+    "sb3_decil._api",
+    "sb3_decil.algorithms",
+    "sb3_decil.data",
+    "sb3_decil.policies",
+)
+"""Packages whose ``__init__`` only gathers names from their modules (module-level dunders such
+as a PEP 562 ``__getattr__`` aside)."""
+LAZY_REEXPORTS = {"sb3_decil": "sb3_decil._api"}
+"""Packages that gather the rest of their names on first use from the module named."""
 
 
 @pytest.mark.parametrize("package", [*PURE_REEXPORTS, "sb3_decil.envs"])
@@ -346,6 +357,10 @@ def test_all_names_each_export_once_as_the_module_it_comes_from_defines_it(packa
     names = module.__all__
     assert len(names) == len(set(names)), sorted(n for n in set(names) if names.count(n) > 1)
     imported, defined, called = _namespace(package)
+    if package in LAZY_REEXPORTS:
+        lazy, _, _ = _namespace(LAZY_REEXPORTS[package])
+        assert not set(lazy) & set(imported)
+        imported.update(lazy)
     assert set(names) <= set(imported) | defined
     if package in PURE_REEXPORTS:  # every public import is exported (not what runs on import)
         assert not defined and set(names) == set(imported) - called
@@ -356,6 +371,22 @@ def test_all_names_each_export_once_as_the_module_it_comes_from_defines_it(packa
         if isinstance(value, type) or inspect.isfunction(value):
             home = importlib.import_module(value.__module__)
             assert value.__module__.startswith("sb3_decil.") and getattr(home, name) is value
+
+
+def test_import_sb3_decil_loads_the_policies_on_first_use_only():
+    code = """
+        import sys
+        import sb3_decil
+        loaded = "sb3_decil.policies" in sys.modules
+        from sb3_decil import BC, DART, load_policy
+        print(loaded, BC.__module__, "sb3_decil.algorithms" in sys.modules, "BC" in dir(sb3_decil))
+    """
+    result = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, check=True
+    )
+    assert result.stdout.split() == ["False", "sb3_decil.policies.bc", "True", "True"]
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        sb3_decil.nothing  # noqa: B018
 
 
 # ---------------------------------------------------------------------- other libraries untouched
