@@ -47,6 +47,16 @@ class CheckpointError(ValueError):
     """A file is not an sb3_decil checkpoint, is corrupt, or has an unsupported format version."""
 
 
+class ExportError(ValueError):
+    """A policy cannot be exported to ONNX: its inference does not trace to a graph (the message
+    says what failed)."""
+
+
+class OnnxModelError(ValueError):
+    """A file is not an ONNX model exported by sb3_decil: not ONNX, corrupt, without sb3_decil's
+    metadata, of another format version, or with a graph that does not match its metadata."""
+
+
 class SpaceMismatchError(ValueError):
     """Observation/action spaces of a policy, demos or environment do not agree."""
 

@@ -23,10 +23,12 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import get_device
 
 import sb3_decil.checkpoint as checkpoint
+import sb3_decil.export as export
 import sb3_decil.trainer as trainer
 from sb3_decil.checkpoint import SAFETENSORS_DTYPES
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.demos import Demos
+from sb3_decil.deploy import GraphLayout
 from sb3_decil.errors import (
     CheckpointError,
     HyperparameterError,
@@ -606,6 +608,33 @@ class ImitationPolicy(BasePolicy):
                 )
             arrays.append(torch.as_tensor(array, device=self.device))
         return tuple(arrays), starts
+
+    # ------------------------------------------------------------------ export
+    def export_onnx(self, path: str | os.PathLike) -> None:
+        """Write the policy's ``predict(deterministic=True)`` as an ONNX graph to ``path``: raw
+        observations in, actions clipped to the bounds out (Discrete: argmax actions and the
+        logits), normalizers and any recurrent state inside; run it without torch with
+        :class:`sb3_decil.deploy.OnnxPolicy`. Needs the ``[export]`` extra (onnx); one atomic
+        write. :class:`ExportError` when the policy does not trace."""
+        export.export_onnx(self, path)
+
+    def _export_layout(self) -> GraphLayout:
+        """The recurrent state and noise input of the exported graph (default: neither)."""
+        return GraphLayout()
+
+    def _export_step(
+        self,
+        observation: torch.Tensor,
+        state: tuple[torch.Tensor, ...],
+        episode_start: torch.Tensor | None,
+        noise: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """The exported graph's computation (traced, so no Python branch on values): raw
+        observations (B, obs_dim), the state arrays of :meth:`_export_layout` ((B, ...) each,
+        as ``predict``'s state holds them), ``episode_start`` (B,) bool (None without state)
+        and ``noise`` (B, k) or None -> (the action output as :meth:`_act` returns it, the new
+        state arrays)."""
+        return self._act(self.obs_normalizer(observation)), state
 
     # ------------------------------------------------------------------ persistence
     def _get_constructor_parameters(self) -> dict[str, Any]:

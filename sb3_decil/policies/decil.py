@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from sb3_decil.data.batch import TransitionBatch
+from sb3_decil.deploy import GraphLayout, StateArray
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
@@ -35,6 +36,9 @@ VARIANTS = ("state_only", "joint")
 UNITS = ("normalized", "raw")
 RESIDUALS = ("next_state", "state", "none")
 INFERENCE_MODES = ("one_step", "filter", "adaptive_filter")
+ADAPTIVE_STATE = ("estimate", "previous", "before", "noise_var", "mismatch_var", "steps")
+"""The arrays of ``"adaptive_filter"``'s ``state``, named as in
+:meth:`DeCIL.adaptive_filter_step`'s memory (x_hat first, in raw units)."""
 NOISE_MEMORY = 50
 """Steps over which ``"adaptive_filter"`` averages its noise statistics (a running mean over
 an episode's first 50 updates, an exponential one with rate 1/50 after)."""
@@ -250,6 +254,17 @@ class DeCIL(ImitationPolicy):
         estimate = obs + gain * (denoised - obs)
         return estimate, obs, previous, noise_var, mismatch_var, steps
 
+    def _state_layout(self) -> tuple[StateArray, ...]:
+        """The arrays of the filter modes' ``state`` (none for ``"one_step"``)."""
+        if self.inference == "one_step":
+            return ()
+        if self.inference == "filter":
+            return (StateArray("estimate", (self.obs_dim,)),)
+        return (
+            *(StateArray(name, (self.obs_dim,)) for name in ADAPTIVE_STATE[:-1]),
+            StateArray(ADAPTIVE_STATE[-1], ()),
+        )
+
     def _predict_with_state(
         self,
         observation: torch.Tensor,
@@ -262,15 +277,28 @@ class DeCIL(ImitationPolicy):
         :meth:`adaptive_filter_step`'s memory (normalized units, steps (n_envs,))."""
         if self.inference == "one_step":
             return self._predict(observation, deterministic), state
+        shapes = tuple(array.shape for array in self._state_layout())
+        previous, starts = self._recurrent_inputs(state, episode_start, len(observation), shapes)
+        output, memory = self._filter_update(observation, previous, starts)
+        actions = self.actions_from_output(output, deterministic)
+        return actions, tuple(array.cpu().numpy() for array in memory)
+
+    def _filter_update(
+        self,
+        observation: torch.Tensor,
+        previous: tuple[torch.Tensor, ...] | None,
+        starts: torch.Tensor,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """One step of a filter mode: raw observations (B, obs_dim), the previous state as
+        tensors (None: every env starts) and ``starts`` (B,) bool -> (d's action output at the
+        new estimate, as :meth:`_act`'s; the new state, laid out as ``predict``'s)."""
         obs = self.obs_normalizer(observation)
         adaptive = self.inference == "adaptive_filter"
         if adaptive:  # the memory of adaptive_filter_step, as at an episode's start
             zeros = torch.zeros_like(obs)
-            shapes = ((self.obs_dim,),) * 5 + ((),)
             fresh = (obs, obs, obs, zeros, zeros, zeros[:, 0])
         else:
-            shapes, fresh = ((self.obs_dim,),), (obs,)
-        previous, starts = self._recurrent_inputs(state, episode_start, len(obs), shapes)
+            fresh = (obs,)
         if previous is None:
             memory = fresh
         else:
@@ -284,9 +312,21 @@ class DeCIL(ImitationPolicy):
                 for start, new in zip(fresh, updated, strict=True)
             )
         estimate = memory[0]
-        actions = self.actions_from_output(self._act(estimate), deterministic)
-        arrays = (self.obs_normalizer.unnormalize(estimate), *memory[1:])
-        return actions, tuple(array.cpu().numpy() for array in arrays)
+        return self._act(estimate), (self.obs_normalizer.unnormalize(estimate), *memory[1:])
+
+    def _export_layout(self) -> GraphLayout:
+        return GraphLayout(state=self._state_layout())
+
+    def _export_step(
+        self,
+        observation: torch.Tensor,
+        state: tuple[torch.Tensor, ...],
+        episode_start: torch.Tensor | None,
+        noise: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        if self.inference == "one_step":
+            return super()._export_step(observation, state, episode_start, noise)
+        return self._filter_update(observation, state, episode_start)
 
     def denoise(
         self,

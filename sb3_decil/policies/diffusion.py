@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sb3_decil.data.batch import TransitionBatch
+from sb3_decil.deploy import GraphLayout
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
@@ -201,3 +202,17 @@ class DiffusionPolicy(ImitationPolicy):
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         obs = self.obs_normalizer(observation)
         return self.action_normalizer.unnormalize(self._sample_actions(obs, deterministic))
+
+    def _export_layout(self) -> GraphLayout:
+        """A ``noise`` input: the DDIM start, ``fixed_noise`` for ``deterministic=True``."""
+        return GraphLayout(noise=tuple(float(v) for v in self.fixed_noise.cpu()))
+
+    def _export_step(
+        self,
+        observation: torch.Tensor,
+        state: tuple[torch.Tensor, ...],
+        episode_start: torch.Tensor | None,
+        noise: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """Every DDIM step unrolled, from ``noise`` (B, sample_dim)."""
+        return self.sample(self.obs_normalizer(observation), noise)[:, : self.act_dim], state

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sb3_decil.data.demos import Demos
+from sb3_decil.deploy import GraphLayout, StateArray
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.hyperparameters import hyperparameter
@@ -152,6 +153,9 @@ class RecurrentBC(ImitationPolicy):
         return loss, {"loss": loss}
 
     # ------------------------------------------------------------------ inference
+    def _state_layout(self) -> tuple[StateArray, ...]:
+        return (StateArray("history", (self.window - 1, self.obs_dim)),)
+
     def _predict_with_state(
         self,
         observation: torch.Tensor,
@@ -161,15 +165,34 @@ class RecurrentBC(ImitationPolicy):
     ) -> tuple[torch.Tensor, tuple[np.ndarray, ...]]:
         """Raw observations (n, obs_dim) and ``state = (history,)`` (see the class) -> (raw
         actions (n, act_dim), the new state)."""
-        n = len(observation)
-        shapes = ((self.window - 1, self.obs_dim),)
-        previous, starts = self._recurrent_inputs(state, episode_start, n, shapes)
-        fresh = observation[:, None].expand(n, self.window - 1, self.obs_dim)
+        shapes = tuple(array.shape for array in self._state_layout())
+        previous, starts = self._recurrent_inputs(state, episode_start, len(observation), shapes)
+        output, (history,) = self._window_update(observation, previous, starts)
+        return self.action_normalizer.unnormalize(output), (history.cpu().numpy(),)
+
+    def _window_update(
+        self,
+        observation: torch.Tensor,
+        previous: tuple[torch.Tensor, ...] | None,
+        starts: torch.Tensor,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor]]:
+        """Raw observations (n, obs_dim), the previous ``(history,)`` (None: every env starts)
+        and ``starts`` (n,) bool -> (normalized actions (n, act_dim), the new ``(history,)``)."""
+        fresh = observation[:, None].expand(-1, self.window - 1, -1)
         history = fresh
         if previous is not None:
             history = torch.where(starts[:, None, None], fresh, previous[0])
         window = torch.cat([history, observation[:, None]], dim=1)
-        actions = self.action_normalizer.unnormalize(
-            self.act_on_windows(self.obs_normalizer(window))
-        )
-        return actions, (window[:, 1:].cpu().numpy(),)
+        return self.act_on_windows(self.obs_normalizer(window)), (window[:, 1:],)
+
+    def _export_layout(self) -> GraphLayout:
+        return GraphLayout(state=self._state_layout())
+
+    def _export_step(
+        self,
+        observation: torch.Tensor,
+        state: tuple[torch.Tensor, ...],
+        episode_start: torch.Tensor | None,
+        noise: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        return self._window_update(observation, state, episode_start)

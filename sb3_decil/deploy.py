@@ -1,0 +1,424 @@
+"""Run an exported policy without torch: :class:`OnnxPolicy` loads a file written by
+``policy.export_onnx(path)`` and predicts with onnxruntime, as the policy's own ``predict`` does.
+
+Needs numpy, gymnasium and onnxruntime only (the ``[export]`` extra); importing this module
+imports neither torch nor Stable-Baselines3, so it runs where they are not installed.
+
+The graph of an export (format :data:`FORMAT_VERSION`), every axis 0 of size ``batch``:
+
+- inputs: ``observation`` (batch, obs_dim) float32 in raw units; for a recurrent policy
+  ``episode_start`` (batch,) bool and one ``state.<name>`` per state array (batch, ...) float32;
+  for DiffusionPolicy ``noise`` (batch, sample_dim) float32, the DDIM start;
+- outputs: ``actions``, (batch, act_dim) float32 clipped to the action space's bounds, or
+  (batch,) int64 argmax actions for a Discrete space, followed by ``logits`` (batch, n); then one
+  ``next_state.<name>`` per state array. An env whose ``episode_start`` is true restarts its
+  state inside the graph.
+
+What the graph needs besides it is in the model's ``metadata_props``, each under the
+:data:`METADATA_PREFIX`: ``format``, ``version`` (sb3_decil's), ``class``, ``inference`` (a DeCIL
+inference mode, or ``""``), ``hyperparameters``, ``observation_space`` and ``action_space`` (JSON
+of :func:`sb3_decil.spaces.space_to_json`), ``state`` (JSON list of ``{"name", "shape"}``, the
+shape after the batch axis), ``noise`` (JSON list of the deterministic DDIM start, or ``null``)
+and, when known, ``env_id``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from sb3_decil.errors import CheckpointError, OnnxModelError, missing_extra, short_repr
+from sb3_decil.files import as_path
+from sb3_decil.spaces import space_from_json
+
+FORMAT_VERSION = 1
+"""Version of the graph and metadata layout that :class:`OnnxPolicy` reads."""
+METADATA_PREFIX = "sb3_decil."
+OBSERVATION, EPISODE_START, NOISE = "observation", "episode_start", "noise"
+ACTIONS, LOGITS = "actions", "logits"
+STATE_INPUT, STATE_OUTPUT = "state.", "next_state."
+MAX_STATE_ARRAYS = 64
+MAX_STATE_SIZE = 1_000_000
+"""Largest number of state arrays, and of elements per env in one, that metadata may declare."""
+_STATE_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
+
+
+@dataclass(frozen=True)
+class StateArray:
+    """One array of a recurrent policy's ``state``: (n_envs, *shape) float32."""
+
+    name: str
+    shape: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class GraphLayout:
+    """What an exported graph carries besides observations and actions.
+
+    Attributes:
+        state: the arrays of ``predict``'s ``state``, in order (empty: not recurrent).
+        noise: the deterministic initial noise (sample_dim floats) of a policy whose graph takes
+            a ``noise`` input (DiffusionPolicy), or None.
+    """
+
+    state: tuple[StateArray, ...] = ()
+    noise: tuple[float, ...] | None = None
+
+    def input_names(self) -> list[str]:
+        """The graph's input names, in order."""
+        names = [OBSERVATION]
+        if self.state:
+            names += [EPISODE_START, *(STATE_INPUT + array.name for array in self.state)]
+        return names + ([NOISE] if self.noise is not None else [])
+
+    def output_names(self, discrete: bool) -> list[str]:
+        """The graph's output names, in order."""
+        return [ACTIONS, *([LOGITS] if discrete else [])] + [
+            STATE_OUTPUT + array.name for array in self.state
+        ]
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """The metadata of an export (module docstring)."""
+
+    policy_class: str
+    inference: str
+    version: str
+    hyperparameters: dict[str, Any]
+    observation_space: spaces.Box
+    action_space: spaces.Box | spaces.Discrete
+    layout: GraphLayout
+    env_id: str | None = None
+
+    def to_metadata(self) -> dict[str, str]:
+        """The entries of the model's ``metadata_props``."""
+        from sb3_decil.spaces import space_to_json
+
+        entries = {
+            "format": str(FORMAT_VERSION),
+            "version": self.version,
+            "class": self.policy_class,
+            "inference": self.inference,
+            "hyperparameters": json.dumps(self.hyperparameters, sort_keys=True),
+            "observation_space": json.dumps(space_to_json(self.observation_space)),
+            "action_space": json.dumps(space_to_json(self.action_space)),
+            "state": json.dumps(
+                [{"name": a.name, "shape": list(a.shape)} for a in self.layout.state]
+            ),
+            "noise": json.dumps(None if self.layout.noise is None else list(self.layout.noise)),
+        }
+        if self.env_id is not None:
+            entries["env_id"] = self.env_id
+        return {METADATA_PREFIX + key: value for key, value in entries.items()}
+
+    @classmethod
+    def from_metadata(cls, metadata: Mapping[str, str], source: str) -> ModelInfo:
+        """Validate the ``metadata_props`` of the model read from ``source`` (named in errors);
+        :class:`OnnxModelError` for anything missing, of another format or malformed."""
+        ours = {
+            key[len(METADATA_PREFIX) :]: value
+            for key, value in metadata.items()
+            if key.startswith(METADATA_PREFIX)
+        }
+        if "format" not in ours:
+            raise OnnxModelError(
+                f"{source} is an ONNX model but not one exported by sb3_decil (no "
+                f"{METADATA_PREFIX}format metadata): export it with policy.export_onnx(path)"
+            )
+        if ours["format"] != str(FORMAT_VERSION):
+            raise OnnxModelError(
+                f"{source} has export format {short_repr(ours['format'])}; this sb3_decil reads "
+                f"format {FORMAT_VERSION}: export the policy again with this version"
+            )
+
+        def entry(key: str, parse: bool = True) -> Any:
+            if key not in ours:
+                raise OnnxModelError(f"{source} lacks the {METADATA_PREFIX}{key} metadata")
+            if not parse:
+                return ours[key]
+            try:
+                return json.loads(ours[key])
+            except ValueError as error:
+                raise OnnxModelError(
+                    f"{source}'s {METADATA_PREFIX}{key} metadata is not JSON: {error}"
+                ) from None
+
+        try:
+            observation_space = space_from_json(entry("observation_space"))
+            action_space = space_from_json(entry("action_space"))
+        except CheckpointError as error:
+            raise OnnxModelError(f"{source} describes an invalid space: {error}") from None
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise OnnxModelError(f"{source}'s observation space is not a 1-D Box")
+        if isinstance(action_space, spaces.Box) and len(action_space.shape) != 1:
+            raise OnnxModelError(f"{source}'s action space is not a 1-D Box or Discrete")
+        hyperparameters = entry("hyperparameters")
+        if not isinstance(hyperparameters, dict):
+            raise OnnxModelError(f"{source}'s hyperparameters metadata is not a JSON object")
+        env_id = ours.get("env_id")
+        return cls(
+            policy_class=entry("class", parse=False),
+            inference=entry("inference", parse=False),
+            version=entry("version", parse=False),
+            hyperparameters=hyperparameters,
+            observation_space=observation_space,
+            action_space=action_space,
+            layout=GraphLayout(_state_from_json(entry("state"), source), _noise(entry, source)),
+            env_id=env_id,
+        )
+
+
+def _state_from_json(description: Any, source: str) -> tuple[StateArray, ...]:
+    valid = isinstance(description, list) and len(description) <= MAX_STATE_ARRAYS
+    arrays = []
+    for item in description if valid else ():
+        name, shape = (item.get("name"), item.get("shape")) if isinstance(item, dict) else (0, 0)
+        if not (
+            isinstance(name, str)
+            and _STATE_NAME.fullmatch(name)
+            and isinstance(shape, list)
+            and len(shape) <= 8
+            and all(type(n) is int and n >= 0 for n in shape)
+            and math.prod(shape) <= MAX_STATE_SIZE
+        ):
+            valid = False
+            break
+        arrays.append(StateArray(name, tuple(shape)))
+    if not valid or len({a.name for a in arrays}) != len(arrays):
+        raise OnnxModelError(
+            f"{source}'s state metadata must be a list of distinct {{name, shape}} entries, got "
+            f"{short_repr(description)}"
+        )
+    return tuple(arrays)
+
+
+def _noise(entry: Any, source: str) -> tuple[float, ...] | None:
+    noise = entry("noise")
+    if noise is None:
+        return None
+    if (
+        not isinstance(noise, list)
+        or not 0 < len(noise) <= MAX_STATE_SIZE
+        or not all(type(v) in (int, float) and math.isfinite(v) for v in noise)
+    ):
+        raise OnnxModelError(f"{source}'s noise metadata must be a list of finite numbers")
+    return tuple(float(v) for v in noise)
+
+
+def _onnxruntime() -> Any:
+    try:
+        import onnxruntime
+    except ImportError as error:
+        raise ImportError(
+            missing_extra("onnxruntime", "export", "onnxruntime==1.30.0")
+        ) from error
+    return onnxruntime
+
+
+class OnnxPolicy:
+    """A policy exported by ``policy.export_onnx(path)``, run with onnxruntime; no torch needed.
+
+    ``predict`` is SB3's and the policy's own, so SB3's ``evaluate_policy`` and sb3_decil's
+    evaluation take an ``OnnxPolicy`` as they take the policy. ``threads``: onnxruntime's
+    intra-op threads (default 1, the fastest for one observation); ``seed``: the generator of
+    ``deterministic=False`` samples (Discrete actions, DiffusionPolicy's initial noise; None:
+    fresh entropy). :class:`OnnxModelError` for a file that is not such an export.
+
+    Attributes:
+        observation_space, action_space: the policy's spaces, as it was exported.
+        info: the export's metadata (:class:`ModelInfo`): class, inference mode, sb3_decil
+            version, hyperparameters, state layout.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        threads: int = 1,
+        seed: int | None = None,
+        providers: Sequence[str] = ("CPUExecutionProvider",),
+    ) -> None:
+        onnxruntime = _onnxruntime()
+        path = as_path(path)
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+        options.log_severity_level = 3  # errors only: onnxruntime's warnings go to stderr
+        model = path.read_bytes()
+        try:
+            session = onnxruntime.InferenceSession(model, options, providers=list(providers))
+        except Exception as error:  # onnxruntime's own exception types derive from Exception
+            raise OnnxModelError(
+                f"{path} is not a valid ONNX model: {short_repr(str(error), 300)}"
+            ) from None
+        self.info = ModelInfo.from_metadata(session.get_modelmeta().custom_metadata_map, str(path))
+        self.observation_space = self.info.observation_space
+        self.action_space = self.info.action_space
+        self._session = session
+        self._layout = self.info.layout
+        self._discrete = isinstance(self.action_space, spaces.Discrete)
+        self._obs_dim = int(self.observation_space.shape[0])
+        self._outputs = self._layout.output_names(self._discrete)
+        self._check_graph(str(path))
+        self._rng = np.random.default_rng(seed)
+        if not self._discrete:
+            self._action_dtype = np.result_type(np.float32, self.action_space.dtype)
+
+    @property
+    def is_recurrent(self) -> bool:
+        """Whether ``predict`` takes and returns a ``state`` (DeCIL's filter modes,
+        RecurrentBC)."""
+        return bool(self._layout.state)
+
+    def _check_graph(self, source: str) -> None:
+        """OnnxModelError unless the graph's inputs and outputs are what the metadata implies."""
+        act = 1 if self._discrete else int(self.action_space.shape[0])
+        noise = () if self._layout.noise is None else (len(self._layout.noise),)
+        expected_inputs = {OBSERVATION: (self._obs_dim,), EPISODE_START: (), NOISE: noise}
+        expected_outputs = {ACTIONS: () if self._discrete else (act,), LOGITS: (None,)}
+        for array in self._layout.state:
+            expected_inputs[STATE_INPUT + array.name] = array.shape
+            expected_outputs[STATE_OUTPUT + array.name] = array.shape
+        for kind, nodes, names, shapes in (
+            ("inputs", self._session.get_inputs(), self._layout.input_names(), expected_inputs),
+            ("outputs", self._session.get_outputs(), self._outputs, expected_outputs),
+        ):
+            found = [node.name for node in nodes]
+            if found != names:
+                raise OnnxModelError(
+                    f"{source}'s graph has {kind} {short_repr(found)}, but its metadata implies "
+                    f"{names}"
+                )
+            for node in nodes:
+                trailing = tuple(node.shape[1:])
+                expected = shapes[node.name]
+                if len(trailing) != len(expected) or any(
+                    e is not None and t != e for t, e in zip(trailing, expected, strict=True)
+                ):
+                    raise OnnxModelError(
+                        f"{source}'s graph {kind[:-1]} {node.name} has shape {node.shape}, but "
+                        f"its metadata implies (batch, {', '.join(map(str, expected))})"
+                    )
+
+    def _check_observation(self, observation: Any) -> tuple[np.ndarray, bool]:
+        """(float32 batch (n, obs_dim), was_batched), or ValueError as the policy's predict."""
+        array = observation if type(observation) is np.ndarray else np.asarray(observation)
+        if array.dtype.kind not in "fiu":
+            raise ValueError(f"observation must be a real-valued array, got dtype {array.dtype}")
+        if array.shape == (self._obs_dim,):
+            batched = False
+        elif array.ndim == 2 and array.shape[1] == self._obs_dim:
+            batched = True
+        else:
+            raise ValueError(
+                f"observation must have shape ({self._obs_dim},) or (n_envs, {self._obs_dim}), "
+                f"got {array.shape}"
+            )
+        with np.errstate(over="ignore"):  # beyond float32's range becomes inf: caught below
+            batch = array.reshape(-1, self._obs_dim).astype(np.float32, copy=False)
+        if not np.isfinite(batch).all():
+            raise ValueError(
+                "observation contains NaN or inf, or values beyond float32's range (|x| > 3.4e38)"
+            )
+        return batch, batched
+
+    def _state_feeds(self, state: Any, episode_start: Any, n: int) -> dict[str, np.ndarray]:
+        """The graph's ``episode_start`` and state inputs for ``n`` envs; state None starts every
+        env. ValueError for a state or episode_start of the wrong kind or shape."""
+        arrays = self._layout.state
+        if state is None:
+            starts = np.ones(n, dtype=bool)
+            values = [np.zeros((n, *a.shape), np.float32) for a in arrays]
+        else:
+            starts = _episode_starts(episode_start, n)
+            if not isinstance(state, tuple | list) or len(state) != len(arrays):
+                raise ValueError(
+                    f"state must be the {len(arrays)}-tuple returned by predict, got "
+                    f"{type(state).__name__}"
+                )
+            values = []
+            for value, array in zip(state, arrays, strict=True):
+                try:
+                    value = np.asarray(value, dtype=np.float32)
+                except (TypeError, ValueError) as error:
+                    raise ValueError(f"state must hold arrays of numbers: {error}") from None
+                if value.shape != (n, *array.shape) or not np.isfinite(value).all():
+                    raise ValueError(
+                        f"state must hold finite arrays of shape {(n, *array.shape)} (one row "
+                        f"per env), got shape {value.shape}"
+                    )
+                values.append(value)
+        feeds = {EPISODE_START: starts}
+        feeds.update(zip((STATE_INPUT + a.name for a in arrays), values, strict=True))
+        return feeds
+
+    def predict(
+        self,
+        observation: Any,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: Any = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions for one observation (obs_dim,) or a batch (n_envs, obs_dim), as the exported
+        policy's ``predict``: Box actions float32 (act_dim,) or (n_envs, act_dim) within the
+        bounds; Discrete actions int64 () or (n_envs,), the argmax (``deterministic``) or a
+        sample of the logits' softmax. A recurrent policy returns its new ``state`` to pass back
+        with ``episode_start`` (n_envs,) bools; a stateless one returns ``state`` unchanged."""
+        batch, batched = self._check_observation(observation)
+        n = len(batch)
+        feeds = {OBSERVATION: batch}
+        if self._layout.state:
+            feeds.update(self._state_feeds(state, episode_start, n))
+        if self._layout.noise is not None:
+            noise_dim = len(self._layout.noise)
+            feeds[NOISE] = (
+                np.broadcast_to(np.asarray(self._layout.noise, np.float32), (n, noise_dim))
+                if deterministic
+                else self._rng.standard_normal((n, noise_dim), dtype=np.float32)
+            )
+        outputs = self._session.run(self._outputs, feeds)
+        if self._layout.state:
+            state = tuple(outputs[2 if self._discrete else 1 :])
+        actions = outputs[0]
+        if self._discrete:
+            if not deterministic:
+                actions = self._sample(outputs[1])
+            return (actions if batched else actions.reshape(())), state
+        actions = actions.astype(self._action_dtype, copy=False)
+        return (actions if batched else actions[0]), state
+
+    def _sample(self, logits: np.ndarray) -> np.ndarray:
+        """One action per row of ``logits`` (n, n_actions), drawn from their softmax."""
+        shifted = np.exp(logits.astype(np.float64) - logits.max(axis=1, keepdims=True))
+        cumulative = np.cumsum(shifted / shifted.sum(axis=1, keepdims=True), axis=1)
+        draws = self._rng.random((len(logits), 1))
+        index = np.minimum((cumulative < draws).sum(axis=1), logits.shape[1] - 1)
+        return index.astype(np.int64) + int(self.action_space.start)
+
+    def __repr__(self) -> str:
+        mode = f", inference={self.info.inference!r}" if self.info.inference else ""
+        return f"OnnxPolicy({self.info.policy_class}{mode}, {self.observation_space} -> {self.action_space})"
+
+
+def _episode_starts(episode_start: Any, n: int) -> np.ndarray:
+    """``episode_start`` for ``n`` envs as (n,) bools: None (no starts), a scalar or (n,) of
+    bools or 0 / 1; ValueError for anything else."""
+    if episode_start is None:
+        return np.zeros(n, dtype=bool)
+    starts = np.asarray(episode_start)
+    if starts.shape not in ((n,), ()) or starts.dtype == object:
+        raise ValueError(f"episode_start must have shape ({n},), got {starts.shape}")
+    if starts.dtype != bool and not (
+        np.issubdtype(starts.dtype, np.number) and np.isin(starts, (0, 1)).all()
+    ):
+        raise ValueError(f"episode_start must hold bools (or 0 / 1), got {starts.tolist()}")
+    return np.broadcast_to(starts.astype(bool), (n,)).copy()
