@@ -25,7 +25,7 @@ $(VENV)/.installed-demo: $(PY) $(PACKAGE_FILES)
 	touch $@
 
 $(VENV)/.installed-test: $(PY) $(PACKAGE_FILES)
-	$(PY) -m pip install --quiet -e ".[bench,test,docs,dist,metaworld,minari,distributed,highway]" torch==2.13.0
+	$(PY) -m pip install --quiet -e ".[bench,test,docs,dist,metaworld,minari,distributed,highway,export]" torch==2.13.0
 	touch $@
 
 $(IMITATION_PY):

@@ -53,7 +53,7 @@ _STATE_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
 
 @dataclass(frozen=True)
 class StateArray:
-    """One array of a recurrent policy's ``state``: (n_envs, *shape) float32."""
+    """One array of a recurrent policy's ``state``: ``(n_envs, *shape)`` float32."""
 
     name: str
     shape: tuple[int, ...]

@@ -21,6 +21,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 
 EXTRAS = {
+    "export": "onnxruntime",
     "highway": "highway_env",
     "imitation": "imitation",
     "metaworld": "metaworld",
