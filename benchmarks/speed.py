@@ -10,6 +10,7 @@ ratio against a baseline timed in the same run.
 
     python -m benchmarks.speed           # writes benchmarks/results/speed.md (a few minutes)
     python -m benchmarks.speed --quick   # fewer repeats and epochs; writes only to --out
+    python -m benchmarks.speed --only deploy   # the OnnxPolicy rows alone; writes only to --out
 """
 
 from __future__ import annotations
@@ -281,6 +282,68 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
     return rows
 
 
+def numpy_predict(policy: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """A BC policy's ``predict`` on one observation as bare float32 NumPy math on its weights
+    (normalize, the MLP, un-normalize, clip; no input checks): the floor of a torch-free
+    deployment."""
+
+    def array(tensor: torch.Tensor) -> np.ndarray:
+        return tensor.detach().cpu().numpy()
+
+    layers = [(array(layer.weight).T.copy(), array(layer.bias)) for layer in policy.actor.hidden]
+    head = (array(policy.actor.head.weight).T.copy(), array(policy.actor.head.bias))
+    obs_norm, act_norm = policy.obs_normalizer, policy.action_normalizer
+    mean, scale = array(obs_norm.mean), array(obs_norm.scale)
+    act_mean, act_scale = array(act_norm.mean), array(act_norm.scale)
+    low, high = policy.action_space.low, policy.action_space.high
+
+    def predict(obs: np.ndarray) -> np.ndarray:
+        x = (obs.astype(np.float32) - mean) / scale
+        total = 0.0
+        for weight, bias in layers:
+            x = np.maximum(x @ weight + bias, 0.0)
+            total = total + x
+        action = (np.tanh(total) @ head[0] + head[1]) * act_scale + act_mean
+        return np.minimum(np.maximum(action, low), high)
+
+    return predict
+
+
+def deploy_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int) -> list[dict]:
+    """``OnnxPolicy.predict`` of an exported BC, one observation, against the same math in
+    NumPy (and BC's own ``predict`` against it); none without onnxruntime."""
+    if importlib.util.find_spec("onnxruntime") is None:
+        return []
+    import tempfile
+
+    from sb3_decil import BC
+    from sb3_decil.deploy import OnnxPolicy
+
+    bc = BC(*spaces, seed=0)
+    bc.learn_from_demos(demos, n_epochs=1, batch_size=BATCH)
+    obs = demos.observations[0].astype(np.float64)  # what a MetaWorld env returns
+    with tempfile.TemporaryDirectory() as folder:
+        bc.export_onnx(Path(folder) / "bc.onnx")
+        deployed = OnnxPolicy(Path(folder) / "bc.onnx")
+    floor = numpy_predict(bc)
+    native = bc.predict(obs, deterministic=True)[0]
+    for actions in (floor(obs), deployed.predict(obs)[0]):
+        assert np.allclose(actions, native, atol=1e-5), "the timed functions disagree"
+    t = median_times(
+        {
+            "numpy": lambda: floor(obs),
+            "onnx": lambda: deployed.predict(obs),
+            "BC": lambda: bc.predict(obs, deterministic=True),
+        },
+        repeats,
+        number,
+    )
+    return [
+        _row("OnnxPolicy predict (BC), one obs", t["onnx"], "the same math in NumPy", t["numpy"], 2.0),
+        _row("BC predict (torch), one obs", t["BC"], "the same math in NumPy", t["numpy"], None),
+    ]
+
+
 def _breakdown_rows(t: dict[str, float]) -> list[dict]:
     """Where BC predict's time beyond the raw forward goes: its input checks (dtype, shape,
     float32 cast, finiteness), the two normalizers, and the rest (``inference_mode``, numpy <->
@@ -509,9 +572,30 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="few repeats and epochs (~1 min)")
     parser.add_argument("--out", type=Path, default=None, help="default: results/, not --quick")
     parser.add_argument("--rss-child", choices=RSS_CHILDREN, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--only",
+        choices=("deploy",),
+        help="time only these rows and print them (written only to --out)",
+    )
     args = parser.parse_args()
     if args.rss_child:
         rss_child(args.rss_child, args.quick)
+        return
+    if args.only:
+        single_thread()
+        repeats, number = (3, 50) if args.quick else (9, 200)
+        rows = deploy_rows(metaworld_demos(), metaworld_spaces(), repeats, number)
+        lines = [
+            f"`python -m benchmarks.speed --only {args.only}`: medians of {repeats} interleaved "
+            "repeats, one thread.",
+            "",
+            *md_head("what", "ours", "floor in the same run", "ratio", "goal"),
+            *(md_row(r["what"], r["ours"], r["floor"], r["ratio"], r["goal"]) for r in rows),
+            "",
+            machine_line(),
+            "",
+        ]
+        publish("\n".join(lines), args.out)
         return
     if args.out is None and not args.quick:
         args.out = RESULTS / "speed.md"
@@ -521,6 +605,7 @@ def main() -> None:
     start = time.perf_counter()
     rows = training_rows(demos, spaces, repeats, epochs)
     rows += predict_rows(demos, spaces, repeats, number)
+    rows += deploy_rows(demos, spaces, repeats, number)
     rows += evaluation_rows(demos, spaces, args.quick)
     rows += rss_rows(args.quick)
     rows += reproduction_rows()

@@ -48,3 +48,30 @@ def test_the_metaworld_timings_use_the_shared_demo_cache(monkeypatch):
     monkeypatch.setattr(metaworld, "collect_metaworld_demos", fake_collect)
     assert len(speed.metaworld_demos(10)) == 10
     assert asked == [Path(DATA_DIR) / "metaworld" / f"{speed.TASK}_n3_seed0.npz"]
+
+
+def test_the_numpy_floor_computes_what_bc_predict_does():
+    import numpy as np
+    from gymnasium import spaces
+
+    from sb3_decil import BC, Demos
+
+    rng = np.random.default_rng(0)
+    demos = Demos.from_arrays(
+        rng.normal(3, 2, (50, 5)).astype(np.float32),
+        rng.uniform(-2, 2, (50, 2)).astype(np.float32),
+        rng.normal(3, 2, (50, 5)).astype(np.float32),
+    )
+    bc = BC(
+        spaces.Box(-np.inf, np.inf, (5,), np.float32),
+        spaces.Box(-0.2, 0.2, (2,), np.float32),
+        hidden_dim=16,
+        n_layers=3,
+        seed=0,
+    )
+    bc.learn_from_demos(demos, gradient_steps=2)
+    floor = speed.numpy_predict(bc)
+    for obs in rng.normal(3, 6, (20, 5)):
+        expected = bc.predict(obs, deterministic=True)[0]
+        np.testing.assert_allclose(floor(obs), expected, atol=1e-6)
+    assert (np.abs([floor(obs) for obs in rng.normal(3, 6, (20, 5))]) == np.float32(0.2)).any()
