@@ -56,8 +56,8 @@ MUTATIONS = (
     Mutation(
         "DeCIL's filter ignores the observation (pure prediction)",
         "sb3_decil/policies/decil.py",
-        "        return self._denoise(estimate, corrupted)[:, self.act_dim :]",
-        "        return self._denoise(estimate, self.dynamics(estimate))[:, self.act_dim :]",
+        "        state = self.denoiser(torch.cat([estimate, corrupted], dim=-1))[:, self.act_dim :]",
+        "        state = self.denoiser(torch.cat([estimate, self.dynamics(estimate)], dim=-1))[:, self.act_dim :]",
         ("tests/policies/test_decil_filter.py::test_filter_estimate_beats_the_raw_observation_on_a_linear_system",),
     ),
     Mutation(
@@ -84,8 +84,8 @@ MUTATIONS = (
     Mutation(
         "DeCIL's adaptive noise estimate without the second difference's factor 6",
         "sb3_decil/policies/decil.py",
-        "        noise_var = noise_var + curvature_rate * (curvature**2 / 6 - noise_var)",
-        "        noise_var = noise_var + curvature_rate * (curvature**2 - noise_var)",
+        "        noise_var = noise_var + rates[:, 1:] * (curvature.square() / 6 - noise_var)",
+        "        noise_var = noise_var + rates[:, 1:] * (curvature.square() - noise_var)",
         ("tests/policies/test_decil_filter.py::test_adaptive_filter_measures_the_noise_and_passes_clean_observations",),
     ),
     Mutation(
@@ -238,8 +238,8 @@ MUTATIONS = (
     Mutation(
         "DeCIL's next-state residual takes the joint input's first dims",
         "sb3_decil/policies/decil.py",
-        "        base = corrupted[..., -self.obs_dim :] if self.residual == \"next_state\" else obs",
-        "        base = corrupted[..., : self.obs_dim] if self.residual == \"next_state\" else obs",
+        "        return corrupted[..., -self.obs_dim :] if self.residual == \"next_state\" else obs",
+        "        return corrupted[..., : self.obs_dim] if self.residual == \"next_state\" else obs",
         ("tests/policies/test_decil.py::test_residual_adds_the_correction_to_what_it_names",),
     ),
     Mutation(

@@ -295,6 +295,12 @@ class ImitationPolicy(BasePolicy):
         when the policy is built; each is also a read-only attribute (``policy.hidden_dim``)."""
         return self._hyperparameters
 
+    @property
+    def device(self) -> torch.device:
+        """The device of the policy's tensors, read off one buffer (SB3's ``device`` walks
+        every parameter on each read)."""
+        return self.obs_normalizer.mean.device
+
     @hyperparameters.setter
     def hyperparameters(self, value: Any) -> None:
         raise AttributeError(
@@ -516,7 +522,7 @@ class ImitationPolicy(BasePolicy):
         batch, batched = self._check_observation(observation)
         if self.training:  # train(False) walks every submodule: only when a mode switch is due
             self.set_training_mode(False)
-        device = self.obs_normalizer.mean.device  # SB3's self.device walks the parameters
+        device = self.device
         with torch.inference_mode():
             # on CPU a view of the checked float32 array (a copy of a read-only one, such as
             # imitation's Transitions, which torch warns about); torch.as_tensor(device=)
@@ -527,10 +533,11 @@ class ImitationPolicy(BasePolicy):
                 else torch.as_tensor(batch, device=device)
             )
             actions, state = self._predict_with_state(tensor, state, episode_start, deterministic)
+            actions = (actions if device.type == "cpu" else actions.cpu()).numpy()
             if self.discrete_actions:
-                actions = actions.cpu().numpy().astype(np.int64, copy=False).reshape(-1)
+                actions = actions.astype(np.int64, copy=False).reshape(-1)
                 return (actions if batched else actions.reshape(())), state
-            actions = actions.cpu().numpy().reshape(-1, self.act_dim)
+            actions = actions.reshape(-1, self.act_dim)
         # np.clip's result, without its dispatch overhead (same dtype promotion and NaN handling)
         actions = np.minimum(np.maximum(actions, self.action_space.low), self.action_space.high)
         return (actions if batched else actions[0]), state
@@ -581,13 +588,15 @@ class ImitationPolicy(BasePolicy):
         episode_start: Any,
         n: int,
         trailing_shapes: tuple[tuple[int, ...], ...] | None = None,
-    ) -> tuple[tuple[torch.Tensor, ...] | None, torch.Tensor]:
+    ) -> tuple[tuple[torch.Tensor, ...] | None, torch.Tensor | None]:
         """Validate a recurrent ``state`` (the tuple ``predict`` returned, or None) and
         ``episode_start`` ((n,) bools, None: no episode starts) -> (the state's arrays as
-        tensors or None, (n,) bool tensor). ``trailing_shapes``: each array's shape after its
-        (n,) rows (default: one (n, obs_dim) array)."""
+        tensors or None, (n,) bool tensor, or None when no env starts). ``trailing_shapes``:
+        each array's shape after its (n,) rows (default: one (n, obs_dim) array)."""
         shapes = ((self.obs_dim,),) if trailing_shapes is None else trailing_shapes
-        starts = torch.as_tensor(episode_starts(episode_start, n), device=self.device)
+        device = self.device
+        starts = episode_starts(episode_start, n)
+        starts = torch.as_tensor(starts, device=device) if starts.any() else None
         if state is None:
             return None, starts
         if not isinstance(state, tuple | list) or len(state) != len(shapes):
@@ -601,12 +610,12 @@ class ImitationPolicy(BasePolicy):
                 array = np.asarray(array, dtype=np.float32)
             except (TypeError, ValueError) as error:
                 raise ValueError(f"state must hold arrays of numbers: {error}") from None
-            if array.shape != (n, *shape) or not np.all(np.isfinite(array)):
+            if array.shape != (n, *shape) or not np.isfinite(array).all():
                 raise ValueError(
                     f"state must hold finite arrays of shape {(n, *shape)} (one row per env), "
                     f"got shape {array.shape}"
                 )
-            arrays.append(torch.as_tensor(array, device=self.device))
+            arrays.append(torch.as_tensor(array, device=device))
         return tuple(arrays), starts
 
     # ------------------------------------------------------------------ export

@@ -205,10 +205,17 @@ class DeCIL(ImitationPolicy):
         """The denoiser's raw ``out`` (..., act_dim + obs_dim) with ``residual``'s base added
         to its state block: x_t (``obs``), the corrupted next state (last obs_dim of
         ``corrupted``) or nothing; any leading dims."""
-        if self.residual == "none":
+        base = self._residual_base(obs, corrupted)
+        if base is None:
             return out
-        base = corrupted[..., -self.obs_dim :] if self.residual == "next_state" else obs
         return torch.cat([out[..., : self.act_dim], out[..., self.act_dim :] + base], dim=-1)
+
+    def _residual_base(self, obs: torch.Tensor, corrupted: torch.Tensor) -> torch.Tensor | None:
+        """What d's state block adds its correction to (:meth:`add_residual`), None for
+        ``residual="none"``."""
+        if self.residual == "none":
+            return None
+        return corrupted[..., -self.obs_dim :] if self.residual == "next_state" else obs
 
     def filter_step(self, estimate: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """One filter update in normalized units: previous estimate x_hat_{t-1} (B, obs_dim)
@@ -216,7 +223,10 @@ class DeCIL(ImitationPolicy):
         corrupted = obs
         if self.variant == "joint":
             corrupted = torch.cat([self.dynamics(estimate)[:, : self.act_dim], obs], dim=1)
-        return self._denoise(estimate, corrupted)[:, self.act_dim :]
+        # _denoise's state block alone (its action block and the cat are not needed here)
+        state = self.denoiser(torch.cat([estimate, corrupted], dim=-1))[:, self.act_dim :]
+        base = self._residual_base(estimate, corrupted)
+        return state if base is None else state + base
 
     def set_inference(self, inference: str) -> None:
         """Switch a policy's run-time mode (one of :data:`INFERENCE_MODES`); the same trained
@@ -241,17 +251,17 @@ class DeCIL(ImitationPolicy):
         """
         estimate, previous, before, noise_var, mismatch_var, steps = memory
         steps = steps + 1
-        denoised = self.filter_step(estimate, obs)
-        rate = torch.clamp(1.0 / steps, min=1.0 / NOISE_MEMORY)[:, None]
-        mismatch_var = mismatch_var + rate * ((denoised - obs) ** 2 - mismatch_var)
-        # the second difference needs o_{t-2}: its k-th sample comes at step k + 1
-        curvature_rate = torch.where(
-            steps >= 2, torch.clamp(1.0 / (steps - 1), min=1.0 / NOISE_MEMORY), 0.0
-        )[:, None]
-        curvature = obs - 2 * previous + before
-        noise_var = noise_var + curvature_rate * (curvature**2 / 6 - noise_var)
+        innovation = self.filter_step(estimate, obs) - obs
+        # each running mean's rate, 1 / its sample count clamped to [1 / NOISE_MEMORY, 1], or 0
+        # before its first sample: the mismatch has `steps` samples, the second difference
+        # (it needs o_{t-2}) one fewer
+        counts = torch.stack([steps, steps - 1], dim=1)
+        rates = counts.clamp(max=1.0) / counts.clamp(min=1.0, max=NOISE_MEMORY)
+        mismatch_var = mismatch_var + rates[:, :1] * (innovation.square() - mismatch_var)
+        curvature = torch.add(obs, previous, alpha=-2).add_(before)  # o_t - 2 o_{t-1} + o_{t-2}
+        noise_var = noise_var + rates[:, 1:] * (curvature.square() / 6 - noise_var)
         gain = torch.clamp(noise_var / mismatch_var.clamp(min=1e-12), max=1.0)
-        estimate = obs + gain * (denoised - obs)
+        estimate = obs + gain * innovation
         return estimate, obs, previous, noise_var, mismatch_var, steps
 
     def _state_layout(self) -> tuple[StateArray, ...]:
@@ -287,30 +297,34 @@ class DeCIL(ImitationPolicy):
         self,
         observation: torch.Tensor,
         previous: tuple[torch.Tensor, ...] | None,
-        starts: torch.Tensor,
+        starts: torch.Tensor | None,
     ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """One step of a filter mode: raw observations (B, obs_dim), the previous state as
-        tensors (None: every env starts) and ``starts`` (B,) bool -> (d's action output at the
+        tensors (None: every env starts) and ``starts`` (B,) bool (None: no env starts) -> (d's action output at the
         new estimate, as :meth:`_act`'s; the new state, laid out as ``predict``'s)."""
         obs = self.obs_normalizer(observation)
         adaptive = self.inference == "adaptive_filter"
-        if adaptive:  # the memory of adaptive_filter_step, as at an episode's start
+
+        def fresh() -> tuple[torch.Tensor, ...]:  # the memory at an episode's start
+            if not adaptive:
+                return (obs,)
             zeros = torch.zeros_like(obs)
-            fresh = (obs, obs, obs, zeros, zeros, zeros[:, 0])
-        else:
-            fresh = (obs,)
+            return obs, obs, obs, zeros, zeros, zeros[:, 0]
+
         if previous is None:
-            memory = fresh
+            memory = fresh()
         else:
             previous = (self.obs_normalizer(previous[0]), *previous[1:])
             if adaptive:
                 updated = self.adaptive_filter_step(previous, obs)
             else:
                 updated = (self.filter_step(previous[0], obs),)
-            memory = tuple(
-                torch.where(starts.view(-1, *[1] * (new.dim() - 1)), start, new)
-                for start, new in zip(fresh, updated, strict=True)
-            )
+            memory = updated
+            if starts is not None:
+                memory = tuple(
+                    torch.where(starts.view(-1, *[1] * (new.dim() - 1)), start, new)
+                    for start, new in zip(fresh(), updated, strict=True)
+                )
         estimate = memory[0]
         return self._act(estimate), (self.obs_normalizer.unnormalize(estimate), *memory[1:])
 

@@ -174,14 +174,16 @@ class RecurrentBC(ImitationPolicy):
         self,
         observation: torch.Tensor,
         previous: tuple[torch.Tensor, ...] | None,
-        starts: torch.Tensor,
+        starts: torch.Tensor | None,
     ) -> tuple[torch.Tensor, tuple[torch.Tensor]]:
         """Raw observations (n, obs_dim), the previous ``(history,)`` (None: every env starts)
-        and ``starts`` (n,) bool -> (normalized actions (n, act_dim), the new ``(history,)``)."""
+        and ``starts`` (n,) bool (None: no env starts) -> (normalized actions (n, act_dim), the new ``(history,)``)."""
         fresh = observation[:, None].expand(-1, self.window - 1, -1)
         history = fresh
         if previous is not None:
-            history = torch.where(starts[:, None, None], fresh, previous[0])
+            history = previous[0]
+            if starts is not None:
+                history = torch.where(starts[:, None, None], fresh, history)
         window = torch.cat([history, observation[:, None]], dim=1)
         return self.act_on_windows(self.obs_normalizer(window)), (window[:, 1:],)
 
