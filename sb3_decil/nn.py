@@ -17,6 +17,15 @@ normalization, dividing by ``std + 1e-8``, maps a unit change on a dim that is c
 demos to 1e8)."""
 
 
+def column_mean_std(data: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each column's mean and population std (ddof=0) of ``data`` (N, D), in float64: (D,) each,
+    from one float64 copy (two passes; torch's ``Tensor.std`` is several times slower on CPU)."""
+    centred = data.to(torch.float64, copy=True)
+    mean = centred.mean(dim=0)
+    centred -= mean
+    return mean, centred.square_().mean(dim=0).sqrt_()
+
+
 class SkipSumMLP(nn.Module):
     """The DeCIL paper's MLP: ``n_layers`` ReLU layers of equal width, all hidden activations
     summed, then tanh, then a linear head.
@@ -80,16 +89,15 @@ class Normalizer(nn.Module):
 
     def fit(self, data: np.ndarray) -> None:
         """Set mean and scale from ``data`` of shape (N, dim) (population std, ddof=0)."""
-        data = np.asarray(data, dtype=np.float64)
-        mean, std = data.mean(axis=0), data.std(axis=0)
+        mean, std = column_mean_std(torch.as_tensor(np.asarray(data)))
         if self.mode == "standard":
-            scale = np.maximum(std, self.std_floor)
+            scale = torch.clamp(std, min=self.std_floor)
         elif self.mode == "paper":
             scale = std + PAPER_EPS
         else:
-            mean, scale = np.zeros_like(mean), np.ones_like(std)
-        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
-        self.scale.copy_(torch.as_tensor(scale, dtype=torch.float32))
+            mean, scale = torch.zeros_like(mean), torch.ones_like(std)
+        self.mean.copy_(mean)
+        self.scale.copy_(scale)
         self.fitted.fill_(True)
         self.is_fitted = True
 

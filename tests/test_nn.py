@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_decil.nn import PAPER_EPS, Normalizer, SkipSumMLP
+from sb3_decil.nn import PAPER_EPS, Normalizer, SkipSumMLP, column_mean_std
 
 
 # ---------------------------------------------------------------------- SkipSumMLP
@@ -181,3 +181,31 @@ def test_normalizer_state_dict_round_trip():
     assert bool(other.fitted)
     assert torch.equal(other.mean, norm.mean) and torch.equal(other.scale, norm.scale)
     assert "mode='standard'" in repr(norm) and "dim=3" in repr(norm)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_column_mean_std_is_numpys_float64_mean_and_std_and_leaves_its_input(dtype):
+    rng = np.random.default_rng(3)
+    # offsets far larger than the spreads: a one-pass E[x^2] - E[x]^2 would lose the std
+    data = (rng.normal(size=(5_000, 6)) * [1e-3, 1, 10, 0, 1e-2, 5] + [1e4, -3, 0, 7, 1e3, 0])
+    data = data.astype(dtype)
+    before = data.copy()
+    mean, std = column_mean_std(torch.as_tensor(data))
+    assert mean.dtype == std.dtype == torch.float64 and np.array_equal(data, before)
+    np.testing.assert_allclose(mean.numpy(), data.astype(np.float64).mean(axis=0), rtol=1e-13)
+    np.testing.assert_allclose(std.numpy(), data.astype(np.float64).std(axis=0), rtol=1e-9, atol=1e-12)
+    assert std[3] == 0
+
+
+def test_fitted_statistics_are_numpys_rounded_to_float32():
+    rng = np.random.default_rng(4)
+    data = (rng.normal(size=(20_000, 8)) * rng.uniform(1e-3, 10, 8) + rng.normal(0, 100, 8))
+    data = data.astype(np.float32)
+    for mode in ("standard", "paper"):
+        normalizer = Normalizer(8, mode)
+        normalizer.fit(data)
+        std = data.astype(np.float64).std(axis=0)
+        scale = np.maximum(std, 1e-2) if mode == "standard" else std + 1e-8
+        expected_mean = data.astype(np.float64).mean(axis=0).astype(np.float32)
+        assert np.array_equal(normalizer.mean.numpy(), expected_mean)
+        assert np.array_equal(normalizer.scale.numpy(), scale.astype(np.float32))

@@ -28,7 +28,7 @@ import torch
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.deploy import GraphLayout, StateArray
 from sb3_decil.errors import HyperparameterError
-from sb3_decil.nn import SkipSumMLP
+from sb3_decil.nn import SkipSumMLP, column_mean_std
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 
@@ -137,14 +137,14 @@ class DeCIL(ImitationPolicy):
 
     def _prepare(self, train_data: TransitionBatch) -> None:
         """Per-dim noise std: sigma times the std of each target dim in normalized units."""
-        spread = self._target(train_data).std(dim=0, unbiased=False)
+        spread = column_mean_std(self._target(train_data))[1].float()
         sigma = torch.full_like(spread, self.noise_std)
         if self.variant == "joint":
             sigma[: self.act_dim] = (
                 self.noise_std if self.action_noise_std is None else self.action_noise_std
             )
         self.target_noise_std.copy_(sigma * spread)
-        self.state_spread.copy_(train_data.obs.std(dim=0, unbiased=False))
+        self.state_spread.copy_(column_mean_std(train_data.obs)[1])
 
     def _weighted_loss(self, output: torch.Tensor, batch: TransitionBatch) -> torch.Tensor:
         """w * the action block's loss (MSE over [:act_dim], or the cross-entropy of its logits

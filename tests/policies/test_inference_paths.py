@@ -1,7 +1,8 @@
-"""The trimmed inference paths (issue 37) compute what the earlier formulas did, to the bit:
-DeCIL's filter step and adaptive filter step against the float32 torch expressions they
-replaced, predict with no episode start against predict with all-False starts, and the
-policy's ``device`` against SB3's walk over the parameters."""
+"""The trimmed inference and set-up paths (issue 37) compute what the earlier formulas did:
+DeCIL's filter step and adaptive filter step to the bit against the float32 torch expressions
+they replaced, predict with no episode start against predict with all-False starts, the
+policy's ``device`` against SB3's walk over the parameters, and DeCIL's noise scales within
+1e-6 of torch's ``Tensor.std``."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import pytest
 import torch
 from stable_baselines3.common.policies import BasePolicy
 
-from sb3_decil import BC, DeCIL, RecurrentBC
+from sb3_decil import BC, DeCIL, Demos, RecurrentBC
 from sb3_decil.policies.decil import NOISE_MEMORY
 from tests.helpers import TINY, box_space
 
@@ -98,3 +99,23 @@ def test_the_device_is_the_one_sb3_finds_by_walking_the_parameters():
     with torch.device("meta"):
         skeleton = BC(box_space(OBS), box_space(ACT), device="meta", **TINY)
     assert skeleton.device == BasePolicy.device.fget(skeleton) == torch.device("meta")
+
+
+@pytest.mark.parametrize("variant", ["state_only", "joint"])
+def test_decils_noise_scales_are_what_torchs_std_gave(variant):
+    rng = np.random.default_rng(5)
+    obs = (rng.normal(size=(3_001, OBS)) * [1e-3, 1, 10, 3, 0.1] + 50).astype(np.float32)
+    demos = Demos.from_arrays(obs[:-1], rng.uniform(-1, 1, (3_000, ACT)).astype(np.float32), obs[1:])
+    policy = DeCIL(box_space(OBS), box_space(ACT), variant=variant, noise_std=0.3,
+                   action_noise_std=0.1, seed=0, **TINY)  # fmt: skip
+    policy.learn_from_demos(demos, gradient_steps=1)
+    batch = policy.to_batch(demos)
+    target = policy._target(batch)
+    sigma = torch.full((target.shape[1],), 0.3)
+    if variant == "joint":
+        sigma[:ACT] = 0.1
+    expected = sigma * target.std(dim=0, unbiased=False)
+    torch.testing.assert_close(policy.target_noise_std, expected, rtol=1e-6, atol=0)
+    torch.testing.assert_close(
+        policy.state_spread, batch.obs.std(dim=0, unbiased=False), rtol=1e-6, atol=0
+    )
