@@ -424,7 +424,14 @@ class MOReL(ImitationPolicy):
         """One Adam over the ensemble and reward model (PPO's actor has its own)."""
         modules = [self.dynamics] + ([self.reward_model] if self.reward_model is not None else [])
         parameters = [p for module in modules for p in module.parameters()]
-        return [torch.optim.Adam(parameters, lr=self.learning_rate, weight_decay=self.weight_decay)]
+        return [
+            torch.optim.Adam(
+                parameters,
+                lr=self.learning_rate,
+                weight_decay=self.weight_decay,
+                **self.optimizer_kwargs,
+            )
+        ]
 
     def to_batch(self, demos: Demos) -> TransitionBatch:
         """Normalized transitions, with standardized rewards when the reward is learned."""

@@ -148,6 +148,43 @@ def _check_action_space(cls: type[ImitationPolicy], space: spaces.Space) -> int:
     return _check_box(space, "action")
 
 
+OWN_OPTIMIZER_SETTINGS = ("params", "lr", "weight_decay")
+"""Adam's arguments that ``optimizer_kwargs`` may not hold (the parameters, and the
+``learning_rate`` and ``weight_decay`` hyperparameters)."""
+
+
+def _checked_optimizer_kwargs(kwargs: Any) -> dict[str, Any]:
+    """``optimizer_kwargs`` as a new dict, or :class:`HyperparameterError` unless it is None or a
+    dict of Adam's keyword arguments (other than :data:`OWN_OPTIMIZER_SETTINGS`) that Adam
+    accepts (tried on a probe parameter)."""
+    if kwargs is None:
+        return {}
+    if not isinstance(kwargs, dict) or not all(isinstance(key, str) for key in kwargs):
+        raise HyperparameterError(
+            f"optimizer_kwargs must be a dict of torch.optim.Adam's keyword arguments, got "
+            f"{short_repr(kwargs)}"
+        )
+    accepted = set(inspect.signature(torch.optim.Adam).parameters) - set(OWN_OPTIMIZER_SETTINGS)
+    unknown = sorted(set(kwargs) - accepted)
+    if unknown:
+        hint = (
+            " (learning_rate and weight_decay are hyperparameters of their own)"
+            if set(unknown) & set(OWN_OPTIMIZER_SETTINGS)
+            else ""
+        )
+        raise HyperparameterError(
+            f"optimizer_kwargs holds {unknown}, not among torch.optim.Adam's settings "
+            f"{sorted(accepted)}{hint}"
+        )
+    try:
+        torch.optim.Adam([torch.zeros(1, requires_grad=True)], **kwargs)
+    except (TypeError, ValueError, RuntimeError) as error:
+        raise HyperparameterError(
+            f"torch.optim.Adam refuses optimizer_kwargs {short_repr(kwargs)}: {error}"
+        ) from None
+    return dict(kwargs)
+
+
 def resolve_device(device: torch.device | str) -> torch.device:
     """SB3's ``get_device`` ("auto": CUDA when available, else CPU), warning when CUDA was asked
     for by name but is not available (SB3 falls back to the CPU silently)."""
@@ -212,11 +249,14 @@ class _Setting:
 class ImitationPolicy(BasePolicy):
     """Base class of sb3_decil policies: a Stable-Baselines3 ``BasePolicy`` trained from demos.
 
-    ``Policy(observation_space, action_space, *, device="auto", **hyperparameters)``: the
+    ``Policy(observation_space, action_space, *, device="auto", optimizer_kwargs=None,
+    **hyperparameters)``: the
     observation space is a 1-D Box, the action space a 1-D Box or, for the classes with
     :attr:`supports_discrete_actions` (BC, NoisyBC, DeCIL), a Discrete space; the keyword arguments are the fields of the class's
     :attr:`Hyperparameters` (validated on construction, readable as read-only attributes and
-    as ``policy.hyperparameters``); ``device`` is ``"auto"`` (CUDA when available), ``"cpu"``...
+    as ``policy.hyperparameters``); ``device`` is ``"auto"`` (CUDA when available), ``"cpu"``...;
+    ``optimizer_kwargs`` (default None) go to the training's ``torch.optim.Adam`` (e.g.
+    ``{"fused": True}``), a setting of this object that checkpoints do not store.
     """
 
     Hyperparameters: ClassVar[type[Hyperparameters]] = Hyperparameters
@@ -258,12 +298,18 @@ class ImitationPolicy(BasePolicy):
         action_space: spaces.Space,
         *,
         device: torch.device | str = "auto",
+        optimizer_kwargs: dict[str, Any] | None = None,
         **hyperparameters: Any,
     ) -> None:
         obs_dim = _check_box(observation_space, "observation")
         act_dim = _check_action_space(type(self), action_space)
         config = self.Hyperparameters.from_dict(hyperparameters)
-        super().__init__(observation_space, action_space, squash_output=False)
+        super().__init__(
+            observation_space,
+            action_space,
+            squash_output=False,
+            optimizer_kwargs=_checked_optimizer_kwargs(optimizer_kwargs),
+        )
         self._hyperparameters = config
         self.obs_dim, self.act_dim = obs_dim, act_dim
         """``act_dim``: the networks' action outputs, the Box's dim or a Discrete space's ``n``
@@ -330,10 +376,14 @@ class ImitationPolicy(BasePolicy):
         """Called once per training run after normalization; e.g. to set noise scales."""
 
     def configure_optimizers(self) -> list[torch.optim.Optimizer]:
-        """The optimizers of one training run: one Adam over every parameter by default."""
+        """The optimizers of one training run: one Adam over every parameter by default, with
+        the policy's ``optimizer_kwargs``."""
         return [
             torch.optim.Adam(
-                self.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay
+                self.parameters(),
+                lr=self.learning_rate,
+                weight_decay=self.weight_decay,
+                **self.optimizer_kwargs,
             )
         ]
 
@@ -787,7 +837,8 @@ def _tensor_layout(
 
 
 def _signature(cls: type[ImitationPolicy]) -> inspect.Signature:
-    """``(observation_space, action_space, *, <hyperparameters>, device="auto")`` for help()."""
+    """``(observation_space, action_space, *, <hyperparameters>, device="auto",
+    optimizer_kwargs=None)`` for help()."""
     keyword = inspect.Parameter.KEYWORD_ONLY
     parameters = [
         inspect.Parameter("observation_space", inspect.Parameter.POSITIONAL_OR_KEYWORD),
@@ -797,6 +848,7 @@ def _signature(cls: type[ImitationPolicy]) -> inspect.Signature:
             for field in dataclasses.fields(cls.Hyperparameters)
         ),
         inspect.Parameter("device", keyword, default="auto"),
+        inspect.Parameter("optimizer_kwargs", keyword, default=None),
     ]
     return inspect.Signature(parameters)
 
