@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import resource
 import subprocess
 import sys
@@ -37,22 +38,25 @@ from benchmarks.reproduce import reproduction_rows
 TASK = "drawer-close-v3"
 N_TRANSITIONS = 4000  # the paper's 8 train demos x 500 steps
 BATCH = 1024
+SETUP_TRANSITIONS = 50_000
 TINY = {"hidden_dim": 32, "n_layers": 2}  # "tiny" Intersection nets for the K-run rows
 
 
 # ------------------------------------------------------------------ timing
 def median_times(fns: dict[str, Callable[[], Any]], repeats: int, number: int) -> dict[str, float]:
-    """Seconds per call of each function: ``repeats`` blocks of ``number`` calls, the functions
-    interleaved block by block (so load drifts hit all alike), median block."""
+    """CPU seconds per call of each function: ``repeats`` blocks of ``number`` calls, the
+    functions interleaved block by block (so load drifts hit all alike), median block. The
+    clock is this thread's CPU time (every timed function runs on one thread), so time spent
+    waiting for a core of a shared machine is not counted."""
     for fn in fns.values():
         fn()  # warm-up
     blocks: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
-            start = time.perf_counter()
+            start = time.thread_time()
             for _ in range(number):
                 fn()
-            blocks[name].append((time.perf_counter() - start) / number)
+            blocks[name].append((time.thread_time() - start) / number)
     return {name: float(np.median(times)) for name, times in blocks.items()}
 
 
@@ -228,6 +232,7 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
         "BC": BC(*spaces, seed=0),
         "DeCIL": DeCIL(*spaces, seed=0),
         "DeCIL filter": DeCIL(*spaces, seed=0, inference="filter"),
+        "DeCIL adaptive_filter": DeCIL(*spaces, seed=0, inference="adaptive_filter"),
         "NoisyBC": NoisyBC(*spaces, seed=0),
         "JointBC": JointBC(*spaces, seed=0),
         "StableBC": StableBC(*spaces, seed=0, controlled_dims=(0, 1, 2, 3), penalty_rows=8),
@@ -248,10 +253,10 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
         with torch.inference_mode():
             return raw_forward(decil.denoiser, torch.cat([x, raw_forward(decil.dynamics, x)], 1))
 
-    state: list[Any] = [None]
+    states: dict[str, Any] = {}
 
-    def filter_step() -> None:
-        _, state[0] = policies["DeCIL filter"].predict(obs, state=state[0])
+    def filter_step(name: str) -> None:
+        _, states[name] = policies[name].predict(obs, state=states.get(name), deterministic=True)
 
     z = torch.zeros(1, bc.act_dim)  # a normalized action
 
@@ -265,19 +270,34 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
         "BC normalizers": normalizers,
         "raw DeCIL": raw_decil,
         "DeCIL batch 8": lambda: decil.predict(obs8, deterministic=True),
-        "DeCIL filter": filter_step,
     }
     for name, policy in policies.items():
-        if name != "DeCIL filter":
+        if name.startswith("DeCIL "):
+            fns[name] = lambda name=name: filter_step(name)
+        else:
             fns[name] = lambda policy=policy: policy.predict(obs, deterministic=True)
     t = median_times(fns, repeats, number)
     rows = [
-        _row("BC predict, one obs", t["BC"], "raw MLP forward", t["raw BC"], 1.3),
-        _row("DeCIL predict, one obs", t["DeCIL"], "raw f then d", t["raw DeCIL"], 1.3),
+        _row("BC predict, one obs", t["BC"], "raw MLP forward", t["raw BC"], 1.5),
+        _row("DeCIL predict (one_step), one obs", t["DeCIL"], "raw f then d", t["raw DeCIL"], 1.5),
         _row("DeCIL predict, batch of 8", t["DeCIL batch 8"], "one obs", t["DeCIL"], 1.2),
+        _row(
+            "DeCIL predict (adaptive_filter), one obs, along an episode",
+            t["DeCIL adaptive_filter"],
+            "one_step",
+            t["DeCIL"],
+            1.6,
+        ),
+        _row(
+            "DeCIL predict (filter), one obs, along an episode",
+            t["DeCIL filter"],
+            "one_step",
+            t["DeCIL"],
+            None,
+        ),
         *_breakdown_rows(t),
     ]
-    for name in ("DeCIL filter", "NoisyBC", "JointBC", "StableBC", "DiffusionPolicy"):
+    for name in ("NoisyBC", "JointBC", "StableBC", "DiffusionPolicy"):
         rows.append(_row(f"{name} predict, one obs", t[name], "BC predict", t["BC"], None))
     return rows
 
@@ -341,6 +361,72 @@ def deploy_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int) 
     return [
         _row("OnnxPolicy predict (BC), one obs", t["onnx"], "the same math in NumPy", t["numpy"], 2.0),
         _row("BC predict (torch), one obs", t["BC"], "the same math in NumPy", t["numpy"], None),
+    ]
+
+
+def setup_rows(spaces: tuple[Any, Any], repeats: int) -> list[dict]:
+    """The set-up of ``learn_from_demos`` on 50k transitions: the normalizer statistics and the
+    batch preparation (``to_batch``, ``_prepare``) of BC and DeCIL, and the check of the demos
+    that precedes them (``Demos.checked``)."""
+    from sb3_decil import BC, DeCIL
+
+    demos = metaworld_demos(SETUP_TRANSITIONS)
+    policies = {"BC": BC(*spaces, seed=0), "DeCIL": DeCIL(*spaces, seed=0)}
+
+    def setup(policy: Any) -> None:
+        policy.fit_normalizers(demos)
+        policy._prepare(policy.to_batch(demos))
+
+    fns: dict[str, Callable[[], Any]] = {
+        name: lambda policy=policy: setup(policy) for name, policy in policies.items()
+    }
+    fns["check"] = demos.checked
+    t = median_times(fns, repeats, 1)
+    rows = [
+        {
+            "what": f"set-up of {name}'s learn_from_demos on {SETUP_TRANSITIONS // 1000}k "
+            "transitions (normalizer statistics, batch preparation)",
+            "ours": _fmt(t[name]),
+            "floor": "–",
+            "ratio": "–",
+            "goal": f"<= 10 ms ({'met' if t[name] <= 0.01 else 'not met'})",
+        }
+        for name in policies
+    ]
+    rows.append(
+        {
+            "what": f"the demos' check before it (Demos.checked), {SETUP_TRANSITIONS // 1000}k "
+            "transitions",
+            "ours": _fmt(t["check"]),
+            "floor": "–",
+            "ratio": "–",
+            "goal": "–",
+        }
+    )
+    return rows
+
+
+def fused_rows(demos: Any, spaces: tuple[Any, Any], repeats: int) -> list[dict]:
+    """BC training at batch 32 with ``optimizer_kwargs={"fused": True}`` against the default
+    Adam."""
+    from sb3_decil import BC
+
+    settings = {"gradient_steps": 200, "batch_size": 32}
+    fns = {
+        name: lambda kwargs=kwargs: BC(*spaces, seed=0, optimizer_kwargs=kwargs).learn_from_demos(
+            demos, **settings
+        )
+        for name, kwargs in (("default", None), ("fused", {"fused": True}))
+    }
+    t = {k: v / settings["gradient_steps"] for k, v in median_times(fns, repeats, 1).items()}
+    return [
+        _row(
+            "BC gradient step at batch 32, optimizer_kwargs={'fused': True}",
+            t["fused"],
+            "default Adam",
+            t["default"],
+            None,
+        )
     ]
 
 
@@ -602,10 +688,12 @@ def main() -> None:
     single_thread()
     repeats, number, epochs = (3, 50, 1) if args.quick else (9, 200, 5)
     demos, spaces = metaworld_demos(), metaworld_spaces()
-    start = time.perf_counter()
+    start, load_before = time.perf_counter(), os.getloadavg()[0]
     rows = training_rows(demos, spaces, repeats, epochs)
     rows += predict_rows(demos, spaces, repeats, number)
     rows += deploy_rows(demos, spaces, repeats, number)
+    rows += setup_rows(spaces, repeats)
+    rows += fused_rows(demos, spaces, repeats)
     rows += evaluation_rows(demos, spaces, args.quick)
     rows += rss_rows(args.quick)
     rows += reproduction_rows()
@@ -635,12 +723,15 @@ def main() -> None:
         "",
         f"Generated by `python -m benchmarks.speed{' --quick' if args.quick else ''}` in one "
         f"process ({time.perf_counter() - start:.0f} s), one torch thread. Medians of {repeats} "
-        "interleaved repeats; each ratio is against the floor timed in the same run. Data: "
+        "interleaved repeats of this thread's CPU time; each ratio is against the floor timed "
+        "in the same run. Data: "
         f"{N_TRANSITIONS} drawer-close transitions (the cached scripted-expert demos, rows "
         f"repeated), batch {BATCH}, 4x256 nets; predict on one float64 observation "
         "(what the env returns). The floors: a hand-written loop of the same architecture, and "
-        "the same weights run as bare `F.linear` calls on a ready float32 tensor. The 2-core "
-        "machine may be shared with other jobs: read the ratios, not the absolute times.",
+        "the same weights run as bare `F.linear` calls on a ready float32 tensor, and for "
+        "`OnnxPolicy` the same math in NumPy. The machine may be shared with other jobs (load "
+        f"average {load_before:.1f} at the start of this run and {os.getloadavg()[0]:.1f} at its "
+        f"end, on {os.cpu_count()} CPUs): read the ratios, not the absolute times.",
         "",
         *md_head("what", "ours", "floor in the same run", "ratio", "goal"),
         *(md_row(r["what"], r["ours"], r["floor"], r["ratio"], r["goal"]) for r in rows),

@@ -291,7 +291,8 @@ class DeCIL(ImitationPolicy):
         previous, starts = self._recurrent_inputs(state, episode_start, len(observation), shapes)
         output, memory = self._filter_update(observation, previous, starts)
         actions = self.actions_from_output(output, deterministic)
-        return actions, tuple(array.cpu().numpy() for array in memory)
+        on_cpu = observation.device.type == "cpu"
+        return actions, tuple((array if on_cpu else array.cpu()).numpy() for array in memory)
 
     def _filter_update(
         self,

@@ -75,3 +75,15 @@ def test_the_numpy_floor_computes_what_bc_predict_does():
         expected = bc.predict(obs, deterministic=True)[0]
         np.testing.assert_allclose(floor(obs), expected, atol=1e-6)
     assert (np.abs([floor(obs) for obs in rng.normal(3, 6, (20, 5))]) == np.float32(0.2)).any()
+
+
+def test_the_timings_count_cpu_time_not_waiting():
+    import time
+
+    def busy() -> None:
+        end = time.thread_time() + 2e-3
+        while time.thread_time() < end:
+            pass
+
+    t = speed.median_times({"sleep": lambda: time.sleep(2e-3), "busy": busy}, repeats=3, number=2)
+    assert t["sleep"] < 0.5e-3 < 2e-3 <= t["busy"] < 20e-3
