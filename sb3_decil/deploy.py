@@ -339,7 +339,7 @@ class OnnxPolicy:
             starts = np.ones(n, dtype=bool)
             values = [np.zeros((n, *a.shape), np.float32) for a in arrays]
         else:
-            starts = _episode_starts(episode_start, n)
+            starts = episode_starts(episode_start, n)
             if not isinstance(state, tuple | list) or len(state) != len(arrays):
                 raise ValueError(
                     f"state must be the {len(arrays)}-tuple returned by predict, got "
@@ -409,9 +409,10 @@ class OnnxPolicy:
         return f"OnnxPolicy({self.info.policy_class}{mode}, {self.observation_space} -> {self.action_space})"
 
 
-def _episode_starts(episode_start: Any, n: int) -> np.ndarray:
-    """``episode_start`` for ``n`` envs as (n,) bools: None (no starts), a scalar or (n,) of
-    bools or 0 / 1; ValueError for anything else."""
+def episode_starts(episode_start: Any, n: int) -> np.ndarray:
+    """``predict``'s ``episode_start`` for ``n`` envs as (n,) bools: None (no starts), a scalar
+    or (n,) of bools or 0 / 1; ValueError for anything else (the policies' and wrappers' check
+    too)."""
     if episode_start is None:
         return np.zeros(n, dtype=bool)
     starts = np.asarray(episode_start)

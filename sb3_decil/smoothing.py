@@ -16,8 +16,8 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_decil.data.demos import Demos
+from sb3_decil.deploy import episode_starts
 from sb3_decil.errors import is_int
-from sb3_decil.policies.base import episode_starts
 
 
 class ObservationEMA:

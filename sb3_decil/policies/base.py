@@ -28,7 +28,7 @@ import sb3_decil.trainer as trainer
 from sb3_decil.checkpoint import SAFETENSORS_DTYPES
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.demos import Demos
-from sb3_decil.deploy import GraphLayout
+from sb3_decil.deploy import GraphLayout, episode_starts
 from sb3_decil.errors import (
     CheckpointError,
     HyperparameterError,
@@ -201,21 +201,6 @@ def resolve_device(device: torch.device | str) -> torch.device:
             stacklevel=3,
         )
     return resolved
-
-
-def episode_starts(episode_start: Any, n: int) -> np.ndarray:
-    """``predict``'s ``episode_start`` for ``n`` envs as (n,) bools: None (no starts), a scalar
-    or (n,) of bools or 0 / 1; ValueError for anything else."""
-    if episode_start is None:
-        return np.zeros(n, dtype=bool)
-    starts = np.asarray(episode_start)
-    if starts.shape not in ((n,), ()) or starts.dtype == object:
-        raise ValueError(f"episode_start must have shape ({n},), got {starts.shape}")
-    if starts.dtype != bool and not (
-        np.issubdtype(starts.dtype, np.number) and np.isin(starts, (0, 1)).all()
-    ):
-        raise ValueError(f"episode_start must hold bools (or 0 / 1), got {starts.tolist()}")
-    return np.broadcast_to(starts.astype(bool), (n,)).copy()
 
 
 class _Setting:
