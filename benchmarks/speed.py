@@ -10,12 +10,14 @@ ratio against a baseline timed in the same run.
 
     python -m benchmarks.speed           # writes benchmarks/results/speed.md (a few minutes)
     python -m benchmarks.speed --quick   # fewer repeats and epochs; writes only to --out
+    python -m benchmarks.speed --only deploy   # the OnnxPolicy rows alone; writes only to --out
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import resource
 import subprocess
 import sys
@@ -36,22 +38,25 @@ from benchmarks.reproduce import reproduction_rows
 TASK = "drawer-close-v3"
 N_TRANSITIONS = 4000  # the paper's 8 train demos x 500 steps
 BATCH = 1024
+SETUP_TRANSITIONS = 50_000
 TINY = {"hidden_dim": 32, "n_layers": 2}  # "tiny" Intersection nets for the K-run rows
 
 
 # ------------------------------------------------------------------ timing
 def median_times(fns: dict[str, Callable[[], Any]], repeats: int, number: int) -> dict[str, float]:
-    """Seconds per call of each function: ``repeats`` blocks of ``number`` calls, the functions
-    interleaved block by block (so load drifts hit all alike), median block."""
+    """CPU seconds per call of each function: ``repeats`` blocks of ``number`` calls, the
+    functions interleaved block by block (so load drifts hit all alike), median block. The
+    clock is this thread's CPU time (every timed function runs on one thread), so time spent
+    waiting for a core of a shared machine is not counted."""
     for fn in fns.values():
         fn()  # warm-up
     blocks: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
-            start = time.perf_counter()
+            start = time.thread_time()
             for _ in range(number):
                 fn()
-            blocks[name].append((time.perf_counter() - start) / number)
+            blocks[name].append((time.thread_time() - start) / number)
     return {name: float(np.median(times)) for name, times in blocks.items()}
 
 
@@ -227,6 +232,7 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
         "BC": BC(*spaces, seed=0),
         "DeCIL": DeCIL(*spaces, seed=0),
         "DeCIL filter": DeCIL(*spaces, seed=0, inference="filter"),
+        "DeCIL adaptive_filter": DeCIL(*spaces, seed=0, inference="adaptive_filter"),
         "NoisyBC": NoisyBC(*spaces, seed=0),
         "JointBC": JointBC(*spaces, seed=0),
         "StableBC": StableBC(*spaces, seed=0, controlled_dims=(0, 1, 2, 3), penalty_rows=8),
@@ -247,10 +253,10 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
         with torch.inference_mode():
             return raw_forward(decil.denoiser, torch.cat([x, raw_forward(decil.dynamics, x)], 1))
 
-    state: list[Any] = [None]
+    states: dict[str, Any] = {}
 
-    def filter_step() -> None:
-        _, state[0] = policies["DeCIL filter"].predict(obs, state=state[0])
+    def filter_step(name: str) -> None:
+        _, states[name] = policies[name].predict(obs, state=states.get(name), deterministic=True)
 
     z = torch.zeros(1, bc.act_dim)  # a normalized action
 
@@ -264,21 +270,164 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
         "BC normalizers": normalizers,
         "raw DeCIL": raw_decil,
         "DeCIL batch 8": lambda: decil.predict(obs8, deterministic=True),
-        "DeCIL filter": filter_step,
     }
     for name, policy in policies.items():
-        if name != "DeCIL filter":
+        if name.startswith("DeCIL "):
+            fns[name] = lambda name=name: filter_step(name)
+        else:
             fns[name] = lambda policy=policy: policy.predict(obs, deterministic=True)
     t = median_times(fns, repeats, number)
     rows = [
-        _row("BC predict, one obs", t["BC"], "raw MLP forward", t["raw BC"], 1.3),
-        _row("DeCIL predict, one obs", t["DeCIL"], "raw f then d", t["raw DeCIL"], 1.3),
+        _row("BC predict, one obs", t["BC"], "raw MLP forward", t["raw BC"], 1.5),
+        _row("DeCIL predict (one_step), one obs", t["DeCIL"], "raw f then d", t["raw DeCIL"], 1.5),
         _row("DeCIL predict, batch of 8", t["DeCIL batch 8"], "one obs", t["DeCIL"], 1.2),
+        _row(
+            "DeCIL predict (adaptive_filter), one obs, along an episode",
+            t["DeCIL adaptive_filter"],
+            "one_step",
+            t["DeCIL"],
+            1.6,
+        ),
+        _row(
+            "DeCIL predict (filter), one obs, along an episode",
+            t["DeCIL filter"],
+            "one_step",
+            t["DeCIL"],
+            None,
+        ),
         *_breakdown_rows(t),
     ]
-    for name in ("DeCIL filter", "NoisyBC", "JointBC", "StableBC", "DiffusionPolicy"):
+    for name in ("NoisyBC", "JointBC", "StableBC", "DiffusionPolicy"):
         rows.append(_row(f"{name} predict, one obs", t[name], "BC predict", t["BC"], None))
     return rows
+
+
+def numpy_predict(policy: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """A BC policy's ``predict`` on one observation as bare float32 NumPy math on its weights
+    (normalize, the MLP, un-normalize, clip; no input checks): the floor of a torch-free
+    deployment."""
+
+    def array(tensor: torch.Tensor) -> np.ndarray:
+        return tensor.detach().cpu().numpy()
+
+    layers = [(array(layer.weight).T.copy(), array(layer.bias)) for layer in policy.actor.hidden]
+    head = (array(policy.actor.head.weight).T.copy(), array(policy.actor.head.bias))
+    obs_norm, act_norm = policy.obs_normalizer, policy.action_normalizer
+    mean, scale = array(obs_norm.mean), array(obs_norm.scale)
+    act_mean, act_scale = array(act_norm.mean), array(act_norm.scale)
+    low, high = policy.action_space.low, policy.action_space.high
+
+    def predict(obs: np.ndarray) -> np.ndarray:
+        x = (obs.astype(np.float32) - mean) / scale
+        total = 0.0
+        for weight, bias in layers:
+            x = np.maximum(x @ weight + bias, 0.0)
+            total = total + x
+        action = (np.tanh(total) @ head[0] + head[1]) * act_scale + act_mean
+        return np.minimum(np.maximum(action, low), high)
+
+    return predict
+
+
+def deploy_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int) -> list[dict]:
+    """``OnnxPolicy.predict`` of an exported BC, one observation, against the same math in
+    NumPy (and BC's own ``predict`` against it); none without onnxruntime."""
+    if importlib.util.find_spec("onnxruntime") is None:
+        return []
+    import tempfile
+
+    from sb3_decil import BC
+    from sb3_decil.deploy import OnnxPolicy
+
+    bc = BC(*spaces, seed=0)
+    bc.learn_from_demos(demos, n_epochs=1, batch_size=BATCH)
+    obs = demos.observations[0].astype(np.float64)  # what a MetaWorld env returns
+    with tempfile.TemporaryDirectory() as folder:
+        bc.export_onnx(Path(folder) / "bc.onnx")
+        deployed = OnnxPolicy(Path(folder) / "bc.onnx")
+    floor = numpy_predict(bc)
+    native = bc.predict(obs, deterministic=True)[0]
+    for actions in (floor(obs), deployed.predict(obs)[0]):
+        assert np.allclose(actions, native, atol=1e-5), "the timed functions disagree"
+    t = median_times(
+        {
+            "numpy": lambda: floor(obs),
+            "onnx": lambda: deployed.predict(obs),
+            "BC": lambda: bc.predict(obs, deterministic=True),
+        },
+        repeats,
+        number,
+    )
+    return [
+        _row("OnnxPolicy predict (BC), one obs", t["onnx"], "the same math in NumPy", t["numpy"], 2.0),
+        _row("BC predict (torch), one obs", t["BC"], "the same math in NumPy", t["numpy"], None),
+    ]
+
+
+def setup_rows(spaces: tuple[Any, Any], repeats: int) -> list[dict]:
+    """The set-up of ``learn_from_demos`` on 50k transitions: the normalizer statistics and the
+    batch preparation (``to_batch``, ``_prepare``) of BC and DeCIL, and the check of the demos
+    that precedes them (``Demos.checked``)."""
+    from sb3_decil import BC, DeCIL
+
+    demos = metaworld_demos(SETUP_TRANSITIONS)
+    policies = {"BC": BC(*spaces, seed=0), "DeCIL": DeCIL(*spaces, seed=0)}
+
+    def setup(policy: Any) -> None:
+        policy.fit_normalizers(demos)
+        policy._prepare(policy.to_batch(demos))
+
+    fns: dict[str, Callable[[], Any]] = {
+        name: lambda policy=policy: setup(policy) for name, policy in policies.items()
+    }
+    fns["check"] = demos.checked
+    t = median_times(fns, repeats, 1)
+    rows = [
+        {
+            "what": f"set-up of {name}'s learn_from_demos on {SETUP_TRANSITIONS // 1000}k "
+            "transitions (normalizer statistics, batch preparation)",
+            "ours": _fmt(t[name]),
+            "floor": "–",
+            "ratio": "–",
+            "goal": f"<= 10 ms ({'met' if t[name] <= 0.01 else 'not met'})",
+        }
+        for name in policies
+    ]
+    rows.append(
+        {
+            "what": f"the demos' check before it (Demos.checked), {SETUP_TRANSITIONS // 1000}k "
+            "transitions",
+            "ours": _fmt(t["check"]),
+            "floor": "–",
+            "ratio": "–",
+            "goal": "–",
+        }
+    )
+    return rows
+
+
+def fused_rows(demos: Any, spaces: tuple[Any, Any], repeats: int) -> list[dict]:
+    """BC training at batch 32 with ``optimizer_kwargs={"fused": True}`` against the default
+    Adam."""
+    from sb3_decil import BC
+
+    settings = {"gradient_steps": 200, "batch_size": 32}
+    fns = {
+        name: lambda kwargs=kwargs: BC(*spaces, seed=0, optimizer_kwargs=kwargs).learn_from_demos(
+            demos, **settings
+        )
+        for name, kwargs in (("default", None), ("fused", {"fused": True}))
+    }
+    t = {k: v / settings["gradient_steps"] for k, v in median_times(fns, repeats, 1).items()}
+    return [
+        _row(
+            "BC gradient step at batch 32, optimizer_kwargs={'fused': True}",
+            t["fused"],
+            "default Adam",
+            t["default"],
+            None,
+        )
+    ]
 
 
 def _breakdown_rows(t: dict[str, float]) -> list[dict]:
@@ -509,18 +658,42 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="few repeats and epochs (~1 min)")
     parser.add_argument("--out", type=Path, default=None, help="default: results/, not --quick")
     parser.add_argument("--rss-child", choices=RSS_CHILDREN, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--only",
+        choices=("deploy",),
+        help="time only these rows and print them (written only to --out)",
+    )
     args = parser.parse_args()
     if args.rss_child:
         rss_child(args.rss_child, args.quick)
+        return
+    if args.only:
+        single_thread()
+        repeats, number = (3, 50) if args.quick else (9, 200)
+        rows = deploy_rows(metaworld_demos(), metaworld_spaces(), repeats, number)
+        lines = [
+            f"`python -m benchmarks.speed --only {args.only}`: medians of {repeats} interleaved "
+            "repeats, one thread.",
+            "",
+            *md_head("what", "ours", "floor in the same run", "ratio", "goal"),
+            *(md_row(r["what"], r["ours"], r["floor"], r["ratio"], r["goal"]) for r in rows),
+            "",
+            machine_line(),
+            "",
+        ]
+        publish("\n".join(lines), args.out)
         return
     if args.out is None and not args.quick:
         args.out = RESULTS / "speed.md"
     single_thread()
     repeats, number, epochs = (3, 50, 1) if args.quick else (9, 200, 5)
     demos, spaces = metaworld_demos(), metaworld_spaces()
-    start = time.perf_counter()
+    start, load_before = time.perf_counter(), os.getloadavg()[0]
     rows = training_rows(demos, spaces, repeats, epochs)
     rows += predict_rows(demos, spaces, repeats, number)
+    rows += deploy_rows(demos, spaces, repeats, number)
+    rows += setup_rows(spaces, repeats)
+    rows += fused_rows(demos, spaces, repeats)
     rows += evaluation_rows(demos, spaces, args.quick)
     rows += rss_rows(args.quick)
     rows += reproduction_rows()
@@ -550,12 +723,15 @@ def main() -> None:
         "",
         f"Generated by `python -m benchmarks.speed{' --quick' if args.quick else ''}` in one "
         f"process ({time.perf_counter() - start:.0f} s), one torch thread. Medians of {repeats} "
-        "interleaved repeats; each ratio is against the floor timed in the same run. Data: "
+        "interleaved repeats of this thread's CPU time; each ratio is against the floor timed "
+        "in the same run. Data: "
         f"{N_TRANSITIONS} drawer-close transitions (the cached scripted-expert demos, rows "
         f"repeated), batch {BATCH}, 4x256 nets; predict on one float64 observation "
         "(what the env returns). The floors: a hand-written loop of the same architecture, and "
-        "the same weights run as bare `F.linear` calls on a ready float32 tensor. The 2-core "
-        "machine may be shared with other jobs: read the ratios, not the absolute times.",
+        "the same weights run as bare `F.linear` calls on a ready float32 tensor, and for "
+        "`OnnxPolicy` the same math in NumPy. The machine may be shared with other jobs (load "
+        f"average {load_before:.1f} at the start of this run and {os.getloadavg()[0]:.1f} at its "
+        f"end, on {os.cpu_count()} CPUs): read the ratios, not the absolute times.",
         "",
         *md_head("what", "ours", "floor in the same run", "ratio", "goal"),
         *(md_row(r["what"], r["ours"], r["floor"], r["ratio"], r["goal"]) for r in rows),

@@ -23,10 +23,12 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import get_device
 
 import sb3_decil.checkpoint as checkpoint
+import sb3_decil.export as export
 import sb3_decil.trainer as trainer
 from sb3_decil.checkpoint import SAFETENSORS_DTYPES
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.demos import Demos
+from sb3_decil.deploy import GraphLayout, episode_starts
 from sb3_decil.errors import (
     CheckpointError,
     HyperparameterError,
@@ -147,6 +149,43 @@ def _check_action_space(cls: type[ImitationPolicy], space: spaces.Space) -> int:
     return _check_box(space, "action")
 
 
+OWN_OPTIMIZER_SETTINGS = ("params", "lr", "weight_decay")
+"""Adam's arguments that ``optimizer_kwargs`` may not hold (the parameters, and the
+``learning_rate`` and ``weight_decay`` hyperparameters)."""
+
+
+def _checked_optimizer_kwargs(kwargs: Any) -> dict[str, Any]:
+    """``optimizer_kwargs`` as a new dict, or :class:`HyperparameterError` unless it is None or a
+    dict of Adam's keyword arguments (other than :data:`OWN_OPTIMIZER_SETTINGS`) that Adam
+    accepts (tried on a probe parameter)."""
+    if kwargs is None:
+        return {}
+    if not isinstance(kwargs, dict) or not all(isinstance(key, str) for key in kwargs):
+        raise HyperparameterError(
+            f"optimizer_kwargs must be a dict of torch.optim.Adam's keyword arguments, got "
+            f"{short_repr(kwargs)}"
+        )
+    accepted = set(inspect.signature(torch.optim.Adam).parameters) - set(OWN_OPTIMIZER_SETTINGS)
+    unknown = sorted(set(kwargs) - accepted)
+    if unknown:
+        hint = (
+            " (learning_rate and weight_decay are hyperparameters of their own)"
+            if set(unknown) & set(OWN_OPTIMIZER_SETTINGS)
+            else ""
+        )
+        raise HyperparameterError(
+            f"optimizer_kwargs holds {unknown}, not among torch.optim.Adam's settings "
+            f"{sorted(accepted)}{hint}"
+        )
+    try:
+        torch.optim.Adam([torch.zeros(1, requires_grad=True)], **kwargs)
+    except (TypeError, ValueError, RuntimeError) as error:
+        raise HyperparameterError(
+            f"torch.optim.Adam refuses optimizer_kwargs {short_repr(kwargs)}: {error}"
+        ) from None
+    return dict(kwargs)
+
+
 def resolve_device(device: torch.device | str) -> torch.device:
     """SB3's ``get_device`` ("auto": CUDA when available, else CPU), warning when CUDA was asked
     for by name but is not available (SB3 falls back to the CPU silently)."""
@@ -163,21 +202,6 @@ def resolve_device(device: torch.device | str) -> torch.device:
             stacklevel=3,
         )
     return resolved
-
-
-def episode_starts(episode_start: Any, n: int) -> np.ndarray:
-    """``predict``'s ``episode_start`` for ``n`` envs as (n,) bools: None (no starts), a scalar
-    or (n,) of bools or 0 / 1; ValueError for anything else."""
-    if episode_start is None:
-        return np.zeros(n, dtype=bool)
-    starts = np.asarray(episode_start)
-    if starts.shape not in ((n,), ()) or starts.dtype == object:
-        raise ValueError(f"episode_start must have shape ({n},), got {starts.shape}")
-    if starts.dtype != bool and not (
-        np.issubdtype(starts.dtype, np.number) and np.isin(starts, (0, 1)).all()
-    ):
-        raise ValueError(f"episode_start must hold bools (or 0 / 1), got {starts.tolist()}")
-    return np.broadcast_to(starts.astype(bool), (n,)).copy()
 
 
 class _Setting:
@@ -211,11 +235,14 @@ class _Setting:
 class ImitationPolicy(BasePolicy):
     """Base class of sb3_decil policies: a Stable-Baselines3 ``BasePolicy`` trained from demos.
 
-    ``Policy(observation_space, action_space, *, device="auto", **hyperparameters)``: the
+    ``Policy(observation_space, action_space, *, device="auto", optimizer_kwargs=None,
+    **hyperparameters)``: the
     observation space is a 1-D Box, the action space a 1-D Box or, for the classes with
     :attr:`supports_discrete_actions` (BC, NoisyBC, DeCIL), a Discrete space; the keyword arguments are the fields of the class's
     :attr:`Hyperparameters` (validated on construction, readable as read-only attributes and
-    as ``policy.hyperparameters``); ``device`` is ``"auto"`` (CUDA when available), ``"cpu"``...
+    as ``policy.hyperparameters``); ``device`` is ``"auto"`` (CUDA when available), ``"cpu"``...;
+    ``optimizer_kwargs`` (default None) go to the training's ``torch.optim.Adam`` (e.g.
+    ``{"fused": True}``), a setting of this object that checkpoints do not store.
     """
 
     Hyperparameters: ClassVar[type[Hyperparameters]] = Hyperparameters
@@ -266,12 +293,18 @@ class ImitationPolicy(BasePolicy):
         action_space: spaces.Space,
         *,
         device: torch.device | str = "auto",
+        optimizer_kwargs: dict[str, Any] | None = None,
         **hyperparameters: Any,
     ) -> None:
         obs_dim = _check_box(observation_space, "observation")
         act_dim = _check_action_space(type(self), action_space)
         config = self.Hyperparameters.from_dict(hyperparameters)
-        super().__init__(observation_space, action_space, squash_output=False)
+        super().__init__(
+            observation_space,
+            action_space,
+            squash_output=False,
+            optimizer_kwargs=_checked_optimizer_kwargs(optimizer_kwargs),
+        )
         self._hyperparameters = config
         self.obs_dim, self.act_dim = obs_dim, act_dim
         """``act_dim``: the networks' action outputs, the Box's dim or a Discrete space's ``n``
@@ -313,6 +346,12 @@ class ImitationPolicy(BasePolicy):
             + (", or use set_inference(...)" if hasattr(self, "set_inference") else "")
         )
 
+    @property
+    def device(self) -> torch.device:
+        """The device of the policy's tensors, read off one buffer (SB3's ``device`` walks
+        every parameter on each read)."""
+        return self.obs_normalizer.mean.device
+
     # ------------------------------------------------------------------ method hooks
     @abstractmethod
     def _build(self) -> None:
@@ -336,10 +375,14 @@ class ImitationPolicy(BasePolicy):
         """Called once per training run after normalization; e.g. to set noise scales."""
 
     def configure_optimizers(self) -> list[torch.optim.Optimizer]:
-        """The optimizers of one training run: one Adam over every parameter by default."""
+        """The optimizers of one training run: one Adam over every parameter by default, with
+        the policy's ``optimizer_kwargs``."""
         return [
             torch.optim.Adam(
-                self.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay
+                self.parameters(),
+                lr=self.learning_rate,
+                weight_decay=self.weight_decay,
+                **self.optimizer_kwargs,
             )
         ]
 
@@ -531,7 +574,7 @@ class ImitationPolicy(BasePolicy):
         batch, batched = self._check_observation(observation)
         if self.training:  # train(False) walks every submodule: only when a mode switch is due
             self.set_training_mode(False)
-        device = self.obs_normalizer.mean.device  # SB3's self.device walks the parameters
+        device = self.device
         with torch.inference_mode():
             # on CPU a view of the checked float32 array (a copy of a read-only one, such as
             # imitation's Transitions, which torch warns about); torch.as_tensor(device=)
@@ -542,10 +585,11 @@ class ImitationPolicy(BasePolicy):
                 else torch.as_tensor(batch, device=device)
             )
             output, state = self._predict_with_state(tensor, state, episode_start, deterministic)
+            actions: np.ndarray = (output if device.type == "cpu" else output.cpu()).numpy()
             if self.discrete_actions:
-                actions: np.ndarray = output.cpu().numpy().astype(np.int64, copy=False).reshape(-1)
+                actions = actions.astype(np.int64, copy=False).reshape(-1)
                 return (actions if batched else actions.reshape(())), state
-            actions = output.cpu().numpy().reshape(-1, self.act_dim)
+            actions = actions.reshape(-1, self.act_dim)
         # np.clip's result, without its dispatch overhead (same dtype promotion and NaN handling)
         box = cast(spaces.Box, self.action_space)  # not Discrete (returned above)
         actions = np.minimum(np.maximum(actions, box.low), box.high)
@@ -597,13 +641,15 @@ class ImitationPolicy(BasePolicy):
         episode_start: Any,
         n: int,
         trailing_shapes: tuple[tuple[int, ...], ...] | None = None,
-    ) -> tuple[tuple[torch.Tensor, ...] | None, torch.Tensor]:
+    ) -> tuple[tuple[torch.Tensor, ...] | None, torch.Tensor | None]:
         """Validate a recurrent ``state`` (the tuple ``predict`` returned, or None) and
         ``episode_start`` ((n,) bools, None: no episode starts) -> (the state's arrays as
-        tensors or None, (n,) bool tensor). ``trailing_shapes``: each array's shape after its
-        (n,) rows (default: one (n, obs_dim) array)."""
+        tensors or None, (n,) bool tensor, or None when no env starts). ``trailing_shapes``:
+        each array's shape after its (n,) rows (default: one (n, obs_dim) array)."""
         shapes = ((self.obs_dim,),) if trailing_shapes is None else trailing_shapes
-        starts = torch.as_tensor(episode_starts(episode_start, n), device=self.device)
+        device = self.device
+        flags = episode_starts(episode_start, n)
+        starts = torch.as_tensor(flags, device=device) if flags.any() else None
         if state is None:
             return None, starts
         if not isinstance(state, tuple | list) or len(state) != len(shapes):
@@ -617,13 +663,40 @@ class ImitationPolicy(BasePolicy):
                 array = np.asarray(array, dtype=np.float32)
             except (TypeError, ValueError) as error:
                 raise ValueError(f"state must hold arrays of numbers: {error}") from None
-            if array.shape != (n, *shape) or not np.all(np.isfinite(array)):
+            if array.shape != (n, *shape) or not np.isfinite(array).all():
                 raise ValueError(
                     f"state must hold finite arrays of shape {(n, *shape)} (one row per env), "
                     f"got shape {array.shape}"
                 )
-            arrays.append(torch.as_tensor(array, device=self.device))
+            arrays.append(torch.as_tensor(array, device=device))
         return tuple(arrays), starts
+
+    # ------------------------------------------------------------------ export
+    def export_onnx(self, path: str | os.PathLike) -> None:
+        """Write the policy's ``predict(deterministic=True)`` as an ONNX graph to ``path``: raw
+        observations in, actions clipped to the bounds out (Discrete: argmax actions and the
+        logits), normalizers and any recurrent state inside; run it without torch with
+        :class:`sb3_decil.deploy.OnnxPolicy`. Needs the ``[export]`` extra (onnx); one atomic
+        write. :class:`ExportError` when the policy does not trace."""
+        export.export_onnx(self, path)
+
+    def _export_layout(self) -> GraphLayout:
+        """The recurrent state and noise input of the exported graph (default: neither)."""
+        return GraphLayout()
+
+    def _export_step(
+        self,
+        observation: torch.Tensor,
+        state: tuple[torch.Tensor, ...],
+        episode_start: torch.Tensor | None,
+        noise: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """The exported graph's computation (traced, so no Python branch on values): raw
+        observations (B, obs_dim), the state arrays of :meth:`_export_layout` ((B, ...) each,
+        as ``predict``'s state holds them), ``episode_start`` (B,) bool (None without state)
+        and ``noise`` (B, k) or None -> (the action output as :meth:`_act` returns it, the new
+        state arrays)."""
+        return self._act(self.obs_normalizer(observation)), state
 
     # ------------------------------------------------------------------ persistence
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -767,7 +840,8 @@ def _tensor_layout(
 
 
 def _signature(cls: type[ImitationPolicy]) -> inspect.Signature:
-    """``(observation_space, action_space, *, <hyperparameters>, device="auto")`` for help()."""
+    """``(observation_space, action_space, *, <hyperparameters>, device="auto",
+    optimizer_kwargs=None)`` for help()."""
     keyword = inspect.Parameter.KEYWORD_ONLY
     parameters = [
         inspect.Parameter("observation_space", inspect.Parameter.POSITIONAL_OR_KEYWORD),
@@ -777,6 +851,7 @@ def _signature(cls: type[ImitationPolicy]) -> inspect.Signature:
             for field in dataclasses.fields(cls.Hyperparameters)
         ),
         inspect.Parameter("device", keyword, default="auto"),
+        inspect.Parameter("optimizer_kwargs", keyword, default=None),
     ]
     return inspect.Signature(parameters)
 

@@ -30,8 +30,9 @@ from gymnasium import spaces
 from sb3_decil.data.batch import TransitionBatch, WindowedTransitionBatch, window_rows
 from sb3_decil.data.demos import Demos
 from sb3_decil.data.noise import SensorNoiseRange, noisy_windows
+from sb3_decil.deploy import GraphLayout, StateArray
 from sb3_decil.errors import HyperparameterError
-from sb3_decil.nn import SkipSumMLP
+from sb3_decil.nn import SkipSumMLP, column_mean_std
 from sb3_decil.policies.base import ImitationPolicy
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 
@@ -44,6 +45,9 @@ ROBUST_SETTINGS: dict[str, Any] = {"inference": "adaptive_filter"}
 """The settings :meth:`DeCIL.robust` adds to the defaults: the configuration of the robustness
 study that meets its goal at the most (task, level) pairs of the sensor block (docs: the sensor
 noise guide)."""
+ADAPTIVE_STATE = ("estimate", "previous", "before", "noise_var", "mismatch_var", "steps")
+"""The arrays of ``"adaptive_filter"``'s ``state``, named as in
+:meth:`DeCIL.adaptive_filter_step`'s memory (x_hat first, in raw units)."""
 NOISE_MEMORY = 50
 """Steps over which ``"adaptive_filter"`` averages its noise statistics (a running mean over
 an episode's first 50 updates, an exponential one with rate 1/50 after)."""
@@ -186,14 +190,14 @@ class DeCIL(ImitationPolicy):
 
     def _prepare(self, train_data: TransitionBatch) -> None:
         """Per-dim noise std: sigma times the std of each target dim in normalized units."""
-        spread = self._target(train_data).std(dim=0, unbiased=False)
+        spread = column_mean_std(self._target(train_data))[1].float()
         sigma = torch.full_like(spread, self.noise_std)
         if self.variant == "joint":
             sigma[: self.act_dim] = (
                 self.noise_std if self.action_noise_std is None else self.action_noise_std
             )
         self.target_noise_std.copy_(sigma * spread)
-        self.state_spread.copy_(train_data.obs.std(dim=0, unbiased=False))
+        self.state_spread.copy_(column_mean_std(train_data.obs)[1])
 
     def to_batch(self, demos: Demos) -> TransitionBatch:
         """The base class's batch; with ``unroll`` set, a :class:`WindowedTransitionBatch`
@@ -311,10 +315,17 @@ class DeCIL(ImitationPolicy):
         """The denoiser's raw ``out`` (..., act_dim + obs_dim) with ``residual``'s base added
         to its state block: x_t (``obs``), the corrupted next state (last obs_dim of
         ``corrupted``) or nothing; any leading dims."""
-        if self.residual == "none":
+        base = self._residual_base(obs, corrupted)
+        if base is None:
             return out
-        base = corrupted[..., -self.obs_dim :] if self.residual == "next_state" else obs
         return torch.cat([out[..., : self.act_dim], out[..., self.act_dim :] + base], dim=-1)
+
+    def _residual_base(self, obs: torch.Tensor, corrupted: torch.Tensor) -> torch.Tensor | None:
+        """What d's state block adds its correction to (:meth:`add_residual`), None for
+        ``residual="none"``."""
+        if self.residual == "none":
+            return None
+        return corrupted[..., -self.obs_dim :] if self.residual == "next_state" else obs
 
     def filter_step(self, estimate: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """One filter update in normalized units: previous estimate x_hat_{t-1} (B, obs_dim)
@@ -322,7 +333,10 @@ class DeCIL(ImitationPolicy):
         corrupted = obs
         if self.variant == "joint":
             corrupted = torch.cat([self.dynamics(estimate)[:, : self.act_dim], obs], dim=1)
-        return self._denoise(estimate, corrupted)[:, self.act_dim :]
+        # _denoise's state block alone (its action block and the cat are not needed here)
+        state = self.denoiser(torch.cat([estimate, corrupted], dim=-1))[:, self.act_dim :]
+        base = self._residual_base(estimate, corrupted)
+        return state if base is None else state + base
 
     def set_inference(self, inference: str) -> None:
         """Switch a policy's run-time mode (one of :data:`INFERENCE_MODES`); the same trained
@@ -348,17 +362,17 @@ class DeCIL(ImitationPolicy):
         """
         estimate, previous, before, noise_var, mismatch_var, steps = memory
         steps = steps + 1
-        denoised = self.filter_step(estimate, obs)
-        rate = torch.clamp(1.0 / steps, min=1.0 / NOISE_MEMORY)[:, None]
-        mismatch_var = mismatch_var + rate * ((denoised - obs) ** 2 - mismatch_var)
-        # the second difference needs o_{t-2}: its k-th sample comes at step k + 1
-        curvature_rate = torch.where(
-            steps >= 2, torch.clamp(1.0 / (steps - 1), min=1.0 / NOISE_MEMORY), 0.0
-        )[:, None]
-        curvature = obs - 2 * previous + before
-        noise_var = noise_var + curvature_rate * (curvature**2 / 6 - noise_var)
+        innovation = self.filter_step(estimate, obs) - obs
+        # each running mean's rate, 1 / its sample count clamped to [1 / NOISE_MEMORY, 1], or 0
+        # before its first sample: the mismatch has `steps` samples, the second difference
+        # (it needs o_{t-2}) one fewer
+        counts = torch.stack([steps, steps - 1], dim=1)
+        rates = counts.clamp(max=1.0) / counts.clamp(min=1.0, max=NOISE_MEMORY)
+        mismatch_var = mismatch_var + rates[:, :1] * (innovation.square() - mismatch_var)
+        curvature = torch.add(obs, previous, alpha=-2).add_(before)  # o_t - 2 o_{t-1} + o_{t-2}
+        noise_var = noise_var + rates[:, 1:] * (curvature.square() / 6 - noise_var)
         gain = torch.clamp(noise_var / mismatch_var.clamp(min=1e-12), max=1.0)
-        estimate = obs + gain * (denoised - obs)
+        estimate = obs + gain * innovation
         return estimate, obs, previous, noise_var, mismatch_var, steps
 
     def fresh_memory(self, obs: torch.Tensor, mode: str) -> tuple[torch.Tensor, ...]:
@@ -379,6 +393,17 @@ class DeCIL(ImitationPolicy):
             return self.adaptive_filter_step(memory, obs)
         return (self.filter_step(memory[0], obs),)
 
+    def _state_layout(self) -> tuple[StateArray, ...]:
+        """The arrays of the filter modes' ``state`` (none for ``"one_step"``)."""
+        if self.inference == "one_step":
+            return ()
+        if self.inference == "filter":
+            return (StateArray("estimate", (self.obs_dim,)),)
+        return (
+            *(StateArray(name, (self.obs_dim,)) for name in ADAPTIVE_STATE[:-1]),
+            StateArray(ADAPTIVE_STATE[-1], ()),
+        )
+
     def _predict_with_state(
         self,
         observation: torch.Tensor,
@@ -391,20 +416,46 @@ class DeCIL(ImitationPolicy):
         :meth:`adaptive_filter_step`'s memory (normalized units, steps (n_envs,))."""
         if self.inference == "one_step":
             return self._predict(observation, deterministic), state
+        shapes = tuple(array.shape for array in self._state_layout())
+        previous, starts = self._recurrent_inputs(state, episode_start, len(observation), shapes)
+        output, memory = self._filter_update(observation, previous, starts)
+        actions = self.actions_from_output(output, deterministic)
+        on_cpu = observation.device.type == "cpu"
+        return actions, tuple((array if on_cpu else array.cpu()).numpy() for array in memory)
+
+    def _filter_update(
+        self,
+        observation: torch.Tensor,
+        previous: tuple[torch.Tensor, ...] | None,
+        starts: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """One step of a filter mode: raw observations (B, obs_dim), the previous state as
+        tensors (None: every env starts) and ``starts`` (B,) bool (None: no env starts) -> (d's action output at the
+        new estimate, as :meth:`_act`'s; the new state, laid out as ``predict``'s)."""
         obs = self.obs_normalizer(observation)
-        fresh = self.fresh_memory(obs, self.inference)
-        shapes = tuple(tuple(tensor.shape[1:]) for tensor in fresh)
-        previous, starts = self._recurrent_inputs(state, episode_start, len(obs), shapes)
         if previous is None:
-            memory = fresh
+            memory = self.fresh_memory(obs, self.inference)
         else:
             previous = (self.obs_normalizer(previous[0]), *previous[1:])
-            updated = self.update_memory(previous, obs, self.inference)
-            memory = restart_memory(starts, fresh, updated)
+            memory = self.update_memory(previous, obs, self.inference)
+            if starts is not None:
+                memory = restart_memory(starts, self.fresh_memory(obs, self.inference), memory)
         estimate = memory[0]
-        actions = self.actions_from_output(self._act(estimate), deterministic)
-        arrays = (self.obs_normalizer.unnormalize(estimate), *memory[1:])
-        return actions, tuple(array.cpu().numpy() for array in arrays)
+        return self._act(estimate), (self.obs_normalizer.unnormalize(estimate), *memory[1:])
+
+    def _export_layout(self) -> GraphLayout:
+        return GraphLayout(state=self._state_layout())
+
+    def _export_step(
+        self,
+        observation: torch.Tensor,
+        state: tuple[torch.Tensor, ...],
+        episode_start: torch.Tensor | None,
+        noise: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        if self.inference == "one_step":
+            return super()._export_step(observation, state, episode_start, noise)
+        return self._filter_update(observation, state, episode_start)
 
     def denoise(
         self,
