@@ -2,8 +2,9 @@
 then renamed over the target, so a crash mid-write leaves the previous file intact.
 
 Policy checkpoints (``policy.save``) and demos (``Demos.save``) are written through
-:func:`atomic_write`; :func:`as_path` checks a path argument and :func:`starts_like_safetensors`
-tells a checkpoint file from others without reading it whole.
+:func:`atomic_write`, and read through :func:`open_regular_file`, which refuses FIFOs, devices
+and sockets before opening them; :func:`as_path` checks a path argument and
+:func:`starts_like_safetensors` tells a checkpoint file from others by its first bytes.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import glob
 import os
 import secrets
+import stat
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -60,18 +62,82 @@ def as_path(path: Any, what: str = "path") -> Path:
     return Path(path)
 
 
+def file_kind(mode: int) -> str:
+    """What a ``st_mode`` describes, for messages: "a folder", "a FIFO", "a device"..."""
+    kinds = (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    )
+    return next((name for test, name in kinds if test(mode)), "not a regular file")
+
+
+def _reason(error: OSError) -> str:
+    return error.strerror or str(error) or type(error).__name__
+
+
+class UnreadableFileError(OSError):
+    """:func:`open_regular_file` cannot read a path; ``reason`` says why in a few words and
+    ``missing`` is True when nothing is there (callers word their own named error)."""
+
+    def __init__(self, path: Path, reason: str, missing: bool = False) -> None:
+        super().__init__(f"cannot read {path}: {reason}")
+        self.reason, self.missing = reason, missing
+
+
+def open_regular_file(path: str | os.PathLike) -> IO[bytes]:
+    """``path`` opened for binary reading (unbuffered), after checking that it is a regular
+    file (symlinks followed): a missing file, a folder, a FIFO, a device or a socket raises
+    :class:`UnreadableFileError` before anything is opened (a FIFO would block, a device
+    stream without end), as does any OS failure (a name too long, no permission). The file is
+    checked again once open, so a swap between the check and the open is refused too."""
+    path = as_path(path)
+    try:
+        before = os.stat(path)
+    except FileNotFoundError:
+        raise UnreadableFileError(path, "no such file", missing=True) from None
+    except OSError as error:
+        raise UnreadableFileError(path, _reason(error)) from None
+    if not stat.S_ISREG(before.st_mode):
+        raise UnreadableFileError(path, f"it is {file_kind(before.st_mode)}, not a regular file")
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    try:
+        descriptor = os.open(path, flags | getattr(os, "O_BINARY", 0))
+    except OSError as error:
+        raise UnreadableFileError(path, _reason(error)) from None
+    opened = os.fstat(descriptor)
+    if not stat.S_ISREG(opened.st_mode) or (opened.st_dev, opened.st_ino) != (
+        before.st_dev,
+        before.st_ino,
+    ):
+        os.close(descriptor)
+        raise UnreadableFileError(path, "it was replaced while being opened")
+    return os.fdopen(descriptor, "rb", buffering=0)
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> None:
     """Call ``write(handle)`` on a temp file in the target folder, fsync, then rename it.
 
     A missing parent folder is created. A symlink is written through (its target is replaced,
-    the link stays). Temp files left by killed earlier saves of the same target are removed.
-    OS failures raise :class:`SaveError` naming ``path``; the previous file is then intact.
+    the link stays). A target that exists but is not a regular file (a folder, a FIFO, a
+    device such as ``/dev/null``, a socket) is never replaced: :class:`SaveError`. Temp files
+    left by killed earlier saves of the same target are removed. OS failures raise
+    :class:`SaveError` naming ``path``; the previous file is then intact.
     """
     path = as_path(path)
-    if path.is_symlink():
-        path = Path(os.path.realpath(path))
-    if path.is_dir():
-        raise SaveError(f"cannot save to {path}: it is a folder")
+    try:
+        path = Path(os.path.realpath(path)) if path.is_symlink() else path
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        mode = None
+    except OSError as error:
+        raise SaveError(f"cannot save to {path}: {_reason(error)}") from error
+    if mode is not None and not stat.S_ISREG(mode):
+        raise SaveError(
+            f"cannot save to {path}: it is {file_kind(mode)}, which a save never replaces"
+        )
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_temp_files(path)
@@ -96,12 +162,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> 
         raise
 
 
-def starts_like_safetensors(path: str | os.PathLike) -> bool:
-    """Whether the file at ``path`` begins as a safetensors file (what policies' ``save``
-    writes): an 8-byte little-endian header length, then the header's JSON object."""
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(9)
-    except OSError:
-        return False
-    return len(head) == 9 and head[8:] == b"{" and int.from_bytes(head[:8], "little") > 1
+def starts_like_safetensors(head: bytes) -> bool:
+    """Whether a file's first 9 bytes ``head`` begin a safetensors file (what policies'
+    ``save`` writes): an 8-byte little-endian header length, then the header's JSON object."""
+    return len(head) >= 9 and head[8:9] == b"{" and int.from_bytes(head[:8], "little") > 1

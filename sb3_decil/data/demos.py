@@ -3,17 +3,27 @@
 from __future__ import annotations
 
 import contextlib
+import lzma
+import math
 import os
 import zipfile
+import zlib
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from pathlib import Path
+from typing import IO, Any
 
 import numpy as np
 from gymnasium import spaces
 
 from sb3_decil.data.rollout import ExpertLike, check_single_env, rollout_episode, seed_expert
-from sb3_decil.errors import DemosError, SpaceMismatchError, env_id_problem, is_int
-from sb3_decil.files import atomic_write, starts_like_safetensors
+from sb3_decil.errors import DemosError, SpaceMismatchError, env_id_problem, is_int, short_repr
+from sb3_decil.files import (
+    UnreadableFileError,
+    as_path,
+    atomic_write,
+    open_regular_file,
+    starts_like_safetensors,
+)
 
 _ARRAY_FIELDS = (
     "observations",
@@ -53,18 +63,15 @@ def _as_array(name: str, value: Any) -> np.ndarray:
 
 
 def _is_real(array: np.ndarray) -> bool:
-    return bool(
-        np.issubdtype(array.dtype, np.floating)
-        or np.issubdtype(array.dtype, np.integer)
-        or array.dtype == bool
-    )
+    """Bools, integers or floats (not timedelta or datetime, which NumPy counts as integers)."""
+    return array.dtype.kind in "biuf"
 
 
 def _as_float_matrix(name: str, value: Any) -> np.ndarray:
     """Return ``value`` as a finite float32 array of shape (N, dim >= 1) or raise
     :class:`DemosError`."""
     array = _as_array(name, value)
-    if not (np.issubdtype(array.dtype, np.floating) or np.issubdtype(array.dtype, np.integer)):
+    if array.dtype.kind not in "iuf":
         raise DemosError(f"{name} must be a numeric array, got dtype {array.dtype}")
     if array.ndim == 1:
         array = array[:, None]
@@ -85,7 +92,9 @@ def _as_actions(name: str, value: Any) -> np.ndarray:
     """Actions as (N,) int64 when given as a 1-D array of integers (the actions of a Discrete
     space), else as :func:`_as_float_matrix` makes them (continuous actions, (N, act_dim))."""
     array = _as_array(name, value)
-    if array.ndim == 1 and np.issubdtype(array.dtype, np.integer):
+    if array.ndim == 1 and array.dtype.kind in "iu":
+        if array.size and array.max() > np.iinfo(np.int64).max:  # uint64: would wrap around
+            raise DemosError(f"{name} must be at most 2**63 - 1, got {array.max()}")
         return array.astype(np.int64)
     return _as_float_matrix(name, array)
 
@@ -115,6 +124,8 @@ def _as_vector(name: str, value: Any, kind: str) -> np.ndarray:
         raise DemosError(f"{name} must hold integers, got non-integer values")
     if array.size and array.min() < 0:
         raise DemosError(f"{name} must be >= 0")
+    if array.size and array.max() > np.iinfo(np.int64).max:  # beyond int64: wraps around
+        raise DemosError(f"{name} must be at most 2**63 - 1, got {array.max()}")
     return array.astype(np.int64)
 
 
@@ -655,35 +666,65 @@ class Demos:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Demos:
-        """Read a file written by :meth:`save`; no pickle is executed, and an array whose
-        declared size exceeds what the file holds is refused before anything is allocated.
-        Files without an ``env_id`` (written before it was recorded) load with None; one in
-        ``module:Id`` form, or not a string, is a DemosError."""
-        if os.path.isfile(path) and not zipfile.is_zipfile(path):
-            checkpoint = starts_like_safetensors(path)
-            raise DemosError(
-                f"could not read demos from {path}: not an .npz archive, or a truncated one"
-                + (
-                    "; it looks like a policy checkpoint (read those with load_policy)"
-                    if checkpoint
-                    else ""
-                )
-            )
+        """Read a file written by :meth:`save` (or ``np.savez_compressed``); no pickle is
+        executed. The file is opened once, and only a regular file is opened (a FIFO, device
+        or socket is refused first); before any array is allocated, every member's ``.npy``
+        header is checked and the declared arrays must fit what the archive holds, within
+        :data:`MAX_EXPANSION` (:func:`_check_members`). Files without an ``env_id`` (written
+        before it was recorded) load with None; one in ``module:Id`` form, or not a string, is a
+        DemosError, as is every other defect."""
+        path = as_path(path)
         try:
-            _check_declared_sizes(path)
-            data = np.load(path, allow_pickle=False)
-            with data:
-                missing = [n for n in _ARRAY_FIELDS[:4] if n not in data.files]
-                if missing:
-                    raise DemosError(f"{path} is not an sb3_decil demos file: missing {missing}")
-                return cls(
-                    **{n: data[n] for n in _ARRAY_FIELDS if n in data.files},
-                    env_id=_stored_env_id(data, path),
+            handle = open_regular_file(path)
+        except UnreadableFileError as error:
+            raise _unreadable(path, error.reason) from None
+        with handle:
+            head = handle.read(9)
+            handle.seek(0)
+            if not head.startswith(b"PK"):
+                raise _unreadable(
+                    path,
+                    "not an .npz archive, or a truncated one"
+                    + (
+                        "; it looks like a policy checkpoint (read those with load_policy)"
+                        if starts_like_safetensors(head)
+                        else ""
+                    )
                 )
-        except (OSError, ValueError, EOFError, MemoryError, zipfile.BadZipFile) as error:
-            if isinstance(error, DemosError):
+            try:
+                _check_members(handle, path)
+                handle.seek(0)
+                with np.load(handle, allow_pickle=False) as data:
+                    missing = [n for n in _ARRAY_FIELDS[:4] if n not in data.files]
+                    if missing:
+                        raise DemosError(
+                            f"{path} is not an sb3_decil demos file: missing {missing}"
+                        )
+                    return cls(
+                        **{n: data[n] for n in _ARRAY_FIELDS if n in data.files},
+                        env_id=_stored_env_id(data, path),
+                    )
+            except DemosError:
                 raise
-            raise DemosError(f"could not read demos from {path}: {str(error)[:200]}") from error
+            except READ_ERRORS as error:
+                text = short_repr(str(error) or type(error).__name__, 200)
+                raise _unreadable(path, text) from error
+
+
+READ_ERRORS = (
+    OSError,
+    ValueError,
+    TypeError,
+    EOFError,
+    MemoryError,
+    zipfile.BadZipFile,
+    zlib.error,
+    lzma.LZMAError,
+    NotImplementedError,
+    RuntimeError,
+)
+"""What reading a damaged archive may raise (corrupt deflate streams, bad CRCs, lying
+headers): each becomes a DemosError."""
 
 
 def _stored_env_id(data: Any, path: Any) -> str | None:
@@ -702,31 +743,79 @@ def _stored_env_id(data: Any, path: Any) -> str | None:
     return env_id
 
 
-MAX_EXPANSION = 1000
-"""An archive member may decompress to at most this many times its stored size (+1 MB)."""
+MAX_EXPANSION = 20
+"""The arrays of a demos archive may declare at most this many times the file's size, plus
+:data:`EXPANSION_MARGIN` (``Demos.save`` stores them uncompressed: 1 time; deflated float
+data rarely shrinks 3 times), so loading costs memory in proportion to the file."""
+EXPANSION_MARGIN = 64 * 2**20
+MAX_MEMBERS = 64
+"""Most members a demos archive may hold (``save`` writes at most 8)."""
+COMPRESSIONS = {zipfile.ZIP_STORED: "stored", zipfile.ZIP_DEFLATED: "deflated"}
+"""The member compressions read: what ``np.savez`` and ``np.savez_compressed`` write."""
+MEMBER_DTYPE_KINDS = "biufU"
+"""The ``.npy`` dtypes read: bools, integers, floats and (for ``env_id``) strings."""
 
 
-def _check_declared_sizes(path: str | os.PathLike) -> None:
-    """Raise :class:`DemosError` when an ``.npy`` member of the archive at ``path`` declares
-    more bytes than the member holds (a lying header, or a zip bomb)."""
-    with zipfile.ZipFile(path) as archive:
-        for member in archive.infolist():
-            if member.file_size > MAX_EXPANSION * member.compress_size + 2**20:
-                raise DemosError(f"{path}: member {member.filename!r} expands too much")
-            with archive.open(member) as handle:
-                version = np.lib.format.read_magic(handle)
-                read_header = (
-                    np.lib.format.read_array_header_1_0
-                    if version == (1, 0)
-                    else np.lib.format.read_array_header_2_0
+def _unreadable(path: Path, reason: str) -> DemosError:
+    return DemosError(f"could not read demos from {path}: {reason}")
+
+
+def _check_members(handle: IO[bytes], path: Path) -> None:
+    """DemosError, before any array is allocated, unless every member of the archive is a
+    stored or deflated, unencrypted ``.npy`` whose header declares a plain dtype and a shape
+    of non-negative ints, each array no larger than its member and all together within
+    :data:`MAX_EXPANSION` of the file's size (a lying header, or a zip bomb)."""
+    file_size = os.fstat(handle.fileno()).st_size
+    with zipfile.ZipFile(handle) as archive:
+        members = archive.infolist()
+        if len(members) > MAX_MEMBERS:
+            raise _unreadable(path, f"it holds {len(members)} members (at most {MAX_MEMBERS})")
+        declared_total = 0
+        for member in members:
+            name = short_repr(member.filename)
+            if member.flag_bits & 0x1:
+                raise _unreadable(path, f"member {name} is encrypted")
+            if member.compress_type not in COMPRESSIONS:
+                raise _unreadable(
+                    path,
+                    f"member {name} uses zip compression method {member.compress_type}; "
+                    "demos archives are stored or deflated (np.savez, np.savez_compressed)"
                 )
-                shape, _, dtype = read_header(handle)
-            declared = int(np.prod(shape, dtype=object)) * dtype.itemsize
+            declared_total += member.file_size
+            if declared_total > MAX_EXPANSION * file_size + EXPANSION_MARGIN:
+                raise _unreadable(
+                    path,
+                    f"its members expand to more than {MAX_EXPANSION} times the "
+                    f"file's {file_size} bytes"
+                )
+            with archive.open(member) as stream:
+                shape, dtype = _npy_header(stream, path, name)
+            declared = math.prod(shape) * dtype.itemsize
             if declared > member.file_size:
-                raise DemosError(
-                    f"{path}: {member.filename!r} declares shape {shape} ({declared} bytes) but "
-                    f"holds {member.file_size} bytes"
+                raise _unreadable(
+                    path,
+                    f"{name} declares shape {shape} ({declared} bytes) but holds "
+                    f"{member.file_size} bytes"
                 )
+
+
+def _npy_header(stream: IO[bytes], path: Path, name: str) -> tuple[tuple[int, ...], np.dtype]:
+    """(shape, dtype) of the ``.npy`` header at the start of ``stream``; DemosError for a
+    version, dtype or shape a demos file never holds."""
+    version = np.lib.format.read_magic(stream)
+    if version not in ((1, 0), (2, 0), (3, 0)):
+        raise _unreadable(path, f"{name} is .npy format version {version}")
+    read_header = (
+        np.lib.format.read_array_header_1_0
+        if version == (1, 0)
+        else np.lib.format.read_array_header_2_0
+    )
+    shape, _, dtype = read_header(stream)
+    if not all(type(n) is int and n >= 0 for n in shape) or len(shape) > 8:
+        raise _unreadable(path, f"{name} declares the shape {short_repr(shape)}")
+    if dtype.kind not in MEMBER_DTYPE_KINDS or dtype.fields is not None or dtype.subdtype:
+        raise _unreadable(path, f"{name} holds dtype {dtype}, not numbers or a string")
+    return shape, dtype
 
 
 def _executed_flags(infos: Any, actions: Any) -> np.ndarray | None:

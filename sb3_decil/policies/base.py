@@ -657,69 +657,8 @@ class ImitationPolicy(BasePolicy):
                 + (f": pass gym.make({env!r})" if isinstance(env, str) else "")
             )
         device = resolve_device(device)
-        header, layout = checkpoint.read_header(path)
-        class_name = header.get("class")
-        try:
-            policy_cls = policy_class(class_name) if isinstance(class_name, str) else None
-        except KeyError:
-            policy_cls = None
-        if policy_cls is None:
-            raise CheckpointError(
-                f"{path} holds an unknown policy class {short_repr(class_name)}"
-            )
-        if not issubclass(policy_cls, cls):
-            raise CheckpointError(
-                f"{path} holds a {policy_cls.__name__} policy, not a {cls.__name__}; use "
-                "sb3_decil.load_policy to load any policy"
-            )
-
-        def invalid(what: str, error: Exception) -> CheckpointError:
-            return CheckpointError(
-                f"{path} does not describe a valid {policy_cls.__name__} ({what}): "
-                f"{short_repr(str(error), 300)}"
-            )
-
-        env_id = header.get("env_id")
-        if env_id is not None and env_id_problem(env_id) is not None:
-            # gymnasium.make("module:Id") imports the module: an id read from a file never may
-            raise invalid(
-                "env id", ValueError(f"not a registered env id (no ':'): {short_repr(env_id)}")
-            )
-        kwargs = header.get("kwargs")
-        if not isinstance(kwargs, dict):
-            raise invalid("hyperparameters", TypeError("no hyperparameter object (kwargs)"))
-        try:
-            hyperparameters = policy_cls.Hyperparameters.from_dict(kwargs)
-        except HyperparameterError as error:
-            raise invalid("hyperparameters", error) from error
-        try:
-            observation_space = space_from_json(header.get("observation_space"))
-            action_space = space_from_json(header.get("action_space"))
-        except CheckpointError as error:
-            raise invalid("spaces", error) from error
-        settings = hyperparameters.to_dict()
-        try:
-            expected = _tensor_layout(policy_cls, observation_space, action_space, settings)
-        except (SpaceMismatchError, HyperparameterError) as error:
-            raise invalid("contents", error) from error
-        if expected != layout:
-            differing = sorted(set(expected) ^ set(layout)) or sorted(
-                name for name in expected if expected[name] != layout[name]
-            )
-            raise invalid(
-                "contents",
-                ValueError(f"tensors differ from what the hyperparameters imply: {differing[:5]}"),
-            )
-        # the settings, spaces and tensor layout are checked: what fails from here on is a bug
-        policy = policy_cls(observation_space, action_space, device=device, **settings)
-        tensors = checkpoint.read_tensors(
-            path, header, device=device, may_be_infinite=policy.entries_allowed_infinite()
-        )
-        policy.load_state_dict(tensors, strict=True)
-        for normalizer in (policy.obs_normalizer, policy.action_normalizer):
-            if bool(normalizer.fitted) and not bool((normalizer.scale > 0).all()):
-                raise invalid("contents", ValueError("a normalizer scale is <= 0"))
-        policy.env_id = env_id
+        with checkpoint.CheckpointFile(path) as file:
+            policy = _policy_from_file(cls, file, device)
         if env is not None:
             warn_if_vec_normalize(env)
             check_spaces_match(
@@ -729,6 +668,78 @@ class ImitationPolicy(BasePolicy):
                 env.action_space,
             )
         return policy
+
+
+def _policy_from_file(
+    cls: type[PolicyT], file: checkpoint.CheckpointFile, device: torch.device
+) -> PolicyT:
+    """The policy an opened checkpoint describes: its class, settings, spaces and tensor
+    layout checked before any network is built, its tensors then read into the new
+    policy's own (no second copy in memory). CheckpointError for anything that does not fit."""
+    path, header, layout = file.path, file.header, file.layout
+    class_name = header.get("class")
+    try:
+        policy_cls = policy_class(class_name) if isinstance(class_name, str) else None
+    except KeyError:
+        policy_cls = None
+    if policy_cls is None:
+        raise CheckpointError(
+            f"{path} holds an unknown policy class {short_repr(class_name)}"
+        )
+    if not issubclass(policy_cls, cls):
+        raise CheckpointError(
+            f"{path} holds a {policy_cls.__name__} policy, not a {cls.__name__}; use "
+            "sb3_decil.load_policy to load any policy"
+        )
+
+    def invalid(what: str, error: Exception) -> CheckpointError:
+        return CheckpointError(
+            f"{path} does not describe a valid {policy_cls.__name__} ({what}): "
+            f"{short_repr(str(error), 300)}"
+        )
+
+    env_id = header.get("env_id")
+    if env_id is not None and env_id_problem(env_id) is not None:
+        # gymnasium.make("module:Id") imports the module: an id read from a file never may
+        raise invalid(
+            "env id", ValueError(f"not a registered env id (no ':'): {short_repr(env_id)}")
+        )
+    kwargs = header.get("kwargs")
+    if not isinstance(kwargs, dict):
+        raise invalid("hyperparameters", TypeError("no hyperparameter object (kwargs)"))
+    try:
+        hyperparameters = policy_cls.Hyperparameters.from_dict(kwargs)
+    except HyperparameterError as error:
+        raise invalid("hyperparameters", error) from error
+    try:
+        observation_space = space_from_json(header.get("observation_space"))
+        action_space = space_from_json(header.get("action_space"))
+    except CheckpointError as error:
+        raise invalid("spaces", error) from error
+    settings = hyperparameters.to_dict()
+    try:
+        expected = _tensor_layout(policy_cls, observation_space, action_space, settings)
+    except (SpaceMismatchError, HyperparameterError) as error:
+        raise invalid("contents", error) from error
+    if expected != layout:
+        differing = sorted(set(expected) ^ set(layout)) or sorted(
+            name for name in expected if expected[name] != layout[name]
+        )
+        raise invalid(
+            "contents",
+            ValueError(f"tensors differ from what the hyperparameters imply: {differing[:5]}"),
+        )
+    # the settings, spaces and tensor layout are checked (the layout tiles the file, so the
+    # policy needs no more memory than the file's size): what fails from here on is a bug
+    policy = policy_cls(observation_space, action_space, device=device, **settings)
+    state = policy.state_dict()  # the policy's own tensors, filled from the file in place
+    file.read_into(state, policy.entries_allowed_infinite())
+    policy.load_state_dict(state, strict=True)  # runs the load hooks (normalizers' flags)
+    for normalizer in (policy.obs_normalizer, policy.action_normalizer):
+        if bool(normalizer.fitted) and not bool((normalizer.scale > 0).all()):
+            raise invalid("contents", ValueError("a normalizer scale is <= 0"))
+    policy.env_id = env_id
+    return policy
 
 
 def _tensor_layout(
