@@ -32,6 +32,7 @@ from sb3_decil.policies import BC, DeCIL, ImitationPolicy, load_policy, policy_c
 from sb3_decil.policies.base import builtin_policy_names
 from sb3_decil.policies.decil import INFERENCE_MODES
 from sb3_decil.spaces import check_spaces_match
+from sb3_decil.training import interrupts_propagate
 
 METAWORLD_PREFIX = METAWORLD_ALIAS_PREFIX
 """Short spelling of the MetaWorld ids: ``metaworld/<task>`` is ``sb3_decil/MetaWorld-<task>``
@@ -570,12 +571,15 @@ def _one_line(error: BaseException, limit: int = 400) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; bad input prints one line and returns 2, a failure at run time returns 1
-    (``--debug`` shows the traceback instead)."""
+    (``--debug`` shows the traceback instead), and Ctrl-C stops the command at once and returns
+    130: an interrupted ``train`` or ``collect`` writes nothing (a file already at its output
+    path is kept), and the files a command wrote before stay (``demo``'s ``demos.npz``)."""
     args = build_parser().parse_args(argv)
     try:
-        args.func(args)
+        with interrupts_propagate():  # one Ctrl-C stops every loop, DART's rounds included
+            args.func(args)
     except KeyboardInterrupt:
-        print("sb3-decil: interrupted", file=sys.stderr)
+        print("sb3-decil: interrupted (nothing was saved)", file=sys.stderr)
         return 130
     except Exception as error:  # noqa: BLE001 - the CLI's one place that reports every error
         if args.debug:

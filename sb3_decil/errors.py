@@ -16,8 +16,12 @@ def is_int(value: Any) -> bool:
 
 def short_repr(value: Any, limit: int = 80) -> str:
     """``repr(value)`` cut to ``limit`` characters (``...`` marks a cut), so an error message
-    quoting a value read from a file stays one short line."""
-    text = repr(value)
+    quoting a value read from a file stays one short line; an int too long for ``repr`` (over
+    4300 digits) is described by its size."""
+    try:
+        text = repr(value)
+    except ValueError:  # int-to-string conversion limit
+        return f"<an int of about {int(value.bit_length() * 0.30103)} digits>"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -65,7 +69,8 @@ class SaveError(OSError):
 
 
 class TrainingDivergedError(RuntimeError):
-    """Training produced a non-finite loss; the policy keeps the weights of the last finite epoch."""
+    """Training produced a non-finite loss; the policy keeps the weights of the last epoch whose
+    loss was finite (at the weights it ended with, too)."""
 
 
 class UsageError(ValueError):

@@ -10,6 +10,7 @@ handling live here once.
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import inspect
 import math
 import warnings
@@ -21,7 +22,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from sb3_decil.data.batch import TransitionBatch
-from sb3_decil.errors import TrainingDivergedError, is_int
+from sb3_decil.errors import HyperparameterError, TrainingDivergedError, is_int, short_repr
 
 LossFunction = Callable[
     [TransitionBatch, torch.Generator], tuple[torch.Tensor, dict[str, torch.Tensor]]
@@ -100,6 +101,39 @@ def as_hooks(callback: EpochCallback | TrainingHooks | None) -> TrainingHooks | 
     )
 
 
+_INTERRUPTS_PROPAGATE = contextvars.ContextVar("sb3_decil_interrupts_propagate", default=False)
+"""Whether a Ctrl-C in a training loop must reach the caller (set by the blocks below)."""
+
+
+@contextlib.contextmanager
+def interrupts_propagate() -> Iterator[None]:
+    """Inside the block no training loop keeps Ctrl-C to itself: the ``KeyboardInterrupt``
+    stops everything and reaches the caller (what the CLI runs its commands in)."""
+    token = _INTERRUPTS_PROPAGATE.set(True)
+    try:
+        yield
+    finally:
+        _INTERRUPTS_PROPAGATE.reset(token)
+
+
+@contextlib.contextmanager
+def stop_on_interrupt(describe: Callable[[], str], stacklevel: int = 4) -> Iterator[None]:
+    """A block of training that one Ctrl-C stops as a whole (e.g. DART's iterations): the
+    loops inside let the interrupt through; here it becomes the warning ``describe()`` and the
+    block ends, keeping what was trained so far, unless an enclosing block lets interrupts
+    propagate (:func:`interrupts_propagate`, or an outer ``stop_on_interrupt``)."""
+    outer = _INTERRUPTS_PROPAGATE.get()
+    token = _INTERRUPTS_PROPAGATE.set(True)
+    try:
+        yield
+    except KeyboardInterrupt:
+        if outer:
+            raise
+        warnings.warn(describe(), stacklevel=stacklevel)
+    finally:
+        _INTERRUPTS_PROPAGATE.reset(token)
+
+
 DEFAULT_GRADIENT_STEPS = 6000
 """Default budget: the paper's 1500 epochs x 4 batches of 1024 on 8 MetaWorld demos."""
 
@@ -107,17 +141,25 @@ MAX_VALIDATIONS = 100
 """Validation runs on about this many epochs spread over training (and always the last)."""
 
 
-def positive_int(name: str, value: Any) -> int:
-    """``value`` as an int >= 1 (numpy ints accepted) or ``ValueError`` naming it."""
-    if not is_int(value) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+MAX_BUDGET = 10**12
+"""Most epochs, or gradient steps, one training may be given."""
+
+
+def positive_int(name: str, value: Any, high: int | None = None) -> int:
+    """``value`` as an int >= 1 (numpy ints accepted), and <= ``high`` when given, or
+    :class:`HyperparameterError` (a ``ValueError``) naming it."""
+    if not is_int(value) or value < 1 or (high is not None and value > high):
+        bound = "" if high is None else f" and <= {high}"
+        raise HyperparameterError(
+            f"{name} must be an integer >= 1{bound}, got {short_repr(value)}"
+        )
     return int(value)
 
 
 def check_budget(n_epochs: Any, gradient_steps: Any, batch_size: Any = None) -> None:
     """``ValueError`` unless at most one of ``n_epochs`` and ``gradient_steps`` is given and it
-    is an integer >= 1, and ``batch_size`` (when given) is an integer >= 1 (callers check
-    before they change any state)."""
+    is an integer in [1, :data:`MAX_BUDGET`], and ``batch_size`` (when given) is an integer
+    >= 1 (callers check before they change any state)."""
     if n_epochs is not None and gradient_steps is not None:
         raise ValueError(
             f"give n_epochs or gradient_steps, not both (got {n_epochs} and {gradient_steps})"
@@ -129,25 +171,38 @@ def check_budget(n_epochs: Any, gradient_steps: Any, batch_size: Any = None) -> 
     )
     for name, value in budget:
         if value is not None:
-            positive_int(name, value)
+            positive_int(name, value, None if name == "batch_size" else MAX_BUDGET)
 
 
 class _LastFinite:
-    """The weights to fall back to if training diverges: a copy of ``model``'s state, refreshed
-    in place after each finite epoch (one ``copy_`` per tensor, no state-dict walk: on tiny
-    networks trained one step per epoch the walk and the clones cost ~10% of the training)."""
+    """The weights to fall back to if training diverges: copies of ``model``'s state at the end
+    of the last two epochs whose loss was finite, refreshed in place after each such epoch (one
+    ``copy_`` per tensor into the older copy, no state-dict walk: on tiny networks trained one
+    step per epoch the walk and the clones cost ~10% of the training). The newer copy was not
+    evaluated yet (the next epoch's first batch is), so :meth:`restore` takes it only where that
+    loss was finite, else the older one, whose next epoch's loss was finite throughout."""
 
     def __init__(self, model: nn.Module) -> None:
         self.live = model.state_dict()  # detached views of the parameters and buffers
-        self.saved = {name: tensor.clone() for name, tensor in self.live.items()}
+        self.latest = {name: tensor.clone() for name, tensor in self.live.items()}
+        self.previous = {name: tensor.clone() for name, tensor in self.live.items()}
+        self.epochs = (0, 0)
+        """The epochs whose end ``latest`` and ``previous`` hold (0: before training)."""
 
     @torch.no_grad()
-    def refresh(self) -> None:
+    def refresh(self, epoch: int) -> None:
+        self.previous, self.latest = self.latest, self.previous
         for name, tensor in self.live.items():
-            self.saved[name].copy_(tensor)
+            self.latest[name].copy_(tensor)
+        self.epochs = (epoch, self.epochs[0])
 
-    def restore(self, model: nn.Module) -> None:
-        model.load_state_dict(self.saved)
+    def restore(self, model: nn.Module, latest_gave_finite_loss: bool) -> int:
+        """Load the fallback weights into ``model``; returns the epoch they ended."""
+        if latest_gave_finite_loss:
+            model.load_state_dict(self.latest)
+            return self.epochs[0]
+        model.load_state_dict(self.previous)
+        return self.epochs[1]
 
 
 def default_epochs(
@@ -263,7 +318,8 @@ def train(
 
     Each entry has ``epoch``, ``steps`` and the mean training losses of that epoch; about
     :data:`MAX_VALIDATIONS` entries (and the last) also carry ``val_*`` losses on ``val_data``.
-    Ctrl-C stops training and keeps the weights trained so far.
+    Ctrl-C stops training and keeps the weights trained so far (inside
+    :func:`interrupts_propagate` or :func:`stop_on_interrupt` it then reaches that block).
     """
     n = len(train_data)
     if n < 1:
@@ -312,8 +368,11 @@ def train(
                     model.train(True)
                 sums: dict[str, torch.Tensor] = {}
                 epoch_steps = 0
+                first_loss = None  # the loss at the weights the epoch started from
                 for rows in _batches(n, batch_size, generator, device):
                     loss, parts = loss_fn(train_data[rows], generator)
+                    if first_loss is None:
+                        first_loss = loss.detach()
                     for optimizer in optimizers:
                         optimizer.zero_grad(set_to_none=True)
                     loss.backward()
@@ -334,12 +393,14 @@ def train(
                 entry: dict[str, Any] = {"epoch": epoch + 1, "steps": steps}
                 entry.update({key: _epoch_mean(value, epoch_steps) for key, value in sums.items()})
                 if not math.isfinite(entry.get("loss", 0.0)):
-                    last_finite.restore(model)
+                    started_finite = first_loss is not None and bool(first_loss.isfinite().all())
+                    kept = last_finite.restore(model, started_finite)
                     raise TrainingDivergedError(
                         f"the training loss became {entry['loss']} in epoch {epoch + 1}; the "
-                        f"model keeps the weights of epoch {epoch} (lower the learning rate?)"
+                        f"model keeps the weights of epoch {kept}, the last whose loss was "
+                        "finite (lower the learning rate?)"
                     )
-                last_finite.refresh()
+                last_finite.refresh(epoch + 1)
                 if val_data is not None and (
                     (epoch + 1) % val_interval == 0 or epoch + 1 == n_epochs or stop
                 ):
@@ -359,6 +420,8 @@ def train(
                     if stop:
                         break
     except KeyboardInterrupt:
+        if _INTERRUPTS_PROPAGATE.get():  # inside a block that one Ctrl-C stops as a whole
+            raise
         warnings.warn(
             f"training interrupted after {len(log)} of {n_epochs} epochs; the model keeps the "
             "weights trained so far",

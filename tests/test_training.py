@@ -155,8 +155,9 @@ def test_a_diverging_loss_stops_with_a_named_error_and_keeps_the_last_finite_wei
 
     optimizer = torch.optim.SGD(model.parameters(), lr=0.01)
     seen = []
+    # the loss at epoch 3's weights (epoch 4's first batch) is not finite: epoch 2's are kept
     with pytest.raises(
-        TrainingDivergedError, match="in epoch 4; the model keeps the weights of epoch 3"
+        TrainingDivergedError, match="in epoch 4; the model keeps the weights of epoch 2"
     ):
         train(
             model,
@@ -168,8 +169,36 @@ def test_a_diverging_loss_stops_with_a_named_error_and_keeps_the_last_finite_wei
             callback=lambda e: seen.append({k: v.clone() for k, v in model.state_dict().items()}),
         )
     assert torch.isfinite(model.weight).all()
-    assert torch.equal(model.weight, seen[-1]["weight"])  # the weights after epoch 3
+    assert torch.equal(model.weight, seen[-2]["weight"])  # the weights after epoch 2
     assert not model.training
+
+
+def test_after_a_divergence_the_kept_weights_are_ones_whose_loss_was_finite():
+    # epoch 4's first batch is finite at epoch 3's weights, its second one blows up: epoch 3's
+    # weights are kept; where the very first batch of an epoch blows up they are not
+    for blow_up_at, kept in ((8, 3), (7, 2)):  # two batches per epoch: step 7 opens epoch 4
+        model, _ = _regression()
+        calls = {"n": 0}
+
+        def loss_fn(batch, generator, model=model, calls=calls, blow_up_at=blow_up_at):
+            calls["n"] += 1
+            loss = ((model(batch.obs) - batch.act) ** 2).mean()
+            if calls["n"] >= blow_up_at:
+                loss = loss * float("nan")
+            return loss, {"loss": loss}
+
+        seen = []
+        with pytest.raises(TrainingDivergedError, match=f"keeps the weights of epoch {kept},"):
+            train(
+                model,
+                loss_fn,
+                [torch.optim.SGD(model.parameters(), lr=0.01)],
+                random_batch(n=64),
+                n_epochs=10,
+                batch_size=32,
+                callback=lambda e, model=model, seen=seen: seen.append(model.weight.detach().clone()),
+            )
+        assert torch.equal(model.weight, seen[kept - 1])
 
 
 def test_counts_must_be_integers():

@@ -43,13 +43,19 @@ from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.collect import derived_seed
 from sb3_decil.data.demos import Demos, as_demos
 from sb3_decil.data.rollout import ExpertLike, rollout_episode
-from sb3_decil.errors import HyperparameterError
+from sb3_decil.errors import HyperparameterError, short_repr
 from sb3_decil.evaluation import seeded_env_factory
 from sb3_decil.policies.base import ImitationPolicy, policy_class
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 from sb3_decil.spaces import check_spaces_match
 from sb3_decil.trainer import learn_many, resolve_seed
-from sb3_decil.training import EpochCallback, TrainingHooks, check_budget, positive_int
+from sb3_decil.training import (
+    EpochCallback,
+    TrainingHooks,
+    check_budget,
+    positive_int,
+    stop_on_interrupt,
+)
 
 ALGORITHMS_PACKAGE = "sb3_decil.algorithms"
 SHARED_NAMES = Hyperparameters.names()
@@ -81,7 +87,12 @@ class DARTHyperparameters(Hyperparameters):
 
     def __post_init__(self) -> None:
         if isinstance(self.learner_options, Mapping):  # stored as JSON, like a checkpoint's
-            options = json.dumps(dict(self.learner_options), sort_keys=True)
+            try:
+                options = json.dumps(dict(self.learner_options), sort_keys=True)
+            except (TypeError, ValueError, RecursionError) as error:  # a huge int included
+                raise HyperparameterError(
+                    f"learner_options must be JSON-able (numbers, strings, lists): {error}"
+                ) from None
             object.__setattr__(self, "learner_options", options)
         super().__post_init__()
 
@@ -101,8 +112,9 @@ class DARTHyperparameters(Hyperparameters):
             raise HyperparameterError(f"learner must be a supervised policy, got {self.learner!r}")
         try:
             options = json.loads(self.learner_options)
-        except json.JSONDecodeError as error:
-            raise HyperparameterError(f"learner_options is not JSON: {error}") from None
+        except (ValueError, RecursionError) as error:  # also: an int beyond the digit limit
+            text = short_repr(str(error) or "nested too deeply", 200)
+            raise HyperparameterError(f"learner_options is not JSON: {text}") from None
         if not isinstance(options, dict):
             raise HyperparameterError(
                 f"learner_options must be a JSON object, got {self.learner_options!r}"
@@ -455,6 +467,9 @@ class DART(ImitationPolicy):
                 (default: 6000 gradient steps, as ``learn_from_demos``).
             progress_bar: a bar over iterations.
 
+        One Ctrl-C stops the whole run (a warning): the policy keeps the learner of its last
+        finished iteration.
+
         Returns:
             The new entries of :attr:`history`: ``iteration``, ``noise_trace`` (tr Sigma used
             for the episodes), ``transitions`` (data size after aggregation),
@@ -585,26 +600,31 @@ def learn_many_from_expert(
             expert.seed(seed)
     rngs = [np.random.default_rng(derived_seed(seed, 2**31)) for seed in seeds]
     starts = [len(run.history) for run in runs]
-    for k in tqdm(range(n_iterations), desc="DART", unit="iter", disable=not progress_bar):
-        sigmas = [p.noise_covariance.cpu().numpy().astype(np.float64) for p in policies]
-        episodes = [
-            run.collect(
-                make_env,
-                expert,
-                sigma,
-                rng,
-                [
-                    derived_seed(seed, (start + k) * episodes_per_iteration + i)
-                    for i in range(episodes_per_iteration)
-                ],
-            )
-            for run, expert, sigma, rng, seed, start in zip(
-                runs, experts, sigmas, rngs, seeds, starts, strict=True
-            )
-        ]
-        logs = retrain_many(runs, [_labelled_demos(e) for e in episodes], budget, seeds)
-        for run, sigma, run_episodes, log, start in zip(
-            runs, sigmas, episodes, logs, starts, strict=True
-        ):
-            run.record(start + k, sigma, run_episodes, log)
+    interrupted = stop_on_interrupt(
+        lambda: f"DART interrupted after {len(runs[0].history) - starts[0]} of {n_iterations} "
+        "iterations; each run keeps the learner of its last finished iteration"
+    )
+    with interrupted:
+        for k in tqdm(range(n_iterations), desc="DART", unit="iter", disable=not progress_bar):
+            sigmas = [p.noise_covariance.cpu().numpy().astype(np.float64) for p in policies]
+            episodes = [
+                run.collect(
+                    make_env,
+                    expert,
+                    sigma,
+                    rng,
+                    [
+                        derived_seed(seed, (start + k) * episodes_per_iteration + i)
+                        for i in range(episodes_per_iteration)
+                    ],
+                )
+                for run, expert, sigma, rng, seed, start in zip(
+                    runs, experts, sigmas, rngs, seeds, starts, strict=True
+                )
+            ]
+            logs = retrain_many(runs, [_labelled_demos(e) for e in episodes], budget, seeds)
+            for run, sigma, run_episodes, log, start in zip(
+                runs, sigmas, episodes, logs, starts, strict=True
+            ):
+                run.record(start + k, sigma, run_episodes, log)
     return [run.history[start:] for run, start in zip(runs, starts, strict=True)]

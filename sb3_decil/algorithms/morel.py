@@ -26,7 +26,6 @@ import contextlib
 import dataclasses
 import math
 import random
-import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -53,11 +52,13 @@ from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 from sb3_decil.rewards import LEARNED, REWARD_FUNCTIONS, RewardFunction
 from sb3_decil.trainer import fit, resolve_seed
 from sb3_decil.training import (
+    MAX_BUDGET,
     EpochCallback,
     TrainingHooks,
     check_budget,
     default_epochs,
     positive_int,
+    stop_on_interrupt,
     train,
 )
 
@@ -115,7 +116,7 @@ class MOReLHyperparameters(Hyperparameters):
         rl_n_envs: parallel pessimistic-MDP copies PPO collects from.
         rl_n_steps: steps per env per PPO update.
         rl_target_kl: PPO's early stop of an update at this KL (None: off).
-        policy_net_arch: hidden layers of PPO's actor and critic MLPs.
+        policy_net_arch: hidden layers of PPO's actor and critic MLPs (at most 64 layers).
         log_std_init: initial log std of PPO's Gaussian (raw action units).
         bc_init: initialize PPO's actor mean by behaviour cloning on the demos.
         gamma: discount of the pessimistic MDP.
@@ -125,7 +126,7 @@ class MOReLHyperparameters(Hyperparameters):
     n_layers: int = hyperparameter(2, low=1, high=64)
     learning_rate: float = hyperparameter(1e-3, low=0.0, low_inclusive=False)
     weight_decay: float = hyperparameter(1e-3, low=0.0)
-    fit_steps: int = hyperparameter(300, low=1)
+    fit_steps: int = hyperparameter(300, low=1, high=MAX_BUDGET)
     n_models: int = hyperparameter(4, low=2, high=64)
     threshold_scale: float = hyperparameter(1.0, low=0.0, low_inclusive=False)
     halt_penalty: float = hyperparameter(20.0, low=0.0)
@@ -137,7 +138,9 @@ class MOReLHyperparameters(Hyperparameters):
     rl_n_envs: int = hyperparameter(8, low=1, high=1024)
     rl_n_steps: int = hyperparameter(256, low=2)
     rl_target_kl: float | None = hyperparameter(0.02, low=0.0, low_inclusive=False)
-    policy_net_arch: tuple[int, ...] = hyperparameter((64, 64), low=1, high=65_536)
+    policy_net_arch: tuple[int, ...] = hyperparameter(
+        (64, 64), low=1, high=65_536, max_length=64
+    )
     log_std_init: float = hyperparameter(-1.0, low=-20.0, high=2.0)
     bc_init: bool = hyperparameter(True)
     gamma: float = hyperparameter(0.99, low=0.0, high=1.0)
@@ -560,21 +563,26 @@ class MOReLRun:
         seed = resolve_seed(policy, seed)
         if n_epochs is None and gradient_steps is None:
             n_epochs = default_epochs(len(demos), batch_size, policy.fit_steps)
-        log = self.fit_models(
-            demos,
-            n_epochs=n_epochs,
-            batch_size=batch_size,
-            val_demos=val_demos,
-            seed=seed,
-            progress_bar=progress_bar,
-            callback=callback,
-            gradient_steps=gradient_steps,
-        )
-        self.set_threshold(demos)
-        if policy.bc_init:
-            self.behaviour_clone(demos, n_epochs, gradient_steps, batch_size, seed)
-        if policy.rl_steps > 0:
-            self.train_rl(demos, seed, reward_fn)
+        log: list[dict[str, float]] = []
+        with stop_on_interrupt(
+            lambda: "MOReL interrupted; the policy keeps what was trained so far and skips the "
+            "later steps (model fit, threshold, BC initialization, PPO)"
+        ):
+            log = self.fit_models(
+                demos,
+                n_epochs=n_epochs,
+                batch_size=batch_size,
+                val_demos=val_demos,
+                seed=seed,
+                progress_bar=progress_bar,
+                callback=callback,
+                gradient_steps=gradient_steps,
+            )
+            self.set_threshold(demos)
+            if policy.bc_init:
+                self.behaviour_clone(demos, n_epochs, gradient_steps, batch_size, seed)
+            if policy.rl_steps > 0:
+                self.train_rl(demos, seed, reward_fn)
         self.training_info["threshold"] = policy.usad_threshold
         return log
 
@@ -719,15 +727,15 @@ class MOReLRun:
             agent.policy.load_state_dict(policy.actor.state_dict())
             # SB3's default logger makes an empty /tmp/SB3-<time> folder on every learn()
             agent.set_logger(Logger(folder=None, output_formats=[]))
-            try:
-                agent.learn(total_timesteps=policy.rl_steps)
-            except KeyboardInterrupt:
-                warnings.warn(
-                    f"PPO interrupted after {agent.num_timesteps} of {policy.rl_steps} steps; "
-                    "the policy keeps the weights trained so far",
-                    stacklevel=4,
-                )
-        policy.actor.load_state_dict(agent.policy.state_dict())
+            with stop_on_interrupt(
+                lambda: f"PPO interrupted after {agent.num_timesteps} of {policy.rl_steps} "
+                "steps; the policy keeps the weights trained so far",
+                stacklevel=6,
+            ):
+                try:
+                    agent.learn(total_timesteps=policy.rl_steps)
+                finally:  # the last finished update's weights, also after a Ctrl-C
+                    policy.actor.load_state_dict(agent.policy.state_dict())
         policy.actor.set_training_mode(False)
         episodes = list(agent.ep_info_buffer)
         venv.close()

@@ -36,6 +36,8 @@ from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 
 DETERMINISTIC_NOISE_SEED = 0
 """Seed of the fixed initial noise used by ``predict(deterministic=True)``."""
+MAX_INFERENCE_STEPS = 1000
+"""Most DDIM steps per ``predict`` (one denoiser pass each; DDIM needs 10 to 100)."""
 
 
 def cosine_alpha_bar(n_steps: int, s: float = 0.008, max_beta: float = 0.999) -> torch.Tensor:
@@ -74,7 +76,7 @@ class DiffusionPolicyHyperparameters(Hyperparameters):
     """
 
     n_diffusion_steps: int = hyperparameter(100, low=2, high=100_000)
-    n_inference_steps: int = hyperparameter(10, low=1, high=100_000)
+    n_inference_steps: int = hyperparameter(10, low=1, high=MAX_INFERENCE_STEPS)
     diffuse_next_state: bool = hyperparameter(False)
     time_embedding_dim: int = hyperparameter(32, low=2, high=65_536)
     clip_margin: float | None = hyperparameter(0.1, low=0.0)

@@ -20,10 +20,15 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from sb3_decil.errors import HyperparameterError
+from sb3_decil.errors import HyperparameterError, short_repr
 from sb3_decil.nn import NORMALIZATIONS
 
 HyperparametersT = TypeVar("HyperparametersT", bound="Hyperparameters")
+
+MAX_SEQUENCE_LENGTH = 1_000_000
+"""Default bound on a sequence setting's length (a field may declare a tighter one)."""
+MAX_TEXT_LENGTH = 100_000
+"""Longest string setting (a name, or DART's options as JSON)."""
 
 
 def hyperparameter(
@@ -34,13 +39,15 @@ def hyperparameter(
     low_inclusive: bool = True,
     choices: Sequence[Any] | None = None,
     legacy: dict[Any, Any] | None = None,
+    max_length: int = MAX_SEQUENCE_LENGTH,
 ) -> Any:
     """A dataclass field with its validation rule: ``low <= value <= high`` (``low < value``
-    when not ``low_inclusive``) for numbers and their sequences, or membership in ``choices``.
+    when not ``low_inclusive``) for numbers and their sequences, or membership in ``choices``;
+    a sequence has at most ``max_length`` elements (checked before any element is).
     ``legacy`` maps values of an older declaration (e.g. ``{True: "next_state"}``) to current
     ones, so checkpoints that store them still load."""
     rule = {"low": low, "high": high, "low_inclusive": low_inclusive, "choices": choices}
-    rule["legacy"] = legacy or {}
+    rule["legacy"], rule["max_length"] = legacy or {}, max_length
     return dataclasses.field(default=default, metadata={"rule": rule})
 
 
@@ -76,31 +83,44 @@ def _coerce_scalar(name: str, value: Any, kinds: tuple[type, ...]) -> Any:
     if int in kinds and isinstance(value, numbers.Integral) and not isinstance(value, bool):
         return int(value)
     if float in kinds and isinstance(value, numbers.Real) and not isinstance(value, bool):
-        number = float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an int beyond float's range
+            number = math.inf
         if not math.isfinite(number):
-            raise HyperparameterError(f"{name} must be finite, got {value!r}")
+            raise HyperparameterError(f"{name} must be finite, got {short_repr(value)}")
         return number
     if str in kinds and isinstance(value, str):
+        if len(value) > MAX_TEXT_LENGTH:
+            raise HyperparameterError(
+                f"{name} must be at most {MAX_TEXT_LENGTH} characters, got {len(value)}"
+            )
         return value
     wanted = " or ".join("None" if k is type(None) else k.__name__ for k in kinds)
-    raise HyperparameterError(f"{name} must be {wanted}, got {type(value).__name__} {value!r}")
+    raise HyperparameterError(
+        f"{name} must be {wanted}, got {type(value).__name__} {short_repr(value)}"
+    )
 
 
 def _check_rule(name: str, value: Any, rule: dict[str, Any]) -> None:
     if value is None:
         return
     if rule["choices"] is not None and value not in rule["choices"]:
-        raise HyperparameterError(f"{name} must be one of {tuple(rule['choices'])}, got {value!r}")
+        raise HyperparameterError(
+            f"{name} must be one of {tuple(rule['choices'])}, got {short_repr(value)}"
+        )
     low, high = rule["low"], rule["high"]
     too_low = low is not None and (value < low or (value == low and not rule["low_inclusive"]))
     if low is not None and high is not None and (too_low or value > high):
         opening = "[" if rule["low_inclusive"] else "("
-        raise HyperparameterError(f"{name} must be in {opening}{low:g}, {high:g}], got {value!r}")
+        raise HyperparameterError(
+            f"{name} must be in {opening}{low:g}, {high:g}], got {short_repr(value)}"
+        )
     if too_low:
         relation = ">=" if rule["low_inclusive"] else ">"
-        raise HyperparameterError(f"{name} must be {relation} {low:g}, got {value!r}")
+        raise HyperparameterError(f"{name} must be {relation} {low:g}, got {short_repr(value)}")
     if high is not None and value > high:
-        raise HyperparameterError(f"{name} must be <= {high:g}, got {value!r}")
+        raise HyperparameterError(f"{name} must be <= {high:g}, got {short_repr(value)}")
 
 
 @dataclass(frozen=True)
@@ -140,7 +160,13 @@ class Hyperparameters:
             if is_sequence and value is not None:
                 if isinstance(value, str | bytes) or not isinstance(value, Sequence | np.ndarray):
                     raise HyperparameterError(
-                        f"{field.name} must be a sequence, got {type(value).__name__} {value!r}"
+                        f"{field.name} must be a sequence, got {type(value).__name__} "
+                        f"{short_repr(value)}"
+                    )
+                if len(value) > rule.get("max_length", MAX_SEQUENCE_LENGTH):
+                    raise HyperparameterError(
+                        f"{field.name} must have at most {rule['max_length']} entries, got "
+                        f"{len(value)}"
                     )
                 element_kinds = tuple(k for k in kinds if k is not type(None))
                 value = tuple(_coerce_scalar(field.name, v, element_kinds) for v in value)
