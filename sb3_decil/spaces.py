@@ -72,21 +72,43 @@ def space_from_json(description: Any) -> spaces.Box | spaces.Discrete:
         if (
             not isinstance(values, list)
             or len(values) != math.prod(shape)
-            or not all(type(v) in (int, float) for v in values)
-            or any(math.isnan(v) for v in values)
+            or not all(type(v) is float or (type(v) is int and abs(v) <= FLOAT_MAX) for v in values)
         ):
             raise CheckpointError(
-                f"space {name} must be a list of {math.prod(shape)} numbers, "
-                f"got {short_repr(values)}"
+                f"space {name} must be a list of {math.prod(shape)} numbers (within float "
+                f"range), got {short_repr(values)}"
             )
         bounds.append(np.asarray(values, dtype=np.float64).reshape(shape))
     low, high = bounds
-    if np.any(low > high):
-        raise CheckpointError("space has low > high in some dim")
     dtype = np.dtype(description["dtype"])
+    problem = box_bounds_problem(low, high, dtype)
+    if problem is not None:
+        raise CheckpointError(f"space has {problem}")
     return spaces.Box(
         low=low.astype(dtype), high=high.astype(dtype), shape=tuple(shape), dtype=dtype
     )
+
+
+FLOAT_MAX = float(np.finfo(np.float64).max)
+
+
+def box_bounds_problem(low: np.ndarray, high: np.ndarray, dtype: np.dtype) -> str | None:
+    """What makes Box bounds ``low``, ``high`` (float64 arrays of one shape) unusable for a
+    space of ``dtype``, or None: NaN, low > high, a bound infinite on the wrong side (low =
+    +inf or high = -inf: every action clipped to inf), or a finite bound beyond ``dtype``'s
+    range (it would become inf)."""
+    largest = float(np.finfo(dtype).max)
+    if np.isnan(low).any() or np.isnan(high).any():
+        return "a NaN bound"
+    if (low == np.inf).any() or (high == -np.inf).any():
+        return "a low bound of +inf or a high bound of -inf"
+    for bound in (low, high):
+        finite = bound[np.isfinite(bound)]
+        if finite.size and np.abs(finite).max() > largest:
+            return f"a bound beyond {dtype}'s range (|x| > {largest:.3g})"
+    if np.any(low > high):
+        return "low > high in some dim"
+    return None
 
 
 def _discrete_from_json(description: dict[str, Any]) -> spaces.Discrete:

@@ -39,6 +39,7 @@ from sb3_decil.files import as_path
 from sb3_decil.nn import Normalizer
 from sb3_decil.policies.hyperparameters import Hyperparameters
 from sb3_decil.spaces import (
+    box_bounds_problem,
     check_spaces_match,
     space_from_json,
     space_to_json,
@@ -111,6 +112,11 @@ def _check_box(space: spaces.Space, what: str) -> int:
         raise SpaceMismatchError(f"the {what} space has no dims: {space}")
     if not np.issubdtype(space.dtype, np.floating):
         raise SpaceMismatchError(f"the {what} space must have a float dtype, got {space}")
+    problem = box_bounds_problem(
+        np.asarray(space.low, np.float64), np.asarray(space.high, np.float64), space.dtype
+    )
+    if problem is not None:
+        raise SpaceMismatchError(f"the {what} space has {problem}: {space}")
     return int(space.shape[0])
 
 
@@ -434,6 +440,11 @@ class ImitationPolicy(BasePolicy):
         :meth:`set_sampling_seed`; torch's global generator is never used."""
         if not self.discrete_actions:
             return self.action_normalizer.unnormalize(output)
+        if not bool(torch.isfinite(output).all()):
+            raise ValueError(
+                f"{type(self).__name__} computed non-finite logits (NaN or inf) for this "
+                "observation: its weights overflow float32 here (a diverged or altered policy?)"
+            )
         if deterministic:
             index = output.argmax(dim=-1)
         else:
@@ -508,6 +519,8 @@ class ImitationPolicy(BasePolicy):
         pass back on the next call with ``episode_start`` (n_envs,) marking the envs whose
         episode just began; the others pass ``state`` through unchanged. An untrained policy
         predicts with identity normalizers and its initial weights (a warning says so once).
+        Actions and state are always finite: where the networks' output is not (weights that
+        overflow float32 for this observation), ValueError.
         """
         if not self.is_fitted:
             self._warn_untrained()
@@ -524,14 +537,27 @@ class ImitationPolicy(BasePolicy):
                 if device.type == "cpu"
                 else torch.as_tensor(batch, device=device)
             )
+            given_state = state
             actions, state = self._predict_with_state(tensor, state, episode_start, deterministic)
+            if state is not given_state and state is not None:  # a recurrent policy's own
+                self._check_finite_output(state, "state")
             if self.discrete_actions:
                 actions = actions.cpu().numpy().astype(np.int64, copy=False).reshape(-1)
                 return (actions if batched else actions.reshape(())), state
             actions = actions.cpu().numpy().reshape(-1, self.act_dim)
+        self._check_finite_output((actions,), "actions")
         # np.clip's result, without its dispatch overhead (same dtype promotion and NaN handling)
         actions = np.minimum(np.maximum(actions, self.action_space.low), self.action_space.high)
         return (actions if batched else actions[0]), state
+
+    def _check_finite_output(self, arrays: tuple[np.ndarray, ...], what: str) -> None:
+        """ValueError unless every array of ``predict``'s ``what`` is finite."""
+        if not all(np.isfinite(array).all() for array in arrays):
+            raise ValueError(
+                f"{type(self).__name__} computed non-finite {what} (NaN or inf) for this "
+                "observation: its weights or normalizers overflow float32 here (a diverged or "
+                "altered policy?)"
+            )
 
     def forward(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         """SB3's ``forward``: raw observations (B, obs_dim), a float tensor on the policy's
@@ -616,6 +642,12 @@ class ImitationPolicy(BasePolicy):
         """State-dict entries that may hold +-inf (bounds or thresholds not set before
         training); checkpoints refuse inf in any other entry and NaN in every entry."""
         return frozenset()
+
+    def loaded_state_problem(self) -> str | None:
+        """Why the tensors just loaded from a checkpoint are not a state this policy can act
+        from (e.g. DiffusionPolicy's clamp range inverted), or None; ``load`` refuses the
+        file then. Finiteness and the normalizers are checked already."""
+        return None
 
     def save(self, path: str | os.PathLike) -> None:
         """Write one atomic safetensors file (weights, normalizers, hyperparameters, spaces and
@@ -738,6 +770,9 @@ def _policy_from_file(
     for normalizer in (policy.obs_normalizer, policy.action_normalizer):
         if bool(normalizer.fitted) and not bool((normalizer.scale > 0).all()):
             raise invalid("contents", ValueError("a normalizer scale is <= 0"))
+    problem = policy.loaded_state_problem()
+    if problem is not None:
+        raise invalid("contents", ValueError(problem))
     policy.env_id = env_id
     return policy
 

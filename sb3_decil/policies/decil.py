@@ -93,6 +93,16 @@ class DeCILHyperparameters(Hyperparameters):
             )
 
 
+SQUARE_LIMIT = 1e18
+"""``"adaptive_filter"`` clamps the differences it squares to this magnitude (normalized units),
+so its variances stay finite in float32 (their square, 1e36, is below its 3.4e38) for any
+finite observation."""
+
+
+def _bounded_square(difference: torch.Tensor) -> torch.Tensor:
+    return difference.clamp(-SQUARE_LIMIT, SQUARE_LIMIT).square()
+
+
 class DeCIL(ImitationPolicy):
     """DeCIL policy (a Stable-Baselines3 ``BasePolicy``); hyperparameters in
     :class:`DeCILHyperparameters`. With ``inference="filter"`` or ``"adaptive_filter"`` it is
@@ -239,13 +249,13 @@ class DeCIL(ImitationPolicy):
         steps = steps + 1
         denoised = self.filter_step(estimate, obs)
         rate = torch.clamp(1.0 / steps, min=1.0 / NOISE_MEMORY)[:, None]
-        mismatch_var = mismatch_var + rate * ((denoised - obs) ** 2 - mismatch_var)
+        mismatch_var = mismatch_var + rate * (_bounded_square(denoised - obs) - mismatch_var)
         # the second difference needs o_{t-2}: its k-th sample comes at step k + 1
         curvature_rate = torch.where(
             steps >= 2, torch.clamp(1.0 / (steps - 1), min=1.0 / NOISE_MEMORY), 0.0
         )[:, None]
         curvature = obs - 2 * previous + before
-        noise_var = noise_var + curvature_rate * (curvature**2 / 6 - noise_var)
+        noise_var = noise_var + curvature_rate * (_bounded_square(curvature) / 6 - noise_var)
         gain = torch.clamp(noise_var / mismatch_var.clamp(min=1e-12), max=1.0)
         estimate = obs + gain * (denoised - obs)
         return estimate, obs, previous, noise_var, mismatch_var, steps

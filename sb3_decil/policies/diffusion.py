@@ -123,6 +123,14 @@ class DiffusionPolicy(ImitationPolicy):
         """The clamp range stays +-inf without ``clip_margin``."""
         return frozenset({"sample_low", "sample_high"})
 
+    def loaded_state_problem(self) -> str | None:
+        """The clamp range must be one: sample_low <= sample_high, neither infinite on the
+        wrong side (what ``_prepare`` writes)."""
+        low, high = self.sample_low, self.sample_high
+        if bool((low > high).any()) or bool((low == math.inf).any() | (high == -math.inf).any()):
+            return "the clamp range (sample_low, sample_high) is inverted in some dim"
+        return None
+
     def _target(self, batch: TransitionBatch) -> torch.Tensor:
         if self.diffuse_next_state:
             return torch.cat([batch.act, batch.next_obs], dim=1)
