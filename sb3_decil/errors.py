@@ -77,6 +77,25 @@ class UsageError(ValueError):
     """A command-line argument is wrong (the CLI prints it on one line and exits with 2)."""
 
 
+class EnvError(TypeError):
+    """An env factory (``make_env``) returned something that is not a Gymnasium env."""
+
+
+SEED_RANGE = 2**63 - 1
+"""The largest seed (of training, evaluation and a policy's ``seed`` setting)."""
+
+
+def checked_seed(seed: Any) -> int:
+    """``seed`` as an int in [0, :data:`SEED_RANGE`] (NumPy ints accepted), else
+    :class:`HyperparameterError`."""
+    if not is_int(seed) or not 0 <= seed <= SEED_RANGE:
+        raise HyperparameterError(
+            f"seed must be an integer in [0, {SEED_RANGE}], got {type(seed).__name__} "
+            f"{short_repr(seed)}"
+        )
+    return int(seed)
+
+
 def missing_extra(what: str, extra: str, requirement: str) -> str:
     """The message for an optional dependency that is not installed: ``what`` comes with the
     package's ``extra`` (installed from a clone; sb3-decil is not on PyPI) or as ``requirement``."""

@@ -15,7 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from tqdm.auto import tqdm
 
 from sb3_decil.data.rollout import seed_expert
-from sb3_decil.errors import is_int
+from sb3_decil.errors import EnvError, checked_seed, is_int
 from sb3_decil.spaces import check_spaces_match, warn_if_vec_normalize
 from sb3_decil.wrappers import ActionNoise, ObservationNoise, check_noise_level
 
@@ -58,6 +58,18 @@ def _seed_run(policy: Any, venv: VecEnv, seed: int) -> None:
     venv.seed(seed)
 
 
+def check_env(env: Any, what: str = "make_env(seed)") -> Any:
+    """``env`` when it has what an env needs (``reset``, ``step``, ``observation_space``,
+    ``action_space``), else :class:`EnvError` naming ``what`` gave it."""
+    needed = ("reset", "step", "observation_space", "action_space")
+    if not all(hasattr(env, name) for name in needed):
+        raise EnvError(
+            f"{what} must return a Gymnasium env (reset, step and spaces), got "
+            f"{type(env).__name__}"
+        )
+    return env
+
+
 def make_vec_env(make_env: Callable[[], gym.Env], n_envs: int) -> DummyVecEnv:
     """A DummyVecEnv of ``n_envs`` Monitor-wrapped envs that write no files."""
     return DummyVecEnv([lambda: Monitor(make_env()) for _ in range(n_envs)])
@@ -82,6 +94,7 @@ def evaluate(
     """
     if n_episodes < 1 or n_envs < 1:
         raise ValueError(f"n_episodes and n_envs must be >= 1, got {n_episodes}, {n_envs}")
+    checked_seed(seed)
     if isinstance(make_env, VecEnv):
         _seed_run(policy, make_env, seed)
         returns = run_episodes(policy, make_env, n_episodes, deterministic)["returns"]
@@ -89,7 +102,7 @@ def evaluate(
     if isinstance(make_env, str):
         env_id, kwargs = make_env, dict(env_kwargs or {})
         make_env = lambda: gym.make(env_id, **kwargs)  # noqa: E731
-    venv = make_vec_env(make_env, min(n_envs, n_episodes))
+    venv = make_vec_env(lambda: check_env(make_env(), "make_env()"), min(n_envs, n_episodes))
     try:
         _seed_run(policy, venv, seed)
         returns = run_episodes(policy, venv, n_episodes, deterministic)["returns"]
@@ -119,7 +132,8 @@ class NoiseEvalRow:
 def seeded_env_factory(make_env: Callable[[int], gym.Env] | str) -> Callable[[int], gym.Env]:
     """``make_env`` as a ``make_env(seed) -> env``: a Gymnasium id is made with ``gym.make``
     (the seed unused); TypeError for anything that cannot be called with one argument (an
-    env, or a function without arguments as :func:`evaluate` takes)."""
+    env, or a function without arguments as :func:`evaluate` takes), and :class:`EnvError`
+    when a call returns something that is not an env."""
     if isinstance(make_env, str):
         env_id = make_env
         return lambda seed: gym.make(env_id)
@@ -137,7 +151,7 @@ def seeded_env_factory(make_env: Callable[[int], gym.Env] | str) -> Callable[[in
         ) from None
     except ValueError:  # no signature to check (a builtin)
         pass
-    return make_env
+    return lambda seed: check_env(make_env(seed))
 
 
 def _check_noise_arguments(
@@ -146,6 +160,7 @@ def _check_noise_arguments(
     levels: Sequence[float],
     n_episodes: int,
     n_envs: int,
+    seed: int,
     obs_noise: tuple[str | None, np.ndarray | None],
     act_noise: tuple[str | None, np.ndarray | None],
 ) -> Callable[[int], gym.Env]:
@@ -158,6 +173,7 @@ def _check_noise_arguments(
             f"noise, but act_mode is {act_noise[0]!r}: pass act_mode=None (sensor noise only)"
         )
     make_env = seeded_env_factory(make_env)
+    checked_seed(seed)
     for name, count in (("n_episodes", n_episodes), ("n_envs", n_envs)):
         if not is_int(count):
             raise TypeError(f"{name} must be an int, got {count!r}")
@@ -289,10 +305,18 @@ def evaluate_under_noise(
     ``"gaussian"`` only (a ValueError with any other mode, None included). Every argument and
     level is checked before the first episode runs (TypeError for a wrong type of policy,
     ``make_env``, count or ``levels``; ValueError for a wrong value or a level that is not a
-    number).
+    number; :class:`~sb3_decil.errors.HyperparameterError` for a seed that is not an int in
+    [0, 2**63 - 1]; :class:`~sb3_decil.errors.EnvError` when ``make_env`` returns no env).
     """
     make_env = _check_noise_arguments(
-        policy, make_env, levels, n_episodes, n_envs, (obs_mode, obs_std), (act_mode, act_std)
+        policy,
+        make_env,
+        levels,
+        n_episodes,
+        n_envs,
+        seed,
+        (obs_mode, obs_std),
+        (act_mode, act_std),
     )
     n_envs = min(n_envs, n_episodes)
     # In-process VecEnvs share one set of base envs over all levels (making a MetaWorld env

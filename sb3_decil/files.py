@@ -25,15 +25,24 @@ STALE_TEMP_SECONDS = 3600
 its writer process is gone or it is older than this."""
 
 
+TEMP_STEM_LENGTH = 200
+"""A temp file is named after the first this many characters of its target's name (plus 30
+more characters, within the usual 255-character limit on a file name)."""
+
+
+def _temp_stem(path: Path) -> str:
+    return path.name[:TEMP_STEM_LENGTH]
+
+
 def _temp_files(path: Path) -> list[Path]:
-    return list(path.parent.glob(f".{glob.escape(path.name)}.*.tmp"))
+    return list(path.parent.glob(f".{glob.escape(_temp_stem(path))}.*.tmp"))
 
 
 def _remove_stale_temp_files(path: Path) -> None:
     """Delete temp files of earlier saves of ``path`` whose writer died (pid gone) or that are
     older than :data:`STALE_TEMP_SECONDS`; a concurrent live save keeps its file."""
     for temp in _temp_files(path):
-        parts = temp.name[len(path.name) + 2 : -len(".tmp")].split(".")
+        parts = temp.name[len(_temp_stem(path)) + 2 : -len(".tmp")].split(".")
         pid = int(parts[0]) if len(parts) == 2 and parts[0].isdigit() else None
         try:
             old = time.time() - temp.stat().st_mtime > STALE_TEMP_SECONDS
@@ -143,7 +152,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> 
         _remove_stale_temp_files(path)
         # Not tempfile.mkstemp: it creates the file with mode 0600, which os.replace would keep.
         # Mode 0o666 lets the umask apply, as for a plain open(path, "wb").
-        temp_name = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(8)}.tmp"
+        temp_name = path.parent / f".{_temp_stem(path)}.{os.getpid()}.{secrets.token_hex(8)}.tmp"
         descriptor = os.open(
             temp_name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666
         )

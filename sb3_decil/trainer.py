@@ -28,7 +28,7 @@ from torch.overrides import TorchFunctionMode
 
 from sb3_decil.callbacks import as_training_hooks
 from sb3_decil.data.demos import Demos, as_demos
-from sb3_decil.errors import HyperparameterError, is_int
+from sb3_decil.errors import checked_seed
 from sb3_decil.training import check_budget, train
 
 if TYPE_CHECKING:
@@ -37,19 +37,12 @@ if TYPE_CHECKING:
     from sb3_decil.policies.base import ImitationPolicy
     from sb3_decil.training import EpochCallback, TrainingHooks
 
-SEED_RANGE = 2**63 - 1
-"""The largest seed (a policy's ``seed`` setting has the same range)."""
-
 
 def resolve_seed(policy: ImitationPolicy, seed: Any = None) -> int:
     """The training seed: ``seed`` (an int in [0, 2**63 - 1]), else the policy's ``seed``
     setting, else fresh entropy in [0, 2**31). ``ValueError`` for anything else."""
     if seed is not None:
-        if not is_int(seed) or not 0 <= seed <= SEED_RANGE:
-            raise HyperparameterError(
-                f"seed must be an integer in [0, {SEED_RANGE}], got {type(seed).__name__} {seed!r}"
-            )
-        return int(seed)
+        return checked_seed(seed)
     if policy.hyperparameters.seed is not None:
         return policy.hyperparameters.seed
     return int(np.random.SeedSequence().entropy % 2**31)

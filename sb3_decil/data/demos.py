@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+import torch
 from gymnasium import spaces
 
 from sb3_decil.data.rollout import ExpertLike, check_single_env, rollout_episode, seed_expert
@@ -45,12 +46,30 @@ EXECUTED_ACTION_KEY = "executed_action"
 action (a DAgger step the learner drove), the transition's ``action_executed`` is False."""
 
 
+def to_numpy(value: Any) -> Any:
+    """A torch tensor as a NumPy array (detached, dense, on the CPU; a dtype NumPy lacks, such
+    as bfloat16 or float8, as float32, or complex64); anything else as it is."""
+    if not isinstance(value, torch.Tensor):
+        return value
+    tensor = value.detach().cpu()
+    if tensor.is_quantized:
+        tensor = tensor.dequantize()
+    if tensor.layout != torch.strided:
+        tensor = tensor.to_dense()
+    tensor = tensor.resolve_conj().resolve_neg()
+    try:
+        return tensor.numpy()
+    except TypeError:  # a dtype NumPy lacks
+        return tensor.to(torch.complex64 if tensor.is_complex() else torch.float32).numpy()
+
+
 def _as_array(name: str, value: Any) -> np.ndarray:
-    """``np.asarray(value)`` with ragged or unconvertible input as :class:`DemosError`."""
+    """``np.asarray(value)`` (a torch tensor through :func:`to_numpy`) with ragged or
+    unconvertible input as :class:`DemosError`."""
     if value is None:
         raise DemosError(f"{name} is missing (None)")
     try:
-        array = np.asarray(value)
+        array = np.asarray(to_numpy(value))
     except (ValueError, TypeError) as error:
         raise DemosError(
             f"{name} must be a numeric array (rectangular, one number per entry): {error}"

@@ -26,7 +26,7 @@ import sb3_decil.checkpoint as checkpoint
 import sb3_decil.trainer as trainer
 from sb3_decil.checkpoint import SAFETENSORS_DTYPES
 from sb3_decil.data.batch import TransitionBatch
-from sb3_decil.data.demos import Demos
+from sb3_decil.data.demos import Demos, to_numpy
 from sb3_decil.errors import (
     CheckpointError,
     HyperparameterError,
@@ -480,7 +480,9 @@ class ImitationPolicy(BasePolicy):
 
         A float32 ndarray comes back as a view (no copy); every check runs on every call.
         """
-        array = observation if type(observation) is np.ndarray else np.asarray(observation)
+        array = (
+            observation if type(observation) is np.ndarray else np.asarray(to_numpy(observation))
+        )
         if array.dtype.kind not in "fiu":  # floats and (unsigned) ints; not bool/object/complex
             raise ValueError(f"observation must be a real-valued array, got dtype {array.dtype}")
         if array.shape == (self.obs_dim,):
