@@ -100,8 +100,9 @@ def open_regular_file(path: str | os.PathLike) -> IO[bytes]:
     """``path`` opened for binary reading (unbuffered), after checking that it is a regular
     file (symlinks followed): a missing file, a folder, a FIFO, a device or a socket raises
     :class:`UnreadableFileError` before anything is opened (a FIFO would block, a device
-    stream without end), as does any OS failure (a name too long, no permission). The file is
-    checked again once open, so a swap between the check and the open is refused too."""
+    stream without end), as does any OS failure (a name too long, no permission). The open
+    file is checked again (opened non-blocking, so a FIFO swapped in meanwhile cannot block);
+    a regular file that replaced the checked one (a concurrent atomic save) is read."""
     path = as_path(path)
     try:
         before = os.stat(path)
@@ -114,15 +115,14 @@ def open_regular_file(path: str | os.PathLike) -> IO[bytes]:
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
     try:
         descriptor = os.open(path, flags | getattr(os, "O_BINARY", 0))
+    except FileNotFoundError:  # removed since the check
+        raise UnreadableFileError(path, "no such file", missing=True) from None
     except OSError as error:
         raise UnreadableFileError(path, _reason(error)) from None
-    opened = os.fstat(descriptor)
-    if not stat.S_ISREG(opened.st_mode) or (opened.st_dev, opened.st_ino) != (
-        before.st_dev,
-        before.st_ino,
-    ):
+    mode = os.fstat(descriptor).st_mode
+    if not stat.S_ISREG(mode):
         os.close(descriptor)
-        raise UnreadableFileError(path, "it was replaced while being opened")
+        raise UnreadableFileError(path, f"it is {file_kind(mode)}, not a regular file")
     return os.fdopen(descriptor, "rb", buffering=0)
 
 
