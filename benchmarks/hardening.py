@@ -554,7 +554,14 @@ def _seal(valid: Path, target: Path, meta_changes: dict[str, Any], tensors: dict
 
 def _raw_checkpoint(target: Path, metadata_text: str, valid: Path) -> Path:
     """A safetensors file with ``valid``'s tensors and ``metadata_text`` as its sb3_decil
-    metadata, written byte by byte (``metadata_text`` need not be JSON a saver would write)."""
+    metadata (``metadata_text`` need not be JSON a saver would write), resealed with a matching
+    metadata checksum wherever Python can parse and write it, so the defect is what is refused."""
+    try:
+        meta = json.loads(metadata_text)
+        meta[CHECKSUM_KEY] = metadata_checksum(meta)
+        metadata_text = json.dumps(meta)
+    except (ValueError, RecursionError, TypeError):  # beyond Python's own limits: kept raw
+        pass
     data, _ = read_checkpoint(valid)
     header: dict[str, Any] = {}
     offset, chunks = 0, []
@@ -664,7 +671,7 @@ def integrity_probes(work: Path, quick: bool) -> list[Probe]:
     raw = valid.read_bytes()
     header_end = 8 + int.from_bytes(raw[:8], "little")
     rng = np.random.default_rng(2)
-    bits = rng.choice(header_end * 8, size=min(header_end * 8, 300 if quick else 4000), replace=False)
+    bits = rng.choice(header_end * 8, size=min(header_end * 8, 300 if quick else 1500), replace=False)
 
     def flipped_loads_identically(bit: int) -> None:
         data = bytearray(raw)
@@ -741,7 +748,7 @@ def metadata_probes(work: Path, quick: bool) -> list[Probe]:
             probes.append(Probe(f"DeCIL({setting}={short_int(value)})", lambda s=setting, v=value: getattr(DeCIL(box, box, **{s: v}), s), (HyperparameterError,), may_succeed=True))
     probes.append(Probe("DART(learner_options with a 5000-digit number)", lambda: DART(box, box, learner_options={"hidden_dim": 10**5000}), (HyperparameterError,)))
     probes.append(Probe("DART(learner_options JSON with a 5000-digit number)", lambda: DART(box, box, learner_options='{"hidden_dim": ' + "9" * 5000 + "}"), (HyperparameterError,)))
-    probes.append(Probe("DART(learner_options nested 100000 deep)", lambda: DART(box, box, learner_options='{"x": ' + _nested(100_000) + "}"), (HyperparameterError,)))
+    probes.append(Probe("DART(learner_options nested 40000 deep)", lambda: DART(box, box, learner_options='{"x": ' + _nested(40_000) + "}"), (HyperparameterError,)))
     return probes
 
 

@@ -16,7 +16,7 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import IO, Any
 
@@ -68,11 +68,24 @@ def non_finite_entry(
     for name, tensor in tensors.items():
         if not tensor.is_floating_point():
             continue
-        if bool(torch.isnan(tensor).any()) or (
-            name not in may_be_infinite and not bool(torch.isfinite(tensor).all())
+        if _any_where(tensor, torch.isnan) or (
+            name not in may_be_infinite and _any_where(tensor, torch.isinf)
         ):
             return name
     return None
+
+
+CHECK_CHUNK = 1 << 20
+"""Elements per pass of :func:`non_finite_entry` (its temporaries stay a few MB whatever the
+tensor's size, so checking a loaded file costs no memory in proportion to it)."""
+
+
+def _any_where(tensor: torch.Tensor, test: Callable[[torch.Tensor], torch.Tensor]) -> bool:
+    flat = tensor.detach().reshape(-1)
+    return any(
+        bool(test(flat[start : start + CHECK_CHUNK]).any())
+        for start in range(0, flat.numel(), CHECK_CHUNK)
+    )
 
 
 def write_checkpoint(
