@@ -1248,6 +1248,36 @@ def summarize(results: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def probe_report(classes: dict[str, dict[str, Any]], code_ran: bool) -> list[str]:
+    """Markdown lines: per probe class, what was tried, refused, correct, and the worst time
+    and peak-memory growth of one probe; then totals and every probe that went wrong."""
+    counts = {name: summarize(results) for name, results in classes.items()}
+    total = {key: sum(c[key] for c in counts.values()) for key in ("tried", "refused", "correct", "hangs", "silent", "wrong")}
+    lines = [
+        "## Probe classes (issue 33)",
+        "",
+        "Each class runs in a fresh process; every probe must be refused with its named error or",
+        "behave correctly (finite outputs), within 30 s (60-90 s for runs of the CLI). *refused*:",
+        "the named error; *correct*: accepted with finite results (a valid file, a bit flip that",
+        "changes nothing); *s* and *+MB*: the slowest probe and the largest growth of peak RSS",
+        "during one probe (CLI runs are separate processes, not counted).",
+        "",
+        "| class | tried | refused | correct | hangs | silent | wrong type | worst s | worst +MB |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *(f"| {name} | {c['tried']} | {c['refused']} | {c['correct']} | {c['hangs']} | {c['silent']} | {c['wrong']} | {c['max_s']:.2f} | {c['max_mb']:.1f} |" for name, c in counts.items()),
+        f"| **all** | {total['tried']} | {total['refused']} | {total['correct']} | {total['hangs']} | {total['silent']} | {total['wrong']} | | |",
+        "",
+        f"Code executions (a module imported or a pickle run from a file): {'**yes**' if code_ran else '0'}.",
+        "",
+    ]
+    bad = [(c, name, r) for c, results in classes.items() for name, r in results.items() if r["outcome"] not in GOOD_OUTCOMES]
+    lines += [f"- {c}: {name}: {r['outcome']}" for c, name, r in bad] or ["No probe went wrong."]
+    memory = classes.get("resource bounds from declared settings", {})
+    lines += ["", "Memory of the large valid loads (growth of peak RSS while loading and acting):", ""]
+    lines += [f"- {name}: +{r['mb']:.0f} MB in {r['seconds']:.2f} s" for name, r in memory.items() if name.startswith("valid BC")]
+    return lines + [""]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.hardening", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer fuzz inputs and kills")
@@ -1264,6 +1294,7 @@ def main() -> None:
     fuzz = fuzz_predict(load_policy(valid, device="cpu"), 200 if args.quick else 2000)
     kills = kill_during_save(valid, args.work, 5 if args.quick else 50)
     cli = run_cli_cases(args.work / "cli")
+    classes = {name: run_class(name, args.work / "probes", args.quick, marker) for name in PROBE_CLASSES}
     refused = sum(r["outcome"] == "CheckpointError" for r in loads["results"].values())
     worst_rss = max(r["rss_mb"] for r in loads["results"].values())
     worst_s = max(r["seconds"] for r in loads["results"].values())
@@ -1290,9 +1321,10 @@ def main() -> None:
         "",
         f"Fuzzed predict outcomes: {fuzz}.",
         "",
+        *probe_report(classes, marker.exists()),
     ]  # fmt: skip
     args.out.write_text("\n".join(lines))
-    print("\n".join(lines[:12]))
+    print("\n".join(lines[:12] + probe_report(classes, marker.exists())))
 
 
 if __name__ == "__main__":
