@@ -546,10 +546,14 @@ def run_probe(probe: Probe) -> dict[str, Any]:
 GOOD_OUTCOMES = ("refused", "correct")
 
 
-def _seal(valid: Path, target: Path, meta_changes: dict[str, Any], tensors: dict | None = None) -> Path:
+def _seal(
+    valid: Path, target: Path, meta_changes: dict[str, Any], tensors: dict | None = None
+) -> Path:
     """``valid`` rewritten with top-level metadata ``meta_changes`` (None removes) and/or new
     ``tensors``, both checksums recomputed: only the intended defect remains."""
-    return _rewrite(valid, target, (lambda t: tensors) if tensors is not None else None, True, **meta_changes)
+    return _rewrite(
+        valid, target, (lambda t: tensors) if tensors is not None else None, True, **meta_changes
+    )
 
 
 def _raw_checkpoint(target: Path, metadata_text: str, valid: Path) -> Path:
@@ -567,10 +571,25 @@ def _raw_checkpoint(target: Path, metadata_text: str, valid: Path) -> Path:
     offset, chunks = 0, []
     for name, tensor in data.items():
         raw = tensor.contiguous().view(-1).view(torch.uint8).numpy().tobytes()
-        header[name] = {"dtype": "F32" if tensor.dtype == torch.float32 else "BOOL" if tensor.dtype == torch.bool else "I64", "shape": list(tensor.shape), "data_offsets": [offset, offset + len(raw)]}
+        header[name] = {
+            "dtype": "F32"
+            if tensor.dtype == torch.float32
+            else "BOOL"
+            if tensor.dtype == torch.bool
+            else "I64",
+            "shape": list(tensor.shape),
+            "data_offsets": [offset, offset + len(raw)],
+        }
         offset += len(raw)
         chunks.append(raw)
-    text = '{"__metadata__": {"' + METADATA_KEY + '": ' + json.dumps(metadata_text) + "}, " + json.dumps(header)[1:]
+    text = (
+        '{"__metadata__": {"'
+        + METADATA_KEY
+        + '": '
+        + json.dumps(metadata_text)
+        + "}, "
+        + json.dumps(header)[1:]
+    )
     encoded = text.encode()
     target.write_bytes(struct.pack("<Q", len(encoded)) + encoded + b"".join(chunks))
     return target
@@ -592,7 +611,9 @@ def _load_and_act(path: Path, obs: np.ndarray | None = None) -> Any:
     return policy.predict(np.zeros(policy.obs_dim, np.float32) if obs is None else obs)[0]
 
 
-def _python(*args: str, cwd: Path | None = None, timeout: float = 60) -> subprocess.CompletedProcess:
+def _python(
+    *args: str, cwd: Path | None = None, timeout: float = 60
+) -> subprocess.CompletedProcess:
     """``python -m sb3_decil ARGS`` in a fresh process (this checkout first on the path)."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     try:
@@ -624,7 +645,18 @@ def env_id_probes(work: Path, quick: bool) -> list[Probe]:
         "import gymnasium\ngymnasium.register('Foo-v0', entry_point='gymnasium.envs.classic_control:PendulumEnv')\n"
     )
     rng = np.random.default_rng(1)
-    ids = ["evilmod:Foo-v0", "evilmod:", ":Foo-v0", "os:Foo-v0", "evilmod.sub:Foo-v0", "evilmod::Foo-v0", " evilmod:Foo-v0", "evilmod:Foo-v0 ", "\u00e9vil:Foo-v0", "evilmod:sb3_decil/Intersection-v0"]
+    ids = [
+        "evilmod:Foo-v0",
+        "evilmod:",
+        ":Foo-v0",
+        "os:Foo-v0",
+        "evilmod.sub:Foo-v0",
+        "evilmod::Foo-v0",
+        " evilmod:Foo-v0",
+        "evilmod:Foo-v0 ",
+        "\u00e9vil:Foo-v0",
+        "evilmod:sb3_decil/Intersection-v0",
+    ]
     for _ in range(10 if quick else 40):
         letters = "abcdefghijklmnopqrstuvwxyz_./-0123456789"
         left = "".join(rng.choice(list(letters), int(rng.integers(1, 12))))
@@ -634,13 +666,46 @@ def env_id_probes(work: Path, quick: bool) -> list[Probe]:
     rows = np.zeros((4, 4), np.float32)
     for i, env_id in enumerate(ids):
         path = _seal(valid, folder / f"ckpt_{i}.safetensors", {"env_id": env_id})
-        probes.append(Probe(f"checkpoint env_id {env_id!r}", lambda p=path: _load(p), (CheckpointError,)))
+        probes.append(
+            Probe(f"checkpoint env_id {env_id!r}", lambda p=path: _load(p), (CheckpointError,))
+        )
         demos_path = folder / f"demos_{i}.npz"
-        np.savez(demos_path, observations=rows, actions=rows[:, :2], next_observations=rows, episode_index=np.zeros(4, np.int64), env_id=np.array(env_id))
-        probes.append(Probe(f"demos env_id {env_id!r}", lambda p=demos_path: Demos.load(p), (DemosError,)))
+        np.savez(
+            demos_path,
+            observations=rows,
+            actions=rows[:, :2],
+            next_observations=rows,
+            episode_index=np.zeros(4, np.int64),
+            env_id=np.array(env_id),
+        )
+        probes.append(
+            Probe(f"demos env_id {env_id!r}", lambda p=demos_path: Demos.load(p), (DemosError,))
+        )
     evil = folder / "ckpt_0.safetensors"
-    probes.append(Probe("python -m sb3_decil eval, evilmod.py in the working directory", lambda: _cli_refuses("eval", str(evil), "--episodes", "1", cwd=folder), (Refused,), timeout=90))
-    probes.append(Probe("python -m sb3_decil train on demos recording evilmod:Foo-v0", lambda: _cli_refuses("train", str(folder / "demos_0.npz"), "--out", str(folder / "out.safetensors"), "--n-epochs", "1", cwd=folder), (Refused,), timeout=90))
+    probes.append(
+        Probe(
+            "python -m sb3_decil eval, evilmod.py in the working directory",
+            lambda: _cli_refuses("eval", str(evil), "--episodes", "1", cwd=folder),
+            (Refused,),
+            timeout=90,
+        )
+    )
+    probes.append(
+        Probe(
+            "python -m sb3_decil train on demos recording evilmod:Foo-v0",
+            lambda: _cli_refuses(
+                "train",
+                str(folder / "demos_0.npz"),
+                "--out",
+                str(folder / "out.safetensors"),
+                "--n-epochs",
+                "1",
+                cwd=folder,
+            ),
+            (Refused,),
+            timeout=90,
+        )
+    )
     return probes
 
 
@@ -656,11 +721,17 @@ def integrity_probes(work: Path, quick: bool) -> list[Probe]:
         "metadata checksum deleted": dict(reseal=False, **{CHECKSUM_KEY: None}),
         "both checksums deleted": dict(reseal=False, **{CHECKSUM_KEY: None, "tensor_sha256": None}),
         "tensor checksum deleted, metadata resealed": dict(tensor_sha256=None),
-        "metadata checksum of other metadata": dict(reseal=False, **{CHECKSUM_KEY: metadata_checksum({**meta, "env_id": "x"})}),
+        "metadata checksum of other metadata": dict(
+            reseal=False, **{CHECKSUM_KEY: metadata_checksum({**meta, "env_id": "x"})}
+        ),
         "checksum not a string": dict(reseal=False, **{CHECKSUM_KEY: 5}),
-        "bounds changed, old checksum": dict(reseal=False, action_space={**meta["action_space"], "high": [1e30] * 2}),
+        "bounds changed, old checksum": dict(
+            reseal=False, action_space={**meta["action_space"], "high": [1e30] * 2}
+        ),
         "format 1 claimed, checksums kept": dict(format_version=1),
-        "format 1 claimed, tensor checksum of other tensors": dict(reseal=False, format_version=1, tensor_sha256="0" * 64, **{CHECKSUM_KEY: None}),
+        "format 1 claimed, tensor checksum of other tensors": dict(
+            reseal=False, format_version=1, tensor_sha256="0" * 64, **{CHECKSUM_KEY: None}
+        ),
     }
     for name, changes in cases.items():
         path = _rewrite(valid, folder / f"{len(probes)}.safetensors", **changes)
@@ -671,7 +742,9 @@ def integrity_probes(work: Path, quick: bool) -> list[Probe]:
     raw = valid.read_bytes()
     header_end = 8 + int.from_bytes(raw[:8], "little")
     rng = np.random.default_rng(2)
-    bits = rng.choice(header_end * 8, size=min(header_end * 8, 300 if quick else 1500), replace=False)
+    bits = rng.choice(
+        header_end * 8, size=min(header_end * 8, 300 if quick else 1500), replace=False
+    )
 
     def flipped_loads_identically(bit: int) -> None:
         data = bytearray(raw)
@@ -690,7 +763,14 @@ def integrity_probes(work: Path, quick: bool) -> list[Probe]:
             raise Silent(f"bit {bit} flipped: a changed policy loaded")
 
     for bit in bits:
-        probes.append(Probe(f"header bit {int(bit)} flipped", lambda b=int(bit): flipped_loads_identically(b), (CheckpointError,), may_succeed=True))
+        probes.append(
+            Probe(
+                f"header bit {int(bit)} flipped",
+                lambda b=int(bit): flipped_loads_identically(b),
+                (CheckpointError,),
+                may_succeed=True,
+            )
+        )
     return probes
 
 
@@ -713,19 +793,48 @@ def metadata_probes(work: Path, quick: bool) -> list[Probe]:
     depths = (33, 1000, 200_000) if quick else (33, 100, 1000, 10_000, 200_000, 900_000)
     for depth in depths:
         for kind in ("list", "object"):
-            add_raw(f"metadata nested {depth} deep ({kind}s) in kwargs", meta_text.replace(kwargs_text, kwargs_text[:-1] + ', "x": ' + _nested(depth, 1, kind) + "}"))
-            add_raw(f"metadata nested {depth} deep ({kind}s) at the top", '{"deep": ' + _nested(depth, 1, kind) + ", " + meta_text[1:])
+            add_raw(
+                f"metadata nested {depth} deep ({kind}s) in kwargs",
+                meta_text.replace(
+                    kwargs_text, kwargs_text[:-1] + ', "x": ' + _nested(depth, 1, kind) + "}"
+                ),
+            )
+            add_raw(
+                f"metadata nested {depth} deep ({kind}s) at the top",
+                '{"deep": ' + _nested(depth, 1, kind) + ", " + meta_text[1:],
+            )
     for digits in (400, 5000, 100_000):
         number = "9" * digits
         for setting in ("learning_rate", "hidden_dim", "weight_decay"):
-            add_raw(f"{digits}-digit {setting}", meta_text.replace(kwargs_text, kwargs_text[:-1] + f', "{setting}": {number}' + "}"))
+            add_raw(
+                f"{digits}-digit {setting}",
+                meta_text.replace(kwargs_text, kwargs_text[:-1] + f', "{setting}": {number}' + "}"),
+            )
         space = json.dumps(meta["action_space"])
-        add_raw(f"{digits}-digit action bound", meta_text.replace(space, space.replace(json.dumps(meta["action_space"]["high"]), f"[{number}, 1.0]")))
-        add_raw(f"{digits}-digit format_version", meta_text.replace('"format_version": 2', f'"format_version": {number}'))
-        add_raw(f"{digits}-digit float exponent", meta_text.replace(kwargs_text, kwargs_text[:-1] + f', "learning_rate": 1e{number}' + "}"))
+        add_raw(
+            f"{digits}-digit action bound",
+            meta_text.replace(
+                space, space.replace(json.dumps(meta["action_space"]["high"]), f"[{number}, 1.0]")
+            ),
+        )
+        add_raw(
+            f"{digits}-digit format_version",
+            meta_text.replace('"format_version": 2', f'"format_version": {number}'),
+        )
+        add_raw(
+            f"{digits}-digit float exponent",
+            meta_text.replace(
+                kwargs_text, kwargs_text[:-1] + f', "learning_rate": 1e{number}' + "}"
+            ),
+        )
     for length in (257, 100_000, 990_000):
-        add_raw(f"metadata key of {length} characters", '{"' + "k" * length + '": 1, ' + meta_text[1:])
-    add_raw("a 20 MB metadata string", meta_text.replace('"format_version"', '"x": "' + "a" * 20_000_000 + '", "format_version"'))
+        add_raw(
+            f"metadata key of {length} characters", '{"' + "k" * length + '": 1, ' + meta_text[1:]
+        )
+    add_raw(
+        "a 20 MB metadata string",
+        meta_text.replace('"format_version"', '"x": "' + "a" * 20_000_000 + '", "format_version"'),
+    )
     big = folder / "big_key.safetensors"
     if not big.exists():  # a 99 MB key in the safetensors header (the limit is read first)
         text = '{"__metadata__": {"' + "k" * 99_000_000 + '": "x"}}'
@@ -734,7 +843,9 @@ def metadata_probes(work: Path, quick: bool) -> list[Probe]:
     outer = folder / "outer_deep.safetensors"
     text = '{"w": ' + _nested(200_000, 1, "object") + "}"
     outer.write_bytes(struct.pack("<Q", len(text)) + text.encode())
-    probes.append(Probe("safetensors header nested 200000 deep", lambda: _load(outer), (CheckpointError,)))
+    probes.append(
+        Probe("safetensors header nested 200000 deep", lambda: _load(outer), (CheckpointError,))
+    )
     huge_shape = folder / "huge_shape_int.safetensors"
     text = '{"w": {"dtype": "F32", "shape": [' + "9" * 5000 + '], "data_offsets": [0, 4]}}'
     huge_shape.write_bytes(struct.pack("<Q", len(text)) + text.encode() + b"\0" * 4)
@@ -745,10 +856,35 @@ def metadata_probes(work: Path, quick: bool) -> list[Probe]:
     box = spaces.Box(-1.0, 1.0, (3,), np.float32)
     for value in (10**400, -(10**400), 10**5000, 2**64, 10**30):
         for setting in ("learning_rate", "noise_std", "weight_decay", "hidden_dim", "seed"):
-            probes.append(Probe(f"DeCIL({setting}={short_int(value)})", lambda s=setting, v=value: getattr(DeCIL(box, box, **{s: v}), s), (HyperparameterError,), may_succeed=True))
-    probes.append(Probe("DART(learner_options with a 5000-digit number)", lambda: DART(box, box, learner_options={"hidden_dim": 10**5000}), (HyperparameterError,)))
-    probes.append(Probe("DART(learner_options JSON with a 5000-digit number)", lambda: DART(box, box, learner_options='{"hidden_dim": ' + "9" * 5000 + "}"), (HyperparameterError,)))
-    probes.append(Probe("DART(learner_options nested 40000 deep)", lambda: DART(box, box, learner_options='{"x": ' + _nested(40_000) + "}"), (HyperparameterError,)))
+            probes.append(
+                Probe(
+                    f"DeCIL({setting}={short_int(value)})",
+                    lambda s=setting, v=value: getattr(DeCIL(box, box, **{s: v}), s),
+                    (HyperparameterError,),
+                    may_succeed=True,
+                )
+            )
+    probes.append(
+        Probe(
+            "DART(learner_options with a 5000-digit number)",
+            lambda: DART(box, box, learner_options={"hidden_dim": 10**5000}),
+            (HyperparameterError,),
+        )
+    )
+    probes.append(
+        Probe(
+            "DART(learner_options JSON with a 5000-digit number)",
+            lambda: DART(box, box, learner_options='{"hidden_dim": ' + "9" * 5000 + "}"),
+            (HyperparameterError,),
+        )
+    )
+    probes.append(
+        Probe(
+            "DART(learner_options nested 40000 deep)",
+            lambda: DART(box, box, learner_options='{"x": ' + _nested(40_000) + "}"),
+            (HyperparameterError,),
+        )
+    )
     return probes
 
 
@@ -759,7 +895,9 @@ def short_int(value: int) -> str:
     return f"{'-' if value < 0 else ''}~10**{int(abs(value).bit_length() * 0.30103)}"
 
 
-def _zip_patch(source: Path, target: Path, local: dict[int, bytes], central: dict[int, bytes]) -> Path:
+def _zip_patch(
+    source: Path, target: Path, local: dict[int, bytes], central: dict[int, bytes]
+) -> Path:
     """``source`` with bytes at offsets ``local`` (from each local file header) and ``central``
     (from each central directory entry) replaced, in every member."""
     data = bytearray(source.read_bytes())
@@ -799,11 +937,27 @@ def demos_probes(work: Path, quick: bool) -> list[Probe]:
     np.savez(plain, **arrays)
     deflated = folder / "deflated.npz"
     np.savez_compressed(deflated, **arrays)
-    probes = [Probe("valid stored archive", lambda: Demos.load(plain).observations, (DemosError,), may_succeed=True)]
-    probes.append(Probe("valid deflated archive", lambda: Demos.load(deflated).observations, (DemosError,), may_succeed=True))
+    probes = [
+        Probe(
+            "valid stored archive",
+            lambda: Demos.load(plain).observations,
+            (DemosError,),
+            may_succeed=True,
+        )
+    ]
+    probes.append(
+        Probe(
+            "valid deflated archive",
+            lambda: Demos.load(deflated).observations,
+            (DemosError,),
+            may_succeed=True,
+        )
+    )
 
     def add(name: str, path: Path, may_succeed: bool = False) -> None:
-        probes.append(Probe(name, lambda p=path: Demos.load(p).observations, (DemosError,), may_succeed))
+        probes.append(
+            Probe(name, lambda p=path: Demos.load(p).observations, (DemosError,), may_succeed)
+        )
 
     for method, label in ((zipfile.ZIP_LZMA, "LZMA"), (zipfile.ZIP_BZIP2, "bzip2")):
         path = folder / f"{label}.npz"
@@ -822,9 +976,20 @@ def demos_probes(work: Path, quick: bool) -> list[Probe]:
         data[offset] ^= 0xA5
     (folder / "deflate_corrupt.npz").write_bytes(bytes(data))
     add("corrupt deflate streams", folder / "deflate_corrupt.npz")
-    add("encrypted flag", _zip_patch(plain, folder / "encrypted.npz", {6: b"\x01\x00"}, {8: b"\x01\x00"}))
+    add(
+        "encrypted flag",
+        _zip_patch(plain, folder / "encrypted.npz", {6: b"\x01\x00"}, {8: b"\x01\x00"}),
+    )
     for method in (1, 6, 9, 14, 99, 0xFFFF):
-        add(f"compression method {method}", _zip_patch(deflated, folder / f"method_{method}.npz", {8: struct.pack("<H", method)}, {10: struct.pack("<H", method)}))
+        add(
+            f"compression method {method}",
+            _zip_patch(
+                deflated,
+                folder / f"method_{method}.npz",
+                {8: struct.pack("<H", method)},
+                {10: struct.pack("<H", method)},
+            ),
+        )
     headers = {
         "boolean shape": "{'descr': '<f4', 'fortran_order': False, 'shape': (True, 4), }",
         "negative shape": "{'descr': '<f4', 'fortran_order': False, 'shape': (-64, 4), }",
@@ -842,7 +1007,9 @@ def demos_probes(work: Path, quick: bool) -> list[Probe]:
         path = folder / f"npy_{len(probes)}.npz"
         with zipfile.ZipFile(path, "w") as archive:
             for key, value in arrays.items():
-                payload = _npy_bytes(header, b"\0" * value.nbytes) if key == "observations" else None
+                payload = (
+                    _npy_bytes(header, b"\0" * value.nbytes) if key == "observations" else None
+                )
                 if payload is None:
                     with archive.open(f"{key}.npy", "w") as member:
                         np.lib.format.write_array(member, value)
@@ -861,19 +1028,33 @@ def demos_probes(work: Path, quick: bool) -> list[Probe]:
     for name, value in episode_cases.items():
         path = folder / f"episode_{len(probes)}.npz"
         if value is None:
-            np.savez(path, **{**arrays, "observations": arrays["observations"].astype(np.complex64)})
+            np.savez(
+                path, **{**arrays, "observations": arrays["observations"].astype(np.complex64)}
+            )
         else:
             np.savez(path, **{**arrays, "episode_index": value})
         add(name, path)
     limit_rows = 1_000_000  # 16 + 8 + 16 + 8 MB of zeros: inside the expansion limit
     zeros = folder / "zeros_inside_limit.npz"
     if not zeros.exists():
-        np.savez_compressed(zeros, observations=np.zeros((limit_rows, 4), np.float32), actions=np.zeros((limit_rows, 2), np.float32), next_observations=np.zeros((limit_rows, 4), np.float32), episode_index=np.zeros(limit_rows, np.int64))
+        np.savez_compressed(
+            zeros,
+            observations=np.zeros((limit_rows, 4), np.float32),
+            actions=np.zeros((limit_rows, 2), np.float32),
+            next_observations=np.zeros((limit_rows, 4), np.float32),
+            episode_index=np.zeros(limit_rows, np.int64),
+        )
     add("zeros deflated, inside the expansion limit (48 MB)", zeros, may_succeed=True)
     bomb = folder / "zeros_bomb.npz"
     if not bomb.exists():
         rows = 20_000_000
-        np.savez_compressed(bomb, observations=np.zeros((rows, 4), np.float32), actions=np.zeros((rows, 2), np.float32), next_observations=np.zeros((rows, 4), np.float32), episode_index=np.zeros(rows, np.int64))
+        np.savez_compressed(
+            bomb,
+            observations=np.zeros((rows, 4), np.float32),
+            actions=np.zeros((rows, 2), np.float32),
+            next_observations=np.zeros((rows, 4), np.float32),
+            episode_index=np.zeros(rows, np.int64),
+        )
     add("zeros deflated, 960 MB declared", bomb)
     many = folder / "many_members.npz"
     np.savez(many, **arrays, **{f"extra_{i}": np.zeros(1) for i in range(100)})
@@ -908,11 +1089,22 @@ def special_file_probes(work: Path, quick: bool) -> list[Probe]:
         if not link.is_symlink():
             link.symlink_to(device)
         links[device] = link
-    inputs = {"FIFO": fifo, **{f"symlink to {d}": p for d, p in links.items()}, "/dev/zero": Path("/dev/zero"), "a folder": folder, "300-character name": folder / ("n" * 300), "name of 5000 characters": folder / ("n" * 5000)}
+    inputs = {
+        "FIFO": fifo,
+        **{f"symlink to {d}": p for d, p in links.items()},
+        "/dev/zero": Path("/dev/zero"),
+        "a folder": folder,
+        "300-character name": folder / ("n" * 300),
+        "name of 5000 characters": folder / ("n" * 5000),
+    }
     probes = []
     for name, path in inputs.items():
-        probes.append(Probe(f"load_policy({name})", lambda p=path: _load(p), (CheckpointError,), timeout=10))
-        probes.append(Probe(f"Demos.load({name})", lambda p=path: Demos.load(p), (DemosError,), timeout=10))
+        probes.append(
+            Probe(f"load_policy({name})", lambda p=path: _load(p), (CheckpointError,), timeout=10)
+        )
+        probes.append(
+            Probe(f"Demos.load({name})", lambda p=path: Demos.load(p), (DemosError,), timeout=10)
+        )
     policy = load_policy(valid, device="cpu")
     demos = Demos.load(_demos_file(work))
 
@@ -924,25 +1116,90 @@ def special_file_probes(work: Path, quick: bool) -> list[Probe]:
             if before is not None and _identity(target) != before:
                 raise Silent(f"{target} was replaced")
 
-    outputs = {"FIFO": fifo, "/dev/null": Path("/dev/null"), "symlink to /dev/null": links["/dev/null"], "a folder": folder, "300-character name": folder / ("o" * 300), "name in a missing folder under a file": valid / "x.safetensors"}
+    outputs = {
+        "FIFO": fifo,
+        "/dev/null": Path("/dev/null"),
+        "symlink to /dev/null": links["/dev/null"],
+        "a folder": folder,
+        "300-character name": folder / ("o" * 300),
+        "name in a missing folder under a file": valid / "x.safetensors",
+    }
     for name, path in outputs.items():
-        probes.append(Probe(f"policy.save({name})", lambda p=path: save_keeps(p, policy.save), (SaveError,), timeout=10))
-        probes.append(Probe(f"Demos.save({name})", lambda p=path: save_keeps(p, demos.save), (SaveError,), timeout=10))
+        probes.append(
+            Probe(
+                f"policy.save({name})",
+                lambda p=path: save_keeps(p, policy.save),
+                (SaveError,),
+                timeout=10,
+            )
+        )
+        probes.append(
+            Probe(
+                f"Demos.save({name})",
+                lambda p=path: save_keeps(p, demos.save),
+                (SaveError,),
+                timeout=10,
+            )
+        )
     long_ok = folder / ("l" * 240 + ".safetensors")
-    probes.append(Probe("policy.save and load of a 252-character name", lambda: _load(long_ok) if policy.save(long_ok) is None else None, (), may_succeed=True))
+    probes.append(
+        Probe(
+            "policy.save and load of a 252-character name",
+            lambda: _load(long_ok) if policy.save(long_ok) is None else None,
+            (),
+            may_succeed=True,
+        )
+    )
     checkpoint_file, demos_file = str(valid), str(_demos_file(work))
     cli = {
         "train FIFO": ("train", str(fifo), "--out", str(folder / "o.safetensors")),
-        "train symlink to /dev/zero": ("train", str(links["/dev/zero"]), "--out", str(folder / "o.safetensors")),
+        "train symlink to /dev/zero": (
+            "train",
+            str(links["/dev/zero"]),
+            "--out",
+            str(folder / "o.safetensors"),
+        ),
         "eval FIFO": ("eval", str(fifo)),
-        "eval --noise-scale FIFO": ("eval", checkpoint_file, "--noise-mode", "gaussian", "--noise-scale", str(fifo)),
-        "eval --noise-scale /dev/urandom": ("eval", checkpoint_file, "--noise-mode", "gaussian", "--noise-scale", str(links["/dev/urandom"])),
-        "train --out /dev/null": ("train", demos_file, "--out", "/dev/null", "--n-epochs", "1", "--no-progress", "--kwargs", "hidden_dim=8", "n_layers=1"),
+        "eval --noise-scale FIFO": (
+            "eval",
+            checkpoint_file,
+            "--noise-mode",
+            "gaussian",
+            "--noise-scale",
+            str(fifo),
+        ),
+        "eval --noise-scale /dev/urandom": (
+            "eval",
+            checkpoint_file,
+            "--noise-mode",
+            "gaussian",
+            "--noise-scale",
+            str(links["/dev/urandom"]),
+        ),
+        "train --out /dev/null": (
+            "train",
+            demos_file,
+            "--out",
+            "/dev/null",
+            "--n-epochs",
+            "1",
+            "--no-progress",
+            "--kwargs",
+            "hidden_dim=8",
+            "n_layers=1",
+        ),
     }
     if quick:
         cli = dict(list(cli.items())[:3])
     for name, args in cli.items():
-        probes.append(Probe(f"sb3-decil {name}", lambda a=args: _cli_refuses(*a, timeout=60), (Refused,), timeout=90))
+        probes.append(
+            Probe(
+                f"sb3-decil {name}",
+                lambda a=args: _cli_refuses(*a, timeout=60),
+                (Refused,),
+                timeout=90,
+            )
+        )
     return probes
 
 
@@ -966,7 +1223,9 @@ def _demos_file(work: Path) -> Path:
 
         from sb3_decil import IntersectionExpert
 
-        Demos.collect(gym.make("sb3_decil/Intersection-v0"), IntersectionExpert(), n_episodes=2, seed=0).save(path)
+        Demos.collect(
+            gym.make("sb3_decil/Intersection-v0"), IntersectionExpert(), n_episodes=2, seed=0
+        ).save(path)
     return path
 
 
@@ -983,28 +1242,93 @@ def bound_probes(work: Path, quick: bool) -> list[Probe]:
     probes = []
     morel = {"class": "sb3_decil.MOReL", "kwargs": {"policy_net_arch": [1] * 320_000}}
     morel_path = _seal(valid, folder / "morel.safetensors", morel)
-    probes.append(Probe(f"MOReL file of {morel_path.stat().st_size // 1000} kB with policy_net_arch=[1]*320000", lambda: _load(morel_path), (CheckpointError,)))
+    probes.append(
+        Probe(
+            f"MOReL file of {morel_path.stat().st_size // 1000} kB with policy_net_arch=[1]*320000",
+            lambda: _load(morel_path),
+            (CheckpointError,),
+        )
+    )
     for length in (65, 10_000, 1_000_000):
-        probes.append(Probe(f"MOReL(policy_net_arch=[1]*{length})", lambda n=length: MOReL(box, box, policy_net_arch=[1] * n), (HyperparameterError,)))
+        probes.append(
+            Probe(
+                f"MOReL(policy_net_arch=[1]*{length})",
+                lambda n=length: MOReL(box, box, policy_net_arch=[1] * n),
+                (HyperparameterError,),
+            )
+        )
     for steps in (1001, 100_000):
-        diffusion = {"class": "sb3_decil.DiffusionPolicy", "kwargs": {"hidden_dim": 8, "n_layers": 2, "n_diffusion_steps": 100_000, "n_inference_steps": steps}}
+        diffusion = {
+            "class": "sb3_decil.DiffusionPolicy",
+            "kwargs": {
+                "hidden_dim": 8,
+                "n_layers": 2,
+                "n_diffusion_steps": 100_000,
+                "n_inference_steps": steps,
+            },
+        }
         path = _seal(valid, folder / f"diffusion_{steps}.safetensors", diffusion)
-        probes.append(Probe(f"DiffusionPolicy file with 100000 diffusion and {steps} inference steps", lambda p=path: _load(p), (CheckpointError,)))
-    slowest = DiffusionPolicy(box, box, hidden_dim=8, n_layers=2, n_diffusion_steps=100_000, n_inference_steps=1000)
-    probes.append(Probe("DiffusionPolicy(n_inference_steps=1000).predict (the largest allowed)", lambda: slowest.predict(np.zeros(3, np.float32)), (), may_succeed=True))
+        probes.append(
+            Probe(
+                f"DiffusionPolicy file with 100000 diffusion and {steps} inference steps",
+                lambda p=path: _load(p),
+                (CheckpointError,),
+            )
+        )
+    slowest = DiffusionPolicy(
+        box, box, hidden_dim=8, n_layers=2, n_diffusion_steps=100_000, n_inference_steps=1000
+    )
+    probes.append(
+        Probe(
+            "DiffusionPolicy(n_inference_steps=1000).predict (the largest allowed)",
+            lambda: slowest.predict(np.zeros(3, np.float32)),
+            (),
+            may_succeed=True,
+        )
+    )
     policy = load_policy(valid, device="cpu")
     demos = Demos.load(_demos_file(work))
-    for budget in ({"n_epochs": 10**30}, {"gradient_steps": 10**30}, {"n_epochs": 2**63}, {"n_epochs": 1.5}, {"gradient_steps": -1}):
-        probes.append(Probe(f"learn_from_demos({budget})", lambda b=budget: policy.learn_from_demos(demos, **b), (HyperparameterError, ValueError)))
-    probes.append(Probe("MOReL(fit_steps=10**30)", lambda: MOReL(box, box, fit_steps=10**30), (HyperparameterError,)))
-    for rows in ((2_000, 2_000) if quick else (2_000, 5_000)):
+    for budget in (
+        {"n_epochs": 10**30},
+        {"gradient_steps": 10**30},
+        {"n_epochs": 2**63},
+        {"n_epochs": 1.5},
+        {"gradient_steps": -1},
+    ):
+        probes.append(
+            Probe(
+                f"learn_from_demos({budget})",
+                lambda b=budget: policy.learn_from_demos(demos, **b),
+                (HyperparameterError, ValueError),
+            )
+        )
+    probes.append(
+        Probe(
+            "MOReL(fit_steps=10**30)",
+            lambda: MOReL(box, box, fit_steps=10**30),
+            (HyperparameterError,),
+        )
+    )
+    for rows in (2_000, 2_000) if quick else (2_000, 5_000):
         path = folder / f"sparse_bc_{rows}.safetensors"
         if not path.exists():
-            big = BC(spaces.Box(-np.inf, np.inf, (4,), np.float32), spaces.Box(-1.0, 1.0, (2,), np.float32), hidden_dim=rows, n_layers=2)
+            big = BC(
+                spaces.Box(-np.inf, np.inf, (4,), np.float32),
+                spaces.Box(-1.0, 1.0, (2,), np.float32),
+                hidden_dim=rows,
+                n_layers=2,
+            )
             big.save(path)
             del big
         size_mb = path.stat().st_size / 2**20
-        probes.append(Probe(f"valid BC of {size_mb:.0f} MB (memory is reported per probe)", lambda p=path: _load_and_act(p), (), may_succeed=True))
+        probes.append(
+            Probe(
+                f"valid BC of {size_mb:.0f} MB, loaded and acting",
+                lambda p=path: _load_and_act(p),
+                (),
+                may_succeed=True,
+            )
+        )
     return probes
 
 
@@ -1019,7 +1343,13 @@ def interrupt_probes(work: Path, quick: bool) -> list[Probe]:
         out = folder / "out.safetensors"
         out.unlink(missing_ok=True)
         env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-        process = subprocess.Popen([sys.executable, "-m", "sb3_decil", *args, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+        process = subprocess.Popen(
+            [sys.executable, "-m", "sb3_decil", *args, "--out", str(out)],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         time.sleep(after)
         process.send_signal(signal.SIGINT)
         try:
@@ -1029,18 +1359,37 @@ def interrupt_probes(work: Path, quick: bool) -> list[Probe]:
             process.communicate()
             raise Hang from None
         if process.returncode != 130 or out.exists():
-            raise RuntimeError(f"exit {process.returncode}, output written: {out.exists()}: {err[-200:]}")
+            raise RuntimeError(
+                f"exit {process.returncode}, output written: {out.exists()}: {err[-200:]}"
+            )
         raise Refused(err.strip().splitlines()[-1])
 
     train = ["train", demos_file, "--no-progress", "--kwargs", "hidden_dim=8", "n_layers=1"]
     cases = {
-        "BC, 10**9 gradient steps": ([*train, "--method", "BC", "--gradient-steps", str(10**9)], 8.0),
-        "DART, 1000 iterations": ([*train, "--method", "DART", "--dart-iterations", "1000", "--gradient-steps", "20"], 10.0),
-        "DART, in its first round": ([*train, "--method", "DART", "--dart-iterations", "1000", "--gradient-steps", "20"], 6.0),
+        "BC, 10**9 gradient steps": (
+            [*train, "--method", "BC", "--gradient-steps", str(10**9)],
+            8.0,
+        ),
+        "DART, 1000 iterations": (
+            [*train, "--method", "DART", "--dart-iterations", "1000", "--gradient-steps", "20"],
+            10.0,
+        ),
+        "DART, in its first round": (
+            [*train, "--method", "DART", "--dart-iterations", "1000", "--gradient-steps", "20"],
+            6.0,
+        ),
     }
     if quick:
         cases = dict(list(cases.items())[:2])
-    return [Probe(f"Ctrl-C to train {name}", lambda a=args, t=after: interrupted(a, t), (Refused,), timeout=60) for name, (args, after) in cases.items()]
+    return [
+        Probe(
+            f"Ctrl-C to train {name}",
+            lambda a=args, t=after: interrupted(a, t),
+            (Refused,),
+            timeout=60,
+        )
+        for name, (args, after) in cases.items()
+    ]
 
 
 def output_probes(work: Path, quick: bool) -> list[Probe]:
@@ -1065,39 +1414,91 @@ def output_probes(work: Path, quick: bool) -> list[Probe]:
     for name, (low, high) in bounds.items():
         changes = {"action_space": {**action_space, "low": low, "high": high}}
         path = _seal(valid, folder / f"bounds_{len(probes)}.safetensors", changes)
-        probes.append(Probe(f"checkpoint action bounds {name}", lambda p=path: _load_and_act(p), (CheckpointError,)))
+        probes.append(
+            Probe(
+                f"checkpoint action bounds {name}",
+                lambda p=path: _load_and_act(p),
+                (CheckpointError,),
+            )
+        )
         try:  # gymnasium may refuse the space itself: then there is nothing of ours to probe
             space = spaces.Box(np.array(low), np.array(high), dtype=np.float64)
         except Exception:  # noqa: BLE001
             continue
-        probes.append(Probe(f"BC(action bounds {name})", lambda a=space: BC(spaces.Box(-np.inf, np.inf, (4,), np.float32), a).predict(np.zeros(4))[0], (SpaceMismatchError, ValueError), may_succeed=True))
+        probes.append(
+            Probe(
+                f"BC(action bounds {name})",
+                lambda a=space: BC(spaces.Box(-np.inf, np.inf, (4,), np.float32), a).predict(
+                    np.zeros(4)
+                )[0],
+                (SpaceMismatchError, ValueError),
+                may_succeed=True,
+            )
+        )
     tensors = read_checkpoint(valid)[0]
     rng = np.random.default_rng(4)
     for scale in (3e38, -3e38, 1e20, 1e10):
-        changed = {k: (torch.full_like(v, scale) if k.endswith("weight") else v) for k, v in tensors.items()}
+        changed = {
+            k: (torch.full_like(v, scale) if k.endswith("weight") else v)
+            for k, v in tensors.items()
+        }
         path = _seal(valid, folder / f"weights_{len(probes)}.safetensors", {}, changed)
         for magnitude in (1.0, 1e10, 1e30):
             obs = rng.normal(size=(8, 4)).astype(np.float32) * magnitude
-            probes.append(Probe(f"weights {scale:g}, observations ~{magnitude:g}", lambda p=path, o=obs: _load_and_act(p, o), (ValueError,), may_succeed=True))
+            probes.append(
+                Probe(
+                    f"weights {scale:g}, observations ~{magnitude:g}",
+                    lambda p=path, o=obs: _load_and_act(p, o),
+                    (ValueError,),
+                    may_succeed=True,
+                )
+            )
     small = Demos.load(_demos_file(work))
     from gymnasium.spaces import Box
 
     intersection_space = lambda d: Box(-np.inf, np.inf, (d,), np.float32)  # noqa: E731
-    diffusion = DiffusionPolicy(intersection_space(small.obs_dim), Box(-1.0, 1.0, (small.act_dim,), np.float32), hidden_dim=8, n_layers=2, n_diffusion_steps=10, n_inference_steps=5, seed=0)
+    diffusion = DiffusionPolicy(
+        intersection_space(small.obs_dim),
+        Box(-1.0, 1.0, (small.act_dim,), np.float32),
+        hidden_dim=8,
+        n_layers=2,
+        n_diffusion_steps=10,
+        n_inference_steps=5,
+        seed=0,
+    )
     diffusion.learn_from_demos(small, n_epochs=1)
     diffusion_path = folder / "diffusion.safetensors"
     diffusion.save(diffusion_path)
     diffusion_tensors = read_checkpoint(diffusion_path)[0]
-    for name, (low, high) in {"inverted": ("sample_high", "sample_low"), "low=+inf": (None, None)}.items():
+    for name, (low, high) in {
+        "inverted": ("sample_high", "sample_low"),
+        "low=+inf": (None, None),
+    }.items():
         changed = dict(diffusion_tensors)
         if low is None:
             changed["sample_low"] = torch.full_like(changed["sample_low"], float("inf"))
             changed["sample_high"] = torch.full_like(changed["sample_high"], float("inf"))
         else:
-            changed["sample_low"], changed["sample_high"] = diffusion_tensors[low], diffusion_tensors[high]
+            changed["sample_low"], changed["sample_high"] = (
+                diffusion_tensors[low],
+                diffusion_tensors[high],
+            )
         path = _seal(diffusion_path, folder / f"diffusion_{name}.safetensors", {}, changed)
-        probes.append(Probe(f"DiffusionPolicy clamp range {name}", lambda p=path: _load_and_act(p, np.zeros((4, small.obs_dim), np.float32)), (CheckpointError,)))
-    decil = DeCIL(intersection_space(small.obs_dim), Box(-1.0, 1.0, (small.act_dim,), np.float32), hidden_dim=8, n_layers=2, inference="adaptive_filter", seed=0)
+        probes.append(
+            Probe(
+                f"DiffusionPolicy clamp range {name}",
+                lambda p=path: _load_and_act(p, np.zeros((4, small.obs_dim), np.float32)),
+                (CheckpointError,),
+            )
+        )
+    decil = DeCIL(
+        intersection_space(small.obs_dim),
+        Box(-1.0, 1.0, (small.act_dim,), np.float32),
+        hidden_dim=8,
+        n_layers=2,
+        inference="adaptive_filter",
+        seed=0,
+    )
     decil.learn_from_demos(small, n_epochs=2)
 
     def filter_run(sequence: list[float]) -> Any:
@@ -1108,15 +1509,35 @@ def output_probes(work: Path, quick: bool) -> list[Probe]:
             outputs.append((actions, state))
         return outputs
 
-    sequences = {"0 then 1e30": [0.0, 1e30, 1e30, 0.0], "1e20 then -1e20": [1e20, -1e20] * 3, "3e38 alternating": [3e38, -3e38] * 3}
+    sequences = {
+        "0 then 1e30": [0.0, 1e30, 1e30, 0.0],
+        "1e20 then -1e20": [1e20, -1e20] * 3,
+        "3e38 alternating": [3e38, -3e38] * 3,
+    }
     for i in range(5 if quick else 30):
         exponents = rng.integers(-5, 39, size=8)
-        sequences[f"random magnitudes {i}"] = list(rng.choice([-1.0, 1.0], 8) * 10.0 ** exponents.astype(float))
+        sequences[f"random magnitudes {i}"] = list(
+            rng.choice([-1.0, 1.0], 8) * 10.0 ** exponents.astype(float)
+        )
     for name, sequence in sequences.items():
-        probes.append(Probe(f"adaptive filter on {name}", lambda s=sequence: filter_run(s), (ValueError,), may_succeed=True))
+        probes.append(
+            Probe(
+                f"adaptive filter on {name}",
+                lambda s=sequence: filter_run(s),
+                (ValueError,),
+                may_succeed=True,
+            )
+        )
 
     def diverged() -> Any:
-        policy = BC(intersection_space(small.obs_dim), Box(-1.0, 1.0, (small.act_dim,), np.float32), hidden_dim=32, n_layers=2, learning_rate=1e12, seed=0)
+        policy = BC(
+            intersection_space(small.obs_dim),
+            Box(-1.0, 1.0, (small.act_dim,), np.float32),
+            hidden_dim=32,
+            n_layers=2,
+            learning_rate=1e12,
+            seed=0,
+        )
         try:
             policy.learn_from_demos(small, n_epochs=200, batch_size=16)
         except TrainingDivergedError:
@@ -1125,13 +1546,22 @@ def output_probes(work: Path, quick: bool) -> list[Probe]:
         policy.save(path)
         return policy.predict(small.observations)[0], _load_and_act(path, small.observations)
 
-    probes.append(Probe("predict and save after TrainingDivergedError", diverged, (ValueError, SaveError), may_succeed=True))
+    probes.append(
+        Probe(
+            "predict and save after TrainingDivergedError",
+            diverged,
+            (ValueError, SaveError),
+            may_succeed=True,
+        )
+    )
     reference = load_policy(valid, device="cpu")
     inputs = {
         "requires_grad": torch.ones(4, requires_grad=True),
         "bfloat16": torch.ones(3, 4, dtype=torch.bfloat16),
         "float16": torch.ones(4, dtype=torch.float16),
-        "float8": torch.ones(4).to(torch.float8_e4m3fn) if hasattr(torch, "float8_e4m3fn") else torch.ones(4),
+        "float8": torch.ones(4).to(torch.float8_e4m3fn)
+        if hasattr(torch, "float8_e4m3fn")
+        else torch.ones(4),
         "sparse": torch.ones(2, 4).to_sparse(),
         "complex": torch.ones(4, dtype=torch.complex64),
         "int64": torch.ones(4, dtype=torch.int64),
@@ -1140,8 +1570,28 @@ def output_probes(work: Path, quick: bool) -> list[Probe]:
         "bfloat16 huge": torch.full((4,), 1e38, dtype=torch.bfloat16),
     }
     for name, value in inputs.items():
-        probes.append(Probe(f"predict(torch tensor, {name})", lambda v=value: reference.predict(v)[0], (ValueError,), may_succeed=True))
-        probes.append(Probe(f"Demos.from_arrays(torch tensors, {name})", lambda v=value: Demos.from_arrays(v.reshape(-1, 4) if v.layout == torch.strided else v, np.zeros((len(v) if v.dim() > 1 else 1, 2)), v.reshape(-1, 4) if v.layout == torch.strided else v).observations, (DemosError,), may_succeed=True))
+        probes.append(
+            Probe(
+                f"predict(torch tensor, {name})",
+                lambda v=value: reference.predict(v)[0],
+                (ValueError,),
+                may_succeed=True,
+            )
+        )
+        probes.append(
+            Probe(
+                f"Demos.from_arrays(torch tensors, {name})",
+                lambda v=value: (
+                    Demos.from_arrays(
+                        v.reshape(-1, 4) if v.layout == torch.strided else v,
+                        np.zeros((len(v) if v.dim() > 1 else 1, 2)),
+                        v.reshape(-1, 4) if v.layout == torch.strided else v,
+                    ).observations
+                ),
+                (DemosError,),
+                may_succeed=True,
+            )
+        )
     return probes
 
 
@@ -1154,14 +1604,59 @@ def evaluation_probes(work: Path, quick: bool) -> list[Probe]:
 
     policy = load_policy(_valid(work), device="cpu")
     probes = []
-    factories = {"None": lambda *a: None, "an int": lambda *a: 3, "a space": lambda *a: gym.spaces.Box(0, 1), "a string": lambda *a: "Pendulum-v1"}
+    factories = {
+        "None": lambda *a: None,
+        "an int": lambda *a: 3,
+        "a space": lambda *a: gym.spaces.Box(0, 1),
+        "a string": lambda *a: "Pendulum-v1",
+    }
     for name, factory in factories.items():
-        probes.append(Probe(f"evaluate_under_noise(make_env returning {name})", lambda f=factory: evaluate_under_noise(policy, lambda seed: f(), levels=[0.0], n_episodes=1), (EnvError,)))
-        probes.append(Probe(f"evaluate(make_env returning {name})", lambda f=factory: evaluate(policy, lambda: f(), n_episodes=1), (EnvError,)))
+        probes.append(
+            Probe(
+                f"evaluate_under_noise(make_env returning {name})",
+                lambda f=factory: evaluate_under_noise(
+                    policy, lambda seed: f(), levels=[0.0], n_episodes=1
+                ),
+                (EnvError,),
+            )
+        )
+        probes.append(
+            Probe(
+                f"evaluate(make_env returning {name})",
+                lambda f=factory: evaluate(policy, lambda: f(), n_episodes=1),
+                (EnvError,),
+            )
+        )
     for seed in (1.5, -1, 2**64, "0", None, float("nan"), True):
-        probes.append(Probe(f"evaluate_under_noise(seed={seed!r})", lambda s=seed: evaluate_under_noise(policy, "Pendulum-v1", levels=[0.0], n_episodes=1, seed=s), (HyperparameterError, TypeError, ValueError)))
-        probes.append(Probe(f"evaluate(seed={seed!r})", lambda s=seed: evaluate(policy, "Pendulum-v1", n_episodes=1, seed=s), (HyperparameterError, TypeError, ValueError)))
+        probes.append(
+            Probe(
+                f"evaluate_under_noise(seed={seed!r})",
+                lambda s=seed: evaluate_under_noise(
+                    policy, "Pendulum-v1", levels=[0.0], n_episodes=1, seed=s
+                ),
+                (HyperparameterError, TypeError, ValueError),
+            )
+        )
+        probes.append(
+            Probe(
+                f"evaluate(seed={seed!r})",
+                lambda s=seed: evaluate(policy, "Pendulum-v1", n_episodes=1, seed=s),
+                (HyperparameterError, TypeError, ValueError),
+            )
+        )
     return probes
+
+
+_ALTERNATING_SAVER = """
+import sys
+from sb3_decil import load_policy
+policies = [load_policy(p, device="cpu") for p in sys.argv[1:3]]
+print("ready", flush=True)
+k = 0
+while True:
+    policies[k % 2].save(sys.argv[3])
+    k += 1
+"""
 
 
 def concurrent_probes(work: Path, quick: bool) -> list[Probe]:
@@ -1176,21 +1671,31 @@ def concurrent_probes(work: Path, quick: bool) -> list[Probe]:
     policy = load_policy(valid, device="cpu")
     policy.env_id = "Pendulum-v1"
     policy.save(other)
-    script = "import sys\nfrom sb3_decil import load_policy\npolicies = [load_policy(p, device='cpu') for p in sys.argv[1:3]]\nprint('ready', flush=True)\nk = 0\nwhile True:\n    policies[k % 2].save(sys.argv[3]); k += 1\n"
     state: dict[str, Any] = {}
 
-    def load_once() -> None:
+    def load_once() -> np.ndarray:
         if "saver" not in state:
             env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-            state["saver"] = subprocess.Popen([sys.executable, "-c", script, str(valid), str(other), str(target)], stdout=subprocess.PIPE, text=True, env=env)
+            state["saver"] = subprocess.Popen(
+                [sys.executable, "-c", _ALTERNATING_SAVER, str(valid), str(other), str(target)],
+                stdout=subprocess.PIPE,
+                text=True,
+                env=env,
+            )
             state["saver"].stdout.readline()
-        return load_policy(target, device="cpu").predict(np.zeros(4, np.float32))[0]
+        loaded = load_policy(target, device="cpu")
+        if loaded.env_id not in (policy.env_id, None):  # neither of the two files saved
+            raise Silent(f"a load gave env_id {loaded.env_id!r}")
+        return loaded.predict(np.zeros(4, np.float32))[0]
 
     def stop() -> None:
         state["saver"].kill()
         state["saver"].wait()
 
-    probes = [Probe(f"load {i} during saves", load_once, (), may_succeed=True) for i in range(50 if quick else 500)]
+    probes = [
+        Probe(f"load {i} during saves", load_once, (), may_succeed=True)
+        for i in range(50 if quick else 500)
+    ]
     probes.append(Probe("saver stopped", stop, (), may_succeed=True))
     return probes
 
@@ -1222,11 +1727,24 @@ def run_class_here(name: str, work: str, quick: bool) -> None:
     print(json.dumps(results))
 
 
-def run_class(name: str, work: Path, quick: bool, marker: Path, timeout: float = 1800) -> dict[str, Any]:
+def run_class(
+    name: str, work: Path, quick: bool, marker: Path, timeout: float = 1800
+) -> dict[str, Any]:
     """Probe name -> outcome, seconds, MB for the class ``name``, run in a fresh process."""
-    env = {**os.environ, MARKER_ENV: str(marker), "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    env = {
+        **os.environ,
+        MARKER_ENV: str(marker),
+        "PYTHONPATH": str(Path(__file__).resolve().parents[1]),
+    }
     script = f"from benchmarks.hardening import run_class_here; run_class_here({name!r}, {str(work)!r}, {quick!r})"
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=timeout, env=env, check=False)
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+        check=False,
+    )
     if done.returncode != 0:
         raise RuntimeError(f"class {name!r} crashed: {done.stderr[-2000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -1242,7 +1760,13 @@ def summarize(results: dict[str, Any]) -> dict[str, Any]:
         "correct": outcomes.count("correct"),
         "hangs": outcomes.count("hang"),
         "silent": sum(o.startswith("silent") or o == "accepted" for o in outcomes),
-        "wrong": sum(o not in GOOD_OUTCOMES and o != "hang" and not o.startswith("silent") and o != "accepted" for o in outcomes),
+        "wrong": sum(
+            o not in GOOD_OUTCOMES
+            and o != "hang"
+            and not o.startswith("silent")
+            and o != "accepted"
+            for o in outcomes
+        ),
         "max_s": max((r["seconds"] for r in results.values()), default=0.0),
         "max_mb": max((r["mb"] for r in results.values()), default=0.0),
     }
@@ -1252,7 +1776,10 @@ def probe_report(classes: dict[str, dict[str, Any]], code_ran: bool) -> list[str
     """Markdown lines: per probe class, what was tried, refused, correct, and the worst time
     and peak-memory growth of one probe; then totals and every probe that went wrong."""
     counts = {name: summarize(results) for name, results in classes.items()}
-    total = {key: sum(c[key] for c in counts.values()) for key in ("tried", "refused", "correct", "hangs", "silent", "wrong")}
+    total = {
+        key: sum(c[key] for c in counts.values())
+        for key in ("tried", "refused", "correct", "hangs", "silent", "wrong")
+    }
     lines = [
         "## Probe classes (issue 33)",
         "",
@@ -1264,20 +1791,34 @@ def probe_report(classes: dict[str, dict[str, Any]], code_ran: bool) -> list[str
         "",
         "| class | tried | refused | correct | hangs | silent | wrong type | worst s | worst +MB |",
         "|---|---|---|---|---|---|---|---|---|",
-        *(f"| {name} | {c['tried']} | {c['refused']} | {c['correct']} | {c['hangs']} | {c['silent']} | {c['wrong']} | {c['max_s']:.2f} | {c['max_mb']:.1f} |" for name, c in counts.items()),
+        *(
+            f"| {name} | {c['tried']} | {c['refused']} | {c['correct']} | {c['hangs']} | {c['silent']} | {c['wrong']} | {c['max_s']:.2f} | {c['max_mb']:.1f} |"
+            for name, c in counts.items()
+        ),
         f"| **all** | {total['tried']} | {total['refused']} | {total['correct']} | {total['hangs']} | {total['silent']} | {total['wrong']} | | |",
         "",
         f"Code executions (a module imported or a pickle run from a file): {'**yes**' if code_ran else '0'}.",
         "",
     ]
-    bad = [(c, name, r) for c, results in classes.items() for name, r in results.items() if r["outcome"] not in GOOD_OUTCOMES]
+    bad = [
+        (c, name, r)
+        for c, results in classes.items()
+        for name, r in results.items()
+        if r["outcome"] not in GOOD_OUTCOMES
+    ]
     lines += [f"- {c}: {name}: {r['outcome']}" for c, name, r in bad] or ["No probe went wrong."]
     memory = classes.get("resource bounds from declared settings", {})
-    lines += ["", "Memory of the large valid loads (growth of peak RSS while loading and acting):", ""]
-    lines += [f"- {name}: +{r['mb']:.0f} MB in {r['seconds']:.2f} s" for name, r in memory.items() if name.startswith("valid BC")]
+    lines += [
+        "",
+        "Memory of the large valid loads (growth of peak RSS while loading and acting):",
+        "",
+    ]
+    lines += [
+        f"- {name}: +{r['mb']:.0f} MB in {r['seconds']:.2f} s"
+        for name, r in memory.items()
+        if name.startswith("valid BC")
+    ]
     return lines + [""]
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.hardening", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer fuzz inputs and kills")
