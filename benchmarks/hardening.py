@@ -6,7 +6,12 @@ Every generated hostile checkpoint must be refused with ``CheckpointError`` (no 
 may run) within a memory and time bound measured in a subprocess against a valid load; every
 fuzzed ``predict`` input must give finite actions or a ``ValueError``; every save killed with
 SIGKILL must leave a loadable file and no temp file after the next save; every bad CLI
-invocation must print one line and exit with 2 or 1. The tests run the same generators.
+invocation must print one line and exit with 2 or 1. Then the probe classes
+(:data:`PROBE_CLASSES`: env ids that import code, integrity, deep or huge metadata, demos
+archives, special files, resource bounds, Ctrl-C, non-finite outputs, evaluation arguments,
+loads during saves), each in a fresh process: every probe must be refused with its named error
+or behave correctly, within a time limit, and is measured (seconds, growth of peak RSS). The
+tests run the same generators.
 """
 
 from __future__ import annotations

@@ -174,7 +174,7 @@ def test_any_diffusion_step_counts(steps, inference):
 
 
 # Issue 33 (hardening 2): one test per class the independent probe found; the benchmark's
-# probe classes (tests/benchmarks/test_hardening.py) cover each class at volume.
+# probe classes (tests/benchmarks/test_hardening_probes.py) cover each class at volume.
 
 
 def _tiny_demos(n: int = 32) -> Demos:
