@@ -116,12 +116,21 @@ def interrupts_propagate() -> Iterator[None]:
         _INTERRUPTS_PROPAGATE.reset(token)
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """The Ctrl-C that stopped :func:`train` inside a block that lets interrupts through;
+    ``log`` holds the entries of the epochs it finished (what ``train`` would have returned)."""
+
+    def __init__(self, log: list[dict[str, Any]]) -> None:
+        super().__init__(f"training interrupted after {len(log)} epochs")
+        self.log = log
+
+
 @contextlib.contextmanager
 def stop_on_interrupt(describe: Callable[[], str], stacklevel: int = 4) -> Iterator[None]:
     """A block of training that one Ctrl-C stops as a whole (e.g. DART's iterations): the
-    loops inside let the interrupt through; here it becomes the warning ``describe()`` and the
-    block ends, keeping what was trained so far, unless an enclosing block lets interrupts
-    propagate (:func:`interrupts_propagate`, or an outer ``stop_on_interrupt``)."""
+    loops inside warn and let the interrupt through; here it becomes the warning
+    ``describe()`` and the block ends, keeping what was trained so far, unless an enclosing
+    block lets interrupts propagate (:func:`interrupts_propagate`, or an outer ``stop_on_interrupt``)."""
     outer = _INTERRUPTS_PROPAGATE.get()
     token = _INTERRUPTS_PROPAGATE.set(True)
     try:
@@ -318,8 +327,8 @@ def train(
 
     Each entry has ``epoch``, ``steps`` and the mean training losses of that epoch; about
     :data:`MAX_VALIDATIONS` entries (and the last) also carry ``val_*`` losses on ``val_data``.
-    Ctrl-C stops training and keeps the weights trained so far (inside
-    :func:`interrupts_propagate` or :func:`stop_on_interrupt` it then reaches that block).
+    Ctrl-C stops training with a warning and keeps the weights trained so far (inside
+    :func:`interrupts_propagate` or :func:`stop_on_interrupt` it then reaches that block too).
     """
     n = len(train_data)
     if n < 1:
@@ -420,13 +429,13 @@ def train(
                     if stop:
                         break
     except KeyboardInterrupt:
-        if _INTERRUPTS_PROPAGATE.get():  # inside a block that one Ctrl-C stops as a whole
-            raise
         warnings.warn(
             f"training interrupted after {len(log)} of {n_epochs} epochs; the model keeps the "
             "weights trained so far",
             stacklevel=3,
         )
+        if _INTERRUPTS_PROPAGATE.get():  # inside a block that one Ctrl-C stops as a whole
+            raise TrainingInterrupted(log) from None
     finally:
         bar.close()
         model.train(False)

@@ -55,6 +55,7 @@ from sb3_decil.training import (
     MAX_BUDGET,
     EpochCallback,
     TrainingHooks,
+    TrainingInterrupted,
     check_budget,
     default_epochs,
     positive_int,
@@ -568,16 +569,20 @@ class MOReLRun:
             lambda: "MOReL interrupted; the policy keeps what was trained so far and skips the "
             "later steps (model fit, threshold, BC initialization, PPO)"
         ):
-            log = self.fit_models(
-                demos,
-                n_epochs=n_epochs,
-                batch_size=batch_size,
-                val_demos=val_demos,
-                seed=seed,
-                progress_bar=progress_bar,
-                callback=callback,
-                gradient_steps=gradient_steps,
-            )
+            try:
+                log = self.fit_models(
+                    demos,
+                    n_epochs=n_epochs,
+                    batch_size=batch_size,
+                    val_demos=val_demos,
+                    seed=seed,
+                    progress_bar=progress_bar,
+                    callback=callback,
+                    gradient_steps=gradient_steps,
+                )
+            except TrainingInterrupted as interrupted:  # the fit's epochs are still returned
+                log = interrupted.log
+                raise
             self.set_threshold(demos)
             if policy.bc_init:
                 self.behaviour_clone(demos, n_epochs, gradient_steps, batch_size, seed)
