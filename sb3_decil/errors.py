@@ -16,8 +16,12 @@ def is_int(value: Any) -> bool:
 
 def short_repr(value: Any, limit: int = 80) -> str:
     """``repr(value)`` cut to ``limit`` characters (``...`` marks a cut), so an error message
-    quoting a value read from a file stays one short line."""
-    text = repr(value)
+    quoting a value read from a file stays one short line; an int too long for ``repr`` (over
+    4300 digits) is described by its size."""
+    try:
+        text = repr(value)
+    except ValueError:  # int-to-string conversion limit
+        return f"<an int of about {int(value.bit_length() * 0.30103)} digits>"
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -75,11 +79,31 @@ class SaveError(OSError):
 
 
 class TrainingDivergedError(RuntimeError):
-    """Training produced a non-finite loss; the policy keeps the weights of the last finite epoch."""
+    """Training produced a non-finite loss; the policy keeps the weights of the last epoch whose
+    loss was finite (at the weights it ended with, too)."""
 
 
 class UsageError(ValueError):
     """A command-line argument is wrong (the CLI prints it on one line and exits with 2)."""
+
+
+class EnvError(TypeError):
+    """An env factory (``make_env``) returned something that is not a Gymnasium env."""
+
+
+SEED_RANGE = 2**63 - 1
+"""The largest seed (of training, evaluation and a policy's ``seed`` setting)."""
+
+
+def checked_seed(seed: Any) -> int:
+    """``seed`` as an int in [0, :data:`SEED_RANGE`] (NumPy ints accepted), else
+    :class:`HyperparameterError`."""
+    if not is_int(seed) or not 0 <= seed <= SEED_RANGE:
+        raise HyperparameterError(
+            f"seed must be an integer in [0, {SEED_RANGE}], got {type(seed).__name__} "
+            f"{short_repr(seed)}"
+        )
+    return int(seed)
 
 
 def missing_extra(what: str, extra: str, requirement: str) -> str:

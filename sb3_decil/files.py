@@ -2,15 +2,18 @@
 then renamed over the target, so a crash mid-write leaves the previous file intact.
 
 Policy checkpoints (``policy.save``) and demos (``Demos.save``) are written through
-:func:`atomic_write`; :func:`as_path` checks a path argument and :func:`starts_like_safetensors`
-tells a checkpoint file from others without reading it whole.
+:func:`atomic_write`, and read through :func:`open_regular_file`, which refuses FIFOs, devices
+and sockets before opening them; :func:`as_path` checks a path argument and
+:func:`starts_like_safetensors` tells a checkpoint file from others by its first bytes.
 """
 
 from __future__ import annotations
 
 import glob
+import io
 import os
 import secrets
+import stat
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -23,15 +26,24 @@ STALE_TEMP_SECONDS = 3600
 its writer process is gone or it is older than this."""
 
 
+TEMP_STEM_LENGTH = 200
+"""A temp file is named after the first this many characters of its target's name (plus 30
+more characters, within the usual 255-character limit on a file name)."""
+
+
+def _temp_stem(path: Path) -> str:
+    return path.name[:TEMP_STEM_LENGTH]
+
+
 def _temp_files(path: Path) -> list[Path]:
-    return list(path.parent.glob(f".{glob.escape(path.name)}.*.tmp"))
+    return list(path.parent.glob(f".{glob.escape(_temp_stem(path))}.*.tmp"))
 
 
 def _remove_stale_temp_files(path: Path) -> None:
     """Delete temp files of earlier saves of ``path`` whose writer died (pid gone) or that are
     older than :data:`STALE_TEMP_SECONDS`; a concurrent live save keeps its file."""
     for temp in _temp_files(path):
-        parts = temp.name[len(path.name) + 2 : -len(".tmp")].split(".")
+        parts = temp.name[len(_temp_stem(path)) + 2 : -len(".tmp")].split(".")
         pid = int(parts[0]) if len(parts) == 2 and parts[0].isdigit() else None
         try:
             old = time.time() - temp.stat().st_mtime > STALE_TEMP_SECONDS
@@ -60,24 +72,88 @@ def as_path(path: Any, what: str = "path") -> Path:
     return Path(path)
 
 
+def file_kind(mode: int) -> str:
+    """What a ``st_mode`` describes, for messages: "a folder", "a FIFO", "a device"..."""
+    kinds = (
+        (stat.S_ISDIR, "a folder"),
+        (stat.S_ISFIFO, "a FIFO (named pipe)"),
+        (stat.S_ISCHR, "a character device"),
+        (stat.S_ISBLK, "a block device"),
+        (stat.S_ISSOCK, "a socket"),
+    )
+    return next((name for test, name in kinds if test(mode)), "not a regular file")
+
+
+def _reason(error: OSError) -> str:
+    return error.strerror or str(error) or type(error).__name__
+
+
+class UnreadableFileError(OSError):
+    """:func:`open_regular_file` cannot read a path; ``reason`` says why in a few words and
+    ``missing`` is True when nothing is there (callers word their own named error)."""
+
+    def __init__(self, path: Path, reason: str, missing: bool = False) -> None:
+        super().__init__(f"cannot read {path}: {reason}")
+        self.reason, self.missing = reason, missing
+
+
+def open_regular_file(path: str | os.PathLike) -> io.FileIO:
+    """``path`` opened for binary reading (unbuffered), after checking that it is a regular
+    file (symlinks followed): a missing file, a folder, a FIFO, a device or a socket raises
+    :class:`UnreadableFileError` before anything is opened (a FIFO would block, a device
+    stream without end), as does any OS failure (a name too long, no permission). The open
+    file is checked again (opened non-blocking, so a FIFO swapped in meanwhile cannot block);
+    a regular file that replaced the checked one (a concurrent atomic save) is read."""
+    path = as_path(path)
+    try:
+        before = os.stat(path)
+    except FileNotFoundError:
+        raise UnreadableFileError(path, "no such file", missing=True) from None
+    except OSError as error:
+        raise UnreadableFileError(path, _reason(error)) from None
+    if not stat.S_ISREG(before.st_mode):
+        raise UnreadableFileError(path, f"it is {file_kind(before.st_mode)}, not a regular file")
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    try:
+        descriptor = os.open(path, flags | getattr(os, "O_BINARY", 0))
+    except FileNotFoundError:  # removed since the check
+        raise UnreadableFileError(path, "no such file", missing=True) from None
+    except OSError as error:
+        raise UnreadableFileError(path, _reason(error)) from None
+    mode = os.fstat(descriptor).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(descriptor)
+        raise UnreadableFileError(path, f"it is {file_kind(mode)}, not a regular file")
+    return os.fdopen(descriptor, "rb", buffering=0)
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> None:
     """Call ``write(handle)`` on a temp file in the target folder, fsync, then rename it.
 
     A missing parent folder is created. A symlink is written through (its target is replaced,
-    the link stays). Temp files left by killed earlier saves of the same target are removed.
-    OS failures raise :class:`SaveError` naming ``path``; the previous file is then intact.
+    the link stays). A target that exists but is not a regular file (a folder, a FIFO, a
+    device such as ``/dev/null``, a socket) is never replaced: :class:`SaveError`. Temp files
+    left by killed earlier saves of the same target are removed. OS failures raise
+    :class:`SaveError` naming ``path``; the previous file is then intact.
     """
     path = as_path(path)
-    if path.is_symlink():
-        path = Path(os.path.realpath(path))
-    if path.is_dir():
-        raise SaveError(f"cannot save to {path}: it is a folder")
+    try:
+        path = Path(os.path.realpath(path)) if path.is_symlink() else path
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        mode = None
+    except OSError as error:
+        raise SaveError(f"cannot save to {path}: {_reason(error)}") from error
+    if mode is not None and not stat.S_ISREG(mode):
+        raise SaveError(
+            f"cannot save to {path}: it is {file_kind(mode)}, which a save never replaces"
+        )
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_temp_files(path)
         # Not tempfile.mkstemp: it creates the file with mode 0600, which os.replace would keep.
         # Mode 0o666 lets the umask apply, as for a plain open(path, "wb").
-        temp_name = path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(8)}.tmp"
+        temp_name = path.parent / f".{_temp_stem(path)}.{os.getpid()}.{secrets.token_hex(8)}.tmp"
         descriptor = os.open(
             temp_name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666
         )
@@ -96,12 +172,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> 
         raise
 
 
-def starts_like_safetensors(path: str | os.PathLike) -> bool:
-    """Whether the file at ``path`` begins as a safetensors file (what policies' ``save``
-    writes): an 8-byte little-endian header length, then the header's JSON object."""
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(9)
-    except OSError:
-        return False
-    return len(head) == 9 and head[8:] == b"{" and int.from_bytes(head[:8], "little") > 1
+def starts_like_safetensors(head: bytes) -> bool:
+    """Whether a file's first 9 bytes ``head`` begin a safetensors file (what policies'
+    ``save`` writes): an 8-byte little-endian header length, then the header's JSON object."""
+    return len(head) >= 9 and head[8:9] == b"{" and int.from_bytes(head[:8], "little") > 1

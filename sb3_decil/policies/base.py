@@ -27,7 +27,7 @@ import sb3_decil.export as export
 import sb3_decil.trainer as trainer
 from sb3_decil.checkpoint import SAFETENSORS_DTYPES
 from sb3_decil.data.batch import TransitionBatch
-from sb3_decil.data.demos import Demos
+from sb3_decil.data.demos import Demos, to_numpy
 from sb3_decil.deploy import GraphLayout, episode_starts
 from sb3_decil.errors import (
     CheckpointError,
@@ -42,6 +42,7 @@ from sb3_decil.nn import Normalizer
 from sb3_decil.policies.hyperparameters import Hyperparameters
 from sb3_decil.policies.hyperparameters import Hyperparameters as _Hyperparameters
 from sb3_decil.spaces import (
+    box_bounds_problem,
     check_spaces_match,
     space_from_json,
     space_to_json,
@@ -114,6 +115,11 @@ def _check_box(space: spaces.Space, what: str) -> int:
         raise SpaceMismatchError(f"the {what} space has no dims: {space}")
     if not np.issubdtype(space.dtype, np.floating):
         raise SpaceMismatchError(f"the {what} space must have a float dtype, got {space}")
+    problem = box_bounds_problem(
+        np.asarray(space.low, np.float64), np.asarray(space.high, np.float64), space.dtype
+    )
+    if problem is not None:
+        raise SpaceMismatchError(f"the {what} space has {problem}: {space}")
     return int(space.shape[0])
 
 
@@ -494,6 +500,11 @@ class ImitationPolicy(BasePolicy):
         :meth:`set_sampling_seed`; torch's global generator is never used."""
         if not self.discrete_actions:
             return self.action_normalizer.unnormalize(output)
+        if not bool(torch.isfinite(output).all()):
+            raise ValueError(
+                f"{type(self).__name__} computed non-finite logits (NaN or inf) for this "
+                "observation: its weights overflow float32 here (a diverged or altered policy?)"
+            )
         if deterministic:
             index = output.argmax(dim=-1)
         else:
@@ -529,7 +540,9 @@ class ImitationPolicy(BasePolicy):
 
         A float32 ndarray comes back as a view (no copy); every check runs on every call.
         """
-        array = observation if type(observation) is np.ndarray else np.asarray(observation)
+        array = (
+            observation if type(observation) is np.ndarray else np.asarray(to_numpy(observation))
+        )
         if array.dtype.kind not in "fiu":  # floats and (unsigned) ints; not bool/object/complex
             raise ValueError(f"observation must be a real-valued array, got dtype {array.dtype}")
         if array.shape == (self.obs_dim,):
@@ -568,6 +581,8 @@ class ImitationPolicy(BasePolicy):
         pass back on the next call with ``episode_start`` (n_envs,) marking the envs whose
         episode just began; the others pass ``state`` through unchanged. An untrained policy
         predicts with identity normalizers and its initial weights (a warning says so once).
+        Actions and state are always finite: where the networks' output is not (weights that
+        overflow float32 for this observation), ValueError.
         """
         if not self.is_fitted:
             self._warn_untrained()
@@ -584,16 +599,29 @@ class ImitationPolicy(BasePolicy):
                 if device.type == "cpu"
                 else torch.as_tensor(batch, device=device)
             )
+            given_state = state
             output, state = self._predict_with_state(tensor, state, episode_start, deterministic)
+            if state is not given_state and state is not None:  # a recurrent policy's own
+                self._check_finite_output(state, "state")
             actions: np.ndarray = (output if device.type == "cpu" else output.cpu()).numpy()
             if self.discrete_actions:
                 actions = actions.astype(np.int64, copy=False).reshape(-1)
                 return (actions if batched else actions.reshape(())), state
             actions = actions.reshape(-1, self.act_dim)
+        self._check_finite_output((actions,), "actions")
         # np.clip's result, without its dispatch overhead (same dtype promotion and NaN handling)
         box = cast(spaces.Box, self.action_space)  # not Discrete (returned above)
         actions = np.minimum(np.maximum(actions, box.low), box.high)
         return (actions if batched else actions[0]), state
+
+    def _check_finite_output(self, arrays: tuple[np.ndarray, ...], what: str) -> None:
+        """ValueError unless every array of ``predict``'s ``what`` is finite."""
+        if not all(np.isfinite(array).all() for array in arrays):
+            raise ValueError(
+                f"{type(self).__name__} computed non-finite {what} (NaN or inf) for this "
+                "observation: its weights or normalizers overflow float32 here (a diverged or "
+                "altered policy?)"
+            )
 
     def forward(self, obs: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
         """SB3's ``forward``: raw observations (B, obs_dim), a float tensor on the policy's
@@ -708,6 +736,12 @@ class ImitationPolicy(BasePolicy):
         training); checkpoints refuse inf in any other entry and NaN in every entry."""
         return frozenset()
 
+    def loaded_state_problem(self) -> str | None:
+        """Why the tensors just loaded from a checkpoint are not a state this policy can act
+        from (e.g. DiffusionPolicy's clamp range inverted), or None; ``load`` refuses the
+        file then. Finiteness and the normalizers are checked already."""
+        return None
+
     def save(self, path: str | os.PathLike) -> None:
         """Write one atomic safetensors file (weights, normalizers, hyperparameters, spaces and
         ``env_id`` when set). :class:`SaveError`, with the previous file kept, when a weight
@@ -748,69 +782,8 @@ class ImitationPolicy(BasePolicy):
                 + (f": pass gym.make({env!r})" if isinstance(env, str) else "")
             )
         device = resolve_device(device)
-        header, layout = checkpoint.read_header(path)
-        class_name = header.get("class")
-        try:
-            policy_cls = policy_class(class_name) if isinstance(class_name, str) else None
-        except KeyError:
-            policy_cls = None
-        if policy_cls is None:
-            raise CheckpointError(
-                f"{path} holds an unknown policy class {short_repr(class_name)}"
-            )
-        if not issubclass(policy_cls, cls):
-            raise CheckpointError(
-                f"{path} holds a {policy_cls.__name__} policy, not a {cls.__name__}; use "
-                "sb3_decil.load_policy to load any policy"
-            )
-
-        def invalid(what: str, error: Exception) -> CheckpointError:
-            return CheckpointError(
-                f"{path} does not describe a valid {policy_cls.__name__} ({what}): "
-                f"{short_repr(str(error), 300)}"
-            )
-
-        env_id = header.get("env_id")
-        if env_id is not None and env_id_problem(env_id) is not None:
-            # gymnasium.make("module:Id") imports the module: an id read from a file never may
-            raise invalid(
-                "env id", ValueError(f"not a registered env id (no ':'): {short_repr(env_id)}")
-            )
-        kwargs = header.get("kwargs")
-        if not isinstance(kwargs, dict):
-            raise invalid("hyperparameters", TypeError("no hyperparameter object (kwargs)"))
-        try:
-            hyperparameters = policy_cls.Hyperparameters.from_dict(kwargs)
-        except HyperparameterError as error:
-            raise invalid("hyperparameters", error) from error
-        try:
-            observation_space = space_from_json(header.get("observation_space"))
-            action_space = space_from_json(header.get("action_space"))
-        except CheckpointError as error:
-            raise invalid("spaces", error) from error
-        settings = hyperparameters.to_dict()
-        try:
-            expected = _tensor_layout(policy_cls, observation_space, action_space, settings)
-        except (SpaceMismatchError, HyperparameterError) as error:
-            raise invalid("contents", error) from error
-        if expected != layout:
-            differing = sorted(set(expected) ^ set(layout)) or sorted(
-                name for name in expected if expected[name] != layout[name]
-            )
-            raise invalid(
-                "contents",
-                ValueError(f"tensors differ from what the hyperparameters imply: {differing[:5]}"),
-            )
-        # the settings, spaces and tensor layout are checked: what fails from here on is a bug
-        policy = policy_cls(observation_space, action_space, device=device, **settings)
-        tensors = checkpoint.read_tensors(
-            path, header, device=device, may_be_infinite=policy.entries_allowed_infinite()
-        )
-        policy.load_state_dict(tensors, strict=True)
-        for normalizer in (policy.obs_normalizer, policy.action_normalizer):
-            if bool(normalizer.fitted) and not bool((normalizer.scale > 0).all()):
-                raise invalid("contents", ValueError("a normalizer scale is <= 0"))
-        policy.env_id = env_id
+        with checkpoint.CheckpointFile(path) as file:
+            policy = _policy_from_file(cls, file, device)
         if env is not None:
             warn_if_vec_normalize(env)
             check_spaces_match(
@@ -820,6 +793,81 @@ class ImitationPolicy(BasePolicy):
                 env.action_space,
             )
         return policy
+
+
+def _policy_from_file(
+    cls: type[PolicyT], file: checkpoint.CheckpointFile, device: torch.device
+) -> PolicyT:
+    """The policy an opened checkpoint describes: its class, settings, spaces and tensor
+    layout checked before any network is built, its tensors then read into the new
+    policy's own (no second copy in memory). CheckpointError for anything that does not fit."""
+    path, header, layout = file.path, file.header, file.layout
+    class_name = header.get("class")
+    try:
+        policy_cls = policy_class(class_name) if isinstance(class_name, str) else None
+    except KeyError:
+        policy_cls = None
+    if policy_cls is None:
+        raise CheckpointError(
+            f"{path} holds an unknown policy class {short_repr(class_name)}"
+        )
+    if not issubclass(policy_cls, cls):
+        raise CheckpointError(
+            f"{path} holds a {policy_cls.__name__} policy, not a {cls.__name__}; use "
+            "sb3_decil.load_policy to load any policy"
+        )
+
+    def invalid(what: str, error: Exception) -> CheckpointError:
+        return CheckpointError(
+            f"{path} does not describe a valid {policy_cls.__name__} ({what}): "
+            f"{short_repr(str(error), 300)}"
+        )
+
+    env_id = header.get("env_id")
+    if env_id is not None and env_id_problem(env_id) is not None:
+        # gymnasium.make("module:Id") imports the module: an id read from a file never may
+        raise invalid(
+            "env id", ValueError(f"not a registered env id (no ':'): {short_repr(env_id)}")
+        )
+    kwargs = header.get("kwargs")
+    if not isinstance(kwargs, dict):
+        raise invalid("hyperparameters", TypeError("no hyperparameter object (kwargs)"))
+    try:
+        hyperparameters = policy_cls.Hyperparameters.from_dict(kwargs)
+    except HyperparameterError as error:
+        raise invalid("hyperparameters", error) from error
+    try:
+        observation_space = space_from_json(header.get("observation_space"))
+        action_space = space_from_json(header.get("action_space"))
+    except CheckpointError as error:
+        raise invalid("spaces", error) from error
+    settings = hyperparameters.to_dict()
+    try:
+        expected = _tensor_layout(policy_cls, observation_space, action_space, settings)
+    except (SpaceMismatchError, HyperparameterError) as error:
+        raise invalid("contents", error) from error
+    if expected != layout:
+        differing = sorted(set(expected) ^ set(layout)) or sorted(
+            name for name in expected if expected[name] != layout[name]
+        )
+        raise invalid(
+            "contents",
+            ValueError(f"tensors differ from what the hyperparameters imply: {differing[:5]}"),
+        )
+    # the settings, spaces and tensor layout are checked (the layout tiles the file, so the
+    # policy needs no more memory than the file's size): what fails from here on is a bug
+    policy = policy_cls(observation_space, action_space, device=device, **settings)
+    state = policy.state_dict()  # the policy's own tensors, filled from the file in place
+    file.read_into(state, policy.entries_allowed_infinite())
+    policy.load_state_dict(state, strict=True)  # runs the load hooks (normalizers' flags)
+    for normalizer in (policy.obs_normalizer, policy.action_normalizer):
+        if bool(normalizer.fitted) and not bool((normalizer.scale > 0).all()):
+            raise invalid("contents", ValueError("a normalizer scale is <= 0"))
+    problem = policy.loaded_state_problem()
+    if problem is not None:
+        raise invalid("contents", ValueError(problem))
+    policy.env_id = env_id
+    return policy
 
 
 def _tensor_layout(

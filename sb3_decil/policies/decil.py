@@ -125,6 +125,16 @@ class DeCILHyperparameters(Hyperparameters):
             )
 
 
+SQUARE_LIMIT = 1e18
+"""``"adaptive_filter"`` clamps the differences it squares to this magnitude (normalized units),
+so its variances stay finite in float32 (their square, 1e36, is below its 3.4e38) for any
+finite observation."""
+
+
+def _bounded_square(difference: torch.Tensor) -> torch.Tensor:
+    return difference.clamp(-SQUARE_LIMIT, SQUARE_LIMIT).square()
+
+
 class DeCIL(ImitationPolicy):
     """DeCIL policy (a Stable-Baselines3 ``BasePolicy``); hyperparameters in
     :class:`DeCILHyperparameters`. With ``inference="filter"`` or ``"adaptive_filter"`` it is
@@ -368,9 +378,9 @@ class DeCIL(ImitationPolicy):
         # (it needs o_{t-2}) one fewer
         counts = torch.stack([steps, steps - 1], dim=1)
         rates = counts.clamp(max=1.0) / counts.clamp(min=1.0, max=NOISE_MEMORY)
-        mismatch_var = mismatch_var + rates[:, :1] * (innovation.square() - mismatch_var)
+        mismatch_var = mismatch_var + rates[:, :1] * (_bounded_square(innovation) - mismatch_var)
         curvature = torch.add(obs, previous, alpha=-2).add_(before)  # o_t - 2 o_{t-1} + o_{t-2}
-        noise_var = noise_var + rates[:, 1:] * (curvature.square() / 6 - noise_var)
+        noise_var = noise_var + rates[:, 1:] * (_bounded_square(curvature) / 6 - noise_var)
         gain = torch.clamp(noise_var / mismatch_var.clamp(min=1e-12), max=1.0)
         estimate = obs + gain * innovation
         return estimate, obs, previous, noise_var, mismatch_var, steps

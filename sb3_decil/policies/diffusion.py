@@ -38,6 +38,8 @@ from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 
 DETERMINISTIC_NOISE_SEED = 0
 """Seed of the fixed initial noise used by ``predict(deterministic=True)``."""
+MAX_INFERENCE_STEPS = 1000
+"""Most DDIM steps per ``predict`` (one denoiser pass each; DDIM needs 10 to 100)."""
 
 
 def cosine_alpha_bar(n_steps: int, s: float = 0.008, max_beta: float = 0.999) -> torch.Tensor:
@@ -76,7 +78,7 @@ class DiffusionPolicyHyperparameters(Hyperparameters):
     """
 
     n_diffusion_steps: int = hyperparameter(100, low=2, high=100_000)
-    n_inference_steps: int = hyperparameter(10, low=1, high=100_000)
+    n_inference_steps: int = hyperparameter(10, low=1, high=MAX_INFERENCE_STEPS)
     diffuse_next_state: bool = hyperparameter(False)
     time_embedding_dim: int = hyperparameter(32, low=2, high=65_536)
     clip_margin: float | None = hyperparameter(0.1, low=0.0)
@@ -134,6 +136,14 @@ class DiffusionPolicy(ImitationPolicy):
     def entries_allowed_infinite(self) -> frozenset[str]:
         """The clamp range stays +-inf without ``clip_margin``."""
         return frozenset({"sample_low", "sample_high"})
+
+    def loaded_state_problem(self) -> str | None:
+        """The clamp range must be one: sample_low <= sample_high, neither infinite on the
+        wrong side (what ``_prepare`` writes)."""
+        low, high = self.sample_low, self.sample_high
+        if bool((low > high).any()) or bool((low == math.inf).any() | (high == -math.inf).any()):
+            return "the clamp range (sample_low, sample_high) is inverted in some dim"
+        return None
 
     def _target(self, batch: TransitionBatch) -> torch.Tensor:
         if self.diffuse_next_state:
