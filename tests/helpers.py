@@ -141,3 +141,29 @@ def assert_same_logs(a: list[dict[str, float]], b: list[dict[str, float]]) -> No
             assert entry_b[key] == pytest.approx(
                 value, rel=ROUNDING["rtol"], abs=ROUNDING["atol"]
             ), key
+
+
+def markdown_table(text: str, after: str | None = None) -> dict[str, list[str]]:
+    """The first Markdown table of ``text`` (after the first line equal to ``after``, when
+    given) as first column -> the row's other cells, stripped."""
+    lines = text.splitlines()
+    if after is not None:
+        lines = lines[lines.index(after) + 1 :]
+    start = next(i for i, line in enumerate(lines) if line.startswith("|"))
+    rows: dict[str, list[str]] = {}
+    for line in lines[start + 2 :]:  # past the header and its |---| line
+        if not line.startswith("|"):
+            break
+        name, *cells = (cell.strip() for cell in line.strip().strip("|").split("|"))
+        rows[name] = cells
+    return rows
+
+
+def mean_and_std(values: list[float]) -> str:
+    """``"m ± s"`` with 2 decimals (s: the sample std, ddof 1), or ``"m"`` for one value: the
+    reports' entries, recomputed with the standard library."""
+    import statistics
+
+    if len(values) == 1:
+        return f"{values[0]:.2f}"
+    return f"{statistics.fmean(values):.2f} ± {statistics.stdev(values):.2f}"

@@ -10,7 +10,25 @@ import pytest
 
 from benchmarks import dart_morel
 from benchmarks.common import BENCHMARKS, RESULTS
-from tests.helpers import run_module
+from tests.helpers import markdown_table, mean_and_std, run_module
+
+
+def assert_table_recomputes_from_cells(report: str, cells: list[dict]) -> None:
+    """The report's Intersection table holds, per method, the mean ± std over its seeds of
+    each case's mean return, its seed count and its labels, recomputed here from ``cells``."""
+    rows = markdown_table(report)
+    by_method: dict[str, list[dict]] = {}
+    for cell in cells:
+        if cell["cell"]["task"] == "intersection":
+            by_method.setdefault(cell["cell"]["method"], []).append(cell)
+    assert set(rows) == set(by_method)
+    for method, group in by_method.items():
+        expected = [
+            *(mean_and_std([c["results"][case]["mean"] for c in group]) for case in dart_morel.CASES),
+            str(len(group)),
+            str(group[0]["labels"]),
+        ]
+        assert rows[method][:4] == expected, method
 
 
 def test_dart_morel_quick_run_and_report(tmp_path):
@@ -33,13 +51,21 @@ def test_dart_morel_quick_run_and_report(tmp_path):
     assert cells["intersection__MOReL__standard__s0"]["morel"]["rl_steps"] == 2048
     assert all(c["results"]["case 2"]["n"] == 10 for c in cells.values())
     report = (tmp_path / "dart_morel.md").read_text()
-    assert "| MOReL |" in report and "11.64" in report  # the paper's MOReL row is quoted
+    assert_table_recomputes_from_cells(report, list(cells.values()))
+    for name, cell in cells.items():  # each seed's line: its own means and SEMs
+        r = cell["results"]
+        assert (
+            f"- {cell['cell']['method']} seed 0: {r['case 1']['mean']:.2f} ± {r['case 1']['sem']:.2f}"
+            f" / {r['case 2']['mean']:.2f} ± {r['case 2']['sem']:.2f}"
+        ) in report, name
+    assert "| MOReL | 11.64 ± 2.49 | not reported |" in report  # the paper's row, quoted
 
 
-def test_committed_report_lists_every_method():
+def test_committed_report_lists_every_method_with_the_numbers_of_its_cells():
     report = (RESULTS / "dart_morel.md").read_text()
-    for method in dart_morel.METHODS:
-        assert f"| {method} |" in report
+    cells = [json.loads(p.read_text()) for p in (RESULTS / "dart_morel").glob("*.json")]
+    assert_table_recomputes_from_cells(report, cells)
+    assert set(markdown_table(report)) == set(dart_morel.METHODS)
 
 
 @pytest.mark.metaworld

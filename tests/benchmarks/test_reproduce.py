@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import statistics
 import subprocess
 
 import pytest
 
 from benchmarks import intersection_tables, reproduce
 from benchmarks.common import BENCHMARKS, cell_path
+from tests.helpers import markdown_table, mean_and_std
 
 
 def test_make_target_runs_the_reproduce_module_and_passes_quick():
@@ -40,13 +42,26 @@ def test_quick_reproduction_writes_every_result(quick_reproduction):
             assert step.written(tmp_path, name).exists(), name
     assert f"reproduced {len(reproduce.STEPS)} studies" in stdout
     tables = (tmp_path / "intersection_tables.md").read_text()
-    for heading in ("## case 1", "## case 2", "## case 3"):
-        assert heading in tables
-    assert "| DeCIL-joint |" in tables and "(paper DeCIL)" in tables
+    cells = [
+        json.loads(p.read_text())
+        for p in (tmp_path / "intersection_tables" / "cells").glob("*.json")
+    ]
+    trained = [c for c in cells if c["cell"]["method"] != intersection_tables.EXPERT]
+    assert {c["cell"]["method"] for c in trained} == {"BC", "DeCIL-joint", "MOReL", "DART"}
     csv = (tmp_path / "intersection_tables.csv").read_text().splitlines()
     assert csv[0].startswith("n_demos,method,run,case,mean_return")
-    trained = 4  # the smoke run's BC, DeCIL-joint, MOReL and DART
-    assert len(csv) == 1 + trained * 2 * len(intersection_tables.CASES)  # 2 quick runs each
+    csv_returns = {tuple(line.split(",")[1:4]): float(line.split(",")[4]) for line in csv[1:]}
+    assert len(csv) == 1 + len(trained) * 2 * len(intersection_tables.CASES)  # 2 quick runs
+    assert "| (paper DeCIL) |" in tables
+    for case in intersection_tables.CASES:  # each entry: mean ± std [SEM] over the runs
+        rows = markdown_table(tables, after=f"## {case}")
+        for cell in trained:
+            means = [run["cases"][case]["mean"] for run in cell["runs"]]
+            sem = statistics.stdev(means) / len(means) ** 0.5
+            assert rows[cell["cell"]["method"]] == [f"{mean_and_std(means)} [{sem:.2f}]"], case
+            for run, mean in enumerate(means):
+                key = (cell["cell"]["method"], str(run), case)
+                assert csv_returns[key] == pytest.approx(mean, abs=1e-4)
 
 
 def _store(results, module, cell, result):

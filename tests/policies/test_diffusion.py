@@ -102,17 +102,44 @@ def test_ddim_is_deterministic_given_noise_and_stays_in_clip_range(
     torch.testing.assert_close(tiny_trained.sample_high, torch.minimum(high + 0.1 * span, acts[1]))
 
 
-def test_diffuse_next_state_trains_and_predicts_actions(intersection_env, intersection_demos):
-    policy = _tiny(intersection_env, diffuse_next_state=True)
-    assert policy.sample_dim == 2 + 4
-    log = policy.learn_from_demos(intersection_demos, n_epochs=3, batch_size=64)
-    assert np.isfinite(log[-1]["loss"])
-    assert policy.sample_low.shape == (6,)
+def _linear_expert_demos(n: int, seed: int) -> Demos:
+    """x ~ U(-1, 1)^2, the expert's a = (0.8 x0 - 0.4 x1, 0.5 x1), and x' = x + 0.2 a."""
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
+    act = np.stack([0.8 * obs[:, 0] - 0.4 * obs[:, 1], 0.5 * obs[:, 1]], axis=1)
+    return Demos.from_arrays(obs, act, obs + 0.2 * act)
+
+
+def test_diffuse_next_state_learns_actions_and_next_states_from_the_observation():
+    """Diffusing [a_t, x_{t+1}] jointly, the action block of a deterministic sample is the
+    expert's action and the state block its next state, both far closer than the demos' mean
+    (the best an observation-blind sampler does); the states are closer than x_t itself too.
+    Measured: 0.001, 0.0003 and 0.013 of the mean's squared error (deterministic actions,
+    states, sampled actions), 0.01 of x_t's."""
+    demos, held_out = _linear_expert_demos(512, seed=0), _linear_expert_demos(200, seed=1)
+    box = spaces.Box(-1, 1, (2,), np.float32)
+    policy = DiffusionPolicy(box, box, diffuse_next_state=True, hidden_dim=64, n_layers=2,
+                             learning_rate=3e-3, seed=0)  # fmt: skip
+    assert policy.sample_dim == 2 + 2
+    log = policy.learn_from_demos(demos, n_epochs=150, batch_size=256)
+    assert np.isfinite(log[-1]["loss"]) and policy.sample_low.shape == (4,)
+    actions, _ = policy.predict(held_out.observations, deterministic=True)
+    assert actions.shape == (200, 2)
     with torch.no_grad():
-        assert policy.sample(torch.zeros(5, 4), torch.randn(5, 6)).shape == (5, 6)
-    for deterministic in (True, False):
-        actions, _ = policy.predict(np.zeros((5, 4), np.float32), deterministic=deterministic)
-        assert actions.shape == (5, 2) and np.all(np.isfinite(actions))
+        obs = policy.obs_normalizer(torch.as_tensor(held_out.observations))
+        noise = policy.fixed_noise.expand(len(obs), 4)
+        states = policy.obs_normalizer.unnormalize(policy.sample(obs, noise)[:, 2:]).numpy()
+    stochastic, _ = policy.predict(held_out.observations, deterministic=False)
+    for predicted, expected, ratio in (
+        (actions, held_out.actions, 0.1),
+        (states, held_out.next_observations, 0.1),
+        (stochastic, held_out.actions, 0.2),
+    ):
+        error = np.mean((predicted - expected) ** 2)
+        mean_baseline = np.mean((expected - expected.mean(axis=0)) ** 2)
+        assert error < ratio * mean_baseline, (error, mean_baseline)
+    standing_still = np.mean((held_out.observations - held_out.next_observations) ** 2)
+    assert np.mean((states - held_out.next_observations) ** 2) < 0.1 * standing_still
     assert policy._get_constructor_parameters()["diffuse_next_state"] is True
 
 

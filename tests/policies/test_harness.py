@@ -34,6 +34,9 @@ EVAL_SEED = 10_000
 # lowest), a zero-action policy ~ -0.5.
 # A policy passes if it is within MARGIN of the expert measured on the same episodes.
 MARGIN = 2.5
+ZERO_ACTION_MARGIN = 8.0
+"""How far a trained policy's mean return must lie above a zero-action policy's on the same
+episodes (measured: the expert 15.5 above it, and every trained policy more than 13)."""
 
 
 @pytest.fixture(scope="module")
@@ -52,8 +55,8 @@ def _tiny(name, env, seed=0):
 def test_learns_intersection_close_to_expert(name, trained_policy, expert_case1):
     policy = trained_policy(name)
     result = evaluate(policy, INTERSECTION_ID, EVAL_EPISODES, seed=EVAL_SEED)
-    zero = evaluate(_ZeroPolicy(), INTERSECTION_ID, 20, seed=EVAL_SEED)
-    assert result.mean > zero.mean + 8.0, (result, zero)
+    zero = evaluate(_ZeroPolicy(), INTERSECTION_ID, EVAL_EPISODES, seed=EVAL_SEED)
+    assert (result.returns - zero.returns).mean() > ZERO_ACTION_MARGIN, (result, zero)
     assert result.mean >= expert_case1.mean - MARGIN, f"{name} {result} vs expert {expert_case1}"
 
 
@@ -182,12 +185,21 @@ def test_beats_a_goal_only_controller_on_the_same_episodes(name, trained_policy)
 
 @pytest.mark.parametrize("name", NAMES)
 def test_sb3_evaluate_policy_on_dummy_vec_env(name, trained_policy):
-    policy = trained_policy(name)
-    venv = DummyVecEnv([lambda: Monitor(gym.make(INTERSECTION_ID)) for _ in range(4)])
-    venv.seed(0)
-    returns, lengths = evaluate_policy(policy, venv, n_eval_episodes=8, return_episode_rewards=True)
-    assert len(returns) == 8 and set(lengths) == {20}
+    """SB3's own evaluation loop runs every policy, and on the same 8 seeded episodes the
+    policy out-scores one that does not move (returns ~ -0.5) by ZERO_ACTION_MARGIN."""
+
+    def episode_returns(policy) -> np.ndarray:
+        venv = DummyVecEnv([lambda: Monitor(gym.make(INTERSECTION_ID)) for _ in range(4)])
+        venv.seed(0)
+        returns, lengths = evaluate_policy(
+            policy, venv, n_eval_episodes=8, return_episode_rewards=True
+        )
+        assert len(returns) == 8 and set(lengths) == {20}
+        return np.asarray(returns)
+
+    returns, zero = episode_returns(trained_policy(name)), episode_returns(_ZeroPolicy())
     assert np.all(np.isfinite(returns))
+    assert (returns - zero).mean() > ZERO_ACTION_MARGIN, (returns, zero)
 
 
 @pytest.mark.parametrize("name", NAMES)
