@@ -27,6 +27,7 @@ from benchmarks.common import (
     RESULTS,
     Cell,
     RunCell,
+    legacy_lines,
     load_cells,
     run_study,
     study_parser,
@@ -75,7 +76,8 @@ def plan(tasks: Sequence[str], seeds: int) -> list[Cell]:
 
 def write_report(out: Path) -> Path:
     """``ablation.md`` (one table per task), the CSV, and ``ablation_<task>.png``."""
-    table = aggregate(load_cells(out / "cells"))
+    cells = load_cells(out / "cells")
+    table = aggregate(cells)
     tasks = [task for task in TASKS if any(key.task == task for key in table)]
     lines = [
         "# Ablation: joint state-action BC (no denoiser) vs DeCIL",
@@ -88,6 +90,7 @@ def write_report(out: Path) -> Path:
         "",
         *notes_lines(out.parent / NOTES),
     ]
+    lines += legacy_lines(cells)
     for task in tasks:
         lines += [f"## {task}", "", *md_head("method", *labels(LEVELS))]
         curves: list[Curve] = []

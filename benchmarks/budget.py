@@ -33,6 +33,7 @@ from benchmarks.common import (
     RESULTS,
     Cell,
     RunCell,
+    legacy_lines,
     load_cells,
     report_dir,
     run_study,
@@ -210,6 +211,7 @@ def write_report(out: Path) -> Path:
         "budget.",
         "",
     ]
+    lines += legacy_lines(cells)
     lines += summary_lines(table, tasks, methods)
     for evaluation in EVALUATIONS:
         for task in tasks:

@@ -8,10 +8,12 @@ A study is a list of cells. :func:`run_cells` trains and evaluates each cell tha
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import multiprocessing
 import os
 import platform
+import re
 import shlex
 import subprocess
 import sys
@@ -81,21 +83,63 @@ def single_thread() -> None:
     warnings.filterwarnings("ignore")
 
 
-def _git(*args: str) -> str | None:
+CHECKOUT = BENCHMARKS.parent
+"""The git checkout whose commit and changes a cell's provenance records."""
+CODE_PATHS = ("--", ":(top,exclude)benchmarks/results")
+"""What counts as the code: the checkout outside ``benchmarks/results`` (a study writes its
+results there as it runs)."""
+
+
+def _git_bytes(*args: str) -> bytes | None:
+    """``git <args>``'s output in :data:`CHECKOUT` (None outside a checkout, or without git)."""
     try:
         done = subprocess.run(
-            ["git", *args], cwd=BENCHMARKS, capture_output=True, text=True, timeout=60, check=True
+            ["git", *args], cwd=CHECKOUT, capture_output=True, timeout=60, check=True
         )
     except (OSError, subprocess.SubprocessError):
         return None
-    return done.stdout.strip()
+    return done.stdout
+
+
+def _git(*args: str) -> str | None:
+    output = _git_bytes(*args)
+    return None if output is None else output.decode(errors="replace").strip()
 
 
 def _code_is_dirty() -> bool | None:
     """Whether the checkout has uncommitted changes outside ``benchmarks/results`` (None
     outside a checkout)."""
-    status = _git("status", "--porcelain", "--", ":(top,exclude)benchmarks/results")
+    status = _git("status", "--porcelain", *CODE_PATHS)
     return None if status is None else bool(status)
+
+
+def diff_sha256() -> str | None:
+    """sha256 of the code's uncommitted changes: ``git diff HEAD --binary`` (outside
+    ``benchmarks/results``), then each untracked file's path, a NUL and its bytes, in path
+    order (None outside a checkout)."""
+    diff = _git_bytes("diff", "HEAD", "--binary", *CODE_PATHS)
+    untracked = _git_bytes("ls-files", "--others", "--exclude-standard", "-z", *CODE_PATHS)
+    if diff is None or untracked is None:
+        return None
+    digest = hashlib.sha256(diff)
+    for name in sorted(n for n in untracked.split(b"\0") if n):
+        digest.update(name + b"\0" + (CHECKOUT / name.decode()).read_bytes())
+    return digest.hexdigest()
+
+
+class DirtyCheckoutError(RuntimeError):
+    """Cells would be stored from code with uncommitted changes, without ``--allow-dirty``."""
+
+
+def refuse_dirty_checkout(allow_dirty: bool) -> None:
+    """:class:`DirtyCheckoutError` when the code has uncommitted changes and ``allow_dirty``
+    is False: a stored cell's commit must give back the code that computed it."""
+    if not allow_dirty and _code_is_dirty():
+        raise DirtyCheckoutError(
+            f"the code in {CHECKOUT} has uncommitted changes (git status), so its commit would "
+            "not give back what computes these cells: commit them, or pass --allow-dirty to "
+            "store cells that record the sha256 of the diff (git_diff_sha256)"
+        )
 
 
 def clean_commit() -> str | None:
@@ -103,18 +147,21 @@ def clean_commit() -> str | None:
     return _git("rev-parse", "HEAD") if _code_is_dirty() is False else None
 
 
-def provenance() -> dict[str, Any]:
+def provenance(allow_dirty: bool = False) -> dict[str, Any]:
     """Where a cell's numbers come from: the command line, the git commit (None outside a
     checkout) and whether the code had uncommitted changes (results under ``benchmarks/results``
-    do not count: a study writes them as it runs), package versions, the machine and CPU."""
+    do not count: a study writes them as it runs) with, if it had, their :func:`diff_sha256`;
+    package versions and builds, the machine and CPU. :class:`DirtyCheckoutError` for
+    uncommitted changes unless ``allow_dirty``."""
     import gymnasium
     import numpy
     import torch
 
     import sb3_decil
 
+    refuse_dirty_checkout(allow_dirty)
     dirty = _code_is_dirty()
-    return {
+    origin = {
         "command": shlex.join(sys.orig_argv),
         "git_commit": _git("rev-parse", "HEAD"),
         "git_dirty": dirty,
@@ -125,10 +172,47 @@ def provenance() -> dict[str, Any]:
             "gymnasium": gymnasium.__version__,
             "python": platform.python_version(),
         },
+        "builds": {"torch": _torch_build(), "numpy": _numpy_build()},
         "platform": platform.platform(),
         "machine": platform.machine(),
         "cpu": _cpu_model(),
     }
+    if dirty:
+        origin["git_diff_sha256"] = diff_sha256()
+    return origin
+
+
+def _torch_build() -> str:
+    """torch's kernels in one line: its BLAS, the CPU capability it dispatches to, its
+    parallel backend and whether MKL and oneDNN (MKL-DNN) are in (``torch.__config__``)."""
+    import torch
+
+    config = torch.__config__.show()
+    parallel = re.search(r"ATen parallel backend: (.+)", torch.__config__.parallel_info())
+    blas = re.search(r"BLAS_INFO=([^,\s]+)", config)
+    capability = re.search(r"CPU capability usage: (\S+)", config)
+    return (
+        f"BLAS {blas[1] if blas else 'unknown'}, CPU capability "
+        f"{capability[1] if capability else 'unknown'}, parallel "
+        f"{parallel[1].strip() if parallel else 'unknown'}, MKL "
+        f"{torch.backends.mkl.is_available()}, oneDNN {torch.backends.mkldnn.is_available()}"
+    )
+
+
+def _numpy_build() -> str:
+    """numpy's BLAS (name and version) and the SIMD extensions it found, in one line
+    (``numpy.show_config(mode="dicts")``, numpy >= 1.26; "unknown" before)."""
+    import numpy
+
+    try:
+        config = numpy.show_config(mode="dicts")
+    except TypeError:
+        return "unknown"
+    blas = config.get("Build Dependencies", {}).get("blas", {})
+    found = config.get("SIMD Extensions", {}).get("found", [])
+    return f"BLAS {blas.get('name', 'unknown')} {blas.get('version', '')}".strip() + (
+        f", SIMD {' '.join(found) or 'baseline only'}"
+    )
 
 
 def _cpu_model() -> str:
@@ -187,6 +271,27 @@ def load_cells(cell_dir: Path) -> list[dict[str, Any]]:
     return [json.loads(p.read_text()) for p in sorted(cell_dir.glob("*.json"))]
 
 
+def legacy_lines(cells: Sequence[Mapping[str, Any]]) -> list[str]:
+    """A report's note on its legacy cells, those stored before the runner recorded their
+    provenance (no commit, versions or CPU to trace their numbers to), as Markdown lines and a
+    blank line; none when every cell has its provenance."""
+    legacy = [cell for cell in cells if "provenance" not in cell]
+    if not legacy:
+        return []
+    what = (
+        f"all {len(cells)} cells of this report were"
+        if len(legacy) == len(cells)
+        else f"{len(legacy)} of {len(cells)} cells ("
+        + ", ".join(f"`{Cell(**cell['cell']).name}`" for cell in legacy)
+        + ") were"
+    )
+    return [
+        f"**Legacy cells**: {what} stored before the runner recorded provenance: no commit, "
+        "package versions or CPU to trace their numbers to.",
+        "",
+    ]
+
+
 RunCell = Callable[[Cell], dict[str, Any]]
 """Trains and evaluates one cell and returns its JSON-able result (picklable for ``workers > 1``)."""
 
@@ -204,9 +309,9 @@ def study_parser(
     module: str, description: str | None, default_out: Path, quick_help: str, seeds: bool = True
 ) -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
     """The command line that the pooled studies share, ``python -m benchmarks.<module>``:
-    ``run [--seeds 3] [--workers/--executor/--address] [--quick] [--out default_out]`` and
-    ``report [--out default_out]``. Returns the parser and its ``run`` subparser (for the
-    study's own options); :func:`run_study` parses and runs it."""
+    ``run [--seeds 3] [--workers/--executor/--address] [--quick] [--allow-dirty] [--out
+    default_out]`` and ``report [--out default_out]``. Returns the parser and its ``run``
+    subparser (for the study's own options); :func:`run_study` parses and runs it."""
     parser = argparse.ArgumentParser(prog=f"python -m benchmarks.{module}", description=description)
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run")
@@ -216,10 +321,29 @@ def study_parser(
     run.add_argument("--executor", choices=EXECUTORS, default="local")
     run.add_argument("--address", default=None, help="Ray cluster address, e.g. auto")
     run.add_argument("--quick", action="store_true", help=quick_help)
+    add_allow_dirty(run)
     run.add_argument("--out", type=Path, default=default_out)
     sub.add_parser("report").add_argument("--out", type=Path, default=default_out)
     parser.set_defaults(default_out=default_out)
     return parser, run
+
+
+def add_allow_dirty(run: argparse.ArgumentParser) -> None:
+    """A study's ``run`` option ``--allow-dirty`` (:func:`study_parser` adds it; a study with
+    its own parser calls this)."""
+    run.add_argument(
+        "--allow-dirty",
+        action="store_true",
+        help="store cells computed from code with uncommitted changes (each records the sha256 "
+        "of the diff); --quick runs always may",
+    )
+
+
+def dirty_allowed(args: argparse.Namespace) -> bool:
+    """Whether a study's run may store cells computed from uncommitted code: with
+    ``--allow-dirty``, and always for ``--quick`` (smoke cells, which never go into the
+    committed folders: :func:`refuse_quick_into_default`)."""
+    return bool(getattr(args, "allow_dirty", False) or getattr(args, "quick", False))
 
 
 def run_study(
@@ -233,14 +357,17 @@ def run_study(
     ``<out>/cells``; both ``run`` and ``report`` then write the report from the stored cells
     and print the path ``write_report`` returns. Usage errors (exit 2, before any cell runs):
     ``--seeds`` or ``--workers`` below 1, an ``--out`` that cannot be written, ``--quick``
-    into the study's default (committed) folder, and stored cells of the other mode (quick or
-    full) in ``--out``. A report without cells says so and writes nothing."""
+    into the study's default (committed) folder, stored cells of the other mode (quick or
+    full) in ``--out``, and a full run from uncommitted code without ``--allow-dirty``. A
+    report without cells says so and writes nothing."""
     args = parser.parse_args(argv)
     if args.command == "run":
         for option in ("seeds", "workers"):
             if getattr(args, option, 1) < 1:
                 parser.error(f"--{option} must be >= 1")
-        check_run_target(parser, args.out, args.default_out, args.quick, args.out / "cells")
+        check_run_target(
+            parser, args.out, args.default_out, args.quick, args.out / "cells", dirty_allowed(args)
+        )
         cells, run = job(args)
         run_cells(
             cells,
@@ -249,6 +376,7 @@ def run_study(
             args.workers,
             executor=args.executor,
             address=args.address,
+            allow_dirty=dirty_allowed(args),
         )
     if not any((args.out / "cells").glob("*.json")):
         print(f"no finished cells yet in {args.out / 'cells'}: no report written")
@@ -273,17 +401,29 @@ def refuse_quick_into_default(
         )
 
 
+def refuse_dirty_run(parser: argparse.ArgumentParser, allow_dirty: bool) -> None:
+    """A usage error for a run that would store cells from uncommitted code without
+    ``allow_dirty`` (:func:`refuse_dirty_checkout`)."""
+    try:
+        refuse_dirty_checkout(allow_dirty)
+    except DirtyCheckoutError as error:
+        parser.error(str(error))
+
+
 def check_run_target(
     parser: argparse.ArgumentParser,
     out: Path,
     default_out: Path,
     quick: bool,
     cell_dir: Path,
+    allow_dirty: bool = False,
 ) -> None:
     """Every study's usage errors before a ``run`` computes a cell: ``--quick`` into the
     default ``--out`` (:func:`refuse_quick_into_default`), a ``cell_dir`` that cannot be made,
-    and stored cells of the other mode (quick or full) in it."""
+    stored cells of the other mode (quick or full) in it, and uncommitted code unless
+    ``allow_dirty`` (:func:`dirty_allowed`)."""
     refuse_quick_into_default(parser, out, default_out, quick)
+    refuse_dirty_run(parser, allow_dirty)
     try:
         cell_dir.mkdir(parents=True, exist_ok=True)
     except OSError as error:
@@ -406,8 +546,11 @@ def run_cells(
     workers: int = 1,
     executor: str = "local",
     address: str | None = None,
+    allow_dirty: bool = False,
 ) -> None:
-    """Run and store every cell of ``cells`` that has no file in ``cell_dir`` yet.
+    """Run and store every cell of ``cells`` that has no file in ``cell_dir`` yet, each with
+    the :func:`provenance` of this run (:class:`DirtyCheckoutError`, before any cell runs, for
+    uncommitted code unless ``allow_dirty``).
 
     ``executor="local"``: in this process when ``workers`` is 1, else in a pool of ``workers``
     spawned processes; ``"ray"``: as Ray tasks (a local instance of ``workers`` CPUs, or the
@@ -426,7 +569,7 @@ def run_cells(
     print(f"{len(cells)} cells, {len(cells) - len(todo)} done, {len(todo)} to run", flush=True)
     if not todo:
         return
-    origin = provenance()
+    origin = provenance(allow_dirty)
     failed = [
         finished.cell.name
         for finished in _finish(todo, run, cell_dir, origin, workers, executor, address)

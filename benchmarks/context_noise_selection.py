@@ -31,7 +31,15 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import RESULTS, Cell, RunCell, load_cells, run_study, study_parser
+from benchmarks.common import (
+    RESULTS,
+    Cell,
+    RunCell,
+    legacy_lines,
+    load_cells,
+    run_study,
+    study_parser,
+)
 from benchmarks.report import md_head, md_row
 from benchmarks.robustness import (
     BLOCKS,
@@ -108,6 +116,7 @@ def write_report(out: Path) -> Path:
         "Then the sensor-noise returns of both rows' robustness cells, trained on all 10 demos",
         f"(– where not stored), to judge the choice by: {first} / {second}.",
         "",
+        *legacy_lines(cells),
         *md_head(
             "task",
             "seed",

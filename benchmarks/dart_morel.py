@@ -38,7 +38,17 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, check_run_target, load_cells, run_cells
+from benchmarks.common import (
+    DATA_DIR,
+    RESULTS,
+    Cell,
+    add_allow_dirty,
+    check_run_target,
+    dirty_allowed,
+    legacy_lines,
+    load_cells,
+    run_cells,
+)
 from benchmarks.report import md_head, md_row
 from sb3_decil import BC, DART, DeCIL, Demos, IntersectionExpert, MOReL
 from sb3_decil.envs import INTERSECTION_CASES, INTERSECTION_ID
@@ -350,6 +360,7 @@ def write_report(out: Path) -> None:
         "thread of a shared 2-core machine (other jobs ran beside it, so times are upper "
         "bounds).",
         "",
+        *legacy_lines([*cells, *metaworld]),
         *md_head("method", "case 1", "case 2", "seeds", "labels", "train time (s)"),
     ]
     for method in METHODS:
@@ -430,6 +441,7 @@ def main() -> None:
     run.add_argument("--seeds", nargs="+", type=_seed, default=[0, 1, 2])
     run.add_argument("--out", default=None, help="cell folder (default results/dart_morel)")
     run.add_argument("--quick", action="store_true", help="tiny budgets, seed 0, 10 episodes")
+    add_allow_dirty(run)
     run.add_argument(
         "--metaworld",
         nargs="*",
@@ -442,8 +454,6 @@ def main() -> None:
     report.add_argument("--out", default=str(OUT))
     args = parser.parse_args()
     out = Path(args.out or (QUICK_OUT if getattr(args, "quick", False) else OUT))
-    if args.command == "run":
-        check_run_target(parser, out, OUT, args.quick, out)
     if args.command == "run" and args.metaworld is not None:
         tasks = args.metaworld or METAWORLD_TASKS
         methods = args.methods or METAWORLD_METHODS
@@ -451,7 +461,6 @@ def main() -> None:
             parser.error(f"with --metaworld, --methods must be among {METAWORLD_METHODS}")
         cells = [Cell(task, method, "standard", 0) for task in tasks for method in methods]
         run = functools.partial(run_metaworld_cell, quick=args.quick, data_dir=Path(args.data_dir))
-        run_cells(cells, run, out)
     elif args.command == "run":
         methods = args.methods or METHODS
         if not set(methods) <= set(METHODS):
@@ -463,7 +472,10 @@ def main() -> None:
             for method in methods
             if method != "expert" or seed == seeds[0]
         ]
-        run_cells(cells, functools.partial(run_cell, quick=args.quick), out)
+        run = functools.partial(run_cell, quick=args.quick)
+    if args.command == "run":
+        check_run_target(parser, out, OUT, args.quick, out, dirty_allowed(args))
+        run_cells(cells, run, out, allow_dirty=dirty_allowed(args))
     write_report(out)
 
 

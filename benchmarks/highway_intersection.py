@@ -37,7 +37,10 @@ from benchmarks.common import (
     RESULTS,
     Cell,
     Variant,
+    add_allow_dirty,
     check_run_target,
+    dirty_allowed,
+    legacy_lines,
     load_cells,
     machine_line,
     publish,
@@ -308,6 +311,7 @@ def write_report(out: Path) -> None:
         f"{seeds}).",
         "",
     ]
+    lines += legacy_lines(cells)
     lines += notes_lines(out.parent / NOTES)
     for block, levels in blocks.items():
         lines += [f"## {block}", "", *md_head("method", *(f"k = {x:g}" for x in levels))]
@@ -450,6 +454,7 @@ def main() -> None:
     run.add_argument(
         "--quick", action="store_true", help="1 seed, Expert/BC/DeCIL, 2 demos, 20 epochs"
     )
+    add_allow_dirty(run)
     run.add_argument("--out", type=Path, default=DEFAULT_OUT)
     report = sub.add_parser("report")
     report.add_argument("--out", type=Path, default=DEFAULT_OUT)
@@ -465,13 +470,16 @@ def main() -> None:
             parser.error("--seeds and --workers must be >= 1")
         methods = args.methods or (QUICK_METHODS if args.quick else METHODS)
         cells = plan(tuple(methods), 1 if args.quick else args.seeds)
-        check_run_target(parser, args.out, DEFAULT_OUT, args.quick, args.out / "cells")
+        check_run_target(
+            parser, args.out, DEFAULT_OUT, args.quick, args.out / "cells", dirty_allowed(args)
+        )
         data_dir = args.out / "demos" if args.quick else DATA_DIR
         run_cells(
             cells,
             functools.partial(run_cell, quick=args.quick, data_dir=data_dir),
             args.out / "cells",
             args.workers,
+            allow_dirty=dirty_allowed(args),
         )
     write_report(args.out)
     print(f"wrote {args.out.parent / 'highway_intersection.md'}")

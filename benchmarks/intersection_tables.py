@@ -50,6 +50,7 @@ from benchmarks.common import (
     Cell,
     RunCell,
     Variant,
+    legacy_lines,
     load_cells,
     run_study,
     study_parser,
@@ -279,6 +280,7 @@ def write_report(out: Path) -> Path:
         "(its 10 runs); the paper's DeCIL is what the authors ran, our DeCIL-joint.",
         "",
     ]
+    lines += legacy_lines(cells)
     lines += notes_lines(out.parent / NOTES)
     if expert is not None:
         lines += [

@@ -30,6 +30,7 @@ from benchmarks.common import (
     RESULTS,
     Cell,
     RunCell,
+    legacy_lines,
     load_cells,
     report_dir,
     run_study,
@@ -338,6 +339,7 @@ def write_report(out: Path) -> Path:
         "CCIL pickles.",
         "",
     ]
+    lines += legacy_lines(cells)
     lines += notes_lines(folder / NOTES)
     lines += summary_lines(table, tasks)
     for task in tasks:

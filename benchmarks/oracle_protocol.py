@@ -28,7 +28,17 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import DATA_DIR, RESULTS, Cell, check_run_target, load_cells, run_cells
+from benchmarks.common import (
+    DATA_DIR,
+    RESULTS,
+    Cell,
+    add_allow_dirty,
+    check_run_target,
+    dirty_allowed,
+    legacy_lines,
+    load_cells,
+    run_cells,
+)
 from benchmarks.metaworld_setup import (
     PAPER_LEVELS,
     PAPER_TABLE,
@@ -111,6 +121,7 @@ def write_report(out: Path) -> None:
         "paper's `std + 1e-8` normalization with the constant padded dims jittered by N(0, 1e-6), "
         "the condition under which its normalization bug bites (see `metaworld_noise_notes.md`).",
         "",
+        *legacy_lines(cells),
         *md_head("task", "method", "normalization", "protocol", *labels(levels)),
     ]
     for cell in cells:
@@ -140,6 +151,7 @@ def main() -> None:
     run.add_argument("--data-dir", default=str(DATA_DIR))
     run.add_argument("--workers", type=int, default=1)
     run.add_argument("--quick", action="store_true", help="20 epochs, 2 snapshots, 2 levels")
+    add_allow_dirty(run)
     report = sub.add_parser("report")
     report.add_argument("--out", default=str(OUT))
     args = parser.parse_args()
@@ -147,13 +159,13 @@ def main() -> None:
     if args.command == "run":
         if args.workers < 1:
             parser.error(f"--workers must be >= 1, got {args.workers}")
-        check_run_target(parser, out, OUT, args.quick, out)
         try:
             cells = [parse_cell(text) for text in args.cells]
         except ValueError as error:
             parser.error(f"--cells: {error}")
+        check_run_target(parser, out, OUT, args.quick, out, dirty_allowed(args))
         run = functools.partial(run_cell, quick=args.quick, data_dir=Path(args.data_dir))
-        run_cells(cells, run, out, workers=args.workers)
+        run_cells(cells, run, out, workers=args.workers, allow_dirty=dirty_allowed(args))
     write_report(out)
 
 

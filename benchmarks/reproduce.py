@@ -9,7 +9,7 @@ are stored and skipped, so an interrupted run picks up where it stopped):
 4. Fig. 1, the vector field (``benchmarks.vector_field``);
 5. the ablation, JointBC vs DeCIL (``benchmarks.ablation``).
 
-    python -m benchmarks.reproduce [--workers 2]          # make reproduce
+    python -m benchmarks.reproduce [--workers 2] [--allow-dirty]   # make reproduce
     python -m benchmarks.reproduce --quick --out DIR      # make reproduce QUICK=1 (minutes)
     python -m benchmarks.reproduce --estimate             # the stored cells' time; runs nothing
 
@@ -32,22 +32,33 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import DATA_DIR, RESULTS, cell_path
+from benchmarks.common import (
+    DATA_DIR,
+    RESULTS,
+    add_allow_dirty,
+    cell_path,
+    dirty_allowed,
+    refuse_dirty_run,
+)
 
 
 @dataclass(frozen=True)
 class Step:
     """One study: its module, whether it has a ``run`` subcommand taking ``--workers``, the
-    result files it writes into the results folder, and what its smoke run adds to ``--quick``
-    (the smoke run checks that each step runs end to end, not every variant)."""
+    result files it writes into the results folder, what its smoke run adds to ``--quick``
+    (the smoke run checks that each step runs end to end, not every variant), and whether it
+    stores cells (and so takes ``--allow-dirty``)."""
 
     title: str
     module: str
     pooled: bool
     outputs: tuple[str, ...]
     quick_args: tuple[str, ...] = ()
+    stores_cells: bool = True
 
-    def command(self, results: Path, quick: bool, workers: int) -> list[str]:
+    def command(
+        self, results: Path, quick: bool, workers: int, allow_dirty: bool = False
+    ) -> list[str]:
         """The command line of this step writing into ``results``."""
         command = [sys.executable, "-m", f"benchmarks.{self.module}"]
         if self.pooled:
@@ -55,6 +66,8 @@ class Step:
             command += ["run", "--workers", str(workers), "--out", str(results / self.module)]
         else:
             command += ["--out", str(results)]
+        if allow_dirty and self.stores_cells:
+            command.append("--allow-dirty")
         return command + (["--quick", *self.quick_args] if quick else [])
 
     def written(self, results: Path, name: str) -> Path:
@@ -68,14 +81,21 @@ STEPS = (
     Step("MetaWorld noise study", "metaworld_noise", True, ("metaworld_noise.md", "metaworld_noise.csv"), ("--normalizations", "standard")),
     Step("Intersection tables", "intersection_tables", True, ("intersection_tables.md", "intersection_tables.csv", "intersection_tables.png"), ("--methods", "Expert", "BC", "DeCIL-joint", "MOReL", "DART")),
     Step("Fig. 2: sensitivity-reduction ratio", "sensitivity", False, ("sensitivity_ratio.md", "sensitivity_ratio.png")),
-    Step("Fig. 1: vector field", "vector_field", False, ("vector_field.md", "vector_field.png")),
+    Step("Fig. 1: vector field", "vector_field", False, ("vector_field.md", "vector_field.png"), stores_cells=False),
     Step("Ablation: JointBC vs DeCIL", "ablation", True, ("ablation.md", "ablation.csv")),
 )  # fmt: skip
 QUICK_OUT = DATA_DIR / "reproduce_quick"
 
 
-def reproduce(results: Path, quick: bool, workers: int, steps: Sequence[Step] = STEPS) -> float:
-    """Run ``steps`` one after another into ``results``; returns the total wall seconds.
+def reproduce(
+    results: Path,
+    quick: bool,
+    workers: int,
+    steps: Sequence[Step] = STEPS,
+    allow_dirty: bool = False,
+) -> float:
+    """Run ``steps`` one after another into ``results`` (``allow_dirty``: each study's
+    ``--allow-dirty``); returns the total wall seconds.
 
     Raises:
         RuntimeError: a step failed (its output is above); later steps are not run, earlier
@@ -86,7 +106,7 @@ def reproduce(results: Path, quick: bool, workers: int, steps: Sequence[Step] = 
     for number, step in enumerate(steps, 1):
         print(f"[{number}/{len(steps)}] {step.title}", flush=True)
         step_start = time.perf_counter()
-        done = subprocess.run(step.command(results, quick, workers), check=False)
+        done = subprocess.run(step.command(results, quick, workers, allow_dirty), check=False)
         if done.returncode != 0:
             raise RuntimeError(f"step {step.title!r} failed with exit code {done.returncode}")
         written = ", ".join(str(step.written(results, name)) for name in step.outputs)
@@ -193,6 +213,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--quick", action="store_true", help="every study's smoke mode")
     parser.add_argument("--workers", type=int, default=2, help="processes per pooled study")
     parser.add_argument("--out", type=Path, default=None, help="results folder")
+    add_allow_dirty(parser)
     parser.add_argument(
         "--estimate",
         action="store_true",
@@ -206,8 +227,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.workers < 1:
         parser.error("--workers must be >= 1")
     results = args.out or (QUICK_OUT if args.quick else RESULTS)
+    refuse_dirty_run(parser, dirty_allowed(args))  # before the first study, not at it
     try:
-        reproduce(results, args.quick, args.workers)
+        reproduce(results, args.quick, args.workers, allow_dirty=args.allow_dirty)
     except RuntimeError as error:
         sys.exit(f"error: {error}")
 

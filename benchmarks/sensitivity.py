@@ -34,9 +34,13 @@ from benchmarks.common import (
     RESULTS,
     Cell,
     Finished,
+    add_allow_dirty,
     cell_path,
+    dirty_allowed,
+    legacy_lines,
     load_cells,
     provenance,
+    refuse_dirty_run,
     refuse_quick_into_default,
     run_cells,
     store_finished,
@@ -278,14 +282,16 @@ def run_toy(
     max_tries: int,
     n_epochs: int,
     threshold: float,
+    allow_dirty: bool = False,
 ) -> None:
     """For each sigma, tries seeds 42, 43, ... until ``accepted`` are kept (or ``max_tries``),
     in rounds: each round trains, together, the tries every unfinished sigma still needs, and
     stores each as a cell ``<cell_dir>/<cell.name>.json`` (``wall_seconds``: its share of the
     round, ``train_seconds_of_round``: the round's), so a rerun skips them. ``method`` names
-    the cells (the quick run's differ from the full run's)."""
+    the cells (the quick run's differ from the full run's); ``allow_dirty``: store them from
+    uncommitted code (:func:`benchmarks.common.provenance`)."""
     f = train_dynamics(*sinusoid_transitions(), 300).state_map(0)
-    origin = provenance()
+    origin = provenance(allow_dirty)
     while True:
         tries = []
         for sigma in sigmas:
@@ -512,6 +518,7 @@ def write_report(
         "Both use the same f and d; the rows are the mean ± std over the accepted seeds (the",
         "paper's band). The paper's values are read off its figure (spec 4.2).",
         "",
+        *legacy_lines([*toy_cells, *task_cells]),
         *md_head("sigma", "paper (read off)", *(LABELS[p] for p in MEASURES), "tries (rejected)"),
     ]
     for sigma in sigmas:
@@ -662,8 +669,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.sensitivity", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="smoke run (~1 min)")
     parser.add_argument("--out", type=Path, default=RESULTS, help="results folder")
+    add_allow_dirty(parser)
     args = parser.parse_args()
     refuse_quick_into_default(parser, args.out, RESULTS, args.quick)
+    refuse_dirty_run(parser, dirty_allowed(args))
     torch.set_num_threads(1)
     toy_dir, task_dir = (args.out / "sensitivity" / name for name in ("cells", "tasks"))
     for folder in (toy_dir, task_dir):
@@ -671,17 +680,23 @@ def main() -> None:
     suffix = QUICK_SUFFIX if args.quick else ""
     toy_method = "bottleneck-denoiser" + suffix
     if args.quick:
-        run_toy(toy_dir, toy_method, SIGMAS[::4], 1, 1, n_epochs=20, threshold=float("inf"))
+        run_toy(toy_dir, toy_method, SIGMAS[::4], 1, 1, n_epochs=20, threshold=float("inf"),
+                allow_dirty=dirty_allowed(args))  # fmt: skip
     else:
         run_toy(
             toy_dir, toy_method, SIGMAS, ACCEPTED_PER_SIGMA, MAX_TRIES, n_epochs=300,
-            threshold=LOSS_THRESHOLD,
+            threshold=LOSS_THRESHOLD, allow_dirty=dirty_allowed(args),
         )  # fmt: skip
     task_cells = [
         Cell(task, method + suffix, "standard", 0)
         for task, method in (TASK_CELLS[:1] if args.quick else TASK_CELLS)
     ]
-    run_cells(task_cells, functools.partial(run_task_cell, quick=args.quick), task_dir)
+    run_cells(
+        task_cells,
+        functools.partial(run_task_cell, quick=args.quick),
+        task_dir,
+        allow_dirty=dirty_allowed(args),
+    )
     names = {cell.name for cell in task_cells}
     write_report(
         args.out,

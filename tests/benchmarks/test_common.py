@@ -2,23 +2,29 @@
 
 from __future__ import annotations
 
+import hashlib
+import importlib
 import json
 import re
 import shlex
 import subprocess
 import sys
 from dataclasses import asdict
+from pathlib import Path
 
 import pytest
 from gymnasium import spaces
 
+from benchmarks import common
 from benchmarks.common import (
     BENCHMARKS,
     RESULTS,
     Cell,
     CellsFailedError,
+    DirtyCheckoutError,
     Variant,
     cell_path,
+    legacy_lines,
     load_cells,
     machine_line,
     publish,
@@ -27,6 +33,31 @@ from benchmarks.common import (
 )
 
 CELLS = [Cell("task-a", "BC", "standard", 0), Cell("task-b", "BC", "standard", 0)]
+
+
+def git(folder: Path, *args: str) -> bytes:
+    return subprocess.run(
+        ["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+        cwd=folder, capture_output=True, check=True,
+    ).stdout  # fmt: skip
+
+
+@pytest.fixture
+def checkout(tmp_path_factory, monkeypatch) -> Path:
+    """A fresh git checkout with one committed file, as the code whose provenance cells
+    record (the tests must not depend on whether the working tree they run from is clean)."""
+    folder = tmp_path_factory.mktemp("checkout")
+    git(folder, "init", "-q")
+    (folder / "code.py").write_text("x = 1\n")
+    git(folder, "add", "code.py")
+    git(folder, "commit", "-q", "-m", "code")
+    monkeypatch.setattr(common, "CHECKOUT", folder)
+    return folder
+
+
+@pytest.fixture(autouse=True)
+def clean_checkout(checkout) -> Path:
+    return checkout
 
 
 def fake_run(cell: Cell) -> dict:
@@ -54,18 +85,96 @@ def test_runner_skips_finished_cells_and_runs_missing_ones(tmp_path, capsys):
     assert [cell["cell"] for cell in load_cells(tmp_path)] == ["stored earlier", asdict(CELLS[1])]
 
 
-def test_new_cells_carry_provenance(tmp_path):
+def test_new_cells_carry_provenance(tmp_path, checkout):
+    import numpy
+    import torch
+
     run_cells(CELLS[:1], fake_run, tmp_path)
     stored = json.loads(cell_path(tmp_path, CELLS[0]).read_text())
     assert stored["cell"] == asdict(CELLS[0]) and stored["value"] == 6
     assert stored["wall_seconds"] >= 0
     origin = stored["provenance"]
     assert origin["command"] == shlex.join(sys.orig_argv)  # this process's own command line
-    if (BENCHMARKS.parent / ".git").exists():
-        assert re.fullmatch("[0-9a-f]{40}", origin["git_commit"])
-        assert isinstance(origin["git_dirty"], bool)
+    assert origin["git_commit"] == git(checkout, "rev-parse", "HEAD").decode().strip()
+    assert origin["git_dirty"] is False and "git_diff_sha256" not in origin
+    assert origin["versions"]["torch"] == torch.__version__
+    assert origin["versions"]["numpy"] == numpy.__version__
     assert set(origin["versions"]) == {"sb3_decil", "torch", "numpy", "gymnasium", "python"}
-    assert origin["platform"] and origin["machine"] and isinstance(origin["cpu"], str)
+    assert origin["platform"] and origin["machine"]
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():  # the model name of the machine that ran the cell
+        models = {line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines()
+                  if line.startswith("model name")}  # fmt: skip
+        assert origin["cpu"] in models
+    blas = re.search(r"BLAS_INFO=([^,\s]+)", torch.__config__.show())
+    assert origin["builds"]["torch"].startswith(f"BLAS {blas[1] if blas else 'unknown'}, ")
+    assert "CPU capability" in origin["builds"]["torch"]
+    numpy_blas = numpy.show_config(mode="dicts")["Build Dependencies"]["blas"]
+    assert origin["builds"]["numpy"].startswith(f"BLAS {numpy_blas['name']}")
+
+
+def test_a_full_run_from_uncommitted_code_is_refused_unless_allowed(tmp_path, checkout, capsys):
+    calls = []
+    (checkout / "code.py").write_text("x = 2\n")  # uncommitted: the commit is not this code
+    out = tmp_path / "refused"
+    with pytest.raises(SystemExit) as stop:
+        _study(tmp_path, ["run", "--out", str(out)], calls)
+    assert stop.value.code == 2 and "uncommitted changes" in capsys.readouterr().err
+    assert calls == [] and not list(out.rglob("*.json"))  # refused before any cell
+    with pytest.raises(DirtyCheckoutError, match="--allow-dirty"):
+        run_cells(CELLS, fake_run, out)  # the runner itself, without the command line
+    assert not list(out.rglob("*.json"))
+
+    allowed = tmp_path / "allowed"
+    _study(tmp_path, ["run", "--allow-dirty", "--out", str(allowed)], calls)
+    origin = load_cells(allowed / "cells")[0]["provenance"]
+    diff = git(checkout, "diff", "HEAD", "--binary")
+    assert origin["git_dirty"] is True
+    assert origin["git_diff_sha256"] == hashlib.sha256(diff).hexdigest()
+    # a new file counts as a change too, and changes the hash
+    (checkout / "new.py").write_text("y = 3\n")
+    run_cells(CELLS[1:], fake_run, allowed / "cells", allow_dirty=True)
+    second = json.loads(cell_path(allowed / "cells", CELLS[1]).read_text())["provenance"]
+    expected = hashlib.sha256(diff + b"new.py\0y = 3\n").hexdigest()
+    assert second["git_diff_sha256"] == expected != origin["git_diff_sha256"]
+    # smoke cells never reach the committed folders: --quick may run from any code
+    _study(tmp_path, ["run", "--quick", "--out", str(tmp_path / "smoke")], calls)
+    assert load_cells(tmp_path / "smoke" / "cells")[0]["provenance"]["git_dirty"] is True
+
+
+STUDIES = (
+    "ablation", "budget", "context_noise_selection", "dart_morel", "filter_candidates",
+    "highway_intersection", "intersection_tables", "metaworld_noise", "oracle_protocol",
+    "robustness", "sensitivity",
+)  # fmt: skip
+"""Every study that stores cells (``sensitivity`` has no ``run`` subcommand)."""
+
+
+@pytest.mark.parametrize("study", STUDIES)
+def test_every_study_run_takes_allow_dirty(study, monkeypatch, capsys):
+    module = importlib.import_module(f"benchmarks.{study}")
+    command = ["--help"] if study == "sensitivity" else ["run", "--help"]
+    monkeypatch.setattr(sys, "argv", [study, *command])
+    with pytest.raises(SystemExit) as stop:
+        module.main()
+    assert stop.value.code == 0 and "--allow-dirty" in capsys.readouterr().out
+
+
+def test_reports_mark_their_legacy_cells():
+    with_origin = {"cell": asdict(CELLS[0]), "provenance": {"git_commit": "abc"}}
+    legacy = {"cell": asdict(CELLS[1])}
+    assert legacy_lines([with_origin]) == []
+    assert "all 1 cells of this report" in legacy_lines([legacy])[0]
+    note = legacy_lines([with_origin, legacy])[0]
+    assert note.startswith("**Legacy cells**: 1 of 2 cells (`task-b__BC__standard__s0`)")
+    # the committed reports whose cells have no provenance say so
+    reports = {"sensitivity": "sensitivity_ratio.md"}
+    for folder in sorted(p for p in RESULTS.iterdir() if p.is_dir()):
+        cells = [json.loads(p.read_text()) for p in folder.rglob("*.json")]
+        cells = [c for c in cells if isinstance(c, dict) and "cell" in c]
+        report = (RESULTS / reports.get(folder.name, f"{folder.name}.md")).read_text()
+        n_legacy = sum("provenance" not in c for c in cells)
+        assert ("**Legacy cells**" in report) == (n_legacy > 0), folder.name
 
 
 def test_process_pool_runs_every_missing_cell(tmp_path):

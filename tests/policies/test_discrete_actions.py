@@ -129,6 +129,26 @@ def test_deterministic_is_the_argmax_and_sampling_uses_the_policys_generator(nam
         policy.set_sampling_seed(-1)
 
 
+def test_sampled_actions_follow_the_learned_probabilities_and_the_greedy_one_their_mode():
+    """An expert that picks action 1 with probability 0.8 whatever it sees: trained with
+    cross-entropy, BC's softmax learns 0.8, its samples pick 1 that often (not half the time, as
+    a sampler blind to the logits would) and its deterministic action is always 1."""
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(4000, 2)).astype(np.float32)
+    actions = (rng.random(4000) < 0.8).astype(np.int64)
+    box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    policy = BC(box, spaces.Discrete(2), seed=0, learning_rate=1e-2, **TINY)
+    policy.learn_from_demos(Demos.from_arrays(obs, actions, obs), gradient_steps=200,
+                            batch_size=1000)  # fmt: skip
+    with torch.no_grad():
+        logits = policy._act(policy.obs_normalizer(torch.as_tensor(obs)))
+    learned = torch.softmax(logits, -1)[:, 1]
+    assert abs(learned.mean().item() - 0.8) < 0.03
+    sampled, _ = policy.predict(obs, deterministic=False)
+    assert abs(sampled.mean() - learned.mean().item()) < 0.03  # binomial SEM 0.006
+    assert np.all(policy.predict(obs, deterministic=True)[0] == 1)
+
+
 @pytest.mark.parametrize("name", DISCRETE_POLICIES)
 def test_a_checkpoint_keeps_the_discrete_space_and_the_actions(name, trained, demos, tmp_path):
     policy = trained(name)
