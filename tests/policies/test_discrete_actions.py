@@ -15,6 +15,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_decil import BC, DeCIL, Demos, HyperparameterError, load_policy, make_expert
+from sb3_decil.data import TransitionBatch
 from sb3_decil.envs import CARTPOLE_ID
 from sb3_decil.evaluation import evaluate, evaluate_under_noise
 from sb3_decil.trainer import learn_many
@@ -127,6 +128,21 @@ def test_deterministic_is_the_argmax_and_sampling_uses_the_policys_generator(nam
     assert abs(first.mean() - share) < 0.03
     with pytest.raises(HyperparameterError, match="seed must be None or an int"):
         policy.set_sampling_seed(-1)
+
+
+def test_the_discrete_loss_is_the_cross_entropy_of_the_logits():
+    """Recomputed in NumPy on random logits: the mean of log(sum_j exp(z_j)) - z_a over rows,
+    and the continuous loss stays the MSE."""
+    rng = np.random.default_rng(1)
+    logits, labels = rng.normal(size=(32, 5)) * 3, rng.integers(0, 5, size=32)
+    expected = np.mean(np.log(np.exp(logits).sum(axis=1)) - logits[np.arange(32), labels])
+    obs = torch.zeros(32, 2)
+    batch = TransitionBatch(obs, torch.as_tensor(labels), obs)
+    loss = batch.action_loss(torch.as_tensor(logits, dtype=torch.float32))
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    targets = torch.as_tensor(rng.normal(size=(32, 5)), dtype=torch.float32)
+    continuous = TransitionBatch(obs, targets, obs).action_loss(torch.zeros(32, 5))
+    assert continuous.item() == pytest.approx(float((targets**2).mean()), rel=1e-6)
 
 
 def test_sampled_actions_follow_the_learned_probabilities_and_the_greedy_one_their_mode():
