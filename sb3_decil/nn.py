@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -15,6 +15,15 @@ NORMALIZED_LIMIT = 1e20
 """Normalized values are clamped to this magnitude, far beyond real data (the paper's
 normalization, dividing by ``std + 1e-8``, maps a unit change on a dim that is constant in the
 demos to 1e8)."""
+
+
+def column_mean_std(data: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each column's mean and population std (ddof=0) of ``data`` (N, D), in float64: (D,) each,
+    from one float64 copy (two passes; torch's ``Tensor.std`` is several times slower on CPU)."""
+    centred = data.to(torch.float64, copy=True)
+    mean = centred.mean(dim=0)
+    centred -= mean
+    return mean, centred.square_().mean(dim=0).sqrt_()
 
 
 class SkipSumMLP(nn.Module):
@@ -37,17 +46,21 @@ class SkipSumMLP(nn.Module):
         )
         self.head = nn.Linear(hidden_dim, out_dim)
         # the layers' parameter dicts, read at each call (what is swapped in there is used)
-        self._layer_parameters = [layer._parameters for layer in self.hidden]
-        self._head_parameters = self.head._parameters
+        # (nn.Linear always holds a "weight"; the dicts' declared values are Parameter | None)
+        self._layer_parameters = [
+            cast(dict[str, torch.Tensor], layer._parameters) for layer in self.hidden
+        ]
+        self._head_parameters = cast(dict[str, torch.Tensor], self.head._parameters)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # F.linear on the layers' weights: what nn.Linear runs, without a module call or a
         # Module.__getattr__ per layer (together half of a one-observation forward's Python time)
-        total = None
+        total: torch.Tensor | None = None
         for parameters in self._layer_parameters:
             x = torch.relu(F.linear(x, parameters["weight"], parameters["bias"]))
             total = x if total is None else total + x
         head = self._head_parameters
+        assert total is not None  # n_layers >= 1
         return F.linear(torch.tanh(total), head["weight"], head["bias"])
 
 
@@ -63,6 +76,10 @@ class Normalizer(nn.Module):
       reaches the network as n * 1e8: this is what makes BC "collapse" at tiny noise levels.
     - ``"none"``: identity.
     """
+
+    mean: torch.Tensor
+    scale: torch.Tensor
+    fitted: torch.Tensor
 
     def __init__(self, dim: int, mode: str = "standard", std_floor: float = 1e-2) -> None:
         super().__init__()
@@ -80,16 +97,15 @@ class Normalizer(nn.Module):
 
     def fit(self, data: np.ndarray) -> None:
         """Set mean and scale from ``data`` of shape (N, dim) (population std, ddof=0)."""
-        data = np.asarray(data, dtype=np.float64)
-        mean, std = data.mean(axis=0), data.std(axis=0)
+        mean, std = column_mean_std(torch.as_tensor(np.asarray(data)))
         if self.mode == "standard":
-            scale = np.maximum(std, self.std_floor)
+            scale = torch.clamp(std, min=self.std_floor)
         elif self.mode == "paper":
             scale = std + PAPER_EPS
         else:
-            mean, scale = np.zeros_like(mean), np.ones_like(std)
-        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
-        self.scale.copy_(torch.as_tensor(scale, dtype=torch.float32))
+            mean, scale = torch.zeros_like(mean), torch.ones_like(std)
+        self.mean.copy_(mean)
+        self.scale.copy_(scale)
         self.fitted.fill_(True)
         self.is_fitted = True
 

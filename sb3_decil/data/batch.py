@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import torch
@@ -42,13 +42,12 @@ class TransitionBatch:
 
     def __getitem__(self: BatchT, rows: torch.Tensor | slice) -> BatchT:
         """The rows ``rows`` (an index tensor or a slice) of every field (a subclass's too)."""
-        return type(self)(
-            **{
-                field.name: None if value is None else value[rows]
-                for field in dataclasses.fields(self)
-                for value in (getattr(self, field.name),)
-            }
-        )
+        rows_of_fields = {
+            field.name: None if value is None else value[rows]
+            for field in dataclasses.fields(self)
+            for value in (getattr(self, field.name),)
+        }
+        return type(self)(**cast(dict[str, Any], rows_of_fields))
 
     def action_loss(self, output: torch.Tensor) -> torch.Tensor:
         """The loss of predicted actions ``output`` (B, act_dim) against ``act``: their MSE for

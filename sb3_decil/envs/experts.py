@@ -59,8 +59,11 @@ class ScriptedExpert(BasePolicy):
         ((B,) int64 for a Discrete action space)."""
         return torch.as_tensor(self(obs.detach().cpu().numpy()))
 
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+    def _predict(
+        self, observation: torch.Tensor | dict[str, torch.Tensor], deterministic: bool = False
+    ) -> torch.Tensor:
         """SB3's hook behind ``BasePolicy.predict``; :meth:`predict` itself skips tensors."""
+        assert isinstance(observation, torch.Tensor)  # a Box space
         return self.forward(observation)
 
     def predict(

@@ -26,9 +26,11 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+from gymnasium import spaces
 from torch import nn
 
 from sb3_decil.data.batch import TransitionBatch
+from sb3_decil.deploy import GraphLayout
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.policies.base import ImitationPolicy
@@ -92,6 +94,18 @@ class DiffusionPolicy(ImitationPolicy):
     docstring); hyperparameters in :class:`DiffusionPolicyHyperparameters`."""
 
     Hyperparameters = DiffusionPolicyHyperparameters
+    action_space: spaces.Box  # (no Discrete actions)
+    # the settings' types, for the attributes that read them
+    n_diffusion_steps: int
+    n_inference_steps: int
+    diffuse_next_state: bool
+    time_embedding_dim: int
+    clip_margin: float | None
+    # buffers (_build)
+    alpha_bar: torch.Tensor
+    fixed_noise: torch.Tensor
+    sample_low: torch.Tensor
+    sample_high: torch.Tensor
 
     @property
     def sample_dim(self) -> int:
@@ -198,6 +212,24 @@ class DiffusionPolicy(ImitationPolicy):
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
         return self._sample_actions(obs, deterministic=True)
 
-    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+    def _predict(
+        self, observation: torch.Tensor | dict[str, torch.Tensor], deterministic: bool = False
+    ) -> torch.Tensor:
+        assert isinstance(observation, torch.Tensor)  # a Box space (checked when built)
         obs = self.obs_normalizer(observation)
         return self.action_normalizer.unnormalize(self._sample_actions(obs, deterministic))
+
+    def _export_layout(self) -> GraphLayout:
+        """A ``noise`` input: the DDIM start, ``fixed_noise`` for ``deterministic=True``."""
+        return GraphLayout(noise=tuple(float(v) for v in self.fixed_noise.cpu()))
+
+    def _export_step(
+        self,
+        observation: torch.Tensor,
+        state: tuple[torch.Tensor, ...],
+        episode_start: torch.Tensor | None,
+        noise: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """Every DDIM step unrolled, from ``noise`` (B, sample_dim)."""
+        assert noise is not None  # the layout of a DiffusionPolicy's graph has a noise input
+        return self.sample(self.obs_normalizer(observation), noise)[:, : self.act_dim], state
