@@ -308,8 +308,8 @@ MUTATIONS = (
     Mutation(
         "RecurrentBC's history is not restarted at episode_start",
         "sb3_decil/policies/recurrent_bc.py",
-        "            history = torch.where(starts[:, None, None], fresh, previous[0])",
-        "            history = previous[0]",
+        "                history = torch.where(starts[:, None, None], fresh, history)",
+        "                history = history",
         ("tests/data/test_time_order.py::test_recurrent_bc_windows_are_the_previous_steps_at_training_and_run_time",),
     ),
     Mutation(
@@ -343,8 +343,8 @@ MUTATIONS = (
     Mutation(
         "ObservationNoise 'outliers': outlier_rate ignored (always the default)",
         "sb3_decil/wrappers.py",
-        "        rate = self._outlier_rate",
-        "        rate = DEFAULT_OUTLIER_RATE",
+        "        rate, scale = self._outlier_rate, self._outlier_scale",
+        "        rate, scale = DEFAULT_OUTLIER_RATE, self._outlier_scale",
         ("tests/test_sensor_noise_modes.py::test_outliers_rate_and_scale_are_settable",),
     ),
     Mutation(
@@ -413,22 +413,22 @@ MUTATIONS = (
     Mutation(
         "DeCIL's adaptive noise estimate from the first difference, not the second",
         "sb3_decil/policies/decil.py",
-        "        curvature = obs - 2 * previous + before",
+        "        curvature = torch.add(obs, previous, alpha=-2).add_(before)  # o_t - 2 o_{t-1} + o_{t-2}",
         "        curvature = obs - previous",
         ("tests/policies/test_formulas.py::test_the_adaptive_gain_is_the_documented_formula_term_by_term",),
     ),
     Mutation(
         "DeCIL's adaptive mismatch measured against o_{t-1}, not o_t",
         "sb3_decil/policies/decil.py",
-        "        mismatch_var = mismatch_var + rate * ((denoised - obs) ** 2 - mismatch_var)",
-        "        mismatch_var = mismatch_var + rate * ((denoised - previous) ** 2 - mismatch_var)",
+        "        mismatch_var = mismatch_var + rates[:, :1] * (innovation.square() - mismatch_var)",
+        "        mismatch_var = mismatch_var + rates[:, :1] * ((innovation + obs - previous).square() - mismatch_var)",
         ("tests/policies/test_formulas.py::test_the_adaptive_gain_is_the_documented_formula_term_by_term",),
     ),
     Mutation(
         "DeCIL's residual choices swapped (next_state adds x_t, state the corrupted next state)",
         "sb3_decil/policies/decil.py",
-        '        base = corrupted[..., -self.obs_dim :] if self.residual == "next_state" else obs',
-        '        base = corrupted[..., -self.obs_dim :] if self.residual == "state" else obs',
+        '        return corrupted[..., -self.obs_dim :] if self.residual == "next_state" else obs',
+        '        return corrupted[..., -self.obs_dim :] if self.residual == "state" else obs',
         ("tests/policies/test_formulas.py::test_the_residual_adds_to_what_it_names_on_random_tensors",),
     ),
     Mutation(
@@ -448,15 +448,15 @@ MUTATIONS = (
     Mutation(
         "DeCIL's filter returns its state in normalized units",
         "sb3_decil/policies/decil.py",
-        "        arrays = (self.obs_normalizer.unnormalize(estimate), *memory[1:])",
-        "        arrays = (estimate, *memory[1:])",
+        "        return self._act(estimate), (self.obs_normalizer.unnormalize(estimate), *memory[1:])",
+        "        return self._act(estimate), (estimate, *memory[1:])",
         ("tests/policies/test_decil_filter.py::test_filter_state_restarts_at_episode_start",),
     ),
     Mutation(
         "RecurrentBC's predict returns normalized actions (no un-normalization)",
         "sb3_decil/policies/recurrent_bc.py",
-        "        actions = self.action_normalizer.unnormalize(\n            self.act_on_windows(self.obs_normalizer(window))\n        )",
-        "        actions = self.act_on_windows(self.obs_normalizer(window))",
+        "        return self.action_normalizer.unnormalize(output), (history.cpu().numpy(),)",
+        "        return output, (history.cpu().numpy(),)",
         ("tests/policies/test_formulas.py::test_every_inference_path_returns_actions_in_the_envs_units[RecurrentBC]",),
     ),
     Mutation(
@@ -476,7 +476,7 @@ MUTATIONS = (
     Mutation(
         "standard normalization adds the floor to the std instead of flooring it",
         "sb3_decil/nn.py",
-        "            scale = np.maximum(std, self.std_floor)",
+        "            scale = torch.clamp(std, min=self.std_floor)",
         "            scale = std + self.std_floor",
         ("tests/policies/test_formulas.py::test_standard_normalization_divides_by_the_std_floored_in_raw_units",),
     ),
