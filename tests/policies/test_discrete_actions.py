@@ -15,6 +15,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_decil import BC, DeCIL, Demos, HyperparameterError, load_policy, make_expert
+from sb3_decil.data import TransitionBatch
 from sb3_decil.envs import CARTPOLE_ID
 from sb3_decil.evaluation import evaluate, evaluate_under_noise
 from sb3_decil.trainer import learn_many
@@ -127,6 +128,41 @@ def test_deterministic_is_the_argmax_and_sampling_uses_the_policys_generator(nam
     assert abs(first.mean() - share) < 0.03
     with pytest.raises(HyperparameterError, match="seed must be None or an int"):
         policy.set_sampling_seed(-1)
+
+
+def test_the_discrete_loss_is_the_cross_entropy_of_the_logits():
+    """Recomputed in NumPy on random logits: the mean of log(sum_j exp(z_j)) - z_a over rows,
+    and the continuous loss stays the MSE."""
+    rng = np.random.default_rng(1)
+    logits, labels = rng.normal(size=(32, 5)) * 3, rng.integers(0, 5, size=32)
+    expected = np.mean(np.log(np.exp(logits).sum(axis=1)) - logits[np.arange(32), labels])
+    obs = torch.zeros(32, 2)
+    batch = TransitionBatch(obs, torch.as_tensor(labels), obs)
+    loss = batch.action_loss(torch.as_tensor(logits, dtype=torch.float32))
+    assert loss.item() == pytest.approx(expected, rel=1e-5)
+    targets = torch.as_tensor(rng.normal(size=(32, 5)), dtype=torch.float32)
+    continuous = TransitionBatch(obs, targets, obs).action_loss(torch.zeros(32, 5))
+    assert continuous.item() == pytest.approx(float((targets**2).mean()), rel=1e-6)
+
+
+def test_sampled_actions_follow_the_learned_probabilities_and_the_greedy_one_their_mode():
+    """An expert that picks action 1 with probability 0.8 whatever it sees: trained with
+    cross-entropy, BC's softmax learns 0.8, its samples pick 1 that often (not half the time, as
+    a sampler blind to the logits would) and its deterministic action is always 1."""
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(4000, 2)).astype(np.float32)
+    actions = (rng.random(4000) < 0.8).astype(np.int64)
+    box = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+    policy = BC(box, spaces.Discrete(2), seed=0, learning_rate=1e-2, **TINY)
+    policy.learn_from_demos(Demos.from_arrays(obs, actions, obs), gradient_steps=200,
+                            batch_size=1000)  # fmt: skip
+    with torch.no_grad():
+        logits = policy._act(policy.obs_normalizer(torch.as_tensor(obs)))
+    learned = torch.softmax(logits, -1)[:, 1]
+    assert abs(learned.mean().item() - 0.8) < 0.03
+    sampled, _ = policy.predict(obs, deterministic=False)
+    assert abs(sampled.mean() - learned.mean().item()) < 0.03  # binomial SEM 0.006
+    assert np.all(policy.predict(obs, deterministic=True)[0] == 1)
 
 
 @pytest.mark.parametrize("name", DISCRETE_POLICIES)
