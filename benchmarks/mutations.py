@@ -84,8 +84,8 @@ MUTATIONS = (
     Mutation(
         "DeCIL's adaptive noise estimate without the second difference's factor 6",
         "sb3_decil/policies/decil.py",
-        "        noise_var = noise_var + rates[:, 1:] * (curvature.square() / 6 - noise_var)",
-        "        noise_var = noise_var + rates[:, 1:] * (curvature.square() - noise_var)",
+        "        noise_var = noise_var + rates[:, 1:] * (_bounded_square(curvature) / 6 - noise_var)",
+        "        noise_var = noise_var + rates[:, 1:] * (_bounded_square(curvature) - noise_var)",
         ("tests/policies/test_decil_filter.py::test_adaptive_filter_measures_the_noise_and_passes_clean_observations",),
     ),
     Mutation(
@@ -126,8 +126,8 @@ MUTATIONS = (
     Mutation(
         "load() skips the weights",
         "sb3_decil/policies/base.py",
-        "        policy.load_state_dict(tensors, strict=True)",
-        "        pass",
+        "    file.read_into(state, policy.entries_allowed_infinite())",
+        "    pass",
         ("tests/test_checkpoint.py::test_normalizer_buffers_saved_with_policy", "tests/test_checkpoint.py::test_checkpoint_of_format_1_before_qualified_names_loads"),
     ),
     Mutation(
@@ -189,8 +189,8 @@ MUTATIONS = (
     Mutation(
         "a loaded checkpoint forgets its env_id",
         "sb3_decil/policies/base.py",
-        "        policy.env_id = env_id",
-        "        policy.env_id = None",
+        "    policy.env_id = env_id",
+        "    policy.env_id = None",
         ("tests/test_checkpoint.py::test_env_id_is_saved_when_set_and_checked_on_load",),
     ),
     Mutation(
@@ -420,8 +420,8 @@ MUTATIONS = (
     Mutation(
         "DeCIL's adaptive mismatch measured against o_{t-1}, not o_t",
         "sb3_decil/policies/decil.py",
-        "        mismatch_var = mismatch_var + rates[:, :1] * (innovation.square() - mismatch_var)",
-        "        mismatch_var = mismatch_var + rates[:, :1] * ((innovation + obs - previous).square() - mismatch_var)",
+        "        mismatch_var = mismatch_var + rates[:, :1] * (_bounded_square(innovation) - mismatch_var)",
+        "        mismatch_var = mismatch_var + rates[:, :1] * (_bounded_square(innovation + obs - previous) - mismatch_var)",
         ("tests/policies/test_formulas.py::test_the_adaptive_gain_is_the_documented_formula_term_by_term",),
     ),
     Mutation(
