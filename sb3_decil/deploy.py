@@ -347,23 +347,7 @@ class OnnxPolicy:
             values = [np.zeros((n, *a.shape), np.float32) for a in arrays]
         else:
             starts = episode_starts(episode_start, n)
-            if not isinstance(state, tuple | list) or len(state) != len(arrays):
-                raise ValueError(
-                    f"state must be the {len(arrays)}-tuple returned by predict, got "
-                    f"{type(state).__name__}"
-                )
-            values = []
-            for value, array in zip(state, arrays, strict=True):
-                try:
-                    value = np.asarray(value, dtype=np.float32)
-                except (TypeError, ValueError) as error:
-                    raise ValueError(f"state must hold arrays of numbers: {error}") from None
-                if value.shape != (n, *array.shape) or not np.isfinite(value).all():
-                    raise ValueError(
-                        f"state must hold finite arrays of shape {(n, *array.shape)} (one row "
-                        f"per env), got shape {value.shape}"
-                    )
-                values.append(value)
+            values = state_arrays(state, tuple(a.shape for a in arrays), n, "OnnxPolicy")
         feeds: dict[str, np.ndarray] = {EPISODE_START: starts}
         feeds.update(zip((STATE_INPUT + a.name for a in arrays), values, strict=True))
         return feeds
@@ -416,6 +400,32 @@ class OnnxPolicy:
     def __repr__(self) -> str:
         mode = f", inference={self.info.inference!r}" if self.info.inference else ""
         return f"OnnxPolicy({self.info.policy_class}{mode}, {self.observation_space} -> {self.action_space})"
+
+
+def state_arrays(
+    state: Any, shapes: tuple[tuple[int, ...], ...], n: int, owner: str = "the policy"
+) -> list[np.ndarray]:
+    """A recurrent ``state`` as float32 arrays of shapes ``(n, *shape)`` for each of ``shapes``;
+    ValueError unless it is the tuple ``predict`` returned (that many finite arrays of those
+    shapes). ``owner`` names the policy in the message."""
+    if not isinstance(state, tuple | list) or len(state) != len(shapes):
+        raise ValueError(
+            f"{owner}'s state must be the {len(shapes)}-tuple returned by predict, got "
+            f"{type(state).__name__}"
+        )
+    values = []
+    for value, shape in zip(state, shapes, strict=True):
+        try:
+            value = np.asarray(value, dtype=np.float32)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"state must hold arrays of numbers: {error}") from None
+        if value.shape != (n, *shape) or not np.isfinite(value).all():
+            raise ValueError(
+                f"state must hold finite arrays of shape {(n, *shape)} (one row per env), got "
+                f"shape {value.shape}"
+            )
+        values.append(value)
+    return values
 
 
 def episode_starts(episode_start: Any, n: int) -> np.ndarray:

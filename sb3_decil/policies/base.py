@@ -28,7 +28,7 @@ import sb3_decil.trainer as trainer
 from sb3_decil.checkpoint import SAFETENSORS_DTYPES
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.demos import Demos, to_numpy
-from sb3_decil.deploy import GraphLayout, episode_starts
+from sb3_decil.deploy import GraphLayout, episode_starts, state_arrays
 from sb3_decil.errors import (
     CheckpointError,
     HyperparameterError,
@@ -680,24 +680,8 @@ class ImitationPolicy(BasePolicy):
         starts = torch.as_tensor(flags, device=device) if flags.any() else None
         if state is None:
             return None, starts
-        if not isinstance(state, tuple | list) or len(state) != len(shapes):
-            raise ValueError(
-                f"{type(self).__name__}'s state must be the {len(shapes)}-tuple returned by "
-                f"predict, got {type(state).__name__}"
-            )
-        arrays = []
-        for array, shape in zip(state, shapes, strict=True):
-            try:
-                array = np.asarray(array, dtype=np.float32)
-            except (TypeError, ValueError) as error:
-                raise ValueError(f"state must hold arrays of numbers: {error}") from None
-            if array.shape != (n, *shape) or not np.isfinite(array).all():
-                raise ValueError(
-                    f"state must hold finite arrays of shape {(n, *shape)} (one row per env), "
-                    f"got shape {array.shape}"
-                )
-            arrays.append(torch.as_tensor(array, device=device))
-        return tuple(arrays), starts
+        arrays = state_arrays(state, shapes, n, type(self).__name__)
+        return tuple(torch.as_tensor(array, device=device) for array in arrays), starts
 
     # ------------------------------------------------------------------ export
     def export_onnx(self, path: str | os.PathLike) -> None:
