@@ -501,6 +501,27 @@ MUTATIONS = (
         "    ratio = per_state.mean()",
         ("tests/test_contraction.py::test_the_paper_averages_ratios_the_code_takes_a_ratio_of_means",),
     ),
+    Mutation(
+        "the exported graph does not clip actions to the action bounds",
+        "sb3_decil/export.py",
+        "        return (torch.minimum(torch.maximum(actions, low), high), *next_state)",
+        "        return (actions, *next_state)",
+        ("tests/test_export.py::test_exported_actions_agree_with_predict_on_random_observations[BC]",),
+    ),
+    Mutation(
+        "the exported graph returns normalized actions (no un-normalization)",
+        "sb3_decil/export.py",
+        "        actions = self.policy.action_normalizer.unnormalize(output)",
+        "        actions = output",
+        ("tests/test_export.py::test_exported_actions_agree_with_predict_on_random_observations[DeCIL]",),
+    ),
+    Mutation(
+        "OnnxPolicy ignores episode_start (an exported filter never restarts)",
+        "sb3_decil/deploy.py",
+        "        feeds: dict[str, np.ndarray] = {EPISODE_START: starts}",
+        "        feeds: dict[str, np.ndarray] = {EPISODE_START: np.zeros_like(starts)}",
+        ("tests/test_export.py::test_recurrent_exports_carry_their_state_along_noisy_episodes_with_restarts[DeCIL-adaptive]",),
+    ),
 )  # fmt: skip
 
 
