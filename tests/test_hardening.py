@@ -342,8 +342,10 @@ def test_one_ctrl_c_stops_a_block_of_trainings_and_propagates_inside_the_cli_blo
 
 
 def test_hostile_bounds_and_overflowing_weights_never_give_non_finite_actions(valid, tmp_path):
+    hostile = spaces.Box(-1.0, 1.0, (2,), np.float64)
+    hostile.low = hostile.high = np.full(2, np.inf)  # gymnasium >= 1 builds it, 0.29 refuses
     with pytest.raises(SpaceMismatchError, match="low bound of \\+inf"):
-        BC(box_space(4), spaces.Box(np.full(2, np.inf), np.full(2, np.inf), dtype=np.float64))
+        BC(box_space(4), hostile)
     tensors, meta = hardening.read_checkpoint(valid)
     huge = {k: torch.full_like(v, 3e38) if k.endswith("weight") else v for k, v in tensors.items()}
     policy = load_policy(hardening._seal(valid, tmp_path / "huge.safetensors", {}, huge))
