@@ -4,6 +4,7 @@ code execution."""
 
 from __future__ import annotations
 
+import mmap
 import time
 
 import numpy as np
@@ -33,8 +34,11 @@ def test_the_harness_tells_every_outcome_apart():
 
 def test_the_harness_measures_a_probes_peak_memory():
     def allocate() -> None:
-        block = np.ones(64 * 2**20, np.uint8)  # 64 MB, freed before the probe returns
-        del block
+        # 64 MB of fresh anonymous pages, written and freed before the probe returns (an
+        # allocator could hand numpy memory that is already resident)
+        block = mmap.mmap(-1, 64 * 2**20)
+        block.write(b"\x01" * len(block))
+        block.close()
 
     assert run_probe(Probe("m", allocate, (), may_succeed=True))["mb"] > 50
     assert run_probe(Probe("n", lambda: None, (), may_succeed=True))["mb"] < 10
