@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -167,3 +168,25 @@ def mean_and_std(values: list[float]) -> str:
     if len(values) == 1:
         return f"{values[0]:.2f}"
     return f"{statistics.fmean(values):.2f} ± {statistics.stdev(values):.2f}"
+
+
+@dataclass
+class FakeTrajectory:
+    """imitation's Trajectory / TrajectoryWithRew, as duck-typed by Demos.from_imitation."""
+
+    obs: np.ndarray
+    acts: np.ndarray
+    infos: object = None
+    terminal: bool = True
+    rews: np.ndarray | None = None
+
+
+@dataclass
+class FakeTransitions:
+    """imitation's Transitions, as duck-typed by Demos.from_imitation."""
+
+    obs: np.ndarray
+    acts: np.ndarray
+    next_obs: np.ndarray
+    dones: np.ndarray
+    infos: object = None

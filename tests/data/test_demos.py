@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import gymnasium
 import numpy as np
 import pytest
@@ -11,6 +9,7 @@ from gymnasium import spaces
 
 import sb3_decil  # noqa: F401  (registers sb3_decil/Intersection-v0)
 from sb3_decil import BC, Demos, DemosError, IntersectionExpert, SpaceMismatchError
+from tests.helpers import FakeTrajectory, FakeTransitions
 
 OBS_DIM, ACT_DIM = 3, 2
 
@@ -209,26 +208,6 @@ def test_from_arrays_errors(kwargs, message):
 
 
 # ---------------------------------------------------------------------- from_imitation (duck typed)
-@dataclass
-class FakeTrajectory:
-    """Mimics imitation.data.types.Trajectory / TrajectoryWithRew."""
-
-    obs: np.ndarray
-    acts: np.ndarray
-    infos: object = None
-    terminal: bool = True
-    rews: np.ndarray | None = None
-
-
-@dataclass
-class FakeTransitions:
-    """Mimics imitation.data.types.Transitions."""
-
-    obs: np.ndarray
-    acts: np.ndarray
-    next_obs: np.ndarray
-    dones: np.ndarray
-    infos: object = None
 
 
 def test_from_imitation_trajectories_with_rewards():

@@ -20,7 +20,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_decil import Demos, RecurrentBC
 from sb3_decil.policies.recurrent_bc import window_rows
 from sb3_decil.smoothing import FrameStack, stack_frames
-from tests.helpers import TINY, box_space
+from tests.helpers import TINY, FakeTrajectory, FakeTransitions, box_space
 
 EPISODE_LENGTHS = ((3, 6), (5, 2), (7, 4))
 """Per sub-env, the lengths of its successive episodes (cycled): they end at different steps."""
@@ -274,26 +274,6 @@ def test_recurrent_bc_windows_are_the_previous_steps_at_training_and_run_time(de
     ):
         for obs, held in zip(observations, history, strict=True):
             np.testing.assert_array_equal(held, trained[(int(obs[0]), int(obs[1]))][1:])
-
-
-@dataclass
-class FakeTrajectory:
-    """imitation's Trajectory as duck-typed by Demos.from_imitation."""
-
-    obs: np.ndarray
-    acts: np.ndarray
-    infos: object = None
-    terminal: bool = True
-    rews: np.ndarray | None = None
-
-
-@dataclass
-class FakeTransitions:
-    obs: np.ndarray
-    acts: np.ndarray
-    next_obs: np.ndarray
-    dones: np.ndarray
-    infos: object = None
 
 
 def trajectories_of(demos: Demos) -> list[FakeTrajectory]:
