@@ -419,13 +419,22 @@ def state_arrays(
             value = np.asarray(value, dtype=np.float32)
         except (TypeError, ValueError) as error:
             raise ValueError(f"state must hold arrays of numbers: {error}") from None
-        if value.shape != (n, *shape) or not np.isfinite(value).all():
+        if value.shape != (n, *shape):
             raise ValueError(
                 f"state must hold finite arrays of shape {(n, *shape)} (one row per env), got "
                 f"shape {value.shape}"
             )
         values.append(value)
+    if not all_finite(values):
+        raise ValueError("state must hold finite arrays, got NaN or inf")
     return values
+
+
+def all_finite(arrays: Sequence[np.ndarray]) -> bool:
+    """Whether every entry of every array is finite (one ``isfinite`` over all of them)."""
+    if len(arrays) == 1:
+        return bool(np.isfinite(arrays[0]).all())
+    return bool(np.isfinite(np.concatenate([array.ravel() for array in arrays])).all())
 
 
 def episode_starts(episode_start: Any, n: int) -> np.ndarray:

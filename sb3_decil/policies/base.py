@@ -28,7 +28,7 @@ import sb3_decil.trainer as trainer
 from sb3_decil.checkpoint import SAFETENSORS_DTYPES
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.demos import Demos, to_numpy
-from sb3_decil.deploy import GraphLayout, episode_starts, state_arrays
+from sb3_decil.deploy import GraphLayout, all_finite, episode_starts, state_arrays
 from sb3_decil.errors import (
     CheckpointError,
     HyperparameterError,
@@ -208,6 +208,16 @@ def resolve_device(device: torch.device | str) -> torch.device:
             stacklevel=3,
         )
     return resolved
+
+
+def tensor_of(array: np.ndarray, device: torch.device) -> torch.Tensor:
+    """A float32 ``array`` as a tensor on ``device``; on CPU a view of it (no copy) unless it
+    is read-only (imitation's Transitions, which torch warns about) or not C-contiguous."""
+    if device.type != "cpu":
+        return torch.as_tensor(array, device=device)
+    if not (array.flags.writeable and array.flags.c_contiguous):
+        array = np.array(array, order="C")
+    return torch.from_numpy(array)
 
 
 class _Setting:
@@ -591,14 +601,7 @@ class ImitationPolicy(BasePolicy):
             self.set_training_mode(False)
         device = self.device
         with torch.inference_mode():
-            # on CPU a view of the checked float32 array (a copy of a read-only one, such as
-            # imitation's Transitions, which torch warns about); torch.as_tensor(device=)
-            # costs ~10 us
-            tensor = (
-                torch.from_numpy(batch if batch.flags.writeable else batch.copy())
-                if device.type == "cpu"
-                else torch.as_tensor(batch, device=device)
-            )
+            tensor = tensor_of(batch, device)
             given_state = state
             output, state = self._predict_with_state(tensor, state, episode_start, deterministic)
             if state is not given_state and state is not None:  # a recurrent policy's own
@@ -616,7 +619,7 @@ class ImitationPolicy(BasePolicy):
 
     def _check_finite_output(self, arrays: tuple[np.ndarray, ...], what: str) -> None:
         """ValueError unless every array of ``predict``'s ``what`` is finite."""
-        if not all(np.isfinite(array).all() for array in arrays):
+        if not all_finite(arrays):
             raise ValueError(
                 f"{type(self).__name__} computed non-finite {what} (NaN or inf) for this "
                 "observation: its weights or normalizers overflow float32 here (a diverged or "
@@ -681,7 +684,7 @@ class ImitationPolicy(BasePolicy):
         if state is None:
             return None, starts
         arrays = state_arrays(state, shapes, n, type(self).__name__)
-        return tuple(torch.as_tensor(array, device=device) for array in arrays), starts
+        return tuple(tensor_of(array, device) for array in arrays), starts
 
     # ------------------------------------------------------------------ export
     def export_onnx(self, path: str | os.PathLike) -> None:

@@ -19,6 +19,7 @@ unchanged, so d still denoises the next state.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, cast
@@ -405,14 +406,7 @@ class DeCIL(ImitationPolicy):
 
     def _state_layout(self) -> tuple[StateArray, ...]:
         """The arrays of the filter modes' ``state`` (none for ``"one_step"``)."""
-        if self.inference == "one_step":
-            return ()
-        if self.inference == "filter":
-            return (StateArray("estimate", (self.obs_dim,)),)
-        return (
-            *(StateArray(name, (self.obs_dim,)) for name in ADAPTIVE_STATE[:-1]),
-            StateArray(ADAPTIVE_STATE[-1], ()),
-        )
+        return state_layout(self.inference, self.obs_dim)
 
     def _predict_with_state(
         self,
@@ -426,7 +420,7 @@ class DeCIL(ImitationPolicy):
         :meth:`adaptive_filter_step`'s memory (normalized units, steps (n_envs,))."""
         if self.inference == "one_step":
             return self._predict(observation, deterministic), state
-        shapes = tuple(array.shape for array in self._state_layout())
+        shapes = state_shapes(self.inference, self.obs_dim)
         previous, starts = self._recurrent_inputs(state, episode_start, len(observation), shapes)
         output, memory = self._filter_update(observation, previous, starts)
         actions = self.actions_from_output(output, deterministic)
@@ -547,6 +541,26 @@ class DeCIL(ImitationPolicy):
                 return to_output(self._denoise(x, y)[:, self.act_dim :])
 
         return dynamics, denoiser
+
+
+@functools.cache
+def state_layout(inference: str, obs_dim: int) -> tuple[StateArray, ...]:
+    """The arrays of ``predict``'s ``state`` in inference mode ``inference`` (none for
+    ``"one_step"``)."""
+    if inference == "one_step":
+        return ()
+    if inference == "filter":
+        return (StateArray("estimate", (obs_dim,)),)
+    return (
+        *(StateArray(name, (obs_dim,)) for name in ADAPTIVE_STATE[:-1]),
+        StateArray(ADAPTIVE_STATE[-1], ()),
+    )
+
+
+@functools.cache
+def state_shapes(inference: str, obs_dim: int) -> tuple[tuple[int, ...], ...]:
+    """Each array's shape after its (n_envs,) rows, as :func:`state_layout` lays them out."""
+    return tuple(array.shape for array in state_layout(inference, obs_dim))
 
 
 def restart_memory(
