@@ -117,12 +117,16 @@ class Normalizer(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Raw units -> normalized units, clamped to +-:data:`NORMALIZED_LIMIT` (an input near
         float32's range would otherwise reach the networks as inf and come out NaN)."""
-        z = torch.sub(x, self.mean).div_(self.scale)  # (x - mean) / scale, one allocation
+        # the buffers read from their dict (what is swapped in there is used), without a
+        # Module.__getattr__ each (~1 us apiece, as much as one of these ops on one observation)
+        buffers = cast(dict[str, torch.Tensor], self._buffers)
+        z = torch.sub(x, buffers["mean"]).div_(buffers["scale"])  # (x - mean) / scale
         return z.clamp_(-NORMALIZED_LIMIT, NORMALIZED_LIMIT)
 
     def unnormalize(self, z: torch.Tensor) -> torch.Tensor:
         """Normalized units -> raw units."""
-        return torch.mul(z, self.scale).add_(self.mean)  # z * scale + mean, one allocation
+        buffers = cast(dict[str, torch.Tensor], self._buffers)
+        return torch.mul(z, buffers["scale"]).add_(buffers["mean"])  # z * scale + mean
 
     def extra_repr(self) -> str:
         return f"dim={self.mean.numel()}, mode={self.mode!r}, std_floor={self.std_floor}"

@@ -13,6 +13,7 @@ import inspect
 import os
 import warnings
 from abc import abstractmethod
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
@@ -276,6 +277,7 @@ class ImitationPolicy(BasePolicy):
     normalization: str
     std_floor: float
     seed: int | None
+    _device: torch.device
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -364,9 +366,15 @@ class ImitationPolicy(BasePolicy):
 
     @property
     def device(self) -> torch.device:
-        """The device of the policy's tensors, read off one buffer (SB3's ``device`` walks
-        every parameter on each read)."""
-        return self.obs_normalizer.mean.device
+        """The device of the policy's tensors, as the last move (``to``, ``cuda``, ...) left
+        them (SB3's ``device`` walks every parameter on each read)."""
+        return self._device
+
+    def _apply(self, fn: Callable[..., Any], recurse: bool = True) -> Any:
+        # every move of the tensors runs through Module._apply: note where they now are
+        result = super()._apply(fn, recurse)
+        self._device = self.obs_normalizer.mean.device
+        return result
 
     # ------------------------------------------------------------------ method hooks
     @abstractmethod
