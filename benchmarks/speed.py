@@ -253,6 +253,31 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
         with torch.inference_mode():
             return raw_forward(decil.denoiser, torch.cat([x, raw_forward(decil.dynamics, x)], 1))
 
+    def raw_three_passes() -> Any:
+        # the adaptive filter's networks alone: d on (x_hat_{t-1}, o_t), then f and d at x_hat_t
+        with torch.inference_mode():
+            estimate = raw_forward(decil.denoiser, torch.cat([x, x], 1))[:, decil.act_dim :]
+            return raw_forward(
+                decil.denoiser, torch.cat([estimate, raw_forward(decil.dynamics, estimate)], 1)
+            )
+
+    low, high = bc.action_space.low, bc.action_space.high
+
+    def flat_bc() -> Any:
+        # predict's work written out with none of its layers: the cast and finiteness check,
+        # the normalizers' ops, the MLP, the output check and the clip
+        batch = obs.reshape(1, -1).astype(np.float32)
+        if not np.isfinite(batch).all():
+            raise ValueError
+        with torch.inference_mode():
+            z = bc.obs_normalizer.forward(torch.from_numpy(batch))
+            actions = bc.action_normalizer.unnormalize(bc.actor.forward(z)).numpy()
+        if not np.isfinite(actions).all():
+            raise ValueError
+        return np.minimum(np.maximum(actions, low), high)[0]
+
+    if not np.array_equal(flat_bc(), bc.predict(obs, deterministic=True)[0]):
+        raise AssertionError("the flat floor must compute BC.predict's actions")
     states: dict[str, Any] = {}
 
     def filter_step(name: str) -> None:
@@ -269,6 +294,8 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
         "BC input checks": lambda: bc._check_observation(obs),
         "BC normalizers": normalizers,
         "raw DeCIL": raw_decil,
+        "raw DeCIL three passes": raw_three_passes,
+        "flat BC": flat_bc,
         "DeCIL batch 8": lambda: decil.predict(obs8, deterministic=True),
     }
     for name, policy in policies.items():
@@ -289,10 +316,24 @@ def predict_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int)
             1.6,
         ),
         _row(
+            "adaptive_filter's three network passes alone (raw d, then f and d)",
+            t["raw DeCIL three passes"],
+            "raw f then d",
+            t["raw DeCIL"],
+            None,
+        ),
+        _row(
             "DeCIL predict (filter), one obs, along an episode",
             t["DeCIL filter"],
             "one_step",
             t["DeCIL"],
+            None,
+        ),
+        _row(
+            "BC predict, one obs",
+            t["BC"],
+            "the same work written flat (cast, checks, normalizer ops, MLP, clip)",
+            t["flat BC"],
             None,
         ),
         *_breakdown_rows(t),
