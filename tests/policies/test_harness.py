@@ -16,6 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_decil import (
     BC,
     CheckpointError,
+    DeCIL,
     HyperparameterError,
     IntersectionExpert,
     SpaceMismatchError,
@@ -109,6 +110,35 @@ def test_a_read_only_batch_is_predicted_without_a_warning(name, trained_policy):
         warnings.simplefilter("error")
         actions, _ = policy.predict(batch, deterministic=True)
     np.testing.assert_array_equal(actions, expected)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_strided_views_are_predicted_as_their_copies(name, trained_policy):
+    # a reversed view has negative strides, which torch.from_numpy refuses
+    policy = trained_policy(name)
+    rows = np.random.default_rng(1).uniform(-5, 5, size=(6, 8)).astype(np.float32)
+    view = rows[::-2, ::-2]  # (3, 4), negative strides on both axes
+    expected, _ = policy.predict(view.copy(), deterministic=True)
+    np.testing.assert_array_equal(policy.predict(view, deterministic=True)[0], expected)
+
+
+def test_a_strided_view_of_a_recurrent_state_is_read_as_its_copy(intersection_env):
+    policy = DeCIL(
+        intersection_env.observation_space,
+        intersection_env.action_space,
+        inference="adaptive_filter",
+        seed=0,
+        **TINY,
+    )
+    obs = np.random.default_rng(2).uniform(-5, 5, size=(2, 4)).astype(np.float32)
+    _, state = policy.predict(obs, deterministic=True)
+    reversed_rows = tuple(np.ascontiguousarray(array[::-1])[::-1] for array in state)
+    assert any(array.strides[0] < 0 for array in reversed_rows)
+    expected, expected_state = policy.predict(obs, state=state, deterministic=True)
+    actions, new_state = policy.predict(obs, state=reversed_rows, deterministic=True)
+    np.testing.assert_array_equal(actions, expected)
+    for mine, theirs in zip(new_state, expected_state, strict=True):
+        np.testing.assert_array_equal(mine, theirs)
 
 
 @pytest.mark.parametrize("name", NAMES)
