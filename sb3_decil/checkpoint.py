@@ -142,11 +142,22 @@ MAX_TENSOR_DIMS = 8
 """Most dims a tensor may declare."""
 
 
+def looks_like_onnx(head: bytes) -> bool:
+    """Whether a file's first bytes begin an ONNX model as exports write it: field 1
+    (``ir_version``, a one-byte varint), then a length-delimited field (``producer_name``...)."""
+    return len(head) >= 3 and head[0] == 0x08 and head[1] < 0x80 and head[2] & 0x07 == 2
+
+
 def _unreadable(path: Path, reason: Any, head: bytes = b"") -> CheckpointError:
     if head.startswith(b"PK\x03\x04"):
         return CheckpointError(
             f"{path} is not a readable sb3_decil checkpoint: it is a zip archive (demos from "
             "Demos.save, or a torch.save file?), not the safetensors file a policy's save writes"
+        )
+    if looks_like_onnx(head):
+        return CheckpointError(
+            f"{path} is not a readable sb3_decil checkpoint: it looks like an ONNX model (what "
+            "policy.export_onnx writes); run an export with sb3_decil.deploy.OnnxPolicy(path)"
         )
     return CheckpointError(
         f"{path} is not a readable sb3_decil checkpoint (corrupt, truncated or another format): "

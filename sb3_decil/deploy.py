@@ -1,8 +1,9 @@
 """Run an exported policy without torch: :class:`OnnxPolicy` loads a file written by
 ``policy.export_onnx(path)`` and predicts with onnxruntime, as the policy's own ``predict`` does.
 
-Needs numpy, gymnasium and onnxruntime only (the ``[export]`` extra); importing this module
-imports neither torch nor Stable-Baselines3, so it runs where they are not installed.
+Needs numpy, gymnasium and onnxruntime only (the ``[export]`` extra): it runs where torch and
+Stable-Baselines3 are not installed. Where they are, ``import sb3_decil.deploy`` imports them
+too (through the ``sb3_decil`` package).
 
 The graph of an export (format :data:`FORMAT_VERSION`), every axis 0 of size ``batch``:
 
@@ -30,13 +31,25 @@ import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
-from sb3_decil.errors import CheckpointError, OnnxModelError, missing_extra, short_repr
-from sb3_decil.files import as_path
+from sb3_decil.errors import (
+    CheckpointError,
+    OnnxModelError,
+    is_int,
+    missing_extra,
+    short_repr,
+)
+from sb3_decil.files import (
+    UnreadableFileError,
+    as_path,
+    open_regular_file,
+    starts_like_safetensors,
+)
 from sb3_decil.spaces import space_from_json
 
 FORMAT_VERSION = 1
@@ -49,6 +62,9 @@ MAX_STATE_ARRAYS = 64
 MAX_STATE_SIZE = 1_000_000
 """Largest number of state arrays, and of elements per env in one, that metadata may declare."""
 _STATE_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
+MAX_MODEL_BYTES = 2**31
+"""Largest file :class:`OnnxPolicy` reads (protobuf's limit on one ONNX model without external
+data, which exports never use)."""
 
 
 @dataclass(frozen=True)
@@ -165,14 +181,22 @@ class ModelInfo:
         if not isinstance(hyperparameters, dict):
             raise OnnxModelError(f"{source}'s hyperparameters metadata is not a JSON object")
         env_id = ours.get("env_id")
+        inference = entry("inference", parse=False)
+        layout = GraphLayout(_state_from_json(entry("state"), source), _noise(entry, source))
+        if inference and (inference == "one_step") != (not layout.state):
+            raise OnnxModelError(
+                f"{source}'s inference metadata {short_repr(inference)} does not match its "
+                f"state layout ({len(layout.state)} arrays): a one-step graph has none, a filter "
+                "mode's has its memory"
+            )
         return cls(
             policy_class=entry("class", parse=False),
-            inference=entry("inference", parse=False),
+            inference=inference,
             version=entry("version", parse=False),
             hyperparameters=hyperparameters,
             observation_space=observation_space,
             action_space=action_space,
-            layout=GraphLayout(_state_from_json(entry("state"), source), _noise(entry, source)),
+            layout=layout,
             env_id=env_id,
         )
 
@@ -218,9 +242,7 @@ def _onnxruntime() -> Any:
     try:
         import onnxruntime
     except ImportError as error:
-        raise ImportError(
-            missing_extra("onnxruntime", "export", "onnxruntime==1.30.0")
-        ) from error
+        raise ImportError(missing_extra("onnxruntime", "export", "onnxruntime==1.30.0")) from error
     return onnxruntime
 
 
@@ -231,7 +253,11 @@ class OnnxPolicy:
     evaluation take an ``OnnxPolicy`` as they take the policy. ``threads``: onnxruntime's
     intra-op threads (default 1, the fastest for one observation); ``seed``: the generator of
     ``deterministic=False`` samples (Discrete actions, DiffusionPolicy's initial noise; None:
-    fresh entropy). :class:`OnnxModelError` for a file that is not such an export.
+    fresh entropy); ``providers``: onnxruntime's execution providers in order of preference,
+    those not available here skipped (ValueError when none is, or for an unknown name).
+    :class:`OnnxModelError` for a path that is not such an export (a missing file, a folder, a
+    FIFO or device, which are refused before they are opened, a policy checkpoint, a file of
+    another kind).
 
     Attributes:
         observation_space, action_space: the policy's spaces, as it was exported.
@@ -249,13 +275,20 @@ class OnnxPolicy:
     ) -> None:
         onnxruntime = _onnxruntime()
         path = as_path(path)
+        usable = _check_session_arguments(
+            threads,
+            seed,
+            providers,
+            onnxruntime.get_all_providers(),
+            onnxruntime.get_available_providers(),
+        )
         options = onnxruntime.SessionOptions()
-        options.intra_op_num_threads = threads
+        options.intra_op_num_threads = int(threads)
         options.inter_op_num_threads = 1
         options.log_severity_level = 3  # errors only: onnxruntime's warnings go to stderr
-        model = path.read_bytes()
+        model = _read_model(path)
         try:
-            session = onnxruntime.InferenceSession(model, options, providers=list(providers))
+            session = onnxruntime.InferenceSession(model, options, providers=usable)
         except Exception as error:  # onnxruntime's own exception types derive from Exception
             raise OnnxModelError(
                 f"{path} is not a valid ONNX model: {short_repr(str(error), 300)}"
@@ -269,7 +302,7 @@ class OnnxPolicy:
         self._obs_dim = int(self.observation_space.shape[0])
         self._outputs = self._layout.output_names(self._discrete)
         self._check_graph(str(path))
-        self._rng = np.random.default_rng(seed)
+        self._rng = np.random.default_rng(None if seed is None else int(seed))
         if not self._discrete:
             self._action_dtype = np.result_type(np.float32, self.action_space.dtype)
 
@@ -402,6 +435,60 @@ class OnnxPolicy:
         return f"OnnxPolicy({self.info.policy_class}{mode}, {self.observation_space} -> {self.action_space})"
 
 
+def _check_session_arguments(
+    threads: Any, seed: Any, providers: Any, known: Sequence[str], available: Sequence[str]
+) -> list[str]:
+    """The ``providers`` available here, in their order (a preference list, as onnxruntime
+    takes it); TypeError or ValueError, naming the argument, unless ``threads`` is an int >= 1,
+    ``seed`` None or an int >= 0 and ``providers`` a list or tuple of ``known`` provider names
+    of which at least one is ``available``."""
+    if not is_int(threads) or threads < 1:
+        raise ValueError(f"threads must be an int >= 1, got {short_repr(threads)}")
+    if seed is not None and (not is_int(seed) or seed < 0):
+        raise ValueError(f"seed must be None or an int >= 0, got {short_repr(seed)}")
+    if not isinstance(providers, list | tuple) or not all(isinstance(p, str) for p in providers):
+        raise TypeError(
+            "providers must be a list or tuple of onnxruntime provider names, e.g. "
+            f"['CPUExecutionProvider'], got {short_repr(providers)}"
+        )
+    unknown = [name for name in providers if name not in known]
+    if unknown:
+        raise ValueError(f"unknown onnxruntime providers {unknown} (known: {list(known)})")
+    usable = [name for name in providers if name in available]
+    if not usable:
+        raise ValueError(
+            f"none of the providers {list(providers)} is available here (available: "
+            f"{list(available)})"
+        )
+    return usable
+
+
+def _read_model(path: Path) -> bytes:
+    """The bytes of the model file at ``path``; :class:`OnnxModelError` for anything that is
+    not a readable regular file of at most :data:`MAX_MODEL_BYTES` (checked before reading:
+    a FIFO would block, a device stream without end), or for a policy checkpoint."""
+    try:
+        handle = open_regular_file(path)
+    except UnreadableFileError as error:
+        if error.missing:
+            raise OnnxModelError(f"no ONNX model at {path}") from None
+        raise OnnxModelError(f"cannot read {path} as an ONNX model: {error.reason}") from None
+    with handle:
+        size = os.fstat(handle.fileno()).st_size
+        if size > MAX_MODEL_BYTES:
+            raise OnnxModelError(
+                f"{path} is not an sb3_decil export: {size} bytes, more than the "
+                f"{MAX_MODEL_BYTES} of an ONNX model"
+            )
+        model = handle.read(size)
+    if starts_like_safetensors(model[:9]):
+        raise OnnxModelError(
+            f"{path} is a policy checkpoint (what policy.save writes), not an ONNX export: load "
+            "it with sb3_decil.load_policy, or write an export with policy.export_onnx(path)"
+        )
+    return model
+
+
 def state_arrays(
     state: Any, shapes: tuple[tuple[int, ...], ...], n: int, owner: str = "the policy"
 ) -> list[np.ndarray]:
@@ -409,20 +496,25 @@ def state_arrays(
     ValueError unless it is the tuple ``predict`` returned (that many finite arrays of those
     shapes). ``owner`` names the policy in the message."""
     if not isinstance(state, tuple | list) or len(state) != len(shapes):
+        given = (
+            f"a {len(state)}-{type(state).__name__}"
+            if isinstance(state, tuple | list)
+            else type(state).__name__
+        )
         raise ValueError(
-            f"{owner}'s state must be the {len(shapes)}-tuple returned by predict, got "
-            f"{type(state).__name__}"
+            f"{owner}'s state must be the {len(shapes)}-tuple returned by predict, got {given} "
+            "(the state of another policy or inference mode?)"
         )
     values = []
-    for value, shape in zip(state, shapes, strict=True):
+    for index, (value, shape) in enumerate(zip(state, shapes, strict=True)):
         try:
             value = np.asarray(value, dtype=np.float32)
         except (TypeError, ValueError) as error:
             raise ValueError(f"state must hold arrays of numbers: {error}") from None
         if value.shape != (n, *shape):
             raise ValueError(
-                f"state must hold finite arrays of shape {(n, *shape)} (one row per env), got "
-                f"shape {value.shape}"
+                f"state array {index} must have shape {(n, *shape)} (one row per env, for "
+                f"{n} observation{'s' if n != 1 else ''}), got shape {value.shape}"
             )
         values.append(value)
     if not all_finite(values):

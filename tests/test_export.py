@@ -4,6 +4,7 @@ shared harness (``tests.helpers.POLICY_FACTORIES``) and every DeCIL inference mo
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -17,13 +18,13 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, NoisyBC, RecurrentBC
+from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, NoisyBC, RecurrentBC, load_policy
 from sb3_decil.envs import INTERSECTION_ID
-from sb3_decil.errors import ExportError, OnnxModelError
+from sb3_decil.errors import CheckpointError, ExportError, OnnxModelError
 from tests.helpers import DISCRETE_POLICIES, POLICY_FACTORIES, TINY
 
 onnx = pytest.importorskip("onnx")
-pytest.importorskip("onnxruntime")
+onnxruntime = pytest.importorskip("onnxruntime")
 from sb3_decil.deploy import OnnxPolicy  # noqa: E402  (after the skip: needs onnxruntime)
 
 OBS_DIM, ACT_DIM = 4, 2
@@ -47,7 +48,12 @@ RECURRENT |= {"DeCIL-joint-adaptive"}
 def random_demos(action_space: spaces.Space, n: int = 60, seed: int = 0) -> Demos:
     """Three episodes of a random walk in 4-D (offset and scaled, so normalizing matters)."""
     rng = np.random.default_rng(seed)
-    states = np.cumsum(rng.normal(0, 0.3, (n + 1, OBS_DIM)), axis=0) * [1, 2, 5, 0.5] + [3, -1, 0, 8]
+    states = np.cumsum(rng.normal(0, 0.3, (n + 1, OBS_DIM)), axis=0) * [1, 2, 5, 0.5] + [
+        3,
+        -1,
+        0,
+        8,
+    ]
     if isinstance(action_space, spaces.Discrete):
         actions = rng.integers(action_space.start, action_space.start + action_space.n, n)
     else:
@@ -141,7 +147,9 @@ def test_recurrent_exports_carry_their_state_along_noisy_episodes_with_restarts(
     policy, deployed = exported(name)
     inputs = episode_inputs()
     native, ours = run_episodes(policy, inputs), run_episodes(deployed, inputs)
-    for (native_actions, native_state), (onnx_actions, onnx_state) in zip(native, ours, strict=True):
+    for (native_actions, native_state), (onnx_actions, onnx_state) in zip(
+        native, ours, strict=True
+    ):
         np.testing.assert_allclose(onnx_actions, native_actions, **TOLERANCE)
         assert len(onnx_state) == len(native_state)
         for ours_array, native_array in zip(onnx_state, native_state, strict=True):
@@ -275,7 +283,8 @@ def test_files_that_are_not_our_exports_get_onnx_model_error(tmp_path):
     trained("DeCIL-filter").export_onnx(good)
     tampering = {
         "sb3_decil.format": ("99", "export format '99'"),
-        "sb3_decil.state": ("[]", "inputs"),
+        "sb3_decil.state": ('[{"name": "other", "shape": [4]}]', "inputs"),
+        "sb3_decil.inference": ("one_step", "does not match its state layout"),
         "sb3_decil.observation_space": ('{"type": "Box"}', "invalid space"),
         "sb3_decil.noise": ("[1, NaN]", "finite numbers"),
         "sb3_decil.hyperparameters": ("{", "not JSON"),
@@ -288,6 +297,55 @@ def test_files_that_are_not_our_exports_get_onnx_model_error(tmp_path):
         onnx.save(model, bad)
         with pytest.raises(OnnxModelError, match=message):
             OnnxPolicy(bad)
+
+
+def test_paths_that_are_not_export_files_are_refused_before_they_are_opened(tmp_path):
+    fifo = tmp_path / "pipe.onnx"
+    os.mkfifo(fifo)  # opening it for reading would block
+    (tmp_path / "folder.onnx").mkdir()
+    refused = {
+        fifo: "it is a FIFO",
+        tmp_path / "folder.onnx": "it is a folder",
+        tmp_path / "missing.onnx": "no ONNX model at",
+        Path("/dev/zero"): "it is a character device",  # a read would never end
+    }
+    for path, message in refused.items():
+        with pytest.raises(OnnxModelError, match=message):
+            OnnxPolicy(path)
+    policy = trained("DeCIL-filter")
+    policy.save(tmp_path / "policy.safetensors")
+    with pytest.raises(OnnxModelError, match="is a policy checkpoint.*load_policy"):
+        OnnxPolicy(tmp_path / "policy.safetensors")
+    policy.export_onnx(tmp_path / "policy.onnx")
+    with pytest.raises(CheckpointError, match="looks like an ONNX model.*OnnxPolicy"):
+        load_policy(tmp_path / "policy.onnx")
+
+
+def test_session_arguments_are_checked_and_providers_are_a_preference_list(tmp_path):
+    path = tmp_path / "policy.onnx"
+    policy = trained("BC")
+    policy.export_onnx(path)
+    bad = {
+        "threads": (("2", 0, -1, 2.5, True), ValueError, "threads must be an int >= 1"),
+        "seed": (("abc", -1, 1.5), ValueError, "seed must be None or an int >= 0"),
+        "providers": (("CPUExecutionProvider", [1]), TypeError, "a list or tuple of onnxruntime"),
+    }
+    for argument, (values, error, message) in bad.items():
+        for value in values:
+            with pytest.raises(error, match=message):
+                OnnxPolicy(path, **{argument: value})
+    with pytest.raises(ValueError, match="unknown onnxruntime providers"):
+        OnnxPolicy(path, providers=["CPU"])
+    unavailable = [
+        name
+        for name in onnxruntime.get_all_providers()
+        if name not in onnxruntime.get_available_providers()
+    ]
+    with pytest.raises(ValueError, match="none of the providers"):
+        OnnxPolicy(path, providers=unavailable[:1])
+    obs = np.random.default_rng(0).normal(size=(4, policy.obs_dim)).astype(np.float32)
+    preferred = OnnxPolicy(path, providers=[*unavailable[:1], "CPUExecutionProvider"], threads=2)
+    np.testing.assert_array_equal(preferred.predict(obs)[0], OnnxPolicy(path).predict(obs)[0])
 
 
 def test_bad_inputs_get_the_errors_predict_gives(exported):

@@ -198,8 +198,11 @@ def test_bad_state_is_refused(filter_policy):
     wrong_rows = (np.zeros((3, 2)), *good[1:])
     with pytest.raises(ValueError, match=r"shape \(2, 2\)"):
         policy.predict(obs, state=wrong_rows)
-    with pytest.raises(ValueError, match=f"{len(good)}-tuple"):
+    with pytest.raises(ValueError, match=f"{len(good)}-tuple returned by predict, got ndarray"):
         policy.predict(obs, state=np.zeros((2, 2)))
+    longer = (*good, good[0])
+    with pytest.raises(ValueError, match=f"returned by predict, got a {len(longer)}-tuple"):
+        policy.predict(obs, state=longer)
     with pytest.raises(ValueError, match="finite"):
         policy.predict(obs, state=(*good[:-1], np.full_like(good[-1], np.nan)))
     with pytest.raises(ValueError, match="state must hold arrays of numbers"):

@@ -190,7 +190,7 @@ def test_bad_settings_are_named(settings, named):
 
 def test_a_state_of_the_wrong_shape_is_refused(memory_task):
     policy = memory_task[0]["recurrent"]
-    with pytest.raises(ValueError, match=r"state must hold finite arrays of shape \(1, 2, 2\)"):
+    with pytest.raises(ValueError, match=r"state array 0 must have shape \(1, 2, 2\)"):
         policy.predict(np.zeros(2, np.float32), state=(np.zeros((1, 3, 2)),))
     with pytest.raises(ValueError, match="1-tuple returned by predict"):
         policy.predict(np.zeros(2, np.float32), state=np.zeros((1, 2, 2)))
