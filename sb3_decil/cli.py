@@ -324,6 +324,22 @@ def _eval_env(
     return env_name, make_env
 
 
+def cmd_export(args: argparse.Namespace) -> None:
+    out = args.out if args.out is not None else Path(args.policy).with_suffix(".onnx")
+    if out.resolve() == Path(args.policy).resolve():
+        raise UsageError(f"--out {out} is the checkpoint itself: name another file")
+    policy = load_policy(args.policy, device="cpu")
+    if args.inference is not None:
+        if not isinstance(policy, DeCIL):
+            raise UsageError(
+                f"--inference applies to DeCIL; {args.policy} holds {type(policy).__name__}"
+            )
+        policy.set_inference(args.inference)
+    policy.export_onnx(out)
+    mode = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""
+    print(f"wrote {out} ({type(policy).__name__}{mode}): run it with sb3_decil.deploy.OnnxPolicy")
+
+
 def cmd_eval(args: argparse.Namespace) -> None:
     if args.noise_scale is not None and args.noise_mode != "gaussian":
         raise UsageError("--noise-scale scales Gaussian noise: add --noise-mode gaussian")
@@ -420,11 +436,11 @@ for _type, _name in ((_positive_int, "positive integer"), (_nonnegative_int, "in
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``sb3-decil`` argument parser (subcommands demo, collect, train and eval)."""
+    """The ``sb3-decil`` argument parser (subcommands demo, collect, train, eval and export)."""
     parser = _Parser(
         prog="sb3-decil",
-        description="Collect expert demos, train a policy on them, evaluate it under noise "
-        "(also: python -m sb3_decil).",
+        description="Collect expert demos, train a policy on them, evaluate it under noise, "
+        "export it to ONNX (also: python -m sb3_decil).",
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -556,6 +572,21 @@ def build_parser() -> argparse.ArgumentParser:
         "on the same episodes (default: its own)",
     )
     evaluate_cmd.set_defaults(func=cmd_eval)
+
+    export = sub.add_parser(
+        "export", help="write a saved policy as an ONNX graph (needs the [export] extra)"
+    )
+    export.add_argument("policy", help="checkpoint path (.safetensors)")
+    export.add_argument(
+        "--out", type=Path, default=None, help="the .onnx file (default: the checkpoint's name)"
+    )
+    export.add_argument(
+        "--inference",
+        choices=INFERENCE_MODES,
+        default=None,
+        help="DeCIL only: export in this mode (default: the checkpoint's own)",
+    )
+    export.set_defaults(func=cmd_export)
     return parser
 
 

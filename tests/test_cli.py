@@ -138,6 +138,39 @@ def test_eval_with_noise_levels_prints_one_row_per_level(bc_checkpoint, capsys):
         assert level in printed
 
 
+def test_export_writes_an_onnx_file_that_acts_as_the_checkpoint(bc_checkpoint, capsys):
+    pytest.importorskip("onnx")
+    from sb3_decil.deploy import OnnxPolicy  # needs onnxruntime, which the onnx check implies
+
+    assert main(["export", str(bc_checkpoint)]) == 0
+    out = bc_checkpoint.with_suffix(".onnx")
+    assert f"wrote {out} (BC)" in capsys.readouterr().out
+    obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
+    native = load_policy(bc_checkpoint).predict(obs, deterministic=True)[0]
+    np.testing.assert_allclose(OnnxPolicy(out).predict(obs)[0], native, atol=1e-5)
+    assert main(["export", str(bc_checkpoint), "--inference", "filter"]) == 2
+    assert "--inference applies to DeCIL" in capsys.readouterr().err
+    assert main(["export", str(bc_checkpoint), "--out", str(bc_checkpoint)]) == 2
+    assert "is the checkpoint itself" in capsys.readouterr().err
+    assert bc_checkpoint.stat().st_size > 0 and load_policy(bc_checkpoint) is not None
+
+
+def test_export_takes_a_decil_mode(tmp_path, capsys):
+    pytest.importorskip("onnx")
+    from sb3_decil.deploy import OnnxPolicy
+
+    demos, policy = tmp_path / "demos.npz", tmp_path / "decil.safetensors"
+    assert main(["collect", str(demos), "--n-episodes", "2"]) == 0
+    train = ["train", str(demos), "--out", str(policy), "--n-epochs", "1", "--no-progress"]
+    assert main([*train, "--kwargs", "hidden_dim=8", "n_layers=1"]) == 0
+    out = tmp_path / "deployed" / "robust.onnx"
+    assert main(["export", str(policy), "--inference", "adaptive_filter", "--out", str(out)]) == 0
+    assert "inference=adaptive_filter" in capsys.readouterr().out
+    deployed = OnnxPolicy(out)
+    assert deployed.info.inference == "adaptive_filter" and deployed.is_recurrent
+    assert load_policy(policy).inference == "one_step"  # the checkpoint is untouched
+
+
 def test_eval_runs_a_decil_checkpoint_in_another_mode_under_sensor_noise(tmp_path, capsys):
     demos, policy = tmp_path / "demos.npz", tmp_path / "decil.safetensors"
     assert main(["collect", str(demos), "--n-episodes", "3"]) == 0
