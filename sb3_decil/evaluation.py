@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import inspect
+import itertools
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -64,8 +65,7 @@ def check_env(env: Any, what: str = "make_env(seed)") -> Any:
     needed = ("reset", "step", "observation_space", "action_space")
     if not all(hasattr(env, name) for name in needed):
         raise EnvError(
-            f"{what} must return a Gymnasium env (reset, step and spaces), got "
-            f"{type(env).__name__}"
+            f"{what} must return a Gymnasium env (reset, step and spaces), got {type(env).__name__}"
         )
     return env
 
@@ -86,9 +86,10 @@ def evaluate(
 ) -> EvalResult:
     """Mean return of ``policy`` over ``n_episodes`` seeded episodes, run ``n_envs`` at a time.
 
-    ``make_env`` is a Gymnasium id, a callable returning a fresh env, or an SB3 VecEnv (used
-    as it is, ``n_envs`` aside, and left open; a warning if it normalizes observations with
-    ``VecNormalize``). Sub-env ``i`` is seeded with ``seed + i``; a policy with a ``seed``
+    ``make_env`` is a Gymnasium id, a callable returning a fresh env (``make_env()``, or
+    ``make_env(seed)`` as :func:`evaluate_under_noise` takes it, called with ``seed + i``), or an
+    SB3 VecEnv (used as it is, ``n_envs`` aside, and left open; a warning if it normalizes
+    observations with ``VecNormalize``). Sub-env ``i`` is seeded with ``seed + i``; a policy with a ``seed``
     method (an expert) is seeded too. Spaces are checked against the policy's when it has
     them.
     """
@@ -102,13 +103,42 @@ def evaluate(
     if isinstance(make_env, str):
         env_id, kwargs = make_env, dict(env_kwargs or {})
         make_env = lambda: gym.make(env_id, **kwargs)  # noqa: E731
-    venv = make_vec_env(lambda: check_env(make_env(), "make_env()"), min(n_envs, n_episodes))
+    make_one = _unseeded_factory(make_env, seed)
+    venv = make_vec_env(lambda: check_env(make_one(), "make_env()"), min(n_envs, n_episodes))
     try:
         _seed_run(policy, venv, seed)
         returns = run_episodes(policy, venv, n_episodes, deterministic)["returns"]
     finally:
         venv.close()
     return EvalResult(np.asarray(returns, dtype=np.float64))
+
+
+def _unseeded_factory(make_env: Any, seed: int) -> Callable[[], Any]:
+    """``make_env`` as a function without arguments: a ``make_env(seed)`` (what
+    :func:`evaluate_under_noise` takes) is called with ``seed + i`` for the i-th env it makes;
+    TypeError for anything that takes neither form."""
+    if not callable(make_env):
+        raise TypeError(
+            "make_env must be a Gymnasium id, a function returning an env or a VecEnv, got "
+            f"{type(make_env).__name__}"
+        )
+    try:
+        signature = inspect.signature(make_env)
+    except ValueError:  # no signature to check (a builtin)
+        return cast(Callable[[], Any], make_env)
+    try:
+        signature.bind()
+        return cast(Callable[[], Any], make_env)
+    except TypeError:
+        pass
+    try:
+        signature.bind(0)
+    except TypeError:
+        raise TypeError(
+            f"make_env must be callable as make_env() or make_env(seed), got one taking {signature}"
+        ) from None
+    made = itertools.count(seed)
+    return lambda: make_env(next(made))
 
 
 @dataclass(frozen=True)
@@ -146,8 +176,8 @@ def seeded_env_factory(make_env: Callable[[int], gym.Env] | str) -> Callable[[in
         inspect.signature(make_env).bind(0)
     except TypeError:
         raise TypeError(
-            "make_env must take the sub-env's seed, make_env(seed) -> env (evaluate() takes a "
-            "function without arguments)"
+            "make_env must take the sub-env's seed, make_env(seed) -> env (evaluate() takes "
+            "that or a function without arguments)"
         ) from None
     except ValueError:  # no signature to check (a builtin)
         pass
@@ -208,6 +238,7 @@ def _noisy_vec_env(
 ) -> VecEnv:
     """A VecEnv whose sub-env ``i`` is ``make_base_env(i)`` under fresh noise wrappers (none on
     the side whose mode is None)."""
+
     def factory(index: int) -> Callable[[], gym.Env]:
         def build() -> gym.Env:
             env = make_base_env(index)

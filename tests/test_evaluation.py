@@ -227,6 +227,24 @@ def test_bad_arguments_raise_before_any_episode(kwargs, error, message):
     assert CountingPolicy.calls == 0
 
 
+def test_evaluate_takes_make_env_with_or_without_the_seed():
+    made_with = []
+
+    def seeded(seed: int) -> gym.Env:
+        made_with.append(seed)
+        return gym.make(INTERSECTION_ID)
+
+    by_seed = evaluate(TowardsGoal(), seeded, n_episodes=6, seed=5, n_envs=3)
+    assert made_with == [5, 6, 7]  # sub-env i gets seed + i, as in evaluate_under_noise
+    plain = evaluate(
+        TowardsGoal(), lambda: gym.make(INTERSECTION_ID), n_episodes=6, seed=5, n_envs=3
+    )
+    np.testing.assert_array_equal(by_seed.returns, plain.returns)
+    for wrong in (lambda a, b: gym.make(INTERSECTION_ID), gym.make(INTERSECTION_ID)):
+        with pytest.raises(TypeError, match="make_env must be"):
+            evaluate(TowardsGoal(), wrong, n_episodes=2)
+
+
 def test_an_env_id_works_as_make_env():
     by_id = evaluate_under_noise(TowardsGoal(), INTERSECTION_ID, [0.1], n_episodes=4)
     by_function = evaluate_under_noise(TowardsGoal(), make_env, [0.1], n_episodes=4)
@@ -246,7 +264,9 @@ def test_a_vec_normalize_env_gets_a_warning_naming_the_fix(tmp_path):
 
     venv = make_vec_env(INTERSECTION_ID, n_envs=2, seed=0)
     normalized = VecNormalize(venv)
-    with pytest.warns(UserWarning, match="VecNormalize, but sb3_decil policies normalize their own"):
+    with pytest.warns(
+        UserWarning, match="VecNormalize, but sb3_decil policies normalize their own"
+    ):
         result = evaluate(TowardsGoal(), normalized, n_episodes=2)
     assert len(result.returns) == 2
     with pytest.warns(UserWarning, match="venv.venv or norm_obs=False"):
