@@ -69,10 +69,12 @@ data, which exports never use)."""
 
 @dataclass(frozen=True)
 class StateArray:
-    """One array of a recurrent policy's ``state``: ``(n_envs, *shape)`` float32."""
+    """One array of a recurrent policy's ``state``: ``(n_envs, *shape)`` float32;
+    ``nonnegative``: its values are variances or counts, and a negative one is refused."""
 
     name: str
     shape: tuple[int, ...]
+    nonnegative: bool = False
 
 
 @dataclass(frozen=True)
@@ -127,9 +129,7 @@ class ModelInfo:
             "hyperparameters": json.dumps(self.hyperparameters, sort_keys=True),
             "observation_space": json.dumps(space_to_json(self.observation_space)),
             "action_space": json.dumps(space_to_json(self.action_space)),
-            "state": json.dumps(
-                [{"name": a.name, "shape": list(a.shape)} for a in self.layout.state]
-            ),
+            "state": json.dumps([_state_to_json(a) for a in self.layout.state]),
             "noise": json.dumps(None if self.layout.noise is None else list(self.layout.noise)),
         }
         if self.env_id is not None:
@@ -201,11 +201,20 @@ class ModelInfo:
         )
 
 
+def _state_to_json(array: StateArray) -> dict[str, Any]:
+    """``{"name", "shape"}``, and ``"nonnegative": true`` where it is set."""
+    entry: dict[str, Any] = {"name": array.name, "shape": list(array.shape)}
+    if array.nonnegative:
+        entry["nonnegative"] = True
+    return entry
+
+
 def _state_from_json(description: Any, source: str) -> tuple[StateArray, ...]:
     valid = isinstance(description, list) and len(description) <= MAX_STATE_ARRAYS
     arrays = []
     for item in description if valid else ():
-        name, shape = (item.get("name"), item.get("shape")) if isinstance(item, dict) else (0, 0)
+        item = item if isinstance(item, dict) else {}
+        name, shape, nonnegative = item.get("name"), item.get("shape"), item.get("nonnegative")
         if not (
             isinstance(name, str)
             and _STATE_NAME.fullmatch(name)
@@ -213,14 +222,15 @@ def _state_from_json(description: Any, source: str) -> tuple[StateArray, ...]:
             and len(shape) <= 8
             and all(type(n) is int and n >= 0 for n in shape)
             and math.prod(shape) <= MAX_STATE_SIZE
+            and nonnegative in (None, True, False)
         ):
             valid = False
             break
-        arrays.append(StateArray(name, tuple(shape)))
+        arrays.append(StateArray(name, tuple(shape), bool(nonnegative)))
     if not valid or len({a.name for a in arrays}) != len(arrays):
         raise OnnxModelError(
-            f"{source}'s state metadata must be a list of distinct {{name, shape}} entries, got "
-            f"{short_repr(description)}"
+            f"{source}'s state metadata must be a list of distinct {{name, shape[, nonnegative]}} "
+            f"entries, got {short_repr(description)}"
         )
     return tuple(arrays)
 
@@ -380,7 +390,7 @@ class OnnxPolicy:
             values = [np.zeros((n, *a.shape), np.float32) for a in arrays]
         else:
             starts = episode_starts(episode_start, n)
-            values = state_arrays(state, tuple(a.shape for a in arrays), n, "OnnxPolicy")
+            values = state_arrays(state, arrays, n, "OnnxPolicy")
         feeds: dict[str, np.ndarray] = {EPISODE_START: starts}
         feeds.update(zip((STATE_INPUT + a.name for a in arrays), values, strict=True))
         return feeds
@@ -490,11 +500,13 @@ def _read_model(path: Path) -> bytes:
 
 
 def state_arrays(
-    state: Any, shapes: tuple[tuple[int, ...], ...], n: int, owner: str = "the policy"
+    state: Any, layout: Sequence[StateArray], n: int, owner: str = "the policy"
 ) -> list[np.ndarray]:
-    """A recurrent ``state`` as float32 arrays of shapes ``(n, *shape)`` for each of ``shapes``;
-    ValueError unless it is the tuple ``predict`` returned (that many finite arrays of those
-    shapes). ``owner`` names the policy in the message."""
+    """A recurrent ``state`` as float32 arrays of shapes ``(n, *shape)``, one per entry of
+    ``layout``; ValueError unless it is the tuple ``predict`` returned (that many finite arrays
+    of those shapes, none negative where ``nonnegative``). ``owner`` names the policy in the
+    message."""
+    shapes = [array.shape for array in layout]
     if not isinstance(state, tuple | list) or len(state) != len(shapes):
         given = (
             f"a {len(state)}-{type(state).__name__}"
@@ -519,6 +531,12 @@ def state_arrays(
         values.append(value)
     if not all_finite(values):
         raise ValueError("state must hold finite arrays, got NaN or inf")
+    for array, value in zip(layout, values, strict=True):
+        if array.nonnegative and value.min(initial=0.0) < 0:
+            raise ValueError(
+                f"state array {array.name} holds variances or counts, which are >= 0; got "
+                f"{value.min()} (a state predict did not return?)"
+            )
     return values
 
 

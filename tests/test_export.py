@@ -348,6 +348,24 @@ def test_session_arguments_are_checked_and_providers_are_a_preference_list(tmp_p
     np.testing.assert_array_equal(preferred.predict(obs)[0], OnnxPolicy(path).predict(obs)[0])
 
 
+def test_the_loader_refuses_a_negative_variance_in_the_state_as_predict_does(exported):
+    policy, deployed = exported("DeCIL-adaptive")
+    obs = np.zeros((2, OBS_DIM), np.float32)
+    _, state = deployed.predict(obs)
+    assert [a.nonnegative for a in deployed.info.layout.state] == [
+        False,
+        False,
+        False,
+        True,
+        True,
+        True,
+    ]
+    negative = (*state[:3], state[3] - 1, *state[4:])
+    for predictor in (policy, deployed):
+        with pytest.raises(ValueError, match="state array noise_var holds variances or counts"):
+            predictor.predict(obs, negative)
+
+
 def test_bad_inputs_get_the_errors_predict_gives(exported):
     policy, deployed = exported("DeCIL-filter")
     for bad in (np.zeros(3), np.zeros((2, 5)), np.array(["a"] * 4), [np.nan, 0, 0, 0]):

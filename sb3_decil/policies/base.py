@@ -29,7 +29,7 @@ import sb3_decil.trainer as trainer
 from sb3_decil.checkpoint import SAFETENSORS_DTYPES
 from sb3_decil.data.batch import TransitionBatch
 from sb3_decil.data.demos import Demos, to_numpy
-from sb3_decil.deploy import GraphLayout, all_finite, episode_starts, state_arrays
+from sb3_decil.deploy import GraphLayout, StateArray, all_finite, episode_starts, state_arrays
 from sb3_decil.errors import (
     CheckpointError,
     HyperparameterError,
@@ -679,19 +679,18 @@ class ImitationPolicy(BasePolicy):
         state: Any,
         episode_start: Any,
         n: int,
-        trailing_shapes: tuple[tuple[int, ...], ...] | None = None,
+        layout: tuple[StateArray, ...],
     ) -> tuple[tuple[torch.Tensor, ...] | None, torch.Tensor | None]:
-        """Validate a recurrent ``state`` (the tuple ``predict`` returned, or None) and
-        ``episode_start`` ((n,) bools, None: no episode starts) -> (the state's arrays as
-        tensors or None, (n,) bool tensor, or None when no env starts). ``trailing_shapes``:
-        each array's shape after its (n,) rows (default: one (n, obs_dim) array)."""
-        shapes = ((self.obs_dim,),) if trailing_shapes is None else trailing_shapes
+        """Validate a recurrent ``state`` (the tuple ``predict`` returned, or None; its arrays
+        as ``layout`` describes them after their (n,) rows) and ``episode_start`` ((n,) bools,
+        None: no episode starts) -> (the state's arrays as tensors or None, (n,) bool tensor,
+        or None when no env starts)."""
         device = self.device
         flags = episode_starts(episode_start, n)
         starts = torch.as_tensor(flags, device=device) if flags.any() else None
         if state is None:
             return None, starts
-        arrays = state_arrays(state, shapes, n, type(self).__name__)
+        arrays = state_arrays(state, layout, n, type(self).__name__)
         return tuple(tensor_of(array, device) for array in arrays), starts
 
     # ------------------------------------------------------------------ export

@@ -49,6 +49,8 @@ noise guide)."""
 ADAPTIVE_STATE = ("estimate", "previous", "before", "noise_var", "mismatch_var", "steps")
 """The arrays of ``"adaptive_filter"``'s ``state``, named as in
 :meth:`DeCIL.adaptive_filter_step`'s memory (x_hat first, in raw units)."""
+ADAPTIVE_NONNEGATIVE = frozenset({"noise_var", "mismatch_var", "steps"})
+"""Those of its arrays that are variances or counts (a negative value is refused)."""
 NOISE_MEMORY = 50
 """Steps over which ``"adaptive_filter"`` averages its noise statistics (a running mean over
 an episode's first 50 updates, an exponential one with rate 1/50 after)."""
@@ -420,8 +422,8 @@ class DeCIL(ImitationPolicy):
         :meth:`adaptive_filter_step`'s memory (normalized units, steps (n_envs,))."""
         if self.inference == "one_step":
             return self._predict(observation, deterministic), state
-        shapes = state_shapes(self.inference, self.obs_dim)
-        previous, starts = self._recurrent_inputs(state, episode_start, len(observation), shapes)
+        layout = state_layout(self.inference, self.obs_dim)
+        previous, starts = self._recurrent_inputs(state, episode_start, len(observation), layout)
         output, memory = self._filter_update(observation, previous, starts)
         actions = self.actions_from_output(output, deterministic)
         on_cpu = observation.device.type == "cpu"
@@ -552,15 +554,12 @@ def state_layout(inference: str, obs_dim: int) -> tuple[StateArray, ...]:
     if inference == "filter":
         return (StateArray("estimate", (obs_dim,)),)
     return (
-        *(StateArray(name, (obs_dim,)) for name in ADAPTIVE_STATE[:-1]),
-        StateArray(ADAPTIVE_STATE[-1], ()),
+        *(
+            StateArray(name, (obs_dim,), nonnegative=name in ADAPTIVE_NONNEGATIVE)
+            for name in ADAPTIVE_STATE[:-1]
+        ),
+        StateArray(ADAPTIVE_STATE[-1], (), nonnegative=True),
     )
-
-
-@functools.cache
-def state_shapes(inference: str, obs_dim: int) -> tuple[tuple[int, ...], ...]:
-    """Each array's shape after its (n_envs,) rows, as :func:`state_layout` lays them out."""
-    return tuple(array.shape for array in state_layout(inference, obs_dim))
 
 
 def restart_memory(

@@ -150,8 +150,8 @@ class RecurrentBC(ImitationPolicy):
     ) -> tuple[torch.Tensor, tuple[np.ndarray, ...]]:
         """Raw observations (n, obs_dim) and ``state = (history,)`` (see the class) -> (raw
         actions (n, act_dim), the new state)."""
-        shapes = tuple(array.shape for array in self._state_layout())
-        previous, starts = self._recurrent_inputs(state, episode_start, len(observation), shapes)
+        layout = self._state_layout()
+        previous, starts = self._recurrent_inputs(state, episode_start, len(observation), layout)
         output, (history,) = self._window_update(observation, previous, starts)
         return self.action_normalizer.unnormalize(output), (history.cpu().numpy(),)
 

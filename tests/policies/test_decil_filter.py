@@ -13,6 +13,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_decil import DeCIL, Demos, load_policy
 from sb3_decil.errors import HyperparameterError
 from sb3_decil.evaluation import run_episodes
+from sb3_decil.policies.decil import ADAPTIVE_STATE
 from tests.helpers import TINY, box_space
 
 DECAY = 0.8  # closed loop of the toy system: x_{t+1} = x_t + 0.2 u_t with u_t = -x_t
@@ -207,6 +208,15 @@ def test_bad_state_is_refused(filter_policy):
         policy.predict(obs, state=(*good[:-1], np.full_like(good[-1], np.nan)))
     with pytest.raises(ValueError, match="state must hold arrays of numbers"):
         policy.predict(obs, state=(*good[:-1], np.full(good[-1].shape, "abc")))
+    if policy.inference == "adaptive_filter":  # its variances and step counts are >= 0
+        for name in ("noise_var", "mismatch_var", "steps"):
+            index = ADAPTIVE_STATE.index(name)
+            negative = tuple(-1 - a if i == index else a for i, a in enumerate(good))
+            with pytest.raises(ValueError, match=f"state array {name} holds variances or counts"):
+                policy.predict(obs, state=negative)
+        estimate = ADAPTIVE_STATE.index("estimate")  # any value: a state in raw units
+        shifted = tuple(a - 5 if i == estimate else a for i, a in enumerate(good))
+        policy.predict(obs, state=shifted)
     with pytest.raises(ValueError, match=r"episode_start must have shape \(2,\)"):
         policy.predict(obs, state=good, episode_start=np.ones(5, bool))
     for wrong in (np.array(["False", "False"]), np.array([0.2, 0.0])):  # both once read as starts
