@@ -1,4 +1,4 @@
-"""Command line: ``sb3-decil {demo,collect,train,eval}`` (also ``python -m sb3_decil``)."""
+"""Command line: ``sb3-decil {demo,collect,train,eval,export}`` (also ``python -m sb3_decil``)."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ import torch
 
 from sb3_decil.algorithms import DART
 from sb3_decil.data import Demos, collect_demos
+from sb3_decil.deploy import OnnxPolicy
 from sb3_decil.envs import (
     ENVS,
     INTERSECTION_ID,
@@ -300,8 +301,17 @@ def _noise_scales(path: Path, policy: Any) -> tuple[Any, Any]:
     return obs_std, act_std
 
 
+def _describe(policy: ImitationPolicy | OnnxPolicy) -> str:
+    """"DeCIL, inference=adaptive_filter", "BC", "OnnxPolicy (DeCIL, inference=filter)"."""
+    if isinstance(policy, OnnxPolicy):
+        mode = f", inference={policy.info.inference}" if policy.info.inference else ""
+        return f"OnnxPolicy ({policy.info.policy_class}{mode})"
+    inference = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""
+    return f"{type(policy).__name__}{inference}"
+
+
 def _eval_env(
-    args: argparse.Namespace, policy: ImitationPolicy
+    args: argparse.Namespace, policy: ImitationPolicy | OnnxPolicy
 ) -> tuple[str, Callable[[int], gym.Env]]:
     """The env ``eval`` runs on (``--env``, else the one recorded in the checkpoint, else
     Intersection) and its ``make_env(seed)``, checked against the policy's spaces before any
@@ -343,7 +353,16 @@ def cmd_export(args: argparse.Namespace) -> None:
 def cmd_eval(args: argparse.Namespace) -> None:
     if args.noise_scale is not None and args.noise_mode != "gaussian":
         raise UsageError("--noise-scale scales Gaussian noise: add --noise-mode gaussian")
-    policy = load_policy(args.policy, device=args.device)
+    policy: ImitationPolicy | OnnxPolicy
+    if Path(args.policy).suffix.lower() == ".onnx":
+        if args.inference is not None:
+            raise UsageError(
+                f"--inference applies to checkpoints; {args.policy} is an ONNX export, which runs "
+                "in the mode it was exported in (sb3-decil export --inference MODE)"
+            )
+        policy = OnnxPolicy(args.policy)
+    else:
+        policy = load_policy(args.policy, device=args.device)
     env_name, make_env = _eval_env(args, policy)
     modes: list[str | None] = [None]  # None: the policy as loaded
     if args.inference is not None:
@@ -383,9 +402,8 @@ def cmd_eval(args: argparse.Namespace) -> None:
             act_std=None if act_mode is None else act_std,
             progress_bar=len(levels) > 1,
         )
-        inference = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""
         print(
-            ("\n" if index else "") + f"{type(policy).__name__}{inference} on {env_name} "
+            ("\n" if index else "") + f"{_describe(policy)} on {env_name} "
             f"({args.noise_mode} noise{scale} on {NOISE_SIDES[noise_on]})"
         )
         print(format_table(rows))
@@ -527,7 +545,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.set_defaults(func=cmd_train)
 
     evaluate_cmd = sub.add_parser("eval", help="evaluate a saved policy")
-    evaluate_cmd.add_argument("policy", help="checkpoint path (.safetensors)")
+    evaluate_cmd.add_argument(
+        "policy", help="checkpoint path (.safetensors), or an ONNX export (.onnx, on OnnxPolicy)"
+    )
     evaluate_cmd.add_argument(
         "--env",
         default=None,

@@ -317,6 +317,11 @@ class OnnxPolicy:
             self._action_dtype = np.result_type(np.float32, self.action_space.dtype)
 
     @property
+    def env_id(self) -> str | None:
+        """The Gymnasium id of the env the policy was for, when its export recorded one."""
+        return self.info.env_id
+
+    @property
     def is_recurrent(self) -> bool:
         """Whether ``predict`` takes and returns a ``state`` (DeCIL's filter modes,
         RecurrentBC)."""

@@ -155,6 +155,23 @@ def test_export_writes_an_onnx_file_that_acts_as_the_checkpoint(bc_checkpoint, c
     assert bc_checkpoint.stat().st_size > 0 and load_policy(bc_checkpoint) is not None
 
 
+def test_eval_runs_an_onnx_export_as_it_runs_its_checkpoint(bc_checkpoint, capsys):
+    pytest.importorskip("onnx")
+    assert main(["export", str(bc_checkpoint)]) == 0
+    capsys.readouterr()
+    noise = ["--episodes", "4", "--noise-levels", "0", "0.2", "--noise-mode", "gaussian"]
+    assert main(["eval", str(bc_checkpoint), *noise]) == 0
+    native = capsys.readouterr().out
+    assert main(["eval", str(bc_checkpoint.with_suffix(".onnx")), *noise]) == 0
+    deployed = capsys.readouterr().out
+    assert deployed.startswith(f"OnnxPolicy (sb3_decil.BC) on {INTERSECTION_ID}")  # its env
+    table = lambda printed: [line.split("|")[:4] for line in printed.splitlines()[1:]]  # noqa: E731
+    assert table(deployed) == table(native)  # level, mean return +- SEM, success rates
+    onnx_file = str(bc_checkpoint.with_suffix(".onnx"))
+    assert main(["eval", onnx_file, "--inference", "filter"]) == 2
+    assert "runs in the mode it was exported in" in capsys.readouterr().err
+
+
 def test_export_takes_a_decil_mode(tmp_path, capsys):
     pytest.importorskip("onnx")
     from sb3_decil.deploy import OnnxPolicy
