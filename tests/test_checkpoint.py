@@ -32,6 +32,7 @@ from sb3_decil.checkpoint import (
     read_checkpoint,
     tensor_checksum,
 )
+from sb3_decil.errors import SaveError
 from sb3_decil.spaces import space_from_json, spaces_equal
 
 OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)
@@ -101,6 +102,23 @@ def test_crash_during_second_save_keeps_old_checkpoint(tmp_path, monkeypatch, cr
     assert isinstance(loaded, BC)
     assert_same_state(loaded, old)
     assert not bool(loaded.obs_normalizer.fitted)  # the old, untrained policy, not the new one
+
+
+def test_a_cast_policy_is_refused_by_save_which_keeps_the_previous_file(tmp_path):
+    path = tmp_path / "bc.safetensors"
+    policy = trained_bc()
+    policy.save(path)
+    before = path.read_bytes()
+    for cast in (torch.nn.Module.double, torch.nn.Module.half):
+        cast(policy)
+        with pytest.raises(SaveError, match=r"is a F(64|16) tensor.*call policy.float\(\) first"):
+            policy.save(path)
+        assert path.read_bytes() == before
+        policy.float()
+    policy.save(path)  # back in float32: what load builds
+    obs = np.random.default_rng(0).normal(size=(5, policy.obs_dim)).astype(np.float32)
+    expected = policy.predict(obs, deterministic=True)[0]
+    np.testing.assert_array_equal(load_policy(path).predict(obs, deterministic=True)[0], expected)
 
 
 # ---------------------------------------------------------------------- unreadable files

@@ -14,6 +14,7 @@ import os
 import warnings
 from abc import abstractmethod
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
@@ -33,6 +34,7 @@ from sb3_decil.deploy import GraphLayout, StateArray, all_finite, episode_starts
 from sb3_decil.errors import (
     CheckpointError,
     HyperparameterError,
+    SaveError,
     SpaceMismatchError,
     env_id_problem,
     is_int,
@@ -741,17 +743,37 @@ class ImitationPolicy(BasePolicy):
         ``env_id`` when set). :class:`SaveError`, with the previous file kept, when a weight
         is NaN or inf (what :meth:`load` refuses)."""
         path = as_path(path)
+        settings = self._get_constructor_parameters()
         header = {
             "class": self.registry_name,
-            "kwargs": self._get_constructor_parameters(),
+            "kwargs": settings,
             "observation_space": space_to_json(self.observation_space),
             "action_space": space_to_json(self.action_space),
         }
         if self.env_id is not None:
             header["env_id"] = self.env_id
-        checkpoint.write_checkpoint(
-            path, dict(self.state_dict()), header, self.entries_allowed_infinite()
-        )
+        tensors = dict(self.state_dict())
+        self._check_saved_layout(path, tensors, settings)
+        checkpoint.write_checkpoint(path, tensors, header, self.entries_allowed_infinite())
+
+    def _check_saved_layout(
+        self, path: Path, tensors: dict[str, torch.Tensor], settings: dict[str, Any]
+    ) -> None:
+        """SaveError, before anything is written, unless ``tensors`` have the names, shapes and
+        dtypes of a fresh build with these settings (what :meth:`load` requires): e.g. after
+        ``policy.double()``."""
+        expected = _tensor_layout(type(self), self.observation_space, self.action_space, settings)
+        for name in sorted(set(expected) | set(tensors)):
+            tensor = tensors.get(name)
+            found = None if tensor is None else (tuple(tensor.shape), _dtype_name(tensor.dtype))
+            if found != expected.get(name):
+                built = expected.get(name)
+                raise SaveError(
+                    f"cannot save to {path}: {name!r} is {_describe_layout(found)}, where a "
+                    f"fresh {type(self).__name__} with these settings holds "
+                    f"{_describe_layout(built)} (a checkpoint holds what load builds: after "
+                    "policy.double() or .half(), call policy.float() first); nothing was written"
+                )
 
     @classmethod
     def load(
@@ -864,6 +886,15 @@ def _policy_from_file(
     return policy
 
 
+def _dtype_name(dtype: torch.dtype) -> str:
+    return SAFETENSORS_DTYPES.get(dtype, str(dtype))
+
+
+def _describe_layout(entry: tuple[tuple[int, ...], str] | None) -> str:
+    """"a F64 tensor of shape (4,)", or "missing"."""
+    return "missing" if entry is None else f"a {entry[1]} tensor of shape {entry[0]}"
+
+
 def _tensor_layout(
     policy_cls: type[ImitationPolicy],
     observation_space: spaces.Space,
@@ -876,7 +907,7 @@ def _tensor_layout(
     with torch.device("meta"):
         skeleton = policy_cls(observation_space, action_space, device="meta", **settings)
     return {
-        name: (tuple(tensor.shape), SAFETENSORS_DTYPES.get(tensor.dtype, str(tensor.dtype)))
+        name: (tuple(tensor.shape), _dtype_name(tensor.dtype))
         for name, tensor in skeleton.state_dict().items()
     }
 
