@@ -386,12 +386,14 @@ class Demos:
                 getattr(data, "rews", None),
                 getattr(data, "infos", None),
             )
-        if _is_transitions(getattr(data, "dataset", None)):  # a DataLoader
-            return cls.from_imitation(data.dataset)
-        if hasattr(data, "acts") and not hasattr(data, "terminal"):
+        dataset = getattr(data, "dataset", None)  # a DataLoader's
+        if _is_transitions(dataset):
+            return cls.from_imitation(dataset)
+        if any(hasattr(x, "acts") and not hasattr(x, "terminal") for x in (data, dataset)):
             raise DemosError(
                 "TransitionsMinimal have no next_obs, which sb3_decil policies learn from: "
                 "give Transitions (e.g. rollout.flatten_trajectories) or Trajectories"
+                + (", or a DataLoader over them" if dataset is not None else "")
             )
         if isinstance(data, Iterable) and not isinstance(data, str | bytes | Mapping):
             items = list(data)

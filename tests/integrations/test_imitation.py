@@ -392,6 +392,11 @@ def test_demonstrations_in_every_form_imitation_accepts(tmp_path, trajectories):
     )
     with pytest.raises(DemosError, match="TransitionsMinimal have no next_obs"):
         Demos.from_imitation(minimal)
+    # a loader over them (imitation's own collate raises KeyError: 'next_obs' on one)
+    minimal_loader = make_data_loader(minimal, batch_size=32)
+    with pytest.raises(DemosError, match="TransitionsMinimal have no next_obs"):
+        trainer.set_demonstrations(minimal_loader)
+    assert trainer.demonstrations is demos  # kept
     with pytest.raises(DemosError, match="no \\['next_obs'\\]"):
         Demos.from_imitation([{"obs": transitions.obs, "acts": transitions.acts}])
     with pytest.raises(DemosError, match="empty"):
