@@ -599,7 +599,9 @@ class Demos:
             )
         unknown = np.setdiff1d(given, self.episode_index)
         if len(unknown):
-            raise DemosError(f"unknown episode ids {unknown.tolist()}")
+            ids = np.unique(self.episode_index)
+            known = ", ".join(map(str, ids[:10].tolist())) + (", ..." if len(ids) > 10 else "")
+            raise DemosError(f"unknown episode ids {unknown.tolist()} (these demos have {known})")
         parts = [np.flatnonzero(self.episode_index == e) for e in given]
         rows = np.concatenate(parts)
         new_index = np.concatenate(
@@ -624,6 +626,11 @@ class Demos:
         ids = np.unique(self.episode_index)
         if not is_int(val_episodes):
             raise DemosError(f"val_episodes must be an int, got {val_episodes!r}")
+        if len(ids) < 2:
+            raise DemosError(
+                f"split needs at least 2 episodes (one to train on, one to validate), these "
+                f"demos have {len(ids)}"
+            )
         if not 1 <= val_episodes < len(ids):
             raise DemosError(
                 f"val_episodes must be between 1 and {len(ids) - 1} for {len(ids)} episodes, "

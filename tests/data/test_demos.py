@@ -466,8 +466,14 @@ def test_split_invalid_sizes(val_episodes):
 
 
 def test_select_episodes_unknown_id():
-    with pytest.raises(DemosError, match=r"unknown episode ids \[9\]"):
+    with pytest.raises(DemosError, match=r"unknown episode ids \[9\] \(these demos have 0, 1, 2"):
         five_episode_demos().select_episodes([0, 9])
+
+
+def test_one_episode_cannot_be_split():
+    one = five_episode_demos().select_episodes([2])
+    with pytest.raises(DemosError, match="split needs at least 2 episodes.*these demos have 1"):
+        one.split(val_episodes=1)
 
 
 @pytest.mark.parametrize(
