@@ -25,6 +25,7 @@ an epoch function. :class:`SB3CallbackHooks` turns them into the training loop's
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, TypeGuard
 
@@ -181,8 +182,12 @@ class SB3CallbackHooks(TrainingHooks):
     def on_training_start(self, info: dict[str, int]) -> None:
         self.model.num_timesteps = 0
         self.model._total_timesteps = info["total_steps"]
-        # SB3 types the model BaseAlgorithm; a DemoLearner has what callbacks use of one
-        self.callback.init_callback(self.model)  # type: ignore[arg-type]
+        with warnings.catch_warnings():
+            # EvalCallback compares its env's type with the training env's, and there is none:
+            # the placeholder is a DummyVecEnv whatever VecEnv the evaluation runs on
+            warnings.filterwarnings("ignore", message="Training and eval env are not of the same")
+            # SB3 types the model BaseAlgorithm; a DemoLearner has what callbacks use of one
+            self.callback.init_callback(self.model)  # type: ignore[arg-type]
         self.callback.on_training_start({"total_timesteps": info["total_steps"]}, {})
 
     def on_epoch_start(self, epoch: int) -> None:

@@ -4,6 +4,7 @@ callbacks example (docs/guide/training.md)."""
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import gymnasium as gym
@@ -18,6 +19,7 @@ from stable_baselines3.common.callbacks import (
     StopTrainingOnNoModelImprovement,
 )
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
 from sb3_decil import BC, DeCIL, load_policy
 from sb3_decil.callbacks import DemoLearner, NoTrainingEnv, checkpoint_path
@@ -136,6 +138,29 @@ def test_eval_and_checkpoint_callbacks_save_reloadable_models(
     final = load_policy(tmp_path / "ckpt" / "rl_model_100_steps.safetensors")
     np.testing.assert_array_equal(final.predict(probe)[0], policy.predict(probe)[0])
     assert evaluation.best_mean_reward > -np.inf
+
+
+def _intersection() -> gym.Env:
+    # module level: a subprocess unpickles it by reference, importing this module (and so
+    # registering the env)
+    return gym.make(INTERSECTION_ID)
+
+
+def test_eval_callback_on_a_subprocess_vec_env_warns_of_no_training_env(
+    intersection_env, intersection_demos
+):
+    # SB3 warns when the training env's type differs from the eval env's; there is no training
+    # env (the placeholder is a DummyVecEnv), so that warning would be wrong
+    policy = _policy(intersection_env)
+    eval_env = make_vec_env(_intersection, n_envs=2, seed=7, vec_env_cls=SubprocVecEnv)
+    try:
+        evaluation = EvalCallback(eval_env, n_eval_episodes=2, eval_freq=5, verbose=0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            policy.learn_from_demos(intersection_demos, gradient_steps=5, callback=evaluation)
+        assert evaluation.last_mean_reward > -np.inf  # it evaluated
+    finally:
+        eval_env.close()
 
 
 def test_stop_on_no_model_improvement_inside_eval_callback(intersection_env, intersection_demos):
