@@ -369,7 +369,7 @@ def train(
     log: list[dict[str, float]] = []
     steps = 0
     bar = tqdm(
-        range(n_epochs),
+        total=n_epochs,
         desc=description or type(model).__name__,
         unit="epoch",
         disable=not progress_bar,
@@ -389,7 +389,7 @@ def train(
                 }
             )
         with flush_denormal():
-            for epoch in bar:
+            for epoch in range(n_epochs):
                 if hooks is not None:
                     hooks.on_epoch_start(epoch + 1)
                     model.train(True)
@@ -440,6 +440,7 @@ def train(
                 log.append(entry)
                 if epoch % max(1, n_epochs // 200) == 0 or epoch + 1 == n_epochs:
                     bar.set_postfix(loss=f"{entry['loss']:.4g}", refresh=False)
+                bar.update(1)  # an epoch that a stop cut short counts: it ran
                 if stop:
                     break
                 if hooks is not None:

@@ -133,6 +133,26 @@ def test_a_step_hook_stops_mid_epoch_and_the_partial_epoch_is_logged():
     assert hooks.events[-1] == ("done",) and ("end", 2, 4) not in hooks.events
 
 
+@pytest.mark.parametrize("stop_at_step", [None, 7])
+def test_the_progress_bar_counts_the_epochs_that_ran_when_training_stops(stop_at_step, capsys):
+    # stopped by an epoch callback after epoch 2 of 5, or by a step hook in epoch 3 (step 7)
+    model, loss_fn = _regression()
+    data = random_batch(n=10)
+    optimizers = [torch.optim.SGD(model.parameters(), lr=0.01)]
+    callback = (
+        (lambda entry: entry["epoch"] < 2)
+        if stop_at_step is None
+        else _RecordingHooks(model, stop_at=stop_at_step)
+    )
+    log = train(
+        model, loss_fn, optimizers, data, n_epochs=5, batch_size=4, callback=callback,
+        progress_bar=True,
+    )  # fmt: skip
+    ran = len(log)
+    assert ran == (2 if stop_at_step is None else 3)
+    assert f"| {ran}/5 " in capsys.readouterr().err.split("\r")[-1]
+
+
 def test_a_callback_of_the_wrong_type_is_refused():
     model, loss_fn = _regression()
     before = model.weight.detach().clone()
