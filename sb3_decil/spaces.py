@@ -156,6 +156,28 @@ def warn_if_vec_normalize(env: Any, stacklevel: int = 3) -> None:
         )
 
 
+def warn_if_actions_beyond_bounds(actions: np.ndarray, action_space: spaces.Space) -> None:
+    """Warn when Box ``actions`` (N, act_dim) go beyond ``action_space``'s bounds by more than
+    1e-6 of their span: ``predict`` clips to the bounds, so a policy cannot reproduce them."""
+    if not isinstance(action_space, spaces.Box) or actions.ndim != 2 or not len(actions):
+        return
+    low, high = action_space.low.reshape(-1), action_space.high.reshape(-1)
+    if actions.shape[1] != len(low):
+        return
+    tolerance = 1e-6 * np.where(np.isfinite(high - low), high - low, 1.0)
+    beyond = np.maximum(actions - high - tolerance, low - tolerance - actions).max(axis=0)
+    if (beyond > 0).any():
+        worst = int(np.argmax(beyond))
+        warnings.warn(
+            f"the demos' actions go beyond the action space's bounds (dim {worst}: from "
+            f"{actions[:, worst].min():.4g} to {actions[:, worst].max():.4g}, bounds "
+            f"[{low[worst]:.4g}, {high[worst]:.4g}]): predict clips its actions to the bounds, "
+            "so the policy cannot reproduce these (demos of another env, or unscaled actions?)",
+            UserWarning,
+            stacklevel=5,  # the caller of learn_from_demos
+        )
+
+
 def check_spaces_match(
     observation_space: spaces.Space,
     action_space: spaces.Space,

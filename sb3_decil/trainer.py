@@ -29,6 +29,7 @@ from torch.overrides import TorchFunctionMode
 from sb3_decil.callbacks import as_training_hooks
 from sb3_decil.data.demos import Demos, as_demos
 from sb3_decil.errors import checked_seed
+from sb3_decil.spaces import warn_if_actions_beyond_bounds
 from sb3_decil.training import check_budget, train
 
 if TYPE_CHECKING:
@@ -64,6 +65,7 @@ def prepare(
         if data is not None:
             data.check_spaces(policy.observation_space, policy.action_space)
     seed = resolve_seed(policy, seed)
+    warn_if_actions_beyond_bounds(demos.actions, policy.action_space)
     if not policy.is_fitted:
         policy.fit_normalizers(demos)
     if policy.env_id is None:

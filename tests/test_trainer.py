@@ -4,6 +4,7 @@ package's policies and for one defined here with nothing but ``_build``/``comput
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -243,3 +244,18 @@ def test_a_refused_learn_many_leaves_every_run_untrained(second, kwargs, match) 
         assert not run.is_fitted
         with pytest.warns(UserWarning, match="not trained yet"):
             run.predict(np.zeros(OBS, np.float32))
+
+
+def test_demo_actions_beyond_the_action_bounds_get_a_warning() -> None:
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(40, 3)).astype(np.float32)
+    inside = Demos.from_arrays(obs[:-1], rng.uniform(-1, 1, (39, 2)), obs[1:])
+    beyond = Demos.from_arrays(obs[:-1], rng.uniform(-10, 10, (39, 2)), obs[1:])
+    policy = BC(
+        spaces.Box(-np.inf, np.inf, (3,)), spaces.Box(-1, 1, (2,)), hidden_dim=8, n_layers=1
+    )
+    with pytest.warns(UserWarning, match=r"actions go beyond the action space's bounds \(dim"):
+        policy.learn_from_demos(beyond, gradient_steps=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        policy.learn_from_demos(inside, gradient_steps=1)
