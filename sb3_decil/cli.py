@@ -340,14 +340,16 @@ def cmd_export(args: argparse.Namespace) -> None:
         raise UsageError(f"--out {out} is the checkpoint itself: name another file")
     policy = load_policy(args.policy, device="cpu")
     if args.inference is not None:
-        if not isinstance(policy, DeCIL):
-            raise UsageError(
-                f"--inference applies to DeCIL; {args.policy} holds {type(policy).__name__}"
-            )
-        policy.set_inference(args.inference)
+        _require_decil(policy, args.policy).set_inference(args.inference)
     policy.export_onnx(out)
-    mode = f", inference={policy.inference}" if isinstance(policy, DeCIL) else ""
-    print(f"wrote {out} ({type(policy).__name__}{mode}): run it with sb3_decil.deploy.OnnxPolicy")
+    print(f"wrote {out} ({_describe(policy)}): run it with sb3_decil.deploy.OnnxPolicy")
+
+
+def _require_decil(policy: ImitationPolicy | OnnxPolicy, path: str) -> DeCIL:
+    """``policy``, for ``--inference``; UsageError unless it is a DeCIL."""
+    if not isinstance(policy, DeCIL):
+        raise UsageError(f"--inference applies to DeCIL; {path} holds {type(policy).__name__}")
+    return policy
 
 
 def cmd_eval(args: argparse.Namespace) -> None:
@@ -366,10 +368,7 @@ def cmd_eval(args: argparse.Namespace) -> None:
     env_name, make_env = _eval_env(args, policy)
     modes: list[str | None] = [None]  # None: the policy as loaded
     if args.inference is not None:
-        if not isinstance(policy, DeCIL):
-            raise UsageError(
-                f"--inference applies to DeCIL; {args.policy} holds {type(policy).__name__}"
-            )
+        _require_decil(policy, args.policy)
         modes = list(dict.fromkeys(args.inference))
     obs_std = act_std = None
     if args.noise_scale is not None:

@@ -87,11 +87,11 @@ def evaluate(
     """Mean return of ``policy`` over ``n_episodes`` seeded episodes, run ``n_envs`` at a time.
 
     ``make_env`` is a Gymnasium id, a callable returning a fresh env (``make_env()``, or
-    ``make_env(seed)`` as :func:`evaluate_under_noise` takes it, called with ``seed + i``), or an
-    SB3 VecEnv (used as it is, ``n_envs`` aside, and left open; a warning if it normalizes
-    observations with ``VecNormalize``). Sub-env ``i`` is seeded with ``seed + i``; a policy with a ``seed``
-    method (an expert) is seeded too. Spaces are checked against the policy's when it has
-    them.
+    ``make_env(seed)`` as :func:`evaluate_under_noise` takes it, called with ``seed + i``), or
+    an SB3 VecEnv (used as it is, ``n_envs`` aside, and left open; a warning if it normalizes
+    observations with ``VecNormalize``). Sub-env ``i`` is seeded with ``seed + i``; a policy
+    with a ``seed`` method (an expert) is seeded too. Spaces are checked against the policy's
+    when it has them.
     """
     if n_episodes < 1 or n_envs < 1:
         raise ValueError(f"n_episodes and n_envs must be >= 1, got {n_episodes}, {n_envs}")

@@ -553,12 +553,11 @@ def state_layout(inference: str, obs_dim: int) -> tuple[StateArray, ...]:
         return ()
     if inference == "filter":
         return (StateArray("estimate", (obs_dim,)),)
-    return (
-        *(
-            StateArray(name, (obs_dim,), nonnegative=name in ADAPTIVE_NONNEGATIVE)
-            for name in ADAPTIVE_STATE[:-1]
-        ),
-        StateArray(ADAPTIVE_STATE[-1], (), nonnegative=True),
+    return tuple(
+        StateArray(
+            name, () if name == "steps" else (obs_dim,), nonnegative=name in ADAPTIVE_NONNEGATIVE
+        )
+        for name in ADAPTIVE_STATE
     )
 
 
