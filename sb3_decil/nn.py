@@ -118,7 +118,7 @@ class Normalizer(nn.Module):
         """Raw units -> normalized units, clamped to +-:data:`NORMALIZED_LIMIT` (an input near
         float32's range would otherwise reach the networks as inf and come out NaN)."""
         # the buffers read from their dict (what is swapped in there is used), without a
-        # Module.__getattr__ each (~1 us apiece, as much as one of these ops on one observation)
+        # Module.__getattr__ per buffer on every call
         buffers = cast(dict[str, torch.Tensor], self._buffers)
         z = torch.sub(x, buffers["mean"]).div_(buffers["scale"])  # (x - mean) / scale
         return z.clamp_(-NORMALIZED_LIMIT, NORMALIZED_LIMIT)

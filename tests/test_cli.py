@@ -157,6 +157,7 @@ def test_export_writes_an_onnx_file_that_acts_as_the_checkpoint(bc_checkpoint, c
 
 def test_eval_runs_an_onnx_export_as_it_runs_its_checkpoint(bc_checkpoint, capsys):
     pytest.importorskip("onnx")
+    from sb3_decil.deploy import OnnxPolicy
     assert main(["export", str(bc_checkpoint)]) == 0
     capsys.readouterr()
     noise = ["--episodes", "4", "--noise-levels", "0", "0.2", "--noise-mode", "gaussian"]
@@ -164,6 +165,7 @@ def test_eval_runs_an_onnx_export_as_it_runs_its_checkpoint(bc_checkpoint, capsy
     native = capsys.readouterr().out
     assert main(["eval", str(bc_checkpoint.with_suffix(".onnx")), *noise]) == 0
     deployed = capsys.readouterr().out
+    assert OnnxPolicy(bc_checkpoint.with_suffix(".onnx")).env_id == INTERSECTION_ID  # recorded
     assert deployed.startswith(f"OnnxPolicy (sb3_decil.BC) on {INTERSECTION_ID}")  # its env
     table = lambda printed: [line.split("|")[:4] for line in printed.splitlines()[1:]]  # noqa: E731
     assert table(deployed) == table(native)  # level, mean return +- SEM, success rates
