@@ -29,6 +29,7 @@ from sb3_decil.envs import (
 )
 from sb3_decil.errors import SpaceMismatchError, UsageError, missing_extra
 from sb3_decil.evaluation import EvalResult, evaluate, evaluate_under_noise, format_table
+from sb3_decil.files import as_path
 from sb3_decil.policies import BC, DeCIL, ImitationPolicy, load_policy, policy_class
 from sb3_decil.policies.base import builtin_policy_names
 from sb3_decil.policies.decil import INFERENCE_MODES
@@ -136,7 +137,7 @@ def _evaluate_cases(policy: Any, env_id: str, episodes: int, seed: int) -> dict[
 def cmd_demo(args: argparse.Namespace) -> None:
     start = time.perf_counter()
     torch.set_num_threads(args.threads)
-    out = Path(args.out)
+    out = as_path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     env = gym.make(INTERSECTION_ID)
     demos = Demos.collect(env, IntersectionExpert(), n_episodes=args.n_demos, seed=args.seed)
@@ -335,8 +336,8 @@ def _eval_env(
 
 
 def cmd_export(args: argparse.Namespace) -> None:
-    out = args.out if args.out is not None else Path(args.policy).with_suffix(".onnx")
-    if out.resolve() == Path(args.policy).resolve():
+    out = as_path(args.out) if args.out is not None else as_path(args.policy).with_suffix(".onnx")
+    if out.resolve() == as_path(args.policy).resolve():
         raise UsageError(f"--out {out} is the checkpoint itself: name another file")
     policy = load_policy(args.policy, device="cpu")
     if args.inference is not None:

@@ -113,6 +113,15 @@ def evaluate(
     return EvalResult(np.asarray(returns, dtype=np.float64))
 
 
+def _binds(signature: inspect.Signature, *arguments: Any) -> bool:
+    """Whether a function of ``signature`` can be called with ``arguments``."""
+    try:
+        signature.bind(*arguments)
+    except TypeError:
+        return False
+    return True
+
+
 def _unseeded_factory(make_env: Any, seed: int) -> Callable[[], Any]:
     """``make_env`` as a function without arguments: a ``make_env(seed)`` (what
     :func:`evaluate_under_noise` takes) is called with ``seed + i`` for the i-th env it makes;
@@ -126,17 +135,12 @@ def _unseeded_factory(make_env: Any, seed: int) -> Callable[[], Any]:
         signature = inspect.signature(make_env)
     except ValueError:  # no signature to check (a builtin)
         return cast(Callable[[], Any], make_env)
-    try:
-        signature.bind()
+    if _binds(signature):
         return cast(Callable[[], Any], make_env)
-    except TypeError:
-        pass
-    try:
-        signature.bind(0)
-    except TypeError:
+    if not _binds(signature, 0):
         raise TypeError(
             f"make_env must be callable as make_env() or make_env(seed), got one taking {signature}"
-        ) from None
+        )
     made = itertools.count(seed)
     return lambda: make_env(next(made))
 
@@ -159,11 +163,16 @@ class NoiseEvalRow:
     episodes_per_s: float
 
 
-def seeded_env_factory(make_env: Callable[[int], gym.Env] | str) -> Callable[[int], gym.Env]:
+EnvFactory = Callable[[int], gym.Env] | Callable[[], gym.Env] | str
+"""What :func:`evaluate_under_noise` and DART take as ``make_env``: ``make_env(seed)``, a
+function without arguments, or a Gymnasium id."""
+
+
+def seeded_env_factory(make_env: EnvFactory) -> Callable[[int], gym.Env]:
     """``make_env`` as a ``make_env(seed) -> env``: a Gymnasium id is made with ``gym.make``
-    (the seed unused); TypeError for anything that cannot be called with one argument (an
-    env, or a function without arguments as :func:`evaluate` takes), and :class:`EnvError`
-    when a call returns something that is not an env."""
+    and a function without arguments is called as it is (the seed unused; each env is reset
+    with it); TypeError for anything else (an env, a function of two arguments), and
+    :class:`EnvError` when a call returns something that is not an env."""
     if isinstance(make_env, str):
         env_id = make_env
         return lambda seed: gym.make(env_id)
@@ -172,21 +181,24 @@ def seeded_env_factory(make_env: Callable[[int], gym.Env] | str) -> Callable[[in
             f"make_env must be a Gymnasium id or a function seed -> env, got "
             f"{type(make_env).__name__}"
         )
+    make_seeded = cast(Callable[[int], gym.Env], make_env)
     try:
-        inspect.signature(make_env).bind(0)
-    except TypeError:
-        raise TypeError(
-            "make_env must take the sub-env's seed, make_env(seed) -> env (evaluate() takes "
-            "that or a function without arguments)"
-        ) from None
+        signature = inspect.signature(make_env)
     except ValueError:  # no signature to check (a builtin)
-        pass
-    return lambda seed: check_env(make_env(seed))
+        return lambda seed: check_env(make_seeded(seed))
+    if _binds(signature, 0):
+        return lambda seed: check_env(make_seeded(seed))
+    if _binds(signature):
+        make_unseeded = cast(Callable[[], gym.Env], make_env)
+        return lambda seed: check_env(make_unseeded())
+    raise TypeError(
+        f"make_env must be callable as make_env(seed) or make_env(), got one taking {signature}"
+    )
 
 
 def _check_noise_arguments(
     policy: Any,
-    make_env: Callable[[int], gym.Env] | str,
+    make_env: EnvFactory,
     levels: Sequence[float],
     n_episodes: int,
     n_envs: int,
@@ -311,7 +323,7 @@ def run_episodes(
 
 def evaluate_under_noise(
     policy: Any,
-    make_env: Callable[[int], gym.Env] | str,
+    make_env: EnvFactory,
     levels: Sequence[float],
     n_episodes: int = 30,
     seed: int = 0,
@@ -326,8 +338,8 @@ def evaluate_under_noise(
 ) -> list[NoiseEvalRow]:
     """Evaluate ``policy`` with observation and action noise of each level in ``levels``.
 
-    ``make_env(seed)`` returns a fresh env (or give a Gymnasium id); sub-env ``i`` is made with
-    ``seed + i`` (MetaWorld ignores reset seeds) and its noise wrappers are seeded with
+    ``make_env(seed)`` returns a fresh env (or give ``make_env()`` or a Gymnasium id); sub-env
+    ``i`` is made with ``seed + i`` (MetaWorld ignores reset seeds) and its noise wrappers are seeded with
     ``seed + i`` too, so every level sees the same episodes and an evaluation repeats exactly; a
     policy with a ``seed`` method (a stochastic expert) is reseeded with ``seed`` at each level
     too. The same level perturbs observations (``obs_mode``) and actions (``act_mode``), as in

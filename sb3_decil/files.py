@@ -3,7 +3,7 @@ then renamed over the target, so a crash mid-write leaves the previous file inta
 
 Policy checkpoints (``policy.save``) and demos (``Demos.save``) are written through
 :func:`atomic_write`, and read through :func:`open_regular_file`, which refuses FIFOs, devices
-and sockets before opening them; :func:`as_path` checks a path argument and
+and sockets before opening them; :func:`as_path` checks a path argument (expanding ``~``) and
 :func:`starts_like_safetensors` tells a checkpoint file from others by its first bytes.
 """
 
@@ -66,10 +66,14 @@ def _process_alive(pid: int) -> bool:
 
 
 def as_path(path: Any, what: str = "path") -> Path:
-    """``path`` (a str or os.PathLike) as a Path; :class:`TypeError` naming ``what`` otherwise."""
+    """``path`` (a str or os.PathLike) as a Path, a leading ``~`` expanded to the home folder
+    (as the shell would); :class:`TypeError` naming ``what`` otherwise."""
     if not isinstance(path, str | os.PathLike):
         raise TypeError(f"{what} must be a str or os.PathLike, got {type(path).__name__}")
-    return Path(path)
+    try:
+        return Path(path).expanduser()
+    except RuntimeError:  # no home folder to expand to: the path as given
+        return Path(path)
 
 
 def file_kind(mode: int) -> str:

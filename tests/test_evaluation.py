@@ -214,7 +214,7 @@ class CountingPolicy(TowardsGoal):
         ({"levels": [True]}, ValueError, "level must be a number, got True"),
         ({"levels": 1.0}, TypeError, "levels must be a sequence"),
         ({"levels": [0.1], "n_episodes": 2.5}, TypeError, "n_episodes must be an int"),
-        ({"levels": [0.1], "make_env": lambda: gym.make(INTERSECTION_ID)}, TypeError, "seed"),
+        ({"levels": [0.1], "make_env": lambda a, b: gym.make(INTERSECTION_ID)}, TypeError, "seed"),
         ({"levels": [0.1], "make_env": 3}, TypeError, "make_env must be a Gymnasium id"),
         ({"levels": [0.1], "policy": "p"}, TypeError, "policy must have a predict method"),
     ],
@@ -243,6 +243,20 @@ def test_evaluate_takes_make_env_with_or_without_the_seed():
     for wrong in (lambda a, b: gym.make(INTERSECTION_ID), gym.make(INTERSECTION_ID)):
         with pytest.raises(TypeError, match="make_env must be"):
             evaluate(TowardsGoal(), wrong, n_episodes=2)
+
+
+def test_evaluate_under_noise_takes_make_env_without_the_seed():
+    """Sub-envs are reset with their seeds, so a factory without arguments gives the same rows
+    as one taking the seed; a function of two arguments is refused before any episode."""
+    seeded = evaluate_under_noise(TowardsGoal(), make_env, [0.1], n_episodes=4, seed=2, n_envs=2)
+    plain = evaluate_under_noise(
+        TowardsGoal(), lambda: make_env(0), [0.1], n_episodes=4, seed=2, n_envs=2
+    )
+    assert [(r.mean_return, r.sem_return) for r in seeded] == [
+        (r.mean_return, r.sem_return) for r in plain
+    ]
+    with pytest.raises(TypeError, match=r"make_env\(seed\) or make_env\(\)"):
+        evaluate_under_noise(TowardsGoal(), lambda a, b: make_env(0), [0.1], n_episodes=2)
 
 
 def test_an_env_id_works_as_make_env():

@@ -428,3 +428,15 @@ def test_noisy_bc_export_ignores_training_noise(exported):
     assert isinstance(policy, NoisyBC)
     batch = observations(4)
     np.testing.assert_array_equal(deployed.predict(batch)[0], deployed.predict(batch)[0])
+
+
+def test_an_export_to_a_path_under_tilde_lands_in_the_home_folder(tmp_path, monkeypatch):
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    policy = trained("BC")
+    policy.export_onnx("~/bc.onnx")
+    assert [p.name for p in tmp_path.iterdir()] == ["bc.onnx"]
+    obs = observations(4)
+    np.testing.assert_allclose(
+        OnnxPolicy("~/bc.onnx").predict(obs)[0], policy.predict(obs)[0], **TOLERANCE
+    )

@@ -44,7 +44,7 @@ from sb3_decil.data.collect import derived_seed
 from sb3_decil.data.demos import Demos, as_demos
 from sb3_decil.data.rollout import ExpertLike, rollout_episode
 from sb3_decil.errors import HyperparameterError, short_repr
-from sb3_decil.evaluation import seeded_env_factory
+from sb3_decil.evaluation import EnvFactory, seeded_env_factory
 from sb3_decil.policies.base import ImitationPolicy, policy_class
 from sb3_decil.policies.hyperparameters import Hyperparameters, hyperparameter
 from sb3_decil.spaces import check_spaces_match
@@ -447,7 +447,7 @@ class DART(ImitationPolicy):
 
     def learn_from_expert(
         self,
-        make_env: Callable[[int], Any],
+        make_env: EnvFactory,
         expert: ExpertLike,
         n_iterations: int = 5,
         episodes_per_iteration: int = 2,
@@ -460,8 +460,9 @@ class DART(ImitationPolicy):
         """Run ``n_iterations`` DART iterations with an interactive ``expert``.
 
         Args:
-            make_env: seed -> a fresh Gymnasium env (as in ``evaluate_under_noise``); every
-                episode gets its own env, reset with the same seed.
+            make_env: seed -> a fresh Gymnasium env, a function without arguments or a
+                Gymnasium id (as in ``evaluate_under_noise``); every episode gets its own env,
+                reset with its seed.
             expert: a callable obs -> action or an SB3-style policy; seeded with ``seed``
                 first when it has a ``seed`` method.
             n_iterations: rounds of (collect, aggregate, retrain, re-estimate Sigma).
@@ -568,7 +569,7 @@ def learn_many_from_demos(
 
 def learn_many_from_expert(
     policies: Sequence[DART],
-    make_env: Callable[[int], Any],
+    make_env: EnvFactory,
     experts: Sequence[ExpertLike],
     n_iterations: int = 5,
     episodes_per_iteration: int = 2,

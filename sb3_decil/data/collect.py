@@ -12,11 +12,12 @@ import numpy as np
 from sb3_decil.data.demos import Demos, check_collection, recorded_env_id
 from sb3_decil.data.rollout import ExpertLike, rollout_episode, seed_expert
 from sb3_decil.errors import DemoCollectionError, DemosError, is_int
+from sb3_decil.files import as_path
 
 
 def default_data_dir() -> Path:
     """Where demo caches go by default: ``$SB3_DECIL_DATA_DIR``, else ``~/.cache/sb3_decil``."""
-    return Path(os.environ.get("SB3_DECIL_DATA_DIR", Path.home() / ".cache" / "sb3_decil"))
+    return as_path(os.environ.get("SB3_DECIL_DATA_DIR", Path.home() / ".cache" / "sb3_decil"))
 
 
 def derived_seed(seed: int, attempt: int) -> int:
@@ -66,7 +67,8 @@ def collect_demos(
         raise DemosError(
             f"max_attempts must be an int >= n_episodes ({n_episodes}), got {max_attempts!r}"
         )
-    if cache_path is not None and Path(cache_path).exists():
+    cache_path = None if cache_path is None else as_path(cache_path, "cache_path")
+    if cache_path is not None and cache_path.exists():
         return Demos.load(cache_path)
     seed_expert(expert, seed)
     attempts = 3 * n_episodes if max_attempts is None else int(max_attempts)
@@ -92,6 +94,5 @@ def collect_demos(
         )
     demos = Demos.from_episodes(episodes).with_env_id(env_id)
     if cache_path is not None:
-        Path(cache_path).parent.mkdir(parents=True, exist_ok=True)
         demos.save(cache_path)
     return demos

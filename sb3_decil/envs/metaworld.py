@@ -45,6 +45,7 @@ from sb3_decil.data.collect import collect_demos, default_data_dir
 from sb3_decil.data.demos import Demos, check_collection
 from sb3_decil.envs.experts import ScriptedExpert
 from sb3_decil.errors import is_int, missing_extra
+from sb3_decil.files import as_path
 
 if TYPE_CHECKING:
     from metaworld.sawyer_xyz_env import SawyerXYZEnv
@@ -412,7 +413,7 @@ def demo_cache_path(
     when failed episodes are kept too); ``data_dir`` defaults to
     :func:`sb3_decil.data.collect.default_data_dir`."""
     suffix = "" if only_successful else "_all"
-    root = default_data_dir() if data_dir is None else Path(data_dir)
+    root = default_data_dir() if data_dir is None else as_path(data_dir, "data_dir")
     return root / "metaworld" / f"{task}_n{n_episodes}_seed{seed}{suffix}.npz"
 
 

@@ -344,10 +344,22 @@ def test_bad_dart_settings_are_refused(intersection_env, kwargs, match):
 
 def test_learn_from_expert_needs_an_env_factory_not_an_env(intersection_env):
     dart = _dart(intersection_env)
-    for wrong in (intersection_env, lambda: gym.make("sb3_decil/Intersection-v0")):
+    for wrong in (intersection_env, lambda a, b: gym.make("sb3_decil/Intersection-v0")):
         with pytest.raises(TypeError, match="make_env must"):
             dart.learn_from_expert(wrong, IntersectionExpert(), n_iterations=1)
     assert len(dart.history) == 0
+
+
+def test_learn_from_expert_takes_make_env_with_or_without_the_seed(intersection_env):
+    """Each episode's env is reset with its seed, so a factory without arguments gives the
+    same run as one taking the seed."""
+    runs = []
+    for make_env in (lambda seed: IntersectionEnv(), lambda: IntersectionEnv()):
+        dart = _dart(intersection_env)
+        history = dart.learn_from_expert(make_env, IntersectionExpert(), 1, 1, n_epochs=1)
+        runs.append((history, dart.data.observations))
+    assert runs[0][0] == runs[1][0]
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
 
 
 def test_learn_many_from_demos_needs_one_demo_set_per_run(intersection_env, intersection_demos):
