@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import json
 import math
 import sys
@@ -61,11 +62,27 @@ def _policy_class(name: str) -> type[ImitationPolicy]:
     try:
         return policy_class(name)
     except KeyError:
-        raise UsageError(f"unknown method {name!r}; choose from {builtin_policy_names()}") from None
+        raise UsageError(
+            f"unknown method {name!r}; choose from {builtin_policy_names()}, or give your own "
+            "class's module.Class with --import module"
+        ) from None
+
+
+def import_module(name: str) -> None:
+    """Import ``name`` (``--import``, or the module of an ``--env module:Id``); UsageError
+    naming it when that fails."""
+    try:
+        importlib.import_module(name)
+    except ImportError as error:
+        raise UsageError(f"cannot import {name!r}: {error}") from error
 
 
 def _env_id(name: str) -> str:
-    """A registered env id, with ``metaworld/<task>`` read as ``sb3_decil/MetaWorld-<task>``."""
+    """A registered env id, with ``metaworld/<task>`` read as ``sb3_decil/MetaWorld-<task>``;
+    ``module:Id`` (gymnasium's form) imports ``module`` first and names ``Id``."""
+    if ":" in name:
+        module, _, name = name.partition(":")
+        import_module(module)
     return canonical_env_id(name)
 
 
@@ -77,8 +94,8 @@ def _recorded_env(env_id: str | None, path: Any, default: str) -> tuple[str, str
         return default, " (the default)"
     if env_id not in gym.registry:
         raise UsageError(
-            f"{path} records the env {env_id!r}, which is not registered here (install the "
-            "package that registers it, or pass --env)"
+            f"{path} records the env {env_id!r}, which is not registered here (--import the "
+            "module that registers it, or pass --env)"
         )
     return env_id, f" (recorded in {path})"
 
@@ -461,6 +478,15 @@ def build_parser() -> argparse.ArgumentParser:
         "export it to ONNX (also: python -m sb3_decil).",
     )
     parser.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    parser.add_argument(
+        "--import",
+        dest="imports",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="import this module first (repeatable): your policy classes for --method and for "
+        "the checkpoints they saved, your register_env calls for --env",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser(
@@ -629,6 +655,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         with interrupts_propagate():  # one Ctrl-C stops every loop, DART's rounds included
+            for module in args.imports:
+                import_module(module)
             args.func(args)
     except KeyboardInterrupt:
         print("sb3-decil: interrupted (nothing was saved)", file=sys.stderr)

@@ -83,6 +83,13 @@ class TrainingDivergedError(RuntimeError):
     loss was finite (at the weights it ended with, too)."""
 
 
+class MethodOutputError(TypeError):
+    """A policy class's own hook returned what the shared code cannot use: a loss that is not
+    (a scalar tensor, a dict of tensor parts with ``"loss"``), ``_act`` output that is not
+    (B, act_dim), a scripted expert's ``act`` output that is not one action per observation. A
+    bug in the method, named where it is first used."""
+
+
 class UsageError(ValueError):
     """A command-line argument is wrong (the CLI prints it on one line and exits with 2)."""
 

@@ -24,7 +24,7 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_decil.deploy import ModelInfo
-from sb3_decil.errors import ExportError, missing_extra, short_repr
+from sb3_decil.errors import ExportError, MethodOutputError, missing_extra, short_repr
 from sb3_decil.files import atomic_write
 from sb3_decil.version import __version__
 
@@ -56,6 +56,7 @@ class InferenceGraph(nn.Module):
         state = tuple(inputs[1 : 1 + n_state])
         noise = inputs[-1] if self.layout.noise is not None else None
         output, next_state = self.policy._export_step(observation, state, episode_start, noise)
+        self.policy.check_action_output(output, observation.shape[0])
         if self.policy.discrete_actions:
             actions = self.policy.actions_from_output(output, deterministic=True)
             return (actions, output, *next_state)
@@ -113,6 +114,8 @@ def export_onnx(policy: ImitationPolicy, path: str | os.PathLike) -> None:
                 opset_version=OPSET,
                 dynamo=False,
             )
+    except MethodOutputError:
+        raise
     except Exception as error:  # what tracing raises depends on the op that failed
         raise ExportError(
             f"{type(policy).__name__} could not be exported to ONNX: "

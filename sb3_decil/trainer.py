@@ -28,9 +28,9 @@ from torch.overrides import TorchFunctionMode
 
 from sb3_decil.callbacks import as_training_hooks
 from sb3_decil.data.demos import Demos, as_demos
-from sb3_decil.errors import checked_seed
+from sb3_decil.errors import MethodOutputError, checked_seed
 from sb3_decil.spaces import warn_if_actions_beyond_bounds
-from sb3_decil.training import check_budget, train
+from sb3_decil.training import check_budget, check_loss_output, train
 
 if TYPE_CHECKING:
     from stable_baselines3.common.callbacks import BaseCallback
@@ -137,6 +137,17 @@ _GLOBAL_RNG_OPS = frozenset(
 class NotBatchableError(TypeError):
     """A policy's loss cannot run for K runs at once (``learn_many`` then trains the runs one
     after another)."""
+
+
+def _first_run(output: Any) -> Any:
+    """Run 0's slice of every tensor in a vmapped output (tuples and dicts walked)."""
+    if isinstance(output, torch.Tensor):
+        return output[0]
+    if isinstance(output, tuple):
+        return tuple(_first_run(value) for value in output)
+    if isinstance(output, dict):
+        return {key: _first_run(value) for key, value in output.items()}
+    return output
 
 
 class _PerRunRandomness(TorchFunctionMode):
@@ -284,11 +295,14 @@ class RunStack:
                 for (store, attribute), tensor in zip(self._slots, self._stacked, strict=True):
                     store[attribute] = tensor
 
-        losses, parts = vmap(one_run, randomness="same")(
+        output = vmap(one_run, randomness="same")(
             *self._stacked,
             *(cast(torch.Tensor, batch.fields[name]) for name in names),  # the fields not None
             torch.arange(len(generators), device=batch.device),
         )
+        # vmap stacked each run's output: run 0's slice is what one run's loss returned
+        check_loss_output(_first_run(output), f"{type(self.module).__name__}.compute_loss")
+        losses, parts = output
         total = losses.sum()
         return total, {"loss": total, **{f"run_{k}": v.detach() for k, v in parts.items()}}
 
@@ -300,7 +314,7 @@ class RunStack:
         rows = torch.arange(n, device=copies[0].device).expand(len(generators), n)
         try:
             self.loss(batch[rows], copies)
-        except NotBatchableError:
+        except (NotBatchableError, MethodOutputError):
             raise
         except Exception as error:  # noqa: BLE001 - vmap refuses many constructs; each is the cause
             raise NotBatchableError(f"{type(error).__name__}: {error}") from error

@@ -21,7 +21,13 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from sb3_decil.errors import HyperparameterError, TrainingDivergedError, is_int, short_repr
+from sb3_decil.errors import (
+    HyperparameterError,
+    MethodOutputError,
+    TrainingDivergedError,
+    is_int,
+    short_repr,
+)
 
 BatchT = TypeVar("BatchT")
 BatchT_co = TypeVar("BatchT_co", covariant=True)
@@ -263,6 +269,63 @@ def _batches(
         yield order[start : start + batch_size]
 
 
+def check_loss_output(output: Any, what: str = "the loss function") -> None:
+    """:class:`MethodOutputError` unless ``output`` is (a 0-dim tensor, a dict of tensors with
+    ``"loss"``): what :data:`LossFunction` returns."""
+    if not (isinstance(output, tuple) and len(output) == 2):
+        raise MethodOutputError(
+            f"{what} must return (loss, parts): a scalar tensor and a dict of named tensors "
+            f"with 'loss', got {type(output).__name__} {short_repr(output)}"
+        )
+    loss, parts = output
+    if not isinstance(loss, torch.Tensor) or loss.ndim != 0:
+        shape = tuple(loss.shape) if isinstance(loss, torch.Tensor) else type(loss).__name__
+        raise MethodOutputError(
+            f"{what} must return a scalar loss (a 0-dim tensor: average over the batch, e.g. "
+            f"reduction='mean'), got {shape}"
+        )
+    if not isinstance(parts, dict) or "loss" not in parts:
+        raise MethodOutputError(
+            f"{what} must return its named parts as a dict with 'loss' among them, got "
+            f"{short_repr(parts)}"
+        )
+    for name, value in parts.items():
+        if not isinstance(value, torch.Tensor):
+            raise MethodOutputError(
+                f"{what}'s part {name!r} must be a tensor, got {type(value).__name__}"
+            )
+
+
+def _global_rng_states(device: torch.device) -> list[torch.Tensor]:
+    """torch's global generator states that a loss on ``device`` could draw from."""
+    states = [torch.random.get_rng_state()]
+    if device.type == "cuda":
+        states.append(torch.cuda.get_rng_state(device))
+    return states
+
+
+def _first_loss(
+    loss_fn: LossFunction[BatchT], batch: BatchT, generator: Any, device: torch.device
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """The first step's ``loss_fn(batch, generator)``, its output checked
+    (:func:`check_loss_output`), with a warning when it drew from torch's global generator
+    (then the same seed does not give the same weights)."""
+    before = _global_rng_states(device)
+    output = loss_fn(batch, generator)
+    check_loss_output(output)
+    after = _global_rng_states(device)
+    if not all(torch.equal(a, b) for a, b in zip(before, after, strict=True)):
+        warnings.warn(
+            "the loss drew from torch's global random generator (torch.randn_like, dropout, "
+            "...): the same seed will not give the same weights. Draw its noise from the "
+            "generator it is given, e.g. torch.randn(x.shape, generator=generator, "
+            "device=x.device)",
+            UserWarning,
+            stacklevel=2,
+        )
+    return output
+
+
 def _epoch_mean(total: torch.Tensor, steps: int) -> float | list[float]:
     """A summed loss part over ``steps`` batches as a float (a list for per-run parts (K,))."""
     if total.ndim > 0:
@@ -397,7 +460,10 @@ def train(
                 epoch_steps = 0
                 first_loss = None  # the loss at the weights the epoch started from
                 for rows in _batches(n, batch_size, generator, device):
-                    loss, parts = loss_fn(train_data[rows], generator)
+                    if steps == 0:
+                        loss, parts = _first_loss(loss_fn, train_data[rows], generator, device)
+                    else:
+                        loss, parts = loss_fn(train_data[rows], generator)
                     if first_loss is None:
                         first_loss = loss.detach()
                     for optimizer in optimizers:

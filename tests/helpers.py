@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from collections.abc import Callable
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from safetensors.torch import save_file
 
 from sb3_decil import (
     BC,
@@ -24,6 +26,7 @@ from sb3_decil import (
     StableBC,
 )
 from sb3_decil.algorithms import DART, MOReL
+from sb3_decil.checkpoint import CHECKSUM_KEY, METADATA_KEY, metadata_checksum, read_checkpoint
 from sb3_decil.data import TransitionBatch
 
 TINY = {"hidden_dim": 16, "n_layers": 2}
@@ -190,3 +193,17 @@ class FakeTransitions:
     next_obs: np.ndarray
     dones: np.ndarray
     infos: object = None
+
+
+def rewrite_header(source, target, reseal=True, **changes) -> None:
+    """Copy a checkpoint with its sb3_decil metadata changed (None deletes a key); its metadata
+    checksum recomputed (``reseal``), so that only the intended defect remains."""
+    tensors, header = read_checkpoint(source)
+    for key, value in changes.items():
+        if value is None:
+            header.pop(key)
+        else:
+            header[key] = value
+    if reseal and CHECKSUM_KEY not in changes:
+        header[CHECKSUM_KEY] = metadata_checksum(header)
+    save_file(tensors, str(target), metadata={METADATA_KEY: json.dumps(header)})

@@ -33,7 +33,9 @@ from sb3_decil.checkpoint import (
     tensor_checksum,
 )
 from sb3_decil.errors import SaveError
+from sb3_decil.policies import POLICY_CLASSES
 from sb3_decil.spaces import space_from_json, spaces_equal
+from tests.helpers import rewrite_header
 
 OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)
 ACT_SPACE = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
@@ -189,20 +191,6 @@ def test_safetensors_without_our_metadata(tmp_path, reader):
         reader(path)
 
 
-def rewrite_header(source, target, reseal=True, **changes) -> None:
-    """Copy a checkpoint with its sb3_decil metadata changed (None deletes a key); its metadata
-    checksum recomputed (``reseal``), so that only the intended defect remains."""
-    tensors, header = read_checkpoint(source)
-    for key, value in changes.items():
-        if value is None:
-            header.pop(key)
-        else:
-            header[key] = value
-    if reseal and CHECKSUM_KEY not in changes:
-        header[CHECKSUM_KEY] = metadata_checksum(header)
-    save_file(tensors, str(target), metadata={METADATA_KEY: json.dumps(header)})
-
-
 @pytest.mark.parametrize(
     "reader", [read_checkpoint, load_policy], ids=["read_checkpoint", "load_policy"]
 )
@@ -279,6 +267,43 @@ def test_unknown_class(tmp_path, saved_bc):
     rewrite_header(saved_bc, path, **{"class": "GAIL"})
     with pytest.raises(CheckpointError, match="unknown policy class 'GAIL'"):
         load_policy(path)
+
+
+def test_a_class_of_a_script_loads_by_its_name_where_it_is_imported(tmp_path):
+    """A checkpoint saved from a script's class names ``__main__.Name``: in another process,
+    where the class comes from a module, ``Name.load`` reads it, and ``load_policy`` says so."""
+    path = tmp_path / "script.safetensors"
+    in_script = type("ScriptBC", (BC,), {"__module__": "__main__"})
+    try:
+        policy = in_script(OBS_SPACE, ACT_SPACE, hidden_dim=16, n_layers=2, seed=0)
+        policy.learn_from_demos(small_demos(), n_epochs=2)
+        policy.save(path)
+    finally:
+        del POLICY_CLASSES["__main__.ScriptBC"]  # as in a fresh process
+    imported = type("ScriptBC", (BC,), {"__module__": "users_package.methods"})
+    try:
+        loaded = imported.load(path)
+        assert type(loaded) is imported
+        obs = small_demos(1).observations
+        np.testing.assert_array_equal(loaded.predict(obs)[0], policy.predict(obs)[0])
+        with pytest.raises(CheckpointError, match=r"load it with 'ScriptBC'.load\(path\)"):
+            load_policy(path)
+        with pytest.raises(CheckpointError, match="unknown policy class '__main__.ScriptBC'"):
+            DeCIL.load(path)  # another class by name: not a match
+    finally:
+        del POLICY_CLASSES["users_package.methods.ScriptBC"]
+    unknown = tmp_path / "unknown-module.safetensors"
+    rewrite_header(path, unknown, **{"class": "users_package.methods.GAIL"})
+    with pytest.raises(CheckpointError, match="import 'users_package.methods' first"):
+        load_policy(unknown)
+
+
+def test_save_refuses_an_env_id_that_load_would_refuse(tmp_path, saved_bc):
+    policy = load_policy(saved_bc)
+    policy.env_id = "my_module:my_envs/Reach-v0"
+    with pytest.raises(SaveError, match="module:Id form"):
+        policy.save(saved_bc)
+    load_policy(saved_bc)  # the previous file is intact
 
 
 def test_invalid_kwargs_or_tensors(tmp_path, saved_bc):

@@ -14,6 +14,8 @@ from sb3_decil import BC, Demos, load_policy, make_expert
 from sb3_decil.cli import EVAL_SEED, main
 from sb3_decil.envs import ENVS, INTERSECTION_ID
 from sb3_decil.evaluation import evaluate_under_noise
+from sb3_decil.policies import POLICY_CLASSES
+from tests.helpers import rewrite_header
 
 
 def test_demo_writes_checkpoints_table_and_plot(tmp_path, capsys):
@@ -250,15 +252,110 @@ def test_eval_never_imports_a_module_named_by_a_checkpoint(tmp_path, capsys, mon
     policy.learn_from_demos(
         Demos(rows, np.tanh(rows[:, :1]), rows, np.repeat(np.arange(2), 10)), gradient_steps=1
     )
+    policy.save(tmp_path / "saved.safetensors")
     for env_id, message in (
         ("evilmod:Foo-v0", "not a registered env id"),
         ("Nope-v0", "not registered"),
     ):
-        policy.env_id = env_id
-        policy.save(tmp_path / "p.safetensors")
+        # a file another tool wrote (save itself refuses a module:Id env id)
+        rewrite_header(tmp_path / "saved.safetensors", tmp_path / "p.safetensors", env_id=env_id)
         assert main(["eval", str(tmp_path / "p.safetensors"), "--episodes", "1"]) == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "ran").exists()
+
+
+USER_MODULE = """
+import gymnasium as gym
+import numpy as np
+import torch.nn.functional as F
+
+from sb3_decil import BC
+from sb3_decil.envs import EnvEntry, register_env
+from sb3_decil.envs.experts import ScriptedExpert
+
+
+class MeanBC(BC):
+    def compute_loss(self, batch, generator):
+        loss = F.l1_loss(self.actor(batch.obs), batch.act)
+        return loss, {"loss": loss}
+
+
+class Reach(gym.Env):
+    observation_space = gym.spaces.Box(-10.0, 10.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.steps, self.x = 0, self.np_random.uniform(-5, 5, 2).astype(np.float32)
+        return self.x.copy(), {}
+
+    def step(self, action):
+        self.x = np.clip(self.x + np.clip(action, -1, 1), -10, 10).astype(np.float32)
+        self.steps += 1
+        distance = float(np.linalg.norm(self.x))
+        return self.x.copy(), -distance, False, self.steps >= 10, {"success": distance < 0.5}
+
+
+class ReachExpert(ScriptedExpert):
+    def __init__(self):
+        super().__init__(Reach.observation_space, Reach.action_space)
+
+    def act(self, observations):
+        return np.clip(-observations, -1.0, 1.0).astype(np.float32)
+
+
+register_env("{env_id}", f"{__name__}:Reach", EnvEntry(make_expert=ReachExpert))
+"""
+
+
+@pytest.fixture
+def user_module(tmp_path, monkeypatch):
+    """A module of the user's (a policy class and a registered env with its expert) on sys.path,
+    not imported; its registrations are undone after the test."""
+    name, env_id = "cli_user_methods", "cli_user/Reach-v0"
+    (tmp_path / f"{name}.py").write_text(USER_MODULE.replace("{env_id}", env_id))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    yield name, env_id
+    forget_user_module(name, env_id)
+
+
+def forget_user_module(name: str, env_id: str) -> None:
+    """Undo what importing the user module did, as a fresh process would not have it."""
+    sys.modules.pop(name, None)
+    POLICY_CLASSES.pop(f"{name}.MeanBC", None)
+    ENVS.pop(env_id, None)
+    gym.registry.pop(env_id, None)
+
+
+def test_import_brings_the_users_classes_and_envs_to_every_command(user_module, capsys):
+    name, env_id = user_module
+    assert main(["collect", "--env", env_id, "demos.npz", "--n-episodes", "2"]) == 2
+    assert "no scripted expert" in capsys.readouterr().err  # not imported: unknown
+    collect = ["collect", "--env", env_id, "demos.npz", "--n-episodes", "3"]
+    assert main(["--import", name, *collect]) == 0
+    assert Demos.load("demos.npz").env_id == env_id
+    train = ["train", "demos.npz", "--method", f"{name}.MeanBC", "--out", "p.safetensors"]
+    train += ["--gradient-steps", "20", "--no-progress", "--kwargs", "hidden_dim=8", "n_layers=1"]
+    assert main(["--import", name, *train]) == 0
+    forget_user_module(name, env_id)  # each command below is a fresh process
+    assert main(["eval", "p.safetensors", "--episodes", "2"]) == 2  # its class not imported
+    assert f"import '{name}' first" in capsys.readouterr().err
+    assert main(["--import", name, "eval", "p.safetensors", "--episodes", "2"]) == 0
+    assert f"MeanBC on {env_id}" in capsys.readouterr().out  # the env the checkpoint records
+    assert main(["--import", "no_such_module_here", "eval", "p.safetensors"]) == 2
+    assert "cannot import 'no_such_module_here'" in capsys.readouterr().err
+
+
+def test_train_with_a_module_env_id_records_the_registered_id(user_module, capsys):
+    name, env_id = user_module
+    collect = ["collect", "--env", env_id, "demos.npz", "--n-episodes", "2"]
+    assert main(["--import", name, *collect]) == 0
+    forget_user_module(name, env_id)
+    args = ["train", "demos.npz", "--method", "BC", "--out", "p.safetensors", "--no-progress"]
+    args += ["--env", f"{name}:{env_id}", "--gradient-steps", "5", "--kwargs", "hidden_dim=8"]
+    assert main(args) == 0
+    assert load_policy("p.safetensors").env_id == env_id  # loads: no module:Id in the file
 
 
 def pendulum_spaces():

@@ -13,6 +13,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium import spaces
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
@@ -20,7 +21,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, NoisyBC, RecurrentBC, load_policy
 from sb3_decil.envs import INTERSECTION_ID
-from sb3_decil.errors import CheckpointError, ExportError, OnnxModelError
+from sb3_decil.errors import CheckpointError, ExportError, MethodOutputError, OnnxModelError
 from tests.helpers import DISCRETE_POLICIES, POLICY_FACTORIES, TINY
 
 onnx = pytest.importorskip("onnx")
@@ -242,12 +243,37 @@ def test_a_failed_export_raises_export_error_and_keeps_the_previous_file(tmp_pat
     path.write_bytes(b"previous")
 
     def untraceable(obs):
-        return obs[:, :ACT_DIM] if bool(obs.sum() > 0) else np.zeros(2)  # numpy in the graph
+        if torch.jit.is_tracing():  # as an op the exporter cannot convert fails
+            raise RuntimeError("unsupported operator")
+        return obs[:, :ACT_DIM]
 
     monkeypatch.setattr(policy, "_act", untraceable)
     with pytest.raises(ExportError, match="BC could not be exported"):
         policy.export_onnx(path)
     assert path.read_bytes() == b"previous"
+
+
+@pytest.mark.parametrize("wrong", ["one column", "one row", "flat"])
+def test_act_output_of_the_wrong_shape_is_named_by_predict_and_export(tmp_path, wrong):
+    """A method whose _act returns anything but (B, act_dim) gets MethodOutputError: (B, 1)
+    would otherwise broadcast through the unnormalizer into plausible actions."""
+    policy = BC(OBSERVATION_SPACE, ACTION_SPACE, **TINY, seed=0)
+    policy.fit_normalizers(random_demos(ACTION_SPACE))
+    act = policy._act
+    wrong_act = {
+        "one column": lambda obs: act(obs)[:, :1],
+        "one row": lambda obs: act(obs)[:1],
+        "flat": lambda obs: act(obs)[:, 0],
+    }[wrong]
+    policy._act = wrong_act
+    with pytest.raises(MethodOutputError, match=r"BC._act must return .* \(3, 2\)"):
+        policy.predict(observations(3))
+    path = tmp_path / "policy.onnx"
+    with pytest.raises(MethodOutputError, match=r"BC._act must return"):
+        policy.export_onnx(path)
+    assert not path.exists()
+    del policy._act  # the class's own _act again
+    assert policy.predict(observations(3))[0].shape == (3, ACT_DIM)
 
 
 def test_export_without_onnx_names_the_extra(monkeypatch, tmp_path):

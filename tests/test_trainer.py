@@ -21,6 +21,7 @@ from sb3_decil import (
     NoisyBC,
     StableBC,
 )
+from sb3_decil.errors import MethodOutputError
 from sb3_decil.nn import SkipSumMLP
 from sb3_decil.trainer import NotBatchableError, RunStack, StackedBatch, learn_many
 from tests.helpers import ROUNDING, assert_same_logs, assert_same_training
@@ -259,3 +260,59 @@ def test_demo_actions_beyond_the_action_bounds_get_a_warning() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         policy.learn_from_demos(inside, gradient_steps=1)
+
+
+class WrongLossForm(NoisyTwoHeads):
+    """compute_loss returning ``form``: each a mistake a method author makes."""
+
+    form = "scalar"
+
+    def compute_loss(self, batch, generator):
+        per_row = ((self.first(batch.obs) - batch.act) ** 2).mean(dim=1)
+        loss = per_row.mean()
+        return {
+            "per row": lambda: (per_row, {"loss": loss}),  # reduction="none" forgotten
+            "bare tensor": lambda: loss,
+            "no loss part": lambda: (loss, {"mse": loss}),
+            "float part": lambda: (loss, {"loss": loss, "scale": 0.5}),
+        }[self.form]()
+
+
+@pytest.mark.parametrize(
+    ("form", "match"),
+    [
+        ("per row", r"scalar loss \(a 0-dim tensor.*got \(64,\)"),
+        ("bare tensor", r"must return \(loss, parts\)"),
+        ("no loss part", "a dict with 'loss' among them"),
+        ("float part", "part 'scale' must be a tensor"),
+    ],
+)
+@pytest.mark.parametrize("k_runs", [False, True], ids=["learn_from_demos", "learn_many"])
+def test_a_loss_of_the_wrong_form_is_named_before_any_step(form, match, k_runs) -> None:
+    obs_space, act_space = _spaces()
+    cls = type("WrongLoss", (WrongLossForm,), {"form": form})
+    runs = [cls(obs_space, act_space, seed=s, **SETTINGS) for s in (0, 1)]
+    before = [{k: v.clone() for k, v in p.state_dict().items()} for p in runs]
+    with warnings.catch_warnings(), pytest.raises(MethodOutputError, match=match):
+        warnings.simplefilter("ignore")  # a loss that vmap refuses trains one run at a time
+        if k_runs:
+            learn_many(runs, [_demos(0), _demos(1)], gradient_steps=3, batch_size=64)
+        else:
+            runs[0].learn_from_demos(_demos(0), gradient_steps=3, batch_size=64)
+    for policy, state in zip(runs, before, strict=True):  # no step was taken
+        for name, tensor in policy.state_dict().items():
+            if not name.endswith(("mean", "scale", "fitted")):
+                assert torch.equal(tensor, state[name]), name
+
+
+def test_a_loss_drawing_from_torch_global_generator_gets_a_warning() -> None:
+    obs_space, act_space = _spaces()
+    with pytest.warns(UserWarning, match="global random generator.*same seed will not give"):
+        GlobalNoise(obs_space, act_space, seed=0, **SETTINGS).learn_from_demos(
+            _demos(0), gradient_steps=2, batch_size=64
+        )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a loss drawing from its generator: no warning
+        NoisyTwoHeads(obs_space, act_space, seed=0, **SETTINGS).learn_from_demos(
+            _demos(0), gradient_steps=2, batch_size=64
+        )

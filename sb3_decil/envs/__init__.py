@@ -85,10 +85,18 @@ ENVS: dict[str, EnvEntry] = {}
 
 
 def register_env(env_id: str, entry_point: str, entry: EnvEntry, **gym_kwargs: Any) -> None:
-    """Register ``env_id`` with gymnasium (idempotent), record its expert in :data:`ENVS` and
-    its known reward, if any, in :data:`sb3_decil.rewards.REWARD_FUNCTIONS`."""
-    if env_id not in gymnasium.registry:
+    """Register ``env_id`` with gymnasium, record its expert in :data:`ENVS` and its known
+    reward, if any, in :data:`sb3_decil.rewards.REWARD_FUNCTIONS`. Registering an id again with
+    the same entry point updates its entry (a re-run cell); ValueError when the id is taken by
+    another entry point."""
+    registered = gymnasium.registry.get(env_id)
+    if registered is None:
         gymnasium.register(id=env_id, entry_point=entry_point, **gym_kwargs)
+    elif registered.entry_point != entry_point:
+        raise ValueError(
+            f"env id {env_id!r} is already registered, with entry point "
+            f"{registered.entry_point!r} (not {entry_point!r}): give your env another id"
+        )
     ENVS[env_id] = entry
     if entry.reward is not None:
         register_reward(entry.reward)

@@ -9,12 +9,14 @@ call ``predict`` on ``BasePolicy`` instances) all take it as it is.
 from __future__ import annotations
 
 from abc import abstractmethod
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+
+from sb3_decil.errors import MethodOutputError
 
 
 class ScriptedExpert(BasePolicy):
@@ -50,8 +52,16 @@ class ScriptedExpert(BasePolicy):
                 f"{type(self).__name__} expects observations of shape ({obs_dim},) or "
                 f"(B, {obs_dim}), got shape {array.shape}"
             )
-        dtype = np.int64 if isinstance(self.action_space, spaces.Discrete) else np.float32
-        actions = np.asarray(self.act(np.atleast_2d(array)), dtype=dtype)
+        space = self.action_space
+        discrete = isinstance(space, spaces.Discrete)
+        batch = np.atleast_2d(array)
+        actions = np.asarray(self.act(batch), dtype=np.int64 if discrete else np.float32)
+        expected = (len(batch),) if discrete else (len(batch), *cast(spaces.Box, space).shape)
+        if actions.shape != expected:
+            raise MethodOutputError(
+                f"{type(self).__name__}.act must return actions of shape {expected} for "
+                f"{len(batch)} observations, got {actions.shape}"
+            )
         return actions[0, ...] if array.ndim == 1 else actions
 
     def forward(self, obs: torch.Tensor, deterministic: bool = True) -> torch.Tensor:

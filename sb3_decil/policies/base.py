@@ -34,6 +34,7 @@ from sb3_decil.deploy import GraphLayout, StateArray, all_finite, episode_starts
 from sb3_decil.errors import (
     CheckpointError,
     HyperparameterError,
+    MethodOutputError,
     SaveError,
     SpaceMismatchError,
     env_id_problem,
@@ -60,6 +61,15 @@ POLICY_CLASSES: dict[str, type[ImitationPolicy]] = {}
 subclassing; ``load_policy`` reads the class from a checkpoint through it."""
 
 BUILTIN_PREFIX = "sb3_decil."
+
+INSTANCE_ATTRIBUTES = {
+    *("observation_space", "action_space", "obs_dim", "act_dim", "discrete_actions", "env_id"),
+    *("obs_normalizer", "action_normalizer", "optimizer", "training", "normalize_images"),
+    *("optimizer_class", "optimizer_kwargs", "device"),
+    *("features_extractor", "features_extractor_class", "features_extractor_kwargs"),
+}
+"""What every policy sets on itself (here, in SB3's BasePolicy and in torch's Module) or takes
+besides its settings (``device``): no hyperparameter may take these names."""
 
 
 def _registry_name(cls: type) -> str:
@@ -285,6 +295,7 @@ class ImitationPolicy(BasePolicy):
         super().__init_subclass__(**kwargs)
         cls.registry_name = _registry_name(cls)
         cls.supports_discrete_actions = bool(cls.__dict__.get("supports_discrete_actions", False))
+        cls.Hyperparameters.check_declaration(cls.__qualname__, INSTANCE_ATTRIBUTES)
         cls.__signature__ = _signature(cls)
         for name in cls.Hyperparameters.names():
             if not isinstance(inspect.getattr_static(cls, name, _Setting(name)), _Setting):
@@ -296,12 +307,23 @@ class ImitationPolicy(BasePolicy):
         if inspect.isabstract(cls):
             return
         previous = POLICY_CLASSES.get(cls.registry_name)
+        if previous is None and cls.registry_name.startswith(BUILTIN_PREFIX):
+            # bare built-in names are looked up in any case (CLI --method, old checkpoints)
+            previous = next(
+                (
+                    other
+                    for name, other in POLICY_CLASSES.items()
+                    if name.startswith(BUILTIN_PREFIX)
+                    and name.lower() == cls.registry_name.lower()
+                ),
+                None,
+            )
         if previous is not None and (previous.__module__, previous.__qualname__) != (
             cls.__module__,
             cls.__qualname__,
         ):
             raise TypeError(
-                f"a policy class named {cls.registry_name!r} is already registered "
+                f"a policy class named {previous.registry_name!r} is already registered "
                 f"({previous.__module__}.{previous.__qualname__}); give {cls.__qualname__} "
                 "another name"
             )
@@ -508,7 +530,20 @@ class ImitationPolicy(BasePolicy):
         """Raw observations (B, obs_dim) -> raw actions (B, act_dim), or (B,) int64 actions for
         a Discrete action space (:meth:`actions_from_output`)."""
         assert isinstance(observation, torch.Tensor)  # a Box space (checked when built)
-        return self.actions_from_output(self._act(self.obs_normalizer(observation)), deterministic)
+        output = self._act(self.obs_normalizer(observation))
+        self.check_action_output(output, len(observation))
+        return self.actions_from_output(output, deterministic)
+
+    def check_action_output(self, output: Any, n_rows: int) -> None:
+        """:class:`MethodOutputError` unless ``output`` (what :meth:`_act` returned for
+        ``n_rows`` observations) is a tensor of shape (n_rows, act_dim)."""
+        shape = tuple(output.shape) if isinstance(output, torch.Tensor) else None
+        if shape != (n_rows, self.act_dim):
+            raise MethodOutputError(
+                f"{type(self).__name__}._act must return a tensor of shape (B, act_dim) = "
+                f"({n_rows}, {self.act_dim}) for {n_rows} observations, got "
+                f"{shape if shape is not None else type(output).__name__}"
+            )
 
     def actions_from_output(self, output: torch.Tensor, deterministic: bool) -> torch.Tensor:
         """The networks' action output (B, act_dim) -> raw actions: for a Box action space the
@@ -741,7 +776,7 @@ class ImitationPolicy(BasePolicy):
     def save(self, path: str | os.PathLike) -> None:
         """Write one atomic safetensors file (weights, normalizers, hyperparameters, spaces and
         ``env_id`` when set). :class:`SaveError`, with the previous file kept, when a weight
-        is NaN or inf (what :meth:`load` refuses)."""
+        is NaN or inf or ``env_id`` is no registered id (what :meth:`load` refuses)."""
         path = as_path(path)
         settings = self._get_constructor_parameters()
         header = {
@@ -751,6 +786,8 @@ class ImitationPolicy(BasePolicy):
             "action_space": space_to_json(self.action_space),
         }
         if self.env_id is not None:
+            if (problem := env_id_problem(self.env_id)) is not None:
+                raise SaveError(f"cannot save to {path}: env_id: {problem}; nothing was written")
             header["env_id"] = self.env_id
         tensors = dict(self.state_dict())
         self._check_saved_layout(path, tensors, settings)
@@ -811,6 +848,31 @@ class ImitationPolicy(BasePolicy):
         return policy
 
 
+def _checkpoint_class(cls: type, class_name: Any, path: Path) -> type[ImitationPolicy]:
+    """The registered class a checkpoint names. One saved from a script's class
+    (``__main__.Name``) is ``cls`` when ``cls`` is that class by name (``Name.load(path)``,
+    the class since imported from a module). CheckpointError otherwise, saying what to import."""
+    if not isinstance(class_name, str):
+        raise CheckpointError(f"{path} holds an unknown policy class {short_repr(class_name)}")
+    try:
+        return policy_class(class_name)
+    except KeyError:
+        pass
+    module, _, qualname = class_name.rpartition(".")
+    if module == "__main__" and cls.__qualname__ == qualname and not inspect.isabstract(cls):
+        return cast(type[ImitationPolicy], cls)
+    if module == "__main__":
+        fix = (
+            f"load it with {short_repr(qualname)}.load(path), that class defined or imported "
+            "(define policy classes in a module to load their files by load_policy)"
+        )
+    elif module:
+        fix = f"import {short_repr(module)} first, which defines it"
+    else:
+        fix = f"no policy class is registered under that name ({builtin_policy_names()} ship)"
+    raise CheckpointError(f"{path} holds an unknown policy class {short_repr(class_name)}: {fix}")
+
+
 def _policy_from_file(
     cls: type[PolicyT], file: checkpoint.CheckpointFile, device: torch.device
 ) -> PolicyT:
@@ -818,15 +880,7 @@ def _policy_from_file(
     layout checked before any network is built, its tensors then read into the new
     policy's own (no second copy in memory). CheckpointError for anything that does not fit."""
     path, header, layout = file.path, file.header, file.layout
-    class_name = header.get("class")
-    try:
-        policy_cls = policy_class(class_name) if isinstance(class_name, str) else None
-    except KeyError:
-        policy_cls = None
-    if policy_cls is None:
-        raise CheckpointError(
-            f"{path} holds an unknown policy class {short_repr(class_name)}"
-        )
+    policy_cls = _checkpoint_class(cls, header.get("class"), path)
     if not issubclass(policy_cls, cls):
         raise CheckpointError(
             f"{path} holds a {policy_cls.__name__} policy, not a {cls.__name__}; use "

@@ -10,6 +10,7 @@ network.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import numbers
 import types
@@ -51,6 +52,20 @@ def hyperparameter(
     }
     rule["legacy"], rule["max_length"] = legacy or {}, max_length
     return dataclasses.field(default=default, metadata={"rule": rule})
+
+
+NO_RULE: dict[str, Any] = {
+    "low": None,
+    "high": None,
+    "low_inclusive": True,
+    "choices": None,
+    "legacy": {},
+    "max_length": MAX_SEQUENCE_LENGTH,
+}
+"""The rule of a field declared without :func:`hyperparameter`: only its type is checked."""
+
+SETTING_TYPES = (int, float, bool, str, type(None))
+"""What a setting (or a tuple setting's elements) may be: what checkpoints store as JSON."""
 
 
 def _allowed_types(annotation: Any) -> tuple[tuple[type, ...], bool]:
@@ -155,8 +170,8 @@ class Hyperparameters:
         for field in dataclasses.fields(self):
             kinds, is_sequence = _allowed_types(hints[field.name])
             value = getattr(self, field.name)
-            rule = field.metadata.get("rule", {})
-            for old, new in rule.get("legacy", {}).items():
+            rule = field.metadata.get("rule", NO_RULE)
+            for old, new in rule["legacy"].items():
                 if type(value) is type(old) and value == old:
                     value = new
             if is_sequence and value is not None:
@@ -165,7 +180,7 @@ class Hyperparameters:
                         f"{field.name} must be a sequence, got {type(value).__name__} "
                         f"{short_repr(value)}"
                     )
-                if len(value) > rule.get("max_length", MAX_SEQUENCE_LENGTH):
+                if len(value) > rule["max_length"]:
                     raise HyperparameterError(
                         f"{field.name} must have at most {rule['max_length']} entries, got "
                         f"{len(value)}"
@@ -188,6 +203,35 @@ class Hyperparameters:
 
     def check(self) -> None:
         """Checks across fields; subclasses extend it (raise :class:`HyperparameterError`)."""
+
+    @classmethod
+    def check_declaration(cls, owner: str, reserved: set[str]) -> None:
+        """TypeError naming the mistake when the class cannot serve as the settings of policy
+        class ``owner``: fields declared without ``@dataclass(frozen=True)`` (they would be
+        dropped), a field without a default or of a type a checkpoint cannot store, a name in
+        ``reserved`` (an attribute the policy sets itself) or starting with ``_``, defaults that
+        its own checks refuse."""
+        where = f"{owner}'s hyperparameters ({cls.__qualname__})"
+        if "__dataclass_fields__" not in vars(cls) and inspect.get_annotations(cls):
+            raise TypeError(f"{where}: decorate the class with @dataclass(frozen=True)")
+        hints = typing.get_type_hints(cls)
+        for field in dataclasses.fields(cls):
+            if field.default is dataclasses.MISSING:
+                raise TypeError(f"{where}: {field.name!r} needs a default (hyperparameter(...))")
+            if field.name.startswith("_") or field.name in reserved:
+                raise TypeError(
+                    f"{where}: {field.name!r} is a name the policy uses itself; rename the setting"
+                )
+            kinds, _ = _allowed_types(hints[field.name])
+            if not all(kind in SETTING_TYPES for kind in kinds):
+                raise TypeError(
+                    f"{where}: {field.name!r} is annotated {hints[field.name]}; a setting is an "
+                    "int, float, bool, str, None or a tuple of those"
+                )
+        try:
+            cls()
+        except HyperparameterError as error:
+            raise TypeError(f"{where}: the defaults are refused: {error}") from error
 
     @classmethod
     def names(cls) -> tuple[str, ...]:

@@ -372,6 +372,7 @@ def test_a_reward_declared_by_an_env_registration_is_known_to_morel(
     env_id = "sb3_decil_test/ZeroReward-v0"
     for registry in (REWARD_FUNCTIONS, ENVS, gym.registry):  # restored after the test
         monkeypatch.setitem(registry, "zero" if registry is REWARD_FUNCTIONS else env_id, None)
+    del gym.registry[env_id]  # absent for register_env (the undo above still removes it)
     entry = EnvEntry(make_expert=lambda: None, reward=KnownReward("zero", zero_reward))
     register_env(env_id, "sb3_decil.envs.intersection:IntersectionEnv", entry)
     assert REWARD_FUNCTIONS["zero"] is zero_reward

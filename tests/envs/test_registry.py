@@ -14,10 +14,13 @@ from sb3_decil.envs import (
     ENVS,
     INTERSECTION_ID,
     CartPoleExpert,
+    EnvEntry,
     canonical_env_id,
     metaworld_env_id,
+    register_env,
 )
 from sb3_decil.envs.metaworld import MT50_TASKS
+from sb3_decil.errors import MethodOutputError
 from sb3_decil.evaluation import evaluate_under_noise
 
 
@@ -150,3 +153,34 @@ def test_the_clis_metaworld_spelling_is_a_gymnasium_id_too():
     assert isinstance(make_expert(alias), type(make_expert(metaworld_env_id("drawer-close-v3"))))
     env.close()
     same.close()
+
+
+def test_an_id_taken_by_another_entry_point_is_refused_and_a_rerun_updates_its_entry():
+    intersection = ENVS[INTERSECTION_ID]
+    with pytest.raises(ValueError, match="already registered, with entry point"):
+        register_env(INTERSECTION_ID, "my_envs:Other", EnvEntry(make_expert=CartPoleExpert))
+    assert ENVS[INTERSECTION_ID] is intersection  # nothing half-replaced
+    assert isinstance(make_expert(INTERSECTION_ID), IntersectionExpert)
+    env_id = "tests_registry/Intersection-again-v0"
+    entry_point = "sb3_decil.envs.intersection:IntersectionEnv"
+    try:
+        register_env(env_id, entry_point, EnvEntry(make_expert=IntersectionExpert))
+        rerun = EnvEntry(make_expert=IntersectionExpert, successful_demos_only=True)
+        register_env(env_id, entry_point, rerun)  # a re-run cell: same entry point
+        assert ENVS[env_id] is rerun
+    finally:
+        ENVS.pop(env_id, None)
+        gym.registry.pop(env_id, None)
+
+
+def test_a_scripted_expert_must_return_one_action_per_observation():
+    class FlatExpert(IntersectionExpert):
+        def act(self, observations):
+            return super().act(observations)[0]  # one action for the whole batch
+
+    expert, obs = FlatExpert(), np.zeros((3, 4))
+    with pytest.raises(MethodOutputError, match=r"FlatExpert.act must return .* \(3, 2\)"):
+        expert(obs)
+    with pytest.raises(MethodOutputError, match=r"\(1, 2\) for 1 observations, got \(2,\)"):
+        expert(obs[0])
+    assert IntersectionExpert()(obs).shape == (3, 2)

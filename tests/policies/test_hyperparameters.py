@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import inspect
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
 from sb3_decil import BC, DeCIL, DiffusionPolicy, HyperparameterError, ImitationPolicy, StableBC
-from sb3_decil.policies import POLICY_CLASSES, policy_class
+from sb3_decil.policies import POLICY_CLASSES, hyperparameter, policy_class
+from sb3_decil.policies.base import INSTANCE_ATTRIBUTES
 from sb3_decil.policies.decil import DeCILHyperparameters
+from sb3_decil.policies.hyperparameters import Hyperparameters
 from tests.helpers import TINY, box_space
 
 SPACES = (box_space(4), box_space(2))
@@ -103,3 +106,65 @@ def test_a_user_class_named_like_a_builtin_does_not_replace_it():
 
 def test_abstract_classes_are_not_registered():
     assert ImitationPolicy.__name__ not in {cls.__name__ for cls in POLICY_CLASSES.values()}
+
+
+def test_a_contributor_class_cannot_take_a_builtin_name_in_another_case():
+    with pytest.raises(TypeError, match="'sb3_decil.DeCIL' is already registered"):
+        type("Decil", (BC,), {"__module__": "sb3_decil.policies.mine", "__qualname__": "Decil"})
+    assert "sb3_decil.Decil" not in POLICY_CLASSES
+    assert policy_class("DeCIL") is DeCIL and policy_class("decil") is DeCIL
+
+
+def _policy_class_with(hyperparameters: type, name: str) -> type:
+    namespace = {"Hyperparameters": hyperparameters, "__module__": "users_module"}
+    return type(name, (BC,), namespace)
+
+
+@pytest.mark.parametrize(
+    ("declaration", "match"),
+    [
+        ("obs_dim: int = hyperparameter(3)", "'obs_dim' is a name the policy uses itself"),
+        ("device: str = hyperparameter('cpu')", "'device' is a name the policy uses itself"),
+        ("training: bool = hyperparameter(True)", "'training' is a name the policy uses"),
+        ("env_id: str = hyperparameter('x')", "'env_id' is a name the policy uses itself"),
+        ("_scale: float = hyperparameter(1.0)", "'_scale' is a name the policy uses itself"),
+        ("sizes: list = hyperparameter(None)", "'sizes' is annotated <class 'list'>"),
+        ("delta: float = None", "the defaults are refused: delta must not be None"),
+        ("delta: float = hyperparameter(-1.0, low=0.0)", "the defaults are refused: delta"),
+    ],
+)
+def test_a_settings_class_that_cannot_work_is_refused_where_it_is_declared(declaration, match):
+    namespace: dict = {"hyperparameter": hyperparameter, "Hyperparameters": Hyperparameters}
+    exec(f"class HP(Hyperparameters):\n    {declaration}\n", namespace)  # noqa: S102
+    settings = dataclass(frozen=True)(namespace["HP"])
+    with pytest.raises(TypeError, match=match):
+        _policy_class_with(settings, "Refused")
+    assert "users_module.Refused" not in POLICY_CLASSES
+
+
+def test_settings_declared_without_dataclass_are_refused_and_plain_fields_are_type_checked():
+    class Forgotten(Hyperparameters):  # no @dataclass: its field would be dropped
+        delta: float = hyperparameter(1.0)
+
+    with pytest.raises(TypeError, match=r"decorate the class with @dataclass\(frozen=True\)"):
+        _policy_class_with(Forgotten, "Undecorated")
+
+    @dataclass(frozen=True)
+    class Plain(Hyperparameters):
+        delta: float = 1.0
+
+    cls = _policy_class_with(Plain, "PlainField")
+    try:
+        assert cls(*SPACES, delta=2).delta == 2.0
+        with pytest.raises(HyperparameterError, match="delta must be float"):
+            cls(*SPACES, delta="big")
+    finally:
+        del POLICY_CLASSES["users_module.PlainField"]
+
+
+def test_the_reserved_names_cover_what_every_policy_sets_on_itself():
+    """A base-class attribute added without its name in INSTANCE_ATTRIBUTES would let a setting
+    of that name break every policy of its class."""
+    policy = BC(*SPACES, **TINY)
+    set_on_itself = {name for name in vars(policy) if not name.startswith("_")}
+    assert set_on_itself | {"obs_normalizer", "action_normalizer", "device"} <= INSTANCE_ATTRIBUTES
