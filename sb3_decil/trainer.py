@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import numbers
 import warnings
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, cast
@@ -244,12 +245,40 @@ class StackedBatch:
         )
 
 
+def _same_value(a: Any, b: Any) -> bool:
+    if isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor):
+        return a.shape == b.shape and bool(torch.equal(a.detach().cpu(), b.detach().cpu()))
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
+        return a.shape == b.shape and bool(np.array_equal(a, b))
+    return not (isinstance(a, numbers.Number) and isinstance(b, numbers.Number)) or a == b
+
+
+def _check_plain_attributes(policies: Sequence[ImitationPolicy]) -> None:
+    """:class:`NotBatchableError` when a plain attribute (not a parameter or buffer: a number,
+    array or tensor that ``_prepare`` set, say) differs between runs: the stacked module would
+    give every run the first run's value."""
+    from sb3_decil.policies.base import INSTANCE_ATTRIBUTES  # base imports this module
+
+    first = vars(policies[0])
+    for name, value in first.items():
+        if name.startswith("_") or name in INSTANCE_ATTRIBUTES:
+            continue
+        for policy in policies[1:]:
+            if not _same_value(value, vars(policy).get(name)):
+                raise NotBatchableError(
+                    f"{type(policy).__name__}.{name} differs between runs but is a plain "
+                    "attribute, which the runs trained at once would share: keep it in a buffer "
+                    "(register_buffer(..., persistent=False))"
+                )
+
+
 class RunStack:
     """K policies of one class and settings as one module: a copy of the first whose parameters
     and buffers hold every run's, stacked along a new first dim. ``loss`` runs the class's
     ``compute_loss`` for every run at once; ``export`` copies run k's tensors into policy k."""
 
     def __init__(self, policies: Sequence[ImitationPolicy]) -> None:
+        _check_plain_attributes(policies)
         self.policies = list(policies)
         template = policies[0]
         self.module = copy.deepcopy(template)

@@ -316,3 +316,38 @@ def test_a_loss_drawing_from_torch_global_generator_gets_a_warning() -> None:
         NoisyTwoHeads(obs_space, act_space, seed=0, **SETTINGS).learn_from_demos(
             _demos(0), gradient_steps=2, batch_size=64
         )
+
+
+class PlainScale(NoisyTwoHeads):
+    """Keeps a per-run noise scale from ``_prepare`` in a plain attribute, or in a buffer."""
+
+    as_buffer = False
+
+    def _prepare(self, train_data) -> None:
+        scale = torch.tensor(0.1 * (1 + self.seed), device=train_data.obs.device)  # per run
+        if self.as_buffer:
+            self.register_buffer("noise_scale", scale, persistent=False)
+        else:
+            self.noise_scale = scale
+
+    def compute_loss(self, batch, generator):
+        noise = torch.randn(batch.obs.shape, generator=generator, device=batch.obs.device)
+        loss = torch.nn.functional.mse_loss(
+            self.first(batch.obs + self.noise_scale * noise), batch.act
+        )
+        return loss, {"loss": loss}
+
+
+@pytest.mark.parametrize("as_buffer", [False, True], ids=["plain attribute", "buffer"])
+def test_per_run_state_in_a_plain_attribute_trains_one_run_after_another(as_buffer) -> None:
+    """Stacked, the runs would share run 0's plain attribute; they train alone then, as
+    exactly as a buffer lets them train together."""
+    cls = type("Scale", (PlainScale,), {"as_buffer": as_buffer})
+    seeds = [2, 5]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        alone, together, logs_alone, logs, _ = _train_alone_and_together(cls, seeds, 4)
+    for a, b in zip(alone, together, strict=True):
+        assert_same_training(a, b)
+    fell_back = [w for w in caught if "noise_scale differs between runs" in str(w.message)]
+    assert len(fell_back) == (0 if as_buffer else 1)
