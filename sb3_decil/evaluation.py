@@ -5,6 +5,7 @@ from __future__ import annotations
 import inspect
 import itertools
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
@@ -18,7 +19,13 @@ from tqdm.auto import tqdm
 from sb3_decil.data.rollout import seed_expert
 from sb3_decil.errors import EnvError, checked_seed, is_int
 from sb3_decil.spaces import check_spaces_match, warn_if_vec_normalize
-from sb3_decil.wrappers import ActionNoise, ObservationNoise, check_noise_level
+from sb3_decil.wrappers import (
+    SCALED_NOISE_MODES,
+    ActionNoise,
+    ObservationNoise,
+    check_noise_level,
+    mode_settings,
+)
 
 
 @dataclass(frozen=True)
@@ -177,9 +184,15 @@ def seeded_env_factory(make_env: EnvFactory) -> Callable[[int], gym.Env]:
         env_id = make_env
         return lambda seed: gym.make(env_id)
     if not callable(make_env):
+        hint = (
+            " (noise levels need fresh envs; evaluate() and SB3's evaluate_policy run an env or "
+            "VecEnv as it is)"
+            if hasattr(make_env, "step")
+            else ""
+        )
         raise TypeError(
             f"make_env must be a Gymnasium id or a function seed -> env, got "
-            f"{type(make_env).__name__}"
+            f"{type(make_env).__name__}{hint}"
         )
     make_seeded = cast(Callable[[int], gym.Env], make_env)
     try:
@@ -228,34 +241,61 @@ def _check_noise_arguments(
     for side, (mode, std) in (("obs", obs_noise), ("act", act_noise)):
         if std is not None and mode in (None, "mix"):  # every other mode scales by std
             raise ValueError(
-                f"{side}_std scales Gaussian noise, but {side}_mode is {mode!r}, which ignores "
-                f"it: pass {side}_mode='gaussian'"
+                f"{side}_std scales modes 'gaussian', 'ou' and 'outliers', but {side}_mode is "
+                f"{mode!r}, which ignores it: pass {side}_mode='gaussian' (or 'ou', 'outliers')"
             )
         if mode is None:
             continue
         for level in levels:
             check_noise_level(level, mode, f"{side}_mode={mode!r}")
+    if obs_noise[0] in SCALED_NOISE_MODES and act_noise[0] == "mix":
+        warnings.warn(
+            f"obs_mode={obs_noise[0]!r} reads each level as a multiple of the std, and "
+            "act_mode='mix' (the default) also replaces each action by a random one with the "
+            "level as probability: pass act_mode=None for sensor noise only",
+            UserWarning,
+            stacklevel=3,
+        )
     return make_env
+
+
+def _checked_obs_noise_options(options: Any, obs_mode: str | None) -> dict[str, float]:
+    """``obs_noise_options`` checked as ObservationNoise's settings of ``obs_mode``: TypeError
+    for anything but a dict or an unknown name, ValueError for a setting of another mode or a
+    bad value (:func:`~sb3_decil.wrappers.mode_settings`)."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise TypeError(f"obs_noise_options must be a dict, got {type(options).__name__}")
+    known = ("time_constant", "outlier_rate", "outlier_scale")
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise TypeError(f"obs_noise_options: unknown settings {unknown}; known: {list(known)}")
+    if obs_mode is None:
+        raise ValueError("obs_noise_options set the observation noise, but obs_mode is None")
+    mode_settings("obs_noise_options", obs_mode, **options)
+    return dict(options)
 
 
 def _noisy_vec_env(
     make_base_env: Callable[[int], gym.Env],
     level: float,
     n_envs: int,
-    obs_mode: str | None,
-    act_mode: str | None,
-    obs_std: np.ndarray | None,
-    act_std: np.ndarray | None,
+    obs_noise: tuple[str | None, np.ndarray | None, dict[str, float]],
+    act_noise: tuple[str | None, np.ndarray | None],
     vec_env_cls: type[DummyVecEnv | SubprocVecEnv],
 ) -> VecEnv:
-    """A VecEnv whose sub-env ``i`` is ``make_base_env(i)`` under fresh noise wrappers (none on
-    the side whose mode is None)."""
+    """A VecEnv whose sub-env ``i`` is ``make_base_env(i)`` under fresh noise wrappers: (mode,
+    std, options) on the observations, (mode, std) on the actions (none on a side whose mode
+    is None)."""
+    obs_mode, obs_std, obs_options = obs_noise
+    act_mode, act_std = act_noise
 
     def factory(index: int) -> Callable[[], gym.Env]:
         def build() -> gym.Env:
             env = make_base_env(index)
             if obs_mode is not None:
-                env = ObservationNoise(env, level, mode=obs_mode, std=obs_std)
+                env = ObservationNoise(env, level, mode=obs_mode, std=obs_std, **obs_options)
             if act_mode is not None:
                 env = ActionNoise(env, level, mode=act_mode, std=act_std)
             return Monitor(env)
@@ -335,6 +375,7 @@ def evaluate_under_noise(
     deterministic: bool = True,
     vec_env_cls: type[DummyVecEnv | SubprocVecEnv] = DummyVecEnv,
     progress_bar: bool = False,
+    obs_noise_options: dict[str, float] | None = None,
 ) -> list[NoiseEvalRow]:
     """Evaluate ``policy`` with observation and action noise of each level in ``levels``.
 
@@ -344,8 +385,12 @@ def evaluate_under_noise(
     policy with a ``seed`` method (a stochastic expert) is reseeded with ``seed`` at each level
     too. The same level perturbs observations (``obs_mode``) and actions (``act_mode``), as in
     the paper; see :mod:`sb3_decil.wrappers` for the modes. A mode of None leaves that side
-    clean (sensor noise only: ``act_mode=None``). ``obs_std`` / ``act_std`` scale mode
-    ``"gaussian"`` only (a ValueError with any other mode, None included). Every argument and
+    clean (sensor noise only: ``act_mode=None``). ``obs_std`` / ``act_std`` scale modes
+    ``"gaussian"``, ``"ou"`` and ``"outliers"`` (a ValueError with ``"mix"`` or None), and
+    ``obs_noise_options`` sets :class:`~sb3_decil.wrappers.ObservationNoise`'s
+    ``time_constant`` (mode ``"ou"``) or ``outlier_rate`` and ``outlier_scale`` (mode
+    ``"outliers"``). A scaled ``obs_mode`` with ``act_mode="mix"`` (the default) warns: that
+    level is then also the probability of a random action. Every argument and
     level is checked before the first episode runs (TypeError for a wrong type of policy,
     ``make_env``, count or ``levels``; ValueError for a wrong value or a level that is not a
     number; :class:`~sb3_decil.errors.HyperparameterError` for a seed that is not an int in
@@ -361,6 +406,7 @@ def evaluate_under_noise(
         (obs_mode, obs_std),
         (act_mode, act_std),
     )
+    obs_options = _checked_obs_noise_options(obs_noise_options, obs_mode)
     n_envs = min(n_envs, n_episodes)
     # In-process VecEnvs share one set of base envs over all levels (making a MetaWorld env
     # costs ~0.7 s); resetting with the seed gives every level the same episodes anyway.
@@ -383,10 +429,8 @@ def evaluate_under_noise(
                 make_base_env,
                 float(level),
                 n_envs,
-                obs_mode,
-                act_mode,
-                obs_std,
-                act_std,
+                (obs_mode, obs_std, obs_options),
+                (act_mode, act_std),
                 vec_env_cls,
             )
             try:

@@ -25,7 +25,7 @@ from torch import nn
 
 from sb3_decil.deploy import ModelInfo
 from sb3_decil.errors import ExportError, MethodOutputError, missing_extra, short_repr
-from sb3_decil.files import atomic_write
+from sb3_decil.files import as_path, atomic_write, read_head, starts_like_safetensors
 from sb3_decil.version import __version__
 
 if TYPE_CHECKING:
@@ -88,7 +88,14 @@ def _onnx() -> Any:
 def export_onnx(policy: ImitationPolicy, path: str | os.PathLike) -> None:
     """Write ``policy``'s deterministic inference graph and its metadata to ``path`` (one
     atomic write; a previous file stays intact on failure). :class:`ExportError` when the
-    policy's inference does not trace; ImportError naming the ``[export]`` extra without onnx."""
+    policy's inference does not trace or ``path`` is named ``.safetensors`` or holds a
+    checkpoint; ImportError naming the ``[export]`` extra without onnx."""
+    path = as_path(path)
+    if path.suffix.lower() == ".safetensors" or starts_like_safetensors(read_head(path)):
+        raise ExportError(
+            f"cannot export to {path}: it is named or holds a checkpoint, which an export never "
+            "replaces (name the export .onnx); nothing was written"
+        )
     onnx = _onnx()
     if not policy.is_fitted:
         policy._warn_untrained()

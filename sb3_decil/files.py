@@ -180,3 +180,13 @@ def starts_like_safetensors(head: bytes) -> bool:
     """Whether a file's first 9 bytes ``head`` begin a safetensors file (what policies'
     ``save`` writes): an 8-byte little-endian header length, then the header's JSON object."""
     return len(head) >= 9 and head[8:9] == b"{" and int.from_bytes(head[:8], "little") > 1
+
+
+def read_head(path: Path, size: int = 16) -> bytes:
+    """The first ``size`` bytes of the regular file at ``path``; ``b""`` when there is none (or
+    it cannot be read): what a save checks before it replaces a file."""
+    try:
+        with open_regular_file(path) as handle:
+            return handle.read(size)
+    except OSError:
+        return b""

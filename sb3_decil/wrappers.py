@@ -146,6 +146,27 @@ def _mode_setting(
     return number
 
 
+def mode_settings(
+    owner: str,
+    mode: str,
+    time_constant: Any = None,
+    outlier_rate: Any = None,
+    outlier_scale: Any = None,
+) -> tuple[float | None, float | None, float | None]:
+    """(time_constant, outlier_rate, outlier_scale) of a noise wrapper in ``mode``: each given
+    value checked, a default for its own mode, None in another (where a value given is a
+    ValueError naming ``owner``)."""
+    return (
+        _mode_setting(owner, "time_constant", time_constant, DEFAULT_TIME_CONSTANT, mode, "ou"),
+        _mode_setting(
+            owner, "outlier_rate", outlier_rate, DEFAULT_OUTLIER_RATE, mode, "outliers", high=1.0
+        ),
+        _mode_setting(
+            owner, "outlier_scale", outlier_scale, DEFAULT_OUTLIER_SCALE, mode, "outliers"
+        ),
+    )
+
+
 class _NoiseWrapper(gym.Wrapper):
     """Shared machinery of :class:`ObservationNoise` and :class:`ActionNoise`."""
 
@@ -184,19 +205,16 @@ class _NoiseWrapper(gym.Wrapper):
                 f"{name}: std scales modes {', '.join(map(repr, SCALED_NOISE_MODES))} only; "
                 f"mode {mode!r} ignores it"
             )
-        self._time_constant = _mode_setting(
-            name, "time_constant", time_constant, DEFAULT_TIME_CONSTANT, mode, "ou"
-        )
-        self._outlier_rate = _mode_setting(
-            name, "outlier_rate", outlier_rate, DEFAULT_OUTLIER_RATE, mode, "outliers", high=1.0
-        )
-        self._outlier_scale = _mode_setting(
-            name, "outlier_scale", outlier_scale, DEFAULT_OUTLIER_SCALE, mode, "outliers"
+        self._time_constant, self._outlier_rate, self._outlier_scale = mode_settings(
+            name, mode, time_constant, outlier_rate, outlier_scale
         )
 
         std_arr: np.ndarray | None = None
         if std is not None:
-            std_arr = np.array(std, dtype=np.float64)
+            try:
+                std_arr = np.array(std, dtype=np.float64)
+            except (TypeError, ValueError) as error:
+                raise ValueError(f"{name}: std must be an array of numbers, got {error}") from None
             if std_arr.shape != space.shape:
                 raise ValueError(
                     f"{name}: std has shape {std_arr.shape} but the {self._WHAT} space has shape "

@@ -5,7 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-from stable_baselines3.common.vec_env import SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_decil.envs import INTERSECTION_ID, IntersectionExpert
 from sb3_decil.evaluation import evaluate, evaluate_under_noise, format_table, run_episodes
@@ -197,18 +197,18 @@ class CountingPolicy(TowardsGoal):
     [
         # a bad level last: checked before the first level runs
         ({"levels": [0.0, 0.5, 2.0]}, ValueError, "obs_mode='mix': level must be in \\[0, 1\\]"),
-        ({"levels": [0.1], "obs_std": np.ones(4)}, ValueError, "obs_std scales Gaussian noise"),
+        ({"levels": [0.1], "obs_std": np.ones(4)}, ValueError, "obs_std scales modes 'gaussian', 'ou' and 'outliers'"),
         ({"levels": [0.1], "act_std": np.ones(2), "obs_mode": "gaussian"}, ValueError, "act_std"),
         # a std with no noise on its side is as ignored as with mix
         (
             {"levels": [0.1], "obs_mode": None, "obs_std": np.ones(4)},
             ValueError,
-            "obs_std scales Gaussian noise, but obs_mode is None",
+            "obs_std scales modes .*, but obs_mode is None",
         ),
         (
             {"levels": [0.1], "obs_mode": "gaussian", "act_mode": None, "act_std": np.ones(2)},
             ValueError,
-            "act_std scales Gaussian noise, but act_mode is None",
+            "act_std scales modes .*, but act_mode is None",
         ),
         ({"levels": ["1"]}, ValueError, "level must be a number, got '1'"),
         ({"levels": [True]}, ValueError, "level must be a number, got True"),
@@ -292,3 +292,12 @@ def test_a_vec_normalize_env_gets_a_warning_naming_the_fix(tmp_path):
     policy.save(tmp_path / "bc.safetensors")
     with pytest.warns(UserWarning, match="VecNormalize"):
         load_policy(tmp_path / "bc.safetensors", env=normalized)
+
+
+def test_an_env_or_vecenv_given_as_make_env_is_pointed_to_evaluate():
+    venv = DummyVecEnv([lambda: gym.make(INTERSECTION_ID)])
+    for wrong in (venv, gym.make(INTERSECTION_ID)):
+        with pytest.raises(TypeError, match="evaluate\\(\\) and SB3's evaluate_policy run"):
+            evaluate_under_noise(TowardsGoal(), wrong, [0.1], n_episodes=2)
+    with pytest.raises(ValueError, match="ObservationNoise: std must be an array of numbers"):
+        ObservationNoise(gym.make(INTERSECTION_ID), 1.0, mode="gaussian", std=["a"] * 4)

@@ -21,7 +21,14 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_decil import BC, DeCIL, Demos, DiffusionPolicy, NoisyBC, RecurrentBC, load_policy
 from sb3_decil.envs import INTERSECTION_ID
-from sb3_decil.errors import CheckpointError, ExportError, MethodOutputError, OnnxModelError
+from sb3_decil.errors import (
+    CheckpointError,
+    ExportError,
+    MethodOutputError,
+    OnnxModelError,
+    SaveError,
+)
+from sb3_decil.smoothing import ObservationEMA
 from tests.helpers import DISCRETE_POLICIES, POLICY_FACTORIES, TINY
 
 onnx = pytest.importorskip("onnx")
@@ -466,3 +473,38 @@ def test_an_export_to_a_path_under_tilde_lands_in_the_home_folder(tmp_path, monk
     np.testing.assert_allclose(
         OnnxPolicy("~/bc.onnx").predict(obs)[0], policy.predict(obs)[0], **TOLERANCE
     )
+
+
+def test_an_export_never_replaces_a_checkpoint_nor_a_save_an_export(tmp_path):
+    """A typo in a name must not destroy a trained policy: each writer refuses the other's
+    file (by content, whatever its name) and the other's suffix."""
+    policy = trained("BC")
+    checkpoint, export = tmp_path / "policy.safetensors", tmp_path / "policy.onnx"
+    policy.save(checkpoint)
+    policy.export_onnx(export)
+    saved, exported = checkpoint.read_bytes(), export.read_bytes()
+    renamed_checkpoint, renamed_export = tmp_path / "weights.bin", tmp_path / "graph.bin"
+    renamed_checkpoint.write_bytes(saved)
+    renamed_export.write_bytes(exported)
+    for target in (checkpoint, renamed_checkpoint):
+        with pytest.raises(ExportError, match="holds a checkpoint, which an export never"):
+            policy.export_onnx(target)
+    for target in (export, renamed_export, tmp_path / "new.onnx"):
+        with pytest.raises(SaveError, match="holds an ONNX export, which a checkpoint never"):
+            policy.save(target)
+    assert checkpoint.read_bytes() == renamed_checkpoint.read_bytes() == saved
+    assert export.read_bytes() == renamed_export.read_bytes() == exported
+    assert not (tmp_path / "new.onnx").exists()
+    policy.save(checkpoint)  # each writer still replaces its own kind
+    policy.export_onnx(export)
+
+
+def test_a_moving_average_around_an_export_acts_as_around_its_policy(exported):
+    """The deploy guide's ObservationEMA(OnnxPolicy(path), alpha), along noisy episodes."""
+    policy, onnx_policy = exported("BC")
+    native, deployed = ObservationEMA(policy, 0.5), ObservationEMA(onnx_policy, 0.5)
+    native_state = deployed_state = None
+    for obs, starts in episode_inputs():
+        expected, native_state = native.predict(obs, native_state, starts)
+        actions, deployed_state = deployed.predict(obs, deployed_state, starts)
+        np.testing.assert_allclose(actions, expected, **TOLERANCE)

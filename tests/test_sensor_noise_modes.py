@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -213,7 +214,46 @@ def test_evaluate_under_noise_takes_the_new_modes_with_a_per_dim_std(mode):
     assert np.any(seen != 0)
     if mode == "outliers":
         assert set(np.unique(np.abs(seen))) <= {0.0, np.float32(DEFAULT_OUTLIER_SCALE * 2 * 0.5)}
-    with pytest.raises(ValueError, match="obs_std scales Gaussian noise, but obs_mode is 'mix'"):
+    with pytest.raises(ValueError, match="obs_std scales modes 'gaussian', 'ou' and 'outliers', but obs_mode is 'mix'"):
         evaluate_under_noise(
             _Recorder(), lambda seed: _Drifting(), [0.5], obs_mode="mix", obs_std=np.ones(1)
         )
+
+
+def test_evaluate_under_noise_passes_the_drift_and_outlier_settings_on():
+    def seen(mode, **options):
+        recorder = _Recorder()
+        evaluate_under_noise(
+            recorder, lambda seed: _Drifting(), [2.0], n_episodes=2, n_envs=1,
+            obs_mode=mode, act_mode=None, obs_std=np.array([0.5]), obs_noise_options=options,
+        )  # fmt: skip
+        return np.concatenate(recorder.seen)
+
+    assert set(np.unique(np.abs(seen("outliers", outlier_scale=3.0)))) <= {0.0, 3.0}
+    assert np.mean(seen("outliers", outlier_rate=0.5) != 0) > 0.3  # the default rate is 3%
+    slow, fast = seen("ou", time_constant=50.0)[:, 0], seen("ou", time_constant=1.0)[:, 0]
+    assert np.mean(np.abs(np.diff(slow))) < 0.5 * np.mean(np.abs(np.diff(fast)))
+    for options, error, match in (
+        ({"time_constant": 5.0}, ValueError, "time_constant sets mode 'ou' only"),
+        ({"outlier_rate": 2.0}, ValueError, "outlier_rate must be"),
+        ({"rate": 0.1}, TypeError, r"unknown settings \['rate'\]"),
+        ([("outlier_rate", 0.1)], TypeError, "obs_noise_options must be a dict"),
+    ):
+        with pytest.raises(error, match=match):
+            evaluate_under_noise(
+                _Recorder(), lambda seed: _Drifting(), [1.0], obs_mode="outliers",
+                act_mode=None, obs_noise_options=options,
+            )  # fmt: skip
+
+
+def test_a_scaled_sensor_mode_with_the_default_mix_actuator_noise_warns():
+    with pytest.warns(UserWarning, match="act_mode='mix' \\(the default\\) also replaces"):
+        evaluate_under_noise(
+            _Recorder(), lambda seed: _Drifting(), [0.5], n_episodes=1, obs_mode="gaussian"
+        )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        evaluate_under_noise(
+            _Recorder(), lambda seed: _Drifting(), [0.5], n_episodes=1, obs_mode="gaussian",
+            act_mode=None,
+        )  # fmt: skip

@@ -27,11 +27,10 @@ import gymnasium
 from sb3_decil.envs.cartpole import CARTPOLE_ID, CartPoleExpert
 from sb3_decil.envs.experts import ScriptedExpert
 from sb3_decil.envs.intersection import IntersectionEnv, IntersectionExpert, intersection_reward
-from sb3_decil.envs.metaworld import MT50_TASKS, metaworld_expert
+from sb3_decil.envs.metaworld import METAWORLD_ID_PREFIX, MT50_TASKS, metaworld_expert
 from sb3_decil.rewards import KnownReward, register_reward
 
 INTERSECTION_ID = "sb3_decil/Intersection-v0"
-METAWORLD_ID_PREFIX = "sb3_decil/MetaWorld-"
 METAWORLD_ALIAS_PREFIX = "metaworld/"
 """The short spelling of the MetaWorld ids: ``metaworld/<task>`` is
 ``sb3_decil/MetaWorld-<task>`` (a gymnasium id in namespace ``metaworld``, registered too)."""

@@ -62,6 +62,9 @@ __all__ = [
 
 OBS_DIM = 39
 ACT_DIM = 4
+METAWORLD_ID_PREFIX = "sb3_decil/MetaWorld-"
+"""The registered id of task ``t`` is ``METAWORLD_ID_PREFIX + t``."""
+
 MAX_EPISODE_STEPS = 500
 
 MT50_TASKS = (
@@ -447,15 +450,18 @@ def collect_metaworld_demos(
     _check_task(task)
     check_collection(n_episodes, seed, seed_optional=False)  # before naming a cache file
     path = demo_cache_path(task, n_episodes, seed, data_dir, only_successful) if cache else None
+    env_id = METAWORLD_ID_PREFIX + task  # what the demos record (their envs are MetaWorld's MT1)
     if path is not None and path.exists():  # before building the expert (it loads MuJoCo data)
-        return Demos.load(path)
-    return collect_demos(
+        return Demos.load(path).with_env_id(env_id)
+    demos = collect_demos(
         lambda make_seed: make_metaworld_env(task, make_seed),
         metaworld_expert(task),
         n_episodes,
         seed,
         only_successful=only_successful,
         max_attempts=max_attempts,
-        cache_path=path,
         reset_with_seed=False,
-    )
+    ).with_env_id(env_id)
+    if path is not None:
+        demos.save(path)
+    return demos

@@ -41,7 +41,7 @@ from sb3_decil.errors import (
     is_int,
     short_repr,
 )
-from sb3_decil.files import as_path
+from sb3_decil.files import as_path, read_head, starts_like_safetensors
 from sb3_decil.nn import Normalizer
 from sb3_decil.policies.hyperparameters import Hyperparameters
 from sb3_decil.policies.hyperparameters import Hyperparameters as _Hyperparameters
@@ -776,8 +776,17 @@ class ImitationPolicy(BasePolicy):
     def save(self, path: str | os.PathLike) -> None:
         """Write one atomic safetensors file (weights, normalizers, hyperparameters, spaces and
         ``env_id`` when set). :class:`SaveError`, with the previous file kept, when a weight
-        is NaN or inf or ``env_id`` is no registered id (what :meth:`load` refuses)."""
+        is NaN or inf or ``env_id`` is no registered id (what :meth:`load` refuses), or when
+        ``path`` is named ``.onnx`` or holds an ONNX export."""
         path = as_path(path)
+        head = read_head(path)
+        if path.suffix.lower() == ".onnx" or (
+            checkpoint.looks_like_onnx(head) and not starts_like_safetensors(head)
+        ):
+            raise SaveError(
+                f"cannot save to {path}: it is named or holds an ONNX export, which a checkpoint "
+                "never replaces (name the checkpoint .safetensors); nothing was written"
+            )
         settings = self._get_constructor_parameters()
         header = {
             "class": self.registry_name,

@@ -115,6 +115,9 @@ def test_cache_is_written_and_reused(demos, demo_dir, monkeypatch):
     np.testing.assert_array_equal(loaded.observations, demos.observations)
     np.testing.assert_array_equal(loaded.successes, demos.successes)
     np.testing.assert_array_equal(loaded.rewards, demos.rewards)
+    # the registered id, which gymnasium.make (and sb3-decil train on these demos) accepts
+    assert demos.env_id == loaded.env_id == "sb3_decil/MetaWorld-" + TASK
+    assert Demos.load(next(demo_dir.rglob("*.npz"))).env_id == demos.env_id  # the cache too
 
 
 def test_gives_up_when_the_expert_keeps_failing(tmp_path, monkeypatch):
