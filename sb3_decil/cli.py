@@ -36,6 +36,7 @@ from sb3_decil.policies.base import builtin_policy_names
 from sb3_decil.policies.decil import INFERENCE_MODES
 from sb3_decil.spaces import check_spaces_match
 from sb3_decil.training import interrupts_propagate
+from sb3_decil.wrappers import NOISE_MODES, SCALED_NOISE_MODES
 
 METAWORLD_PREFIX = METAWORLD_ALIAS_PREFIX
 """Short spelling of the MetaWorld ids: ``metaworld/<task>`` is ``sb3_decil/MetaWorld-<task>``
@@ -371,8 +372,10 @@ def _require_decil(policy: ImitationPolicy | OnnxPolicy, path: str) -> DeCIL:
 
 
 def cmd_eval(args: argparse.Namespace) -> None:
-    if args.noise_scale is not None and args.noise_mode != "gaussian":
-        raise UsageError("--noise-scale scales Gaussian noise: add --noise-mode gaussian")
+    if args.noise_scale is not None and args.noise_mode not in SCALED_NOISE_MODES:
+        raise UsageError(
+            "--noise-scale scales modes gaussian, ou and outliers: add --noise-mode gaussian"
+        )
     policy: ImitationPolicy | OnnxPolicy
     if Path(args.policy).suffix.lower() == ".onnx":
         if args.inference is not None:
@@ -593,7 +596,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="e.g. 0 1e-4 1e-3 (default: 0)",
     )
-    evaluate_cmd.add_argument("--noise-mode", default="mix", choices=("mix", "gaussian"))
+    evaluate_cmd.add_argument(
+        "--noise-mode",
+        default="mix",
+        choices=NOISE_MODES,
+        help="mix (the paper's), gaussian, ou (a drifting sensor) or outliers (a spiking one); "
+        "default: mix",
+    )
     evaluate_cmd.add_argument(
         "--noise-on",
         default="both",

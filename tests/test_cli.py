@@ -454,3 +454,28 @@ def test_a_policy_trained_in_python_records_the_env_of_its_demos(tmp_path, capsy
     assert load_policy(tmp_path / "bc.safetensors").env_id == INTERSECTION_ID
     assert main(["eval", str(tmp_path / "bc.safetensors"), "--episodes", "1"]) == 0
     assert f"BC on {INTERSECTION_ID}" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("mode", ["ou", "outliers"])
+def test_eval_takes_the_drifting_and_spiking_sensor_modes(bc_checkpoint, tmp_path, capsys, mode):
+    demos = tmp_path / "demos.npz"
+    assert main(["collect", str(demos), "--n-episodes", "2"]) == 0
+    capsys.readouterr()
+    noise = ["--noise-levels", "0", "2", "--noise-mode", mode, "--noise-on", "observations"]
+    argv = ["eval", str(bc_checkpoint), "--episodes", "4", *noise, "--noise-scale", str(demos)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    rows = evaluate_under_noise(
+        load_policy(bc_checkpoint),
+        lambda seed: gym.make(INTERSECTION_ID),
+        [0.0, 2.0],
+        n_episodes=4,
+        seed=EVAL_SEED,
+        obs_mode=mode,
+        act_mode=None,
+        obs_std=Demos.load(demos).states().std(axis=0),
+    )
+    assert f"({mode} noise x each dim's demo std on observations)" in printed
+    for row in rows:
+        assert f"| {row.level:g} | {row.mean_return:.2f} ± {row.sem_return:.2f} |" in printed
+    assert rows[0].mean_return != rows[1].mean_return  # the noise acts
