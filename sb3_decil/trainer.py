@@ -283,6 +283,7 @@ class RunStack:
         template = policies[0]
         self.module = copy.deepcopy(template)
         self._marker = torch.Generator()
+        self._output_checked = False
         # where each stacked tensor lives: (its module's _parameters or _buffers, its name)
         self._slots: list[tuple[dict, str]] = []
         for name, _ in template.named_parameters():
@@ -329,8 +330,9 @@ class RunStack:
             *(cast(torch.Tensor, batch.fields[name]) for name in names),  # the fields not None
             torch.arange(len(generators), device=batch.device),
         )
-        # vmap stacked each run's output: run 0's slice is what one run's loss returned
-        check_loss_output(_first_run(output), f"{type(self.module).__name__}.compute_loss")
+        if not self._output_checked:  # vmap stacked each run's output: run 0's is one run's
+            check_loss_output(_first_run(output), f"{type(self.module).__name__}.compute_loss")
+            self._output_checked = True
         losses, parts = output
         total = losses.sum()
         return total, {"loss": total, **{f"run_{k}": v.detach() for k, v in parts.items()}}

@@ -286,7 +286,7 @@ def test_a_class_of_a_script_loads_by_its_name_where_it_is_imported(tmp_path):
         assert type(loaded) is imported
         obs = small_demos(1).observations
         np.testing.assert_array_equal(loaded.predict(obs)[0], policy.predict(obs)[0])
-        with pytest.raises(CheckpointError, match=r"load it with 'ScriptBC'.load\(path\)"):
+        with pytest.raises(CheckpointError, match=r"load it with ScriptBC.load\(path\)"):
             load_policy(path)
         with pytest.raises(CheckpointError, match="unknown policy class '__main__.ScriptBC'"):
             DeCIL.load(path)  # another class by name: not a match

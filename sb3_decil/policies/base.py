@@ -871,9 +871,10 @@ def _checkpoint_class(cls: type, class_name: Any, path: Path) -> type[ImitationP
     if module == "__main__" and cls.__qualname__ == qualname and not inspect.isabstract(cls):
         return cast(type[ImitationPolicy], cls)
     if module == "__main__":
+        name = qualname if qualname.isidentifier() and len(qualname) <= 100 else "TheClass"
         fix = (
-            f"load it with {short_repr(qualname)}.load(path), that class defined or imported "
-            "(define policy classes in a module to load their files by load_policy)"
+            f"load it with {name}.load(path), that class defined or imported (define policy "
+            "classes in a module to load their files by load_policy)"
         )
     elif module:
         fix = f"import {short_repr(module)} first, which defines it"
