@@ -1,7 +1,8 @@
 """sb3_decil: DeCIL and imitation-learning baselines as Stable-Baselines3 policies.
 
-Importing the package registers its Gymnasium environments (``sb3_decil/Intersection-v0`` and
-``sb3_decil/MetaWorld-<task>``; see :mod:`sb3_decil.envs`). The policies, demos and the rest
+Importing the package registers its Gymnasium environments (``sb3_decil/Intersection-v0``,
+``sb3_decil/HighwayIntersection-v0`` and ``sb3_decil/MetaWorld-<task>``, also spelled
+``metaworld/<task>``; see :mod:`sb3_decil.envs`). The policies, demos and the rest
 of the names below load on first use (PEP 562), so that an install without torch and
 Stable-Baselines3 can still run exported policies with :mod:`sb3_decil.deploy`; such an install
 registers no environments.

@@ -1,4 +1,5 @@
-"""Command line: ``sb3-decil {demo,collect,train,eval,export}`` (also ``python -m sb3_decil``)."""
+"""Command line: ``sb3-decil [--import MODULE] {demo,collect,train,eval,export}`` (also
+``python -m sb3_decil``)."""
 
 from __future__ import annotations
 
@@ -615,8 +616,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=Path,
         default=None,
         metavar="DEMOS",
-        help="a demos .npz: Gaussian levels are multiples of each dim's std over these demos "
-        "(default: raw units)",
+        help="a demos .npz: the levels of gaussian, ou and outliers noise are multiples of each "
+        "dim's std over these demos (default: raw units)",
     )
     evaluate_cmd.add_argument(
         "--inference",

@@ -98,7 +98,8 @@ def evaluate(
     an SB3 VecEnv (used as it is, ``n_envs`` aside, and left open; a warning if it normalizes
     observations with ``VecNormalize``). Sub-env ``i`` is seeded with ``seed + i``; a policy
     with a ``seed`` method (an expert) is seeded too. Spaces are checked against the policy's
-    when it has them.
+    when it has them. ``deterministic`` is passed to ``predict``; ``env_kwargs`` go to
+    ``gym.make`` when ``make_env`` is an id.
     """
     if n_episodes < 1 or n_envs < 1:
         raise ValueError(f"n_episodes and n_envs must be >= 1, got {n_episodes}, {n_envs}")
@@ -390,7 +391,11 @@ def evaluate_under_noise(
     ``obs_noise_options`` sets :class:`~sb3_decil.wrappers.ObservationNoise`'s
     ``time_constant`` (mode ``"ou"``) or ``outlier_rate`` and ``outlier_scale`` (mode
     ``"outliers"``). A scaled ``obs_mode`` with ``act_mode="mix"`` (the default) warns: that
-    level is then also the probability of a random action. Every argument and
+    level is then also the probability of a random action. A level is a fraction in mode
+    ``"mix"`` and a multiple of ``std`` in the others; ``obs_std`` (obs_dim,) and ``act_std``
+    (act_dim,) are in raw units (default: 1 per dim). ``n_episodes`` (default 30) run
+    ``n_envs`` at a time in a ``vec_env_cls``, ``deterministic`` is passed to ``predict``, and
+    ``progress_bar`` shows a bar over the levels. Every argument and
     level is checked before the first episode runs (TypeError for a wrong type of policy,
     ``make_env``, count or ``levels``; ValueError for a wrong value or a level that is not a
     number; :class:`~sb3_decil.errors.HyperparameterError` for a seed that is not an int in

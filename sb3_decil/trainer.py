@@ -229,6 +229,7 @@ class StackedBatch:
 
     @property
     def device(self) -> torch.device:
+        """The device of the stacked fields."""
         return self._first().device
 
     def __getitem__(self, rows: torch.Tensor) -> StackedBatch:
@@ -257,14 +258,10 @@ def _check_plain_attributes(policies: Sequence[ImitationPolicy]) -> None:
     """:class:`NotBatchableError` when a plain attribute (not a parameter or buffer: a number,
     array or tensor that ``_prepare`` set, say) differs between runs: the stacked module would
     give every run the first run's value."""
-    from sb3_decil.policies.base import INSTANCE_ATTRIBUTES  # base imports this module
-
-    first = vars(policies[0])
+    first = policies[0].plain_attributes()
     for name, value in first.items():
-        if name.startswith("_") or name in INSTANCE_ATTRIBUTES:
-            continue
         for policy in policies[1:]:
-            if not _same_value(value, vars(policy).get(name)):
+            if not _same_value(value, policy.plain_attributes().get(name)):
                 raise NotBatchableError(
                     f"{type(policy).__name__}.{name} differs between runs but is a plain "
                     "attribute, which the runs trained at once would share: keep it in a buffer "

@@ -360,8 +360,8 @@ def _flush_denormal_enabled() -> bool:
 def flush_denormal() -> Iterator[None]:
     """Flush subnormal floats to zero inside the block, then restore the previous setting.
 
-    Adam's second-moment estimates become subnormal late in training, which slows CPU kernels
-    ~4x; flushing them changes nothing measurable in the result.
+    Adam's second-moment estimates become subnormal late in training, which slows CPU kernels;
+    flushing them to zero leaves the result unchanged in practice.
     """
     previous = _flush_denormal_enabled()
     torch.set_flush_denormal(True)

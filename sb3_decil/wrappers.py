@@ -52,6 +52,7 @@ __all__ = [
     "ActionNoise",
     "ObservationNoise",
     "check_noise_level",
+    "mode_settings",
     "sample_box",
 ]
 

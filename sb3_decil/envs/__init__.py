@@ -31,10 +31,12 @@ from sb3_decil.envs.metaworld import METAWORLD_ID_PREFIX, MT50_TASKS, metaworld_
 from sb3_decil.rewards import KnownReward, register_reward
 
 INTERSECTION_ID = "sb3_decil/Intersection-v0"
+"""The Intersection task ported from the Stable-BC paper (:mod:`sb3_decil.envs.intersection`)."""
 METAWORLD_ALIAS_PREFIX = "metaworld/"
 """The short spelling of the MetaWorld ids: ``metaworld/<task>`` is
 ``sb3_decil/MetaWorld-<task>`` (a gymnasium id in namespace ``metaworld``, registered too)."""
 HIGHWAY_INTERSECTION_ID = "sb3_decil/HighwayIntersection-v0"
+"""highway-env's intersection with its scripted expert (needs the ``[highway]`` extra)."""
 
 INTERSECTION_CASES = {"case 1": {}, "case 2": {"human": "self_centered"}}
 """The paper's Intersection cases 1 (as in the demos) and 2 (a human that ignores the robot);

@@ -12,6 +12,7 @@ from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 from sb3_decil.envs.experts import ScriptedExpert
 
 CARTPOLE_ID = "CartPole-v1"
+"""gymnasium's own CartPole, for which :class:`CartPoleExpert` is registered."""
 
 CARTPOLE_GAINS = np.array([0.05, 0.1, 1.0, 0.5])
 """Weights of ``[cart position (m), cart velocity (m/s), pole angle (rad), pole angular

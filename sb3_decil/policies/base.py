@@ -534,6 +534,16 @@ class ImitationPolicy(BasePolicy):
         self.check_action_output(output, len(observation))
         return self.actions_from_output(output, deterministic)
 
+    def plain_attributes(self) -> dict[str, Any]:
+        """The public attributes the method set on the policy beyond the base class's own that
+        are not parameters, buffers or modules (say, in ``_prepare``); ``learn_many`` trains runs
+        at once only where these agree."""
+        return {
+            name: value
+            for name, value in vars(self).items()
+            if not name.startswith("_") and name not in INSTANCE_ATTRIBUTES
+        }
+
     def check_action_output(self, output: Any, n_rows: int) -> None:
         """:class:`MethodOutputError` unless ``output`` (what :meth:`_act` returned for
         ``n_rows`` observations) is a tensor of shape (n_rows, act_dim)."""

@@ -43,9 +43,8 @@ RESIDUALS = ("next_state", "state", "none")
 INFERENCE_MODES = ("one_step", "filter", "adaptive_filter")
 FILTER_MODES = ("filter", "adaptive_filter")
 ROBUST_SETTINGS: dict[str, Any] = {"inference": "adaptive_filter"}
-"""The settings :meth:`DeCIL.robust` adds to the defaults: the configuration of the robustness
-study that meets its goal at the most (task, level) pairs of the sensor block (docs: the sensor
-noise guide)."""
+"""The settings :meth:`DeCIL.robust` adds to the defaults (the sensor-noise guide says how they
+were chosen)."""
 ADAPTIVE_STATE = ("estimate", "previous", "before", "noise_var", "mismatch_var", "steps")
 """The arrays of ``"adaptive_filter"``'s ``state``, named as in
 :meth:`DeCIL.adaptive_filter_step`'s memory (x_hat first, in raw units)."""
@@ -68,13 +67,15 @@ class DeCILHyperparameters(Hyperparameters):
             each target dim's std in normalized units (~1; 0 on dims constant in the demos).
             Default 0.2.
         noise_std_max: when set, each training row draws its sigma log-uniformly from
-            [noise_std, noise_std_max], so that d denoises a range of noise levels.
+            [noise_std, noise_std_max], so that d denoises a range of noise levels. Default
+            None.
         action_noise_std: sigma for the noisy action of the joint variant (None: noise_std).
         context_noise_std: sigma of Gaussian noise on d's context x_t during training (same
             units as noise_std); at run time in ``"filter"`` mode the context is an estimate.
+            Default 0.
         action_loss_weight: w in d's loss ``(1 - w) * MSE_state + w * MSE_action``, each MSE a
             mean over its own dims (for Discrete actions MSE_action is the cross-entropy of
-            d's logits).
+            d's logits). Default 0.5.
         residual: what d's state output adds its correction to: ``"next_state"`` (the corrupted
             next state, the paper's residual view x = y - eps(x, y)), ``"state"`` (d's context
             x_t: the correction is the step x_{t+1} - x_t) or ``"none"`` (direct output; the
