@@ -132,3 +132,14 @@ def test_command_line_section_parses():
         required = re.sub(r"\[[^\]]*\]", "", line.split("  #", 1)[0])
         args = parser.parse_args(shlex.split(required)[1:])
         assert callable(args.func), line
+
+
+def test_the_readme_counts_the_pairs_the_robustness_report_counts():
+    """The README's "(N of 36)" for DeCIL.robust's configuration is the committed report's, so
+    new study cells cannot leave it stale."""
+    report = (README.parent / "benchmarks" / "results" / "robustness.md").read_text()
+    study = report.split("## The goal (sensor block, every study task)", 1)[1].split("\n## ", 1)[0]
+    counted = re.search(r"- \*\*DeCIL-adaptive\*\*: met at (\d+) of (\d+)", study)
+    assert counted, "the report has no DeCIL-adaptive verdict on the study tasks"
+    section = README.read_text().split("## Under sensor noise", 1)[1]
+    assert f"({counted.group(1)} of {counted.group(2)})" in section
