@@ -195,12 +195,12 @@ def seeded_env_factory(make_env: EnvFactory) -> Callable[[int], gym.Env]:
             f"make_env must be a Gymnasium id or a function seed -> env, got "
             f"{type(make_env).__name__}{hint}"
         )
-    make_seeded = cast(Callable[[int], gym.Env], make_env)
     try:
-        signature = inspect.signature(make_env)
-    except ValueError:  # no signature to check (a builtin)
-        return lambda seed: check_env(make_seeded(seed))
-    if _binds(signature, 0):
+        signature: inspect.Signature | None = inspect.signature(make_env)
+    except ValueError:  # no signature to check (a builtin): called with the seed
+        signature = None
+    if signature is None or _binds(signature, 0):
+        make_seeded = cast(Callable[[int], gym.Env], make_env)
         return lambda seed: check_env(make_seeded(seed))
     if _binds(signature):
         make_unseeded = cast(Callable[[], gym.Env], make_env)
@@ -381,24 +381,24 @@ def evaluate_under_noise(
     """Evaluate ``policy`` with observation and action noise of each level in ``levels``.
 
     ``make_env(seed)`` returns a fresh env (or give ``make_env()`` or a Gymnasium id); sub-env
-    ``i`` is made with ``seed + i`` (MetaWorld ignores reset seeds) and its noise wrappers are seeded with
-    ``seed + i`` too, so every level sees the same episodes and an evaluation repeats exactly; a
-    policy with a ``seed`` method (a stochastic expert) is reseeded with ``seed`` at each level
-    too. The same level perturbs observations (``obs_mode``) and actions (``act_mode``), as in
-    the paper; see :mod:`sb3_decil.wrappers` for the modes. A mode of None leaves that side
-    clean (sensor noise only: ``act_mode=None``). ``obs_std`` / ``act_std`` scale modes
-    ``"gaussian"``, ``"ou"`` and ``"outliers"`` (a ValueError with ``"mix"`` or None), and
-    ``obs_noise_options`` sets :class:`~sb3_decil.wrappers.ObservationNoise`'s
+    ``i`` is made with ``seed + i`` (MetaWorld ignores reset seeds) and its noise wrappers are
+    seeded with ``seed + i`` too, so every level sees the same episodes and an evaluation
+    repeats exactly; a policy with a ``seed`` method (a stochastic expert) is reseeded with
+    ``seed`` at each level too. The same level perturbs observations (``obs_mode``) and actions
+    (``act_mode``), as in the paper; see :mod:`sb3_decil.wrappers` for the modes. A mode of None
+    leaves that side clean (sensor noise only: ``act_mode=None``). ``obs_std`` / ``act_std``
+    scale modes ``"gaussian"``, ``"ou"`` and ``"outliers"`` (a ValueError with ``"mix"`` or
+    None), and ``obs_noise_options`` sets :class:`~sb3_decil.wrappers.ObservationNoise`'s
     ``time_constant`` (mode ``"ou"``) or ``outlier_rate`` and ``outlier_scale`` (mode
     ``"outliers"``). A scaled ``obs_mode`` with ``act_mode="mix"`` (the default) warns: that
     level is then also the probability of a random action. A level is a fraction in mode
     ``"mix"`` and a multiple of ``std`` in the others; ``obs_std`` (obs_dim,) and ``act_std``
-    (act_dim,) are in raw units (default: 1 per dim). ``n_episodes`` (default 30) run
-    ``n_envs`` at a time in a ``vec_env_cls``, ``deterministic`` is passed to ``predict``, and
-    ``progress_bar`` shows a bar over the levels. Every argument and
-    level is checked before the first episode runs (TypeError for a wrong type of policy,
-    ``make_env``, count or ``levels``; ValueError for a wrong value or a level that is not a
-    number; :class:`~sb3_decil.errors.HyperparameterError` for a seed that is not an int in
+    (act_dim,) are in raw units (default: 1 per dim). ``n_episodes`` (default 30) run ``n_envs``
+    at a time in a ``vec_env_cls``, ``deterministic`` is passed to ``predict``, and
+    ``progress_bar`` shows a bar over the levels. Every argument and level is checked before the
+    first episode runs (TypeError for a wrong type of policy, ``make_env``, count or ``levels``;
+    ValueError for a wrong value or a level that is not a number;
+    :class:`~sb3_decil.errors.HyperparameterError` for a seed that is not an int in
     [0, 2**63 - 1]; :class:`~sb3_decil.errors.EnvError` when ``make_env`` returns no env).
     """
     make_env = _check_noise_arguments(

@@ -258,12 +258,12 @@ def _check_plain_attributes(policies: Sequence[ImitationPolicy]) -> None:
     """:class:`NotBatchableError` when a plain attribute (not a parameter or buffer: a number,
     array or tensor that ``_prepare`` set, say) differs between runs: the stacked module would
     give every run the first run's value."""
-    first = policies[0].plain_attributes()
+    first, *others = [policy.plain_attributes() for policy in policies]
     for name, value in first.items():
-        for policy in policies[1:]:
-            if not _same_value(value, policy.plain_attributes().get(name)):
+        for other in others:
+            if not _same_value(value, other.get(name)):
                 raise NotBatchableError(
-                    f"{type(policy).__name__}.{name} differs between runs but is a plain "
+                    f"{type(policies[0]).__name__}.{name} differs between runs but is a plain "
                     "attribute, which the runs trained at once would share: keep it in a buffer "
                     "(register_buffer(..., persistent=False))"
                 )

@@ -214,7 +214,7 @@ class Hyperparameters:
         where = f"{owner}'s hyperparameters ({cls.__qualname__})"
         if "__dataclass_fields__" not in vars(cls) and inspect.get_annotations(cls):
             raise TypeError(f"{where}: decorate the class with @dataclass(frozen=True)")
-        hints = typing.get_type_hints(cls)
+        hints = cls._type_hints()
         for field in dataclasses.fields(cls):
             if field.default is dataclasses.MISSING:
                 raise TypeError(f"{where}: {field.name!r} needs a default (hyperparameter(...))")
