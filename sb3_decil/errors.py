@@ -94,6 +94,11 @@ class UsageError(ValueError):
     """A command-line argument is wrong (the CLI prints it on one line and exits with 2)."""
 
 
+class DeviceError(ValueError):
+    """A device name is unknown, or a move asks for a device that this torch cannot reach
+    (``policy.to("cuda")`` where CUDA is not available)."""
+
+
 class EnvError(TypeError):
     """An env factory (``make_env``) returned something that is not a Gymnasium env."""
 

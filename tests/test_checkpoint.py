@@ -32,7 +32,7 @@ from sb3_decil.checkpoint import (
     read_checkpoint,
     tensor_checksum,
 )
-from sb3_decil.errors import SaveError
+from sb3_decil.errors import DeviceError, SaveError
 from sb3_decil.policies import POLICY_CLASSES
 from sb3_decil.spaces import space_from_json, spaces_equal
 from tests.helpers import rewrite_header
@@ -352,7 +352,7 @@ def test_load_names_a_wrong_env_or_device(saved_bc):
         TypeError, match=r"env must be a Gymnasium env .*: pass gym.make\('Box-v0'\)"
     ):
         load_policy(saved_bc, env="Box-v0")
-    with pytest.raises(ValueError, match="unknown device 'bogus'"):
+    with pytest.raises(DeviceError, match="unknown device 'bogus'"):
         load_policy(saved_bc, device="bogus")
 
 

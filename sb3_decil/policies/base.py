@@ -33,6 +33,7 @@ from sb3_decil.data.demos import Demos, to_numpy
 from sb3_decil.deploy import GraphLayout, StateArray, all_finite, episode_starts, state_arrays
 from sb3_decil.errors import (
     CheckpointError,
+    DeviceError,
     HyperparameterError,
     MethodOutputError,
     SaveError,
@@ -211,7 +212,7 @@ def resolve_device(device: torch.device | str) -> torch.device:
     try:
         resolved = get_device(device)
     except (RuntimeError, TypeError) as error:
-        raise ValueError(
+        raise DeviceError(
             f"unknown device {device!r}: use 'auto', 'cpu', 'cuda' or 'cuda:N'"
         ) from error
     asked_for_cuda = device != "auto" and torch.device(device).type == "cuda"
@@ -221,6 +222,23 @@ def resolve_device(device: torch.device | str) -> torch.device:
             stacklevel=3,
         )
     return resolved
+
+
+def _check_reachable(device: torch.device) -> None:
+    """Raise :class:`~sb3_decil.errors.DeviceError` when ``device`` is CUDA and this torch
+    has no usable CUDA device of that index."""
+    if device.type != "cuda":
+        return
+    if not torch.cuda.is_available():
+        raise DeviceError(
+            f"cannot move the policy to {str(device)!r}: CUDA is not available to this torch "
+            "(torch.cuda.is_available() is False); device='auto' uses a GPU when there is one"
+        )
+    if device.index is not None and device.index >= torch.cuda.device_count():
+        raise DeviceError(
+            f"cannot move the policy to {str(device)!r}: this machine has "
+            f"{torch.cuda.device_count()} CUDA device(s)"
+        )
 
 
 def tensor_of(array: np.ndarray, device: torch.device) -> torch.Tensor:
@@ -313,8 +331,7 @@ class ImitationPolicy(BasePolicy):
                 (
                     other
                     for name, other in POLICY_CLASSES.items()
-                    if name.startswith(BUILTIN_PREFIX)
-                    and name.lower() == cls.registry_name.lower()
+                    if name.startswith(BUILTIN_PREFIX) and name.lower() == cls.registry_name.lower()
                 ),
                 None,
             )
@@ -393,6 +410,23 @@ class ImitationPolicy(BasePolicy):
         """The device of the policy's tensors, as the last move (``to``, ``cuda``, ...) left
         them (SB3's ``device`` walks every parameter on each read)."""
         return self._device
+
+    def to(self, *args: Any, **kwargs: Any) -> Any:
+        """``torch.nn.Module.to``; raises :class:`~sb3_decil.errors.DeviceError` for a device
+        this torch cannot reach (CUDA where it is not available) before any tensor moves."""
+        try:
+            device = torch._C._nn._parse_to(*args, **kwargs)[0]
+        except (RuntimeError, TypeError) as error:
+            raise DeviceError(f"policy.to() cannot read {short_repr(args)}: {error}") from None
+        if device is not None:
+            _check_reachable(device)
+        return super().to(*args, **kwargs)
+
+    def cuda(self, device: int | torch.device | None = None) -> Any:
+        """``torch.nn.Module.cuda``, with :meth:`to`'s check."""
+        index_or_device = torch.device("cuda", device) if isinstance(device, int) else device
+        _check_reachable(torch.device(index_or_device or "cuda"))
+        return super().cuda(device)
 
     def _apply(self, fn: Callable[..., Any], recurse: bool = True) -> Any:
         # every move of the tensors runs through Module._apply: note where they now are
@@ -965,7 +999,7 @@ def _dtype_name(dtype: torch.dtype) -> str:
 
 
 def _describe_layout(entry: tuple[tuple[int, ...], str] | None) -> str:
-    """"a F64 tensor of shape (4,)", or "missing"."""
+    """ "a F64 tensor of shape (4,)", or "missing"."""
     return "missing" if entry is None else f"a {entry[1]} tensor of shape {entry[0]}"
 
 

@@ -24,6 +24,7 @@ from sb3_decil import (
 )
 from sb3_decil.checkpoint import read_checkpoint, write_checkpoint
 from sb3_decil.envs import INTERSECTION_ID
+from sb3_decil.errors import DeviceError
 from sb3_decil.evaluation import evaluate
 from tests.helpers import DISCRETE_POLICIES, POLICY_FACTORIES, RECURRENT_POLICIES, TINY
 
@@ -412,3 +413,25 @@ def test_asking_for_cuda_without_it_warns_and_uses_the_cpu(intersection_env, mon
         warnings.simplefilter("error")  # "auto" and "cpu" are what they say: no warning
         BC(*spaces_, device="auto", **TINY)
         BC(*spaces_, device=torch.device("cpu"), **TINY)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_moving_to_an_unreachable_device_raises_device_error(name, intersection_env, monkeypatch):
+    policy = _tiny(name, intersection_env).to("cpu")
+    obs = intersection_env.observation_space.sample()[None]
+    before = policy.predict(obs, deterministic=True)[0]
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    for move in (
+        lambda: policy.to("cuda"),
+        lambda: policy.to(device="cuda:1"),
+        lambda: policy.to(torch.device("cuda"), torch.float32),
+        lambda: policy.cuda(),
+        lambda: policy.cuda(0),
+    ):
+        with pytest.raises(DeviceError, match="CUDA is not available"):
+            move()
+    with pytest.raises(DeviceError, match="cannot read"):
+        policy.to("bogus")
+    assert policy.device.type == "cpu"  # nothing moved
+    np.testing.assert_array_equal(policy.predict(obs, deterministic=True)[0], before)
+    assert policy.to(torch.float32) is policy and policy.to("cpu") is policy
