@@ -304,8 +304,7 @@ class CheckpointFile:
             raise _unreadable(path, "its header is not a JSON object")
         metadata = document.pop("__metadata__", None) or {}
         if not isinstance(metadata, dict) or not all(
-            isinstance(value, str) and len(key) <= MAX_KEY_LENGTH
-            for key, value in metadata.items()
+            isinstance(value, str) and len(key) <= MAX_KEY_LENGTH for key, value in metadata.items()
         ):
             raise _unreadable(path, "its metadata is not a map of short names to strings")
         entries = _tensor_entries(path, document, size - 8 - length)

@@ -322,7 +322,7 @@ def _noise_scales(path: Path, policy: Any) -> tuple[Any, Any]:
 
 
 def _describe(policy: ImitationPolicy | OnnxPolicy) -> str:
-    """"DeCIL, inference=adaptive_filter", "BC", "OnnxPolicy (DeCIL, inference=filter)"."""
+    """ "DeCIL, inference=adaptive_filter", "BC", "OnnxPolicy (DeCIL, inference=filter)"."""
     if isinstance(policy, OnnxPolicy):
         mode = f", inference={policy.info.inference}" if policy.info.inference else ""
         return f"OnnxPolicy ({policy.info.policy_class}{mode})"

@@ -48,7 +48,9 @@ class InferenceGraph(nn.Module):
             device = policy.obs_normalizer.mean.device
             for name in ("low", "high"):
                 bound = getattr(policy.action_space, name)
-                self.register_buffer(name, torch.as_tensor(bound, dtype=torch.float32, device=device))
+                self.register_buffer(
+                    name, torch.as_tensor(bound, dtype=torch.float32, device=device)
+                )
 
     def forward(self, observation: torch.Tensor, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         n_state = len(self.layout.state)

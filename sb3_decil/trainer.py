@@ -215,7 +215,9 @@ class StackedBatch:
                 if present[0].dtype != torch.bool:
                     raise NotBatchableError(f"{field.name} is None in some runs only")
                 values = [
-                    torch.ones(len(b), dtype=torch.bool, device=present[0].device) if v is None else v
+                    torch.ones(len(b), dtype=torch.bool, device=present[0].device)
+                    if v is None
+                    else v
                     for b, v in zip(batches, values, strict=True)
                 ]
             fields[field.name] = torch.stack(values)
@@ -238,7 +240,11 @@ class StackedBatch:
         flat = (rows + offsets).reshape(-1)  # one index_select per field: faster than v[runs, rows]
 
         def take(v: torch.Tensor) -> torch.Tensor:
-            return v.reshape(k * n, *v.shape[2:]).index_select(0, flat).reshape(*rows.shape, *v.shape[2:])
+            return (
+                v.reshape(k * n, *v.shape[2:])
+                .index_select(0, flat)
+                .reshape(*rows.shape, *v.shape[2:])
+            )
 
         return StackedBatch(
             self.batch_type,

@@ -180,9 +180,7 @@ def positive_int(name: str, value: Any, high: int | None = None) -> int:
     :class:`HyperparameterError` (a ``ValueError``) naming it."""
     if not is_int(value) or value < 1 or (high is not None and value > high):
         bound = "" if high is None else f" and <= {high}"
-        raise HyperparameterError(
-            f"{name} must be an integer >= 1{bound}, got {short_repr(value)}"
-        )
+        raise HyperparameterError(f"{name} must be an integer >= 1{bound}, got {short_repr(value)}")
     return int(value)
 
 

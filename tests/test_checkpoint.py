@@ -236,13 +236,18 @@ def test_a_format_1_file_still_loads_with_its_tensor_checksum(tmp_path, saved_bc
     tensors, header = read_checkpoint(saved_bc)
     header = {key: value for key, value in header.items() if key != CHECKSUM_KEY}
     header["format_version"] = 1
-    save_file(tensors, str(tmp_path / "v1.safetensors"), metadata={METADATA_KEY: json.dumps(header)})
+    save_file(
+        tensors, str(tmp_path / "v1.safetensors"), metadata={METADATA_KEY: json.dumps(header)}
+    )
     obs = np.zeros((2, 3), np.float32)
     np.testing.assert_array_equal(
-        load_policy(tmp_path / "v1.safetensors").predict(obs)[0], load_policy(saved_bc).predict(obs)[0]
+        load_policy(tmp_path / "v1.safetensors").predict(obs)[0],
+        load_policy(saved_bc).predict(obs)[0],
     )
     tensors["actor.head.bias"] = tensors["actor.head.bias"] + 1
-    save_file(tensors, str(tmp_path / "v1.safetensors"), metadata={METADATA_KEY: json.dumps(header)})
+    save_file(
+        tensors, str(tmp_path / "v1.safetensors"), metadata={METADATA_KEY: json.dumps(header)}
+    )
     with pytest.raises(CheckpointError, match="tensors do not match their checksum"):
         load_policy(tmp_path / "v1.safetensors")
 

@@ -160,6 +160,7 @@ def test_export_writes_an_onnx_file_that_acts_as_the_checkpoint(bc_checkpoint, c
 def test_eval_runs_an_onnx_export_as_it_runs_its_checkpoint(bc_checkpoint, capsys):
     pytest.importorskip("onnx")
     from sb3_decil.deploy import OnnxPolicy
+
     assert main(["export", str(bc_checkpoint)]) == 0
     capsys.readouterr()
     noise = ["--episodes", "4", "--noise-levels", "0", "0.2", "--noise-mode", "gaussian"]

@@ -197,7 +197,11 @@ class CountingPolicy(TowardsGoal):
     [
         # a bad level last: checked before the first level runs
         ({"levels": [0.0, 0.5, 2.0]}, ValueError, "obs_mode='mix': level must be in \\[0, 1\\]"),
-        ({"levels": [0.1], "obs_std": np.ones(4)}, ValueError, "obs_std scales modes 'gaussian', 'ou' and 'outliers'"),
+        (
+            {"levels": [0.1], "obs_std": np.ones(4)},
+            ValueError,
+            "obs_std scales modes 'gaussian', 'ou' and 'outliers'",
+        ),
         ({"levels": [0.1], "act_std": np.ones(2), "obs_mode": "gaussian"}, ValueError, "act_std"),
         # a std with no noise on its side is as ignored as with mix
         (

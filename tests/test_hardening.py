@@ -267,7 +267,9 @@ def test_400_digit_numbers_are_hyperparameter_errors_in_files_and_constructors(v
 
 
 def test_demos_archives_of_other_compressions_or_encrypted_are_demos_errors(tmp_path):
-    arrays = {k: v for k, v in _tiny_demos().checked().__dict__.items() if isinstance(v, np.ndarray)}
+    arrays = {
+        k: v for k, v in _tiny_demos().checked().__dict__.items() if isinstance(v, np.ndarray)
+    }
     lzma = tmp_path / "lzma.npz"
     with zipfile.ZipFile(lzma, "w", compression=zipfile.ZIP_LZMA) as archive:
         for key, value in arrays.items():
@@ -277,7 +279,9 @@ def test_demos_archives_of_other_compressions_or_encrypted_are_demos_errors(tmp_
         Demos.load(lzma)
     plain = tmp_path / "plain.npz"
     np.savez(plain, **arrays)
-    encrypted = hardening._zip_patch(plain, tmp_path / "enc.npz", {6: b"\x01\x00"}, {8: b"\x01\x00"})
+    encrypted = hardening._zip_patch(
+        plain, tmp_path / "enc.npz", {6: b"\x01\x00"}, {8: b"\x01\x00"}
+    )
     with pytest.raises(DemosError, match="encrypted"):
         Demos.load(encrypted)
     for name, index in (
@@ -378,7 +382,9 @@ def test_the_finiteness_check_finds_the_last_nan_of_a_large_tensor_in_small_memo
 def test_a_checkpoint_loads_in_about_its_own_size(tmp_path):
     """A 40 MB BC file: loading it raises peak RSS by well under twice its size."""
     path = tmp_path / "big.safetensors"
-    BC(box_space(4), spaces.Box(-1.0, 1.0, (2,), np.float32), hidden_dim=3200, n_layers=2).save(path)
+    BC(box_space(4), spaces.Box(-1.0, 1.0, (2,), np.float32), hidden_dim=3200, n_layers=2).save(
+        path
+    )
     size_mb = path.stat().st_size / 2**20
     result = hardening.run_probe(hardening.Probe("load", lambda: load_policy(path), (), True))
     assert result["outcome"] == "correct" and result["mb"] < 1.4 * size_mb + 20, (result, size_mb)

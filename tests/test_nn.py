@@ -187,19 +187,21 @@ def test_normalizer_state_dict_round_trip():
 def test_column_mean_std_is_numpys_float64_mean_and_std_and_leaves_its_input(dtype):
     rng = np.random.default_rng(3)
     # offsets far larger than the spreads: a one-pass E[x^2] - E[x]^2 would lose the std
-    data = (rng.normal(size=(5_000, 6)) * [1e-3, 1, 10, 0, 1e-2, 5] + [1e4, -3, 0, 7, 1e3, 0])
+    data = rng.normal(size=(5_000, 6)) * [1e-3, 1, 10, 0, 1e-2, 5] + [1e4, -3, 0, 7, 1e3, 0]
     data = data.astype(dtype)
     before = data.copy()
     mean, std = column_mean_std(torch.as_tensor(data))
     assert mean.dtype == std.dtype == torch.float64 and np.array_equal(data, before)
     np.testing.assert_allclose(mean.numpy(), data.astype(np.float64).mean(axis=0), rtol=1e-13)
-    np.testing.assert_allclose(std.numpy(), data.astype(np.float64).std(axis=0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        std.numpy(), data.astype(np.float64).std(axis=0), rtol=1e-9, atol=1e-12
+    )
     assert std[3] == 0
 
 
 def test_fitted_statistics_are_numpys_rounded_to_float32():
     rng = np.random.default_rng(4)
-    data = (rng.normal(size=(20_000, 8)) * rng.uniform(1e-3, 10, 8) + rng.normal(0, 100, 8))
+    data = rng.normal(size=(20_000, 8)) * rng.uniform(1e-3, 10, 8) + rng.normal(0, 100, 8)
     data = data.astype(np.float32)
     for mode in ("standard", "paper"):
         normalizer = Normalizer(8, mode)

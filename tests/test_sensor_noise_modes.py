@@ -214,7 +214,10 @@ def test_evaluate_under_noise_takes_the_new_modes_with_a_per_dim_std(mode):
     assert np.any(seen != 0)
     if mode == "outliers":
         assert set(np.unique(np.abs(seen))) <= {0.0, np.float32(DEFAULT_OUTLIER_SCALE * 2 * 0.5)}
-    with pytest.raises(ValueError, match="obs_std scales modes 'gaussian', 'ou' and 'outliers', but obs_mode is 'mix'"):
+    with pytest.raises(
+        ValueError,
+        match="obs_std scales modes 'gaussian', 'ou' and 'outliers', but obs_mode is 'mix'",
+    ):
         evaluate_under_noise(
             _Recorder(), lambda seed: _Drifting(), [0.5], obs_mode="mix", obs_std=np.ones(1)
         )

@@ -216,7 +216,9 @@ def test_after_a_divergence_the_kept_weights_are_ones_whose_loss_was_finite():
                 random_batch(n=64),
                 n_epochs=10,
                 batch_size=32,
-                callback=lambda e, model=model, seen=seen: seen.append(model.weight.detach().clone()),
+                callback=lambda e, model=model, seen=seen: seen.append(
+                    model.weight.detach().clone()
+                ),
             )
         assert torch.equal(model.weight, seen[kept - 1])
 

@@ -607,8 +607,10 @@ def learn_many_from_expert(
     rngs = [np.random.default_rng(derived_seed(seed, 2**31)) for seed in seeds]
     starts = [len(run.history) for run in runs]
     interrupted = stop_on_interrupt(
-        lambda: f"DART interrupted after {len(runs[0].history) - starts[0]} of {n_iterations} "
-        "iterations; each run keeps the learner of its last finished iteration"
+        lambda: (
+            f"DART interrupted after {len(runs[0].history) - starts[0]} of {n_iterations} "
+            "iterations; each run keeps the learner of its last finished iteration"
+        )
     )
     with interrupted:
         for k in tqdm(range(n_iterations), desc="DART", unit="iter", disable=not progress_bar):

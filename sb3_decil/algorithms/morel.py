@@ -139,9 +139,7 @@ class MOReLHyperparameters(Hyperparameters):
     rl_n_envs: int = hyperparameter(8, low=1, high=1024)
     rl_n_steps: int = hyperparameter(256, low=2)
     rl_target_kl: float | None = hyperparameter(0.02, low=0.0, low_inclusive=False)
-    policy_net_arch: tuple[int, ...] = hyperparameter(
-        (64, 64), low=1, high=65_536, max_length=64
-    )
+    policy_net_arch: tuple[int, ...] = hyperparameter((64, 64), low=1, high=65_536, max_length=64)
     log_std_init: float = hyperparameter(-1.0, low=-20.0, high=2.0)
     bc_init: bool = hyperparameter(True)
     gamma: float = hyperparameter(0.99, low=0.0, high=1.0)
@@ -590,8 +588,10 @@ class MOReLRun:
             n_epochs = default_epochs(len(demos), batch_size, policy.fit_steps)
         log: list[dict[str, float]] = []
         with stop_on_interrupt(
-            lambda: "MOReL interrupted; the policy keeps what was trained so far and skips the "
-            "later steps (model fit, threshold, BC initialization, PPO)"
+            lambda: (
+                "MOReL interrupted; the policy keeps what was trained so far and skips the "
+                "later steps (model fit, threshold, BC initialization, PPO)"
+            )
         ):
             try:
                 log = self.fit_models(
@@ -757,8 +757,10 @@ class MOReLRun:
             # SB3's default logger makes an empty /tmp/SB3-<time> folder on every learn()
             agent.set_logger(Logger(folder=None, output_formats=[]))
             with stop_on_interrupt(
-                lambda: f"PPO interrupted after {agent.num_timesteps} of {policy.rl_steps} "
-                "steps; the policy keeps the weights trained so far",
+                lambda: (
+                    f"PPO interrupted after {agent.num_timesteps} of {policy.rl_steps} "
+                    "steps; the policy keeps the weights trained so far"
+                ),
                 stacklevel=6,
             ):
                 try:

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from sb3_decil.data.demos import Demos, check_collection, recorded_env_id
-from sb3_decil.data.rollout import ExpertLike, rollout_episode, seed_expert
+from sb3_decil.data.rollout import ExpertLike, rollout_episode, seed_expert, with_success_flags
 from sb3_decil.errors import DemoCollectionError, DemosError, is_int
 from sb3_decil.files import as_path
 
@@ -55,7 +55,8 @@ def collect_demos(
         reset_with_seed: reset each env with its seed too (False: with ``None``, for envs
             seeded at construction).
 
-    The demos record the env's registered id (``env.spec.id``) as ``env_id``.
+    The demos record the env's registered id (``env.spec.id``) as ``env_id``, and
+    ``successes`` when the env reports ``info["success"]``.
 
     Raises:
         DemosError: ``n_episodes`` not an int >= 1, ``seed`` not an int >= 0, or
@@ -75,6 +76,7 @@ def collect_demos(
     episodes: list[dict[str, np.ndarray]] = []
     env_id: str | None = None
     attempt = 0
+    reported_success = False
     while len(episodes) < n_episodes and attempt < attempts:
         env_seed = derived_seed(seed, attempt)
         env = make_env(env_seed)
@@ -84,15 +86,21 @@ def collect_demos(
         finally:
             env.close()
         attempt += 1
-        if episode["successes"].any() or not only_successful:
+        reported_success = reported_success or "successes" in episode
+        if not only_successful or episode.get("successes", np.zeros(1, bool)).any():
             episodes.append(episode)
     if len(episodes) < n_episodes:
-        raise DemoCollectionError(
-            f"the expert succeeded in only {len(episodes)} of {attempt} episodes (seed {seed}); "
-            f"{n_episodes} successful episodes were requested. Pass a larger max_attempts or "
-            "only_successful=False."
+        why = (
+            ""
+            if reported_success
+            else ' (the env never put "success" in its info: only_successful needs one that does)'
         )
-    demos = Demos.from_episodes(episodes).with_env_id(env_id)
+        raise DemoCollectionError(
+            f"the expert succeeded in only {len(episodes)} of {attempt} episodes (seed {seed})"
+            f"{why}; {n_episodes} successful episodes were requested. Pass a larger "
+            "max_attempts or only_successful=False."
+        )
+    demos = Demos.from_episodes(with_success_flags(episodes)).with_env_id(env_id)
     if cache_path is not None:
         demos.save(cache_path)
     return demos

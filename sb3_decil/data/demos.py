@@ -16,7 +16,13 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from sb3_decil.data.rollout import ExpertLike, check_single_env, rollout_episode, seed_expert
+from sb3_decil.data.rollout import (
+    ExpertLike,
+    check_single_env,
+    rollout_episode,
+    seed_expert,
+    with_success_flags,
+)
 from sb3_decil.errors import DemosError, SpaceMismatchError, env_id_problem, is_int, short_repr
 from sb3_decil.files import (
     UnreadableFileError,
@@ -516,7 +522,8 @@ class Demos:
         an expert with a ``seed`` method is seeded with ``seed`` first, so the same seed gives
         the same demos. DemosError for a bad ``n_episodes`` or ``seed``, TypeError for an SB3
         VecEnv (pass one env) or an env without ``reset`` and ``step``. The demos record the
-        env's registered id (``env.spec.id``) as ``env_id``.
+        env's registered id (``env.spec.id``) as ``env_id``, and ``successes`` when the env
+        reports ``info["success"]``.
         """
         check_collection(n_episodes, seed)
         check_single_env(env)
@@ -528,12 +535,11 @@ class Demos:
         if not (callable(getattr(env, "reset", None)) and callable(getattr(env, "step", None))):
             raise TypeError(f"env must be a Gymnasium env or id, got {type(env).__name__}")
         seed_expert(expert, seed)
-        episodes = []
-        for i in range(n_episodes):
-            episode = rollout_episode(env, expert, seed=None if seed is None else seed + i)
-            del episode["successes"]  # generic envs report none
-            episodes.append(episode)
-        return cls.from_episodes(episodes).with_env_id(recorded_env_id(env))
+        episodes = [
+            rollout_episode(env, expert, seed=None if seed is None else seed + i)
+            for i in range(n_episodes)
+        ]
+        return cls.from_episodes(with_success_flags(episodes)).with_env_id(recorded_env_id(env))
 
     def with_env_id(self, env_id: str | None) -> Demos:
         """These demos (the same arrays, not copied) recording ``env_id``; DemosError for an
@@ -726,7 +732,7 @@ class Demos:
                         "; it looks like a policy checkpoint (read those with load_policy)"
                         if starts_like_safetensors(head)
                         else ""
-                    )
+                    ),
                 )
             try:
                 _check_members(handle, path)
@@ -816,14 +822,14 @@ def _check_members(handle: IO[bytes], path: Path) -> None:
                 raise _unreadable(
                     path,
                     f"member {name} uses zip compression method {member.compress_type}; "
-                    "demos archives are stored or deflated (np.savez, np.savez_compressed)"
+                    "demos archives are stored or deflated (np.savez, np.savez_compressed)",
                 )
             declared_total += member.file_size
             if declared_total > MAX_EXPANSION * file_size + EXPANSION_MARGIN:
                 raise _unreadable(
                     path,
                     f"its members expand to more than {MAX_EXPANSION} times the "
-                    f"file's {file_size} bytes"
+                    f"file's {file_size} bytes",
                 )
             with archive.open(member) as stream:
                 shape, dtype = _npy_header(stream, path, name)
@@ -832,7 +838,7 @@ def _check_members(handle: IO[bytes], path: Path) -> None:
                 raise _unreadable(
                     path,
                     f"{name} declares shape {shape} ({declared} bytes) but holds "
-                    f"{member.file_size} bytes"
+                    f"{member.file_size} bytes",
                 )
 
 

@@ -91,8 +91,9 @@ def rollout_episode(
     """Run ``expert`` for one episode of a Gymnasium ``env`` reset with ``seed``.
 
     Returns ``observations`` (T+1, obs_dim) float32, ``actions`` (T, act_dim) float32 (the
-    expert's; (T,) int64 for a Discrete action space), ``rewards`` (T,) and ``successes`` (T,)
-    bool (``info["success"]``, False when absent). With ``execute`` (expert action -> the
+    expert's; (T,) int64 for a Discrete action space), ``rewards`` (T,) and, when the env put
+    ``"success"`` in its ``info`` at some step, ``successes`` (T,) bool (``info["success"]``,
+    False at the steps without it). With ``execute`` (expert action -> the
     action the env receives, e.g. with noise added) also ``executed_actions``, like
     ``actions``. TypeError for an SB3 VecEnv.
     """
@@ -101,7 +102,7 @@ def rollout_episode(
     space = getattr(env, "action_space", None)
     obs, _ = env.reset(seed=seed)
     observations, actions, executed, rewards, successes = [obs], [], [], [], []
-    done = False
+    done = reports_success = False
     while not done:
         action = env_action(act(obs), space)
         sent = action if execute is None else env_action(execute(action), space)
@@ -110,6 +111,7 @@ def rollout_episode(
         actions.append(action)
         executed.append(sent)
         rewards.append(float(reward))
+        reports_success = reports_success or "success" in info
         successes.append(bool(info.get("success", False)))
         done = terminated or truncated
     action_dtype = np.int64 if isinstance(space, spaces.Discrete) else np.float32
@@ -117,8 +119,18 @@ def rollout_episode(
         "observations": np.asarray(observations, dtype=np.float32),
         "actions": np.asarray(actions, dtype=action_dtype),
         "rewards": np.asarray(rewards, dtype=np.float32),
-        "successes": np.asarray(successes, dtype=bool),
     }
+    if reports_success:
+        episode["successes"] = np.asarray(successes, dtype=bool)
     if execute is not None:
         episode["executed_actions"] = np.asarray(executed, dtype=action_dtype)
     return episode
+
+
+def with_success_flags(episodes: list[dict[str, np.ndarray]]) -> list[dict[str, np.ndarray]]:
+    """``episodes`` (of :func:`rollout_episode`), each given all-False ``successes`` where it
+    has none, when any of them has ``successes``; as they are otherwise."""
+    if any("successes" in episode for episode in episodes):
+        for episode in episodes:
+            episode.setdefault("successes", np.zeros(len(episode["actions"]), dtype=bool))
+    return episodes

@@ -48,7 +48,10 @@ def hyperparameter(
     ``legacy`` maps values of an older declaration (e.g. ``{True: "next_state"}``) to current
     ones, so checkpoints that store them still load."""
     rule: dict[str, Any] = {
-        "low": low, "high": high, "low_inclusive": low_inclusive, "choices": choices
+        "low": low,
+        "high": high,
+        "low_inclusive": low_inclusive,
+        "choices": choices,
     }
     rule["legacy"], rule["max_length"] = legacy or {}, max_length
     return dataclasses.field(default=default, metadata={"rule": rule})

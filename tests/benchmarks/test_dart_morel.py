@@ -24,7 +24,10 @@ def assert_table_recomputes_from_cells(report: str, cells: list[dict]) -> None:
     assert set(rows) == set(by_method)
     for method, group in by_method.items():
         expected = [
-            *(mean_and_std([c["results"][case]["mean"] for c in group]) for case in dart_morel.CASES),
+            *(
+                mean_and_std([c["results"][case]["mean"] for c in group])
+                for case in dart_morel.CASES
+            ),
             str(len(group)),
             str(group[0]["labels"]),
         ]

@@ -49,10 +49,43 @@ def test_success_filter_keeps_only_successful_episodes_and_gives_up_with_a_named
     for episode, env_seed in enumerate(odd_seeds[:2]):
         start, _ = gym.make(INTERSECTION_ID).reset(seed=env_seed)
         np.testing.assert_array_equal(demos.observations[demos.episode_index == episode][0], start)
-    with pytest.raises(DemoCollectionError, match="succeeded in only 0 of 2"):
+    with pytest.raises(DemoCollectionError, match="succeeded in only 0 of 2 .*never put"):
         collect_demos(
             make_env, IntersectionExpert(), 1, seed=0, only_successful=True, max_attempts=2
         )
+    with pytest.raises(DemoCollectionError, match=r"succeeded in only 1 of 3 episodes \(seed 0\);"):
+        collect_demos(make, IntersectionExpert(), 2, seed=0, only_successful=True, max_attempts=3)
+
+
+class SucceedsOnlyOnOddSeedsSays(SucceedsOnOddSeeds):
+    """As SucceedsOnOddSeeds, but "success" is in the info only on a successful episode."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = super().step(action)
+        return (
+            obs,
+            reward,
+            terminated,
+            truncated,
+            {k: v for k, v in info.items() if k != "success" or v},
+        )
+
+
+@pytest.mark.parametrize("collect", ["collect_demos", "Demos.collect"])
+def test_collected_demos_keep_the_envs_success_flags_and_none_when_it_reports_none(collect):
+    def gather(wrapper, n=4):
+        if collect == "collect_demos":
+            return collect_demos(
+                lambda s: wrapper(gym.make(INTERSECTION_ID)), IntersectionExpert(), n, 0
+            )
+        return Demos.collect(wrapper(gym.make(INTERSECTION_ID)), IntersectionExpert(), n, seed=0)
+
+    for wrapper in (SucceedsOnOddSeeds, SucceedsOnlyOnOddSeedsSays):
+        demos = gather(wrapper)
+        per_episode = [demos.successes[demos.episode_index == e] for e in range(demos.n_episodes)]
+        assert {bool(flags.all()) for flags in per_episode} == {True, False}
+        assert all(flags.all() or not flags.any() for flags in per_episode)
+    assert gather(lambda env: env).successes is None
 
 
 @pytest.mark.parametrize("max_attempts", [1, 2.5, "3"])

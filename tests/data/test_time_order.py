@@ -56,9 +56,7 @@ class CountingEnv(gym.Env):
 
 
 def counting_venv() -> DummyVecEnv:
-    return DummyVecEnv(
-        [lambda i=i, n=n: CountingEnv(i, n) for i, n in enumerate(EPISODE_LENGTHS)]
-    )
+    return DummyVecEnv([lambda i=i, n=n: CountingEnv(i, n) for i, n in enumerate(EPISODE_LENGTHS)])
 
 
 @dataclass

@@ -106,7 +106,10 @@ def _extra_missing(env_id: str) -> str | None:
     """The extra ``env_id`` needs when it is not installed, else None."""
     import importlib.util
 
-    for prefix, module in ((metaworld_env_id(""), "metaworld"), ("sb3_decil/Highway", "highway_env")):
+    for prefix, module in (
+        (metaworld_env_id(""), "metaworld"),
+        ("sb3_decil/Highway", "highway_env"),
+    ):
         if env_id.startswith(prefix) and importlib.util.find_spec(module) is None:
             return module
     return None

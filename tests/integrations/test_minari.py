@@ -39,8 +39,7 @@ def make_dataset(dataset_id: str, n_episodes: int, success_from: int | None = No
     expert = IntersectionExpert(seed=0)
     episodes, buffers = [], []
     for seed in range(n_episodes):
-        episode = rollout_episode(env, expert, seed=seed)
-        del episode["successes"]
+        episode = rollout_episode(env, expert, seed=seed)  # Intersection reports no success
         n = len(episode["actions"])
         infos = None if success_from is None else {"success": np.arange(n + 1) >= success_from}
         buffers.append(

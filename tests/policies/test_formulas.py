@@ -118,7 +118,9 @@ def far_units_demos():
         phase = rng.uniform(0, 2 * np.pi, size=2)
         x = [1000.0, -3.0] + [50.0, 0.01] * np.sin(t / [6.0, 9.0] + phase)
         action = 200.0 + 60.0 * np.sin(t[:-1] / [6.0, 9.0] + phase + 0.3)
-        episodes.append({"observations": x.astype(np.float32), "actions": action.astype(np.float32)})
+        episodes.append(
+            {"observations": x.astype(np.float32), "actions": action.astype(np.float32)}
+        )
     return Demos.from_episodes(episodes)
 
 

@@ -46,7 +46,9 @@ def _previous_adaptive_step(policy: DeCIL, memory: tuple, obs: torch.Tensor) -> 
 
 @pytest.mark.parametrize(("variant", "residual"), VARIANTS)
 def test_the_filter_steps_equal_the_previous_formulas_bit_for_bit(variant, residual):
-    policy = DeCIL(box_space(OBS), box_space(ACT), variant=variant, residual=residual, seed=0, **TINY)
+    policy = DeCIL(
+        box_space(OBS), box_space(ACT), variant=variant, residual=residual, seed=0, **TINY
+    )
     g = torch.Generator().manual_seed(0)
     n = 16
     observations = 2 * torch.randn(80, n, OBS, generator=g)  # past NOISE_MEMORY steps
@@ -72,7 +74,9 @@ def test_no_episode_start_equals_all_false_starts_and_a_start_restarts_its_row(i
     quiet = loud = None
     for obs in episode:
         a_quiet, quiet = policy.predict(obs, state=quiet, deterministic=True)
-        a_loud, loud = policy.predict(obs, state=loud, episode_start=np.zeros(3), deterministic=True)
+        a_loud, loud = policy.predict(
+            obs, state=loud, episode_start=np.zeros(3), deterministic=True
+        )
         assert np.array_equal(a_quiet, a_loud)
         for mine, theirs in zip(quiet, loud, strict=True):
             assert np.array_equal(mine, theirs)
@@ -105,7 +109,9 @@ def test_the_device_is_the_one_sb3_finds_by_walking_the_parameters():
 def test_decils_noise_scales_are_what_torchs_std_gave(variant):
     rng = np.random.default_rng(5)
     obs = (rng.normal(size=(3_001, OBS)) * [1e-3, 1, 10, 3, 0.1] + 50).astype(np.float32)
-    demos = Demos.from_arrays(obs[:-1], rng.uniform(-1, 1, (3_000, ACT)).astype(np.float32), obs[1:])
+    demos = Demos.from_arrays(
+        obs[:-1], rng.uniform(-1, 1, (3_000, ACT)).astype(np.float32), obs[1:]
+    )
     policy = DeCIL(box_space(OBS), box_space(ACT), variant=variant, noise_std=0.3,
                    action_noise_std=0.1, seed=0, **TINY)  # fmt: skip
     policy.learn_from_demos(demos, gradient_steps=1)

@@ -32,7 +32,11 @@ class PlainAdam(BC):
     """BC with the optimizer as it was built before ``optimizer_kwargs``."""
 
     def configure_optimizers(self) -> list[torch.optim.Optimizer]:
-        return [torch.optim.Adam(self.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay)]
+        return [
+            torch.optim.Adam(
+                self.parameters(), lr=self.learning_rate, weight_decay=self.weight_decay
+            )
+        ]
 
 
 def _max_difference(a: dict, b: dict) -> float:

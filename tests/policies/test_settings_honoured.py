@@ -46,7 +46,12 @@ ALTERNATIVE = {
 """Alternative values where the rule-derived one (another choice, a flipped bool, x2 or / 2
 within the range) does not fit."""
 
-UNROLL_SETTINGS = ("unroll_window", "unroll_noise_std", "unroll_noise_std_max", "unroll_clean_fraction")
+UNROLL_SETTINGS = (
+    "unroll_window",
+    "unroll_noise_std",
+    "unroll_noise_std_max",
+    "unroll_clean_fraction",
+)
 NO_EFFECT = {
     ("DeCIL", "action_noise_std"): "the noisy action exists in the joint variant only",
     ("DeCIL-unrolled", "action_noise_std"): "the noisy action exists in the joint variant only",
@@ -66,7 +71,10 @@ def _demos() -> Demos:
     for _ in range(4):
         x = np.cumsum(rng.normal(size=(21, 4)) * [1.0, 0.5, 2.0, 1e-4], axis=0)
         episodes.append(
-            {"observations": x.astype(np.float32), "actions": np.tanh(x[:-1, :2]).astype(np.float32)}
+            {
+                "observations": x.astype(np.float32),
+                "actions": np.tanh(x[:-1, :2]).astype(np.float32),
+            }
         )
     return Demos.from_episodes(episodes)
 
