@@ -109,6 +109,14 @@ class Normalizer(nn.Module):
         self.fitted.fill_(True)
         self.is_fitted = True
 
+    def misfit(self, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """How far ``data`` (N, dim) lies from the fit, per dim in scale units: (dim,) the
+        distance of its mean from the fitted mean and (dim,) its std over the fitted scale."""
+        mean, std = column_mean_std(torch.as_tensor(np.asarray(data)))
+        scale = self.scale.detach().cpu().double()
+        shift = (mean - self.mean.detach().cpu().double()).abs() / scale
+        return shift.numpy(), (std / scale).numpy()
+
     def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: Any) -> None:
         super()._load_from_state_dict(state_dict, prefix, *args)
         if self.fitted.device.type != "meta":

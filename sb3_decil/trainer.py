@@ -69,11 +69,42 @@ def prepare(
     warn_if_actions_beyond_bounds(demos.actions, policy.action_space)
     if not policy.is_fitted:
         policy.fit_normalizers(demos)
+    else:
+        warn_if_outside_normalizers(policy, demos)
     if policy.env_id is None:
         policy.env_id = demos.env_id
     train_data = policy.to_batch(demos)
     policy._prepare(train_data)
     return train_data, None if val_demos is None else policy.to_batch(val_demos), seed
+
+
+MISFIT_LIMIT = 3.0
+"""A dim of new demos whose mean lies this many fitted scales from the fitted mean, or whose
+std is this many times the fitted scale, is outside the normalizers (a warning says so)."""
+
+
+def warn_if_outside_normalizers(policy: ImitationPolicy, demos: Demos) -> None:
+    """Warn when demos for a policy trained before lie outside the normalizers of its first
+    training (see :data:`MISFIT_LIMIT`): they are not refitted, so such demos (another scale,
+    another env) reach the networks far outside what they were trained on."""
+    data = [("state", demos.states(), policy.obs_normalizer)]
+    if not policy.discrete_actions:
+        data.append(("action", demos.actions, policy.action_normalizer))
+    for what, values, normalizer in data:
+        if normalizer.mode == "none":
+            continue
+        shift, spread = normalizer.misfit(values)
+        worst = int(np.argmax(np.maximum(shift, spread)))
+        if max(shift[worst], spread[worst]) > MISFIT_LIMIT:
+            warnings.warn(
+                f"these demos' {what}s lie outside the normalizers fitted on the first training "
+                f"(dim {worst}: mean {shift[worst]:.3g} fitted scales from the fitted mean, std "
+                f"{spread[worst]:.3g} times the fitted scale); the normalizers are kept. To "
+                "train on data of another scale, build a fresh policy, or call "
+                "policy.fit_normalizers(demos) first (the trained weights then see other inputs)",
+                UserWarning,
+                stacklevel=5,  # the caller of learn_from_demos
+            )
 
 
 def fit(

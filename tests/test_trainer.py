@@ -262,6 +262,28 @@ def test_demo_actions_beyond_the_action_bounds_get_a_warning() -> None:
         policy.learn_from_demos(inside, gradient_steps=1)
 
 
+def test_more_training_on_demos_outside_the_first_normalizers_gets_a_warning() -> None:
+    first = _demos(0)
+    policy = BC(*_spaces(), **SETTINGS)
+    policy.learn_from_demos(first, gradient_steps=1)
+    fitted = policy.obs_normalizer.mean.clone(), policy.obs_normalizer.scale.clone()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the same demos, or a few of their episodes: no warning
+        policy.learn_from_demos(first, gradient_steps=1)
+        policy.learn_from_demos(first.select_episodes([1]), gradient_steps=1)
+    for scale, shift in ((10.0, 0.0), (1.0, 5.0)):
+        other = Demos.from_arrays(
+            first.observations * scale + shift,
+            first.actions,
+            first.next_observations * scale + shift,
+            first.episode_index,
+        )
+        with pytest.warns(UserWarning, match=r"states lie outside the normalizers .*dim \d"):
+            policy.learn_from_demos(other, gradient_steps=1)
+    torch.testing.assert_close(policy.obs_normalizer.mean, fitted[0], rtol=0, atol=0)
+    torch.testing.assert_close(policy.obs_normalizer.scale, fitted[1], rtol=0, atol=0)
+
+
 class WrongLossForm(NoisyTwoHeads):
     """compute_loss returning ``form``: each a mistake a method author makes."""
 
