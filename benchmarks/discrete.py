@@ -101,7 +101,9 @@ def run_task(task: Task, seeds: tuple[int, ...], n_demos: int) -> list[str]:
     env = gym.make(task.env_id)
     demos = Demos.collect(env, make_expert(task.env_id), n_episodes=n_demos, seed=0)
     # imitation's loader refuses batches larger than the data (ours cap them): cap for all
-    task = Task(task.env_id, task.gradient_steps, min(task.batch_size, len(demos)), task.eval_episodes)
+    task = Task(
+        task.env_id, task.gradient_steps, min(task.batch_size, len(demos)), task.eval_episodes
+    )
     methods = {
         "BC (ours)": lambda seed: train_ours(BC, env, demos, task, seed),
         "DeCIL (ours)": lambda seed: train_ours(DeCIL, env, demos, task, seed),
@@ -157,7 +159,12 @@ def main() -> None:
         lines += ["imitation is not installed here: its rows are missing.", ""]
     for task in tasks:
         lines += run_task(task, seeds, n_demos)
-    lines += ["Command: `python -m benchmarks.discrete` (in `.venv-imitation`).", "", machine_line(), ""]
+    lines += [
+        "Command: `python -m benchmarks.discrete` (in `.venv-imitation`).",
+        "",
+        machine_line(),
+        "",
+    ]
     publish("\n".join(lines), args.out)
 
 

@@ -1824,6 +1824,8 @@ def probe_report(classes: dict[str, dict[str, Any]], code_ran: bool) -> list[str
         if name.startswith("valid BC")
     ]
     return lines + [""]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.hardening", description=__doc__)
     parser.add_argument("--quick", action="store_true", help="fewer fuzz inputs and kills")
@@ -1840,7 +1842,9 @@ def main() -> None:
     fuzz = fuzz_predict(load_policy(valid, device="cpu"), 200 if args.quick else 2000)
     kills = kill_during_save(valid, args.work, 5 if args.quick else 50)
     cli = run_cli_cases(args.work / "cli")
-    classes = {name: run_class(name, args.work / "probes", args.quick, marker) for name in PROBE_CLASSES}
+    classes = {
+        name: run_class(name, args.work / "probes", args.quick, marker) for name in PROBE_CLASSES
+    }
     refused = sum(r["outcome"] == "CheckpointError" for r in loads["results"].values())
     worst_rss = max(r["rss_mb"] for r in loads["results"].values())
     worst_s = max(r["seconds"] for r in loads["results"].values())

@@ -2,7 +2,9 @@
 
 Rows: BC and DeCIL epoch time vs a hand-written PyTorch loop on the same data; ``predict`` of
 one observation vs the raw MLP forward of the same weights; DeCIL batch of 8 vs one; every other
-policy's ``predict``; the policy's share of MetaWorld evaluation wall time with 1 and 10 envs;
+policy's ``predict``; ``export_onnx`` and a deployment process's start-up; an Adam step on
+subnormal statistics with and without flushing; the policy's share of MetaWorld evaluation wall
+time with 1 and 10 envs;
 peak RSS of a DeCIL training; K runs trained as one batched model (``sb3_decil.trainer.learn_many``) vs
 one after another, on Intersection (tiny nets) and on 4000 MetaWorld transitions; imitation's
 BC when ``imitation`` imports. One torch thread; repeats interleaved, medians reported, every
@@ -400,8 +402,163 @@ def deploy_rows(demos: Any, spaces: tuple[Any, Any], repeats: int, number: int) 
         number,
     )
     return [
-        _row("OnnxPolicy predict (BC), one obs", t["onnx"], "the same math in NumPy", t["numpy"], 2.0),
+        _row(
+            "OnnxPolicy predict (BC), one obs", t["onnx"], "the same math in NumPy", t["numpy"], 2.0
+        ),
         _row("BC predict (torch), one obs", t["BC"], "the same math in NumPy", t["numpy"], None),
+    ]
+
+
+def export_rows(demos: Any, spaces: tuple[Any, Any], repeats: int) -> list[dict]:
+    """``export_onnx`` of a trained BC and DeCIL (4x256 nets) against ``save`` of the same
+    policy, and a fresh process's first export (it imports torch's exporter) against its
+    second (``--export-child``); none without onnx."""
+    if importlib.util.find_spec("onnx") is None:
+        return []
+    import tempfile
+
+    from sb3_decil import BC, DeCIL
+
+    rows = []
+    for cls in (BC, DeCIL):
+        policy = cls(*spaces, seed=0)
+        policy.learn_from_demos(demos, n_epochs=1, batch_size=BATCH)
+        with tempfile.TemporaryDirectory() as folder:
+            t = median_times(
+                {
+                    "export": lambda p=policy: p.export_onnx(Path(folder) / "p.onnx"),
+                    "save": lambda p=policy: p.save(Path(folder) / "p.safetensors"),
+                },
+                max(1, repeats // 3),
+                1,
+            )
+        rows.append(_row(f"{cls.__name__} export_onnx", t["export"], "save", t["save"], None))
+    done = subprocess.run(
+        [sys.executable, "-m", "benchmarks.speed", "--export-child"],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
+    first, second = map(float, done.stdout.split()[-2:])
+    rows.append(_row("BC export_onnx, a fresh process's first", first, "its second", second, None))
+    return rows
+
+
+def export_child() -> None:
+    """Print the CPU time of this process's first and second ``export_onnx`` of a BC trained
+    for one epoch."""
+    import tempfile
+
+    from sb3_decil import BC
+
+    single_thread()
+    policy = BC(*metaworld_spaces(), seed=0)
+    policy.learn_from_demos(metaworld_demos(), n_epochs=1, batch_size=BATCH)
+    times = []
+    with tempfile.TemporaryDirectory() as folder:
+        for name in ("first", "second"):
+            start = time.thread_time()
+            policy.export_onnx(Path(folder) / f"{name}.onnx")
+            times.append(time.thread_time() - start)
+    print(*times)
+
+
+STARTUP_IMPORTS = {
+    "deploy": "import sb3_decil.deploy, onnxruntime",
+    "floor": "import numpy, gymnasium, onnxruntime",
+}
+"""What a deployment process imports (:mod:`sb3_decil.deploy`, which imports torch through
+the package where torch is installed), and what it needs without torch."""
+
+
+STARTUP_MEASURE = (  # imports nothing else: VmHWM read by hand (Linux)
+    "import time; start = time.process_time(); {}; seconds = time.process_time() - start; "
+    "status = open('/proc/self/status').read(); "
+    "print(seconds, status.split('VmHWM:')[1].split()[0])"
+)
+"""A fresh process's script: run a statement, print its CPU seconds and the peak RSS in KiB."""
+
+
+def startup_rows(repeats: int) -> list[dict]:
+    """CPU time and peak RSS of a fresh process importing :mod:`sb3_decil.deploy`, against one
+    importing only numpy, gymnasium and onnxruntime (medians of ``repeats`` processes); none
+    without onnxruntime."""
+    if importlib.util.find_spec("onnxruntime") is None:
+        return []
+    samples: dict[str, list[tuple[float, float]]] = {name: [] for name in STARTUP_IMPORTS}
+    for _ in range(repeats):
+        for name, statement in STARTUP_IMPORTS.items():
+            done = subprocess.run(
+                [sys.executable, "-c", STARTUP_MEASURE.format(statement)],
+                capture_output=True,
+                text=True,
+                check=True,
+                cwd=Path(__file__).resolve().parent.parent,
+            )
+            seconds, kib = done.stdout.split()[-2:]
+            samples[name].append((float(seconds), int(kib) / 1024))
+    cpu = {name: float(np.median([s for s, _ in got])) for name, got in samples.items()}
+    rss = {name: float(np.median([m for _, m in got])) for name, got in samples.items()}
+    return [
+        _row(
+            "start-up: import sb3_decil.deploy and onnxruntime (torch installed), CPU time",
+            cpu["deploy"],
+            "import numpy, gymnasium, onnxruntime",
+            cpu["floor"],
+            None,
+        ),
+        {
+            "what": "start-up: import sb3_decil.deploy and onnxruntime (torch installed), peak RSS",
+            "ours": f"{rss['deploy']:.0f} MiB",
+            "floor": f"import numpy, gymnasium, onnxruntime {rss['floor']:.0f} MiB",
+            "ratio": f"+{rss['deploy'] - rss['floor']:.0f} MiB",
+            "goal": "reported",
+        },
+    ]
+
+
+def subnormal_adam_step(spaces: tuple[Any, Any]) -> Callable[[bool], torch.optim.Adam]:
+    """``step(flush)``: one Adam step of a 4x256 BC network whose moment estimates are set to
+    subnormal floats first (what late training leaves on weights whose gradients vanish), with
+    subnormals flushed to zero (what training does, :func:`sb3_decil.training.flush_denormal`)
+    or not; returns the optimizer."""
+    from sb3_decil.nn import SkipSumMLP
+
+    net = SkipSumMLP(spaces[0].shape[0], spaces[1].shape[0], 256, 4)
+    optimizer = torch.optim.Adam(net.parameters(), lr=4e-4)  # weight decay: no zero gradients
+    for parameter in net.parameters():
+        parameter.grad = torch.zeros_like(parameter)
+    optimizer.step()  # creates the moment estimates
+
+    def step(flush: bool) -> torch.optim.Adam:
+        torch.set_flush_denormal(flush)
+        try:
+            for state in optimizer.state.values():
+                state["exp_avg"].fill_(1e-39)  # below float32's smallest normal, 1.2e-38
+                state["exp_avg_sq"].fill_(1e-39)
+            optimizer.step()
+        finally:
+            torch.set_flush_denormal(False)
+        return optimizer
+
+    return step
+
+
+def subnormal_adam_rows(spaces: tuple[Any, Any], repeats: int, number: int) -> list[dict]:
+    """:func:`subnormal_adam_step` with subnormals kept against flushed."""
+    step = subnormal_adam_step(spaces)
+    t = median_times(
+        {"kept": lambda: step(False), "flushed": lambda: step(True)}, repeats, number // 10
+    )
+    return [
+        _row(
+            "Adam step on subnormal moment estimates (4x256 net), subnormals kept",
+            t["kept"],
+            "flushed to zero (what training does)",
+            t["flushed"],
+            None,
+        )
     ]
 
 
@@ -699,6 +856,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="few repeats and epochs (~1 min)")
     parser.add_argument("--out", type=Path, default=None, help="default: results/, not --quick")
     parser.add_argument("--rss-child", choices=RSS_CHILDREN, help=argparse.SUPPRESS)
+    parser.add_argument("--export-child", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument(
         "--only",
         choices=("deploy",),
@@ -707,6 +865,9 @@ def main() -> None:
     args = parser.parse_args()
     if args.rss_child:
         rss_child(args.rss_child, args.quick)
+        return
+    if args.export_child:
+        export_child()
         return
     if args.only:
         single_thread()
@@ -733,8 +894,11 @@ def main() -> None:
     rows = training_rows(demos, spaces, repeats, epochs)
     rows += predict_rows(demos, spaces, repeats, number)
     rows += deploy_rows(demos, spaces, repeats, number)
+    rows += export_rows(demos, spaces, repeats)
+    rows += startup_rows(3 if args.quick else 5)
     rows += setup_rows(spaces, repeats)
     rows += fused_rows(demos, spaces, repeats)
+    rows += subnormal_adam_rows(spaces, repeats, number)
     rows += evaluation_rows(demos, spaces, args.quick)
     rows += rss_rows(args.quick)
     rows += reproduction_rows()

@@ -87,3 +87,33 @@ def test_the_timings_count_cpu_time_not_waiting():
 
     t = speed.median_times({"sleep": lambda: time.sleep(2e-3), "busy": busy}, repeats=3, number=2)
     assert t["sleep"] < 0.5e-3 < 2e-3 <= t["busy"] < 20e-3
+
+
+def test_the_start_up_floor_process_imports_no_torch():
+    import subprocess
+    import sys
+
+    statement = speed.STARTUP_IMPORTS["floor"] + "; import sys; assert 'torch' not in sys.modules"
+    done = subprocess.run(
+        [sys.executable, "-c", speed.STARTUP_MEASURE.format(statement)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    seconds, kib = done.stdout.split()
+    assert float(seconds) > 0 and int(kib) > 0
+
+
+def test_the_subnormal_adam_step_computes_on_subnormals_unless_flushed():
+    import numpy as np
+    import torch
+    from gymnasium import spaces
+
+    box = spaces.Box(-1, 1, (3,), np.float32)
+    step = speed.subnormal_adam_step((box, box))
+    smallest_normal = torch.finfo(torch.float32).tiny
+    kept = [s["exp_avg_sq"] for s in step(False).state.values()]
+    assert all(((v > 0) & (v < smallest_normal)).all() for v in kept)
+    flushed = [s["exp_avg_sq"] for s in step(True).state.values()]
+    assert all((v == 0).all() for v in flushed)
+    assert bool(torch.tensor([1e-39])[0] != 0)  # the setting is restored after the step
