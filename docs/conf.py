@@ -70,3 +70,34 @@ html_theme = "furo"
 html_title = f"sb3-decil {release}"
 html_static_path = ["_static"]
 html_css_files = ["custom.css"]
+
+# Nitpicky: every cross-reference must resolve (``make docs`` runs with -W). The targets below
+# live in other projects' documentation; there are no intersphinx inventories offline, so
+# references to them cannot be checked and are ignored, one package each. sb3_decil's own names
+# are never ignored.
+nitpicky = True
+nitpick_ignore_regex = [
+    (r"py:.*", r"numpy(\..*)?"),  # numpy: no inventory offline
+    (r"py:.*", r"torch(\..*)?"),  # torch: no inventory offline
+    (r"py:.*", r"typing(\..*)?"),  # stdlib typing: no inventory offline
+    (r"py:.*", r"collections(\..*)?"),  # stdlib collections.abc: no inventory offline
+    (r"py:.*", r"Ellipsis"),  # the builtin ``...`` of tuple[int, ...]: no inventory offline
+    (r"py:.*", r"gymnasium(\..*)?"),  # gymnasium: no inventory offline
+    (r"py:.*", r"stable_baselines3(\..*)?"),  # Stable-Baselines3: no inventory offline
+    (r"py:.*", r"pathlib(\..*)?"),  # stdlib pathlib: no inventory offline
+    (r"py:.*", r"os(\..*)?"),  # stdlib os (os.PathLike): no inventory offline
+    (r"py:.*", r"io(\..*)?"),  # stdlib io: no inventory offline
+    (r"py:.*", r"argparse(\..*)?"),  # stdlib argparse: no inventory offline
+    (r"py:.*", r"highway_env(\..*)?"),  # highway-env: no inventory offline
+    (r"py:.*", r"imitation(\..*)?"),  # imitation: no inventory offline
+    (r"py:.*", r"onnxruntime(\..*)?"),  # onnxruntime: no inventory offline
+    (r"py:.*", r"onnx(\..*)?"),  # onnx: no inventory offline
+    (r"py:.*", r"metaworld(\..*)?"),  # Meta-World: no inventory offline
+    (r"py:.*", r"minari(\..*)?"),  # Minari: no inventory offline
+]
+# The training loop's TypeVars, which the annotations of its Batch protocol and LossFunction
+# alias name: autodoc documents no TypeVar, and a page entry for each would say nothing.
+nitpick_ignore = [
+    ("py:obj", "sb3_decil.training.BatchT"),
+    ("py:obj", "sb3_decil.training.BatchT_co"),
+]

@@ -244,8 +244,8 @@ def as_training_hooks(
 ) -> TrainingHooks | None:
     """What ``learn_from_demos`` accepts as ``callback``, as training-loop hooks (checked
     before anything is fitted or trained): None; an SB3 ``BaseCallback`` or a non-empty list
-    of them (:class:`SB3CallbackHooks`); :class:`TrainingHooks`; a function ``entry -> bool |
-    None`` called after each epoch. ``TypeError`` for anything else."""
+    of them (:class:`SB3CallbackHooks`); :class:`~sb3_decil.training.TrainingHooks`; a function
+    ``entry -> bool | None`` called after each epoch. ``TypeError`` for anything else."""
     if isinstance(callback, list | tuple) and not callback:
         raise TypeError("callback is an empty list: pass None for no callback")
     if isinstance(callback, tuple) and all(isinstance(c, BaseCallback) for c in callback):

@@ -96,8 +96,9 @@ def write_checkpoint(
     may_be_infinite: Collection[str] = (),
 ) -> None:
     """Atomically write ``tensors`` and ``header`` (JSON-able) to ``path``, with a checksum of
-    the tensors in the header. :class:`SaveError`, before anything is written, when a tensor
-    holds NaN, or inf outside ``may_be_infinite`` (what :func:`read_tensors` refuses)."""
+    the tensors in the header. :class:`~sb3_decil.errors.SaveError`, before anything is
+    written, when a tensor holds NaN, or inf outside ``may_be_infinite`` (what
+    :meth:`CheckpointFile.read_tensors` refuses)."""
     bad = non_finite_entry(tensors, may_be_infinite)
     if bad is not None:
         raise SaveError(
@@ -397,8 +398,8 @@ def _check_metadata_checksum(path: Path, header: dict[str, Any], version: int) -
 
 def read_header(path: str | os.PathLike) -> tuple[dict[str, Any], TensorLayout]:
     """``(header, layout)`` of a checkpoint, loading no tensor: the JSON metadata (format version
-    and checksum checked) and every tensor's declared shape and dtype. :class:`CheckpointError`
-    otherwise."""
+    and checksum checked) and every tensor's declared shape and dtype.
+    :class:`~sb3_decil.errors.CheckpointError` otherwise."""
     with CheckpointFile(path) as file:
         return file.header, file.layout
 

@@ -40,8 +40,8 @@ from sb3_decil.training import interrupts_propagate
 from sb3_decil.wrappers import NOISE_MODES, SCALED_NOISE_MODES
 
 METAWORLD_PREFIX = METAWORLD_ALIAS_PREFIX
-"""Short spelling of the MetaWorld ids: ``metaworld/<task>`` is ``sb3_decil/MetaWorld-<task>``
-(both are registered gymnasium ids)."""
+"""Short spelling of the MetaWorld ids (``metaworld/<task>`` is ``sb3_decil/MetaWorld-<task>``;
+both are registered gymnasium ids)."""
 EVAL_SEED = 10_000
 """Evaluation episodes are seeded from here on, disjoint from the demo seeds 0, 1, ..."""
 
@@ -647,7 +647,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 USAGE_ERRORS = (ValueError, TypeError, KeyError, gym.error.Error)
-"""Bad input (arguments, files, spaces, hyperparameters): exit status 2; anything else is 1."""
+"""Bad input (arguments, files, spaces, hyperparameters), exit status 2; anything else is 1."""
 
 
 def _one_line(error: BaseException, limit: int = 400) -> str:

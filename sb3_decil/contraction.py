@@ -20,7 +20,7 @@ Two protocols (:data:`PROTOCOLS`):
 
 f and d see the same perturbations (common random numbers), so d = "return y" gives exactly 1.
 :func:`sensitivity_ratio` works on any callables; :func:`decil_sensitivity_ratio` on a trained
-:class:`~sb3_decil.DeCIL` and its data.
+:class:`~sb3_decil.policies.decil.DeCIL` and its data.
 """
 
 from __future__ import annotations
@@ -38,10 +38,11 @@ from sb3_decil.errors import is_int
 from sb3_decil.policies.decil import DeCIL
 
 PROTOCOLS = ("paper", "authors_code")
+"""The protocols :func:`sensitivity_ratio` takes (see the module docstring)."""
 StateMap = Callable[[np.ndarray], np.ndarray]
-"""f: states (N, n) -> predicted next states (N, n)."""
+"""A one-step model f, states (N, n) -> predicted next states (N, n)."""
 DenoiserMap = Callable[[np.ndarray, np.ndarray], np.ndarray]
-"""d: (states (N, n), predicted next states (N, n)) -> denoised next states (N, n)."""
+"""A denoiser d, (states (N, n), predicted next states (N, n)) -> denoised next states (N, n)."""
 
 
 @dataclass(frozen=True)
@@ -201,11 +202,12 @@ def decil_sensitivity_ratio(
     n_points: int = 5,
     seed: int = 0,
 ) -> SensitivityRatio:
-    """:func:`sensitivity_ratio` of a trained DeCIL's denoiser over its dynamics model f.
+    """:func:`~sb3_decil.contraction.sensitivity_ratio` of a trained DeCIL's denoiser over its
+    dynamics model f.
 
     Args:
-        policy: a trained :class:`~sb3_decil.DeCIL` (either variant; the joint variant's d gets
-            f's action, as at run time).
+        policy: a trained :class:`~sb3_decil.policies.decil.DeCIL` (either variant; the joint
+            variant's d gets f's action, as at run time).
         data: Demos, or (states, next_states) arrays (N, obs_dim) in raw observation units.
         sigma: the perturbation's scale (see :func:`sensitivity_ratio`) in ``units``.
         units: ``"normalized"`` (default; the networks' units, where 1 is a dim's demo std

@@ -55,6 +55,7 @@ from sb3_decil.spaces import space_from_json
 FORMAT_VERSION = 1
 """Version of the graph and metadata layout that :class:`OnnxPolicy` reads."""
 METADATA_PREFIX = "sb3_decil."
+"""The prefix of every ``metadata_props`` key an export writes and :class:`OnnxPolicy` reads."""
 OBSERVATION, EPISODE_START, NOISE = "observation", "episode_start", "noise"
 ACTIONS, LOGITS = "actions", "logits"
 STATE_INPUT, STATE_OUTPUT = "state.", "next_state."
@@ -139,7 +140,8 @@ class ModelInfo:
     @classmethod
     def from_metadata(cls, metadata: Mapping[str, str], source: str) -> ModelInfo:
         """Validate the ``metadata_props`` of the model read from ``source`` (named in errors);
-        :class:`OnnxModelError` for anything missing, of another format or malformed."""
+        :class:`~sb3_decil.errors.OnnxModelError` for anything missing, of another format or
+        malformed."""
         ours = {
             key[len(METADATA_PREFIX) :]: value
             for key, value in metadata.items()
@@ -265,9 +267,9 @@ class OnnxPolicy:
     ``deterministic=False`` samples (Discrete actions, DiffusionPolicy's initial noise; None:
     fresh entropy); ``providers``: onnxruntime's execution providers in order of preference,
     those not available here skipped (ValueError when none is, or for an unknown name).
-    :class:`OnnxModelError` for a path that is not such an export (a missing file, a folder, a
-    FIFO or device, which are refused before they are opened, a policy checkpoint, a file of
-    another kind).
+    :class:`~sb3_decil.errors.OnnxModelError` for a path that is not such an export (a missing
+    file, a folder, a FIFO or device, which are refused before they are opened, a policy
+    checkpoint, a file of another kind).
 
     Attributes:
         observation_space, action_space: the policy's spaces, as it was exported.

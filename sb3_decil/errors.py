@@ -26,6 +26,7 @@ def short_repr(value: Any, limit: int = 80) -> str:
 
 
 MAX_ENV_ID_LENGTH = 200
+"""The most characters an env id recorded in a file may have."""
 
 
 def env_id_problem(env_id: Any) -> str | None:

@@ -68,7 +68,7 @@ def _seed_run(policy: Any, venv: VecEnv, seed: int) -> None:
 
 def check_env(env: Any, what: str = "make_env(seed)") -> Any:
     """``env`` when it has what an env needs (``reset``, ``step``, ``observation_space``,
-    ``action_space``), else :class:`EnvError` naming ``what`` gave it."""
+    ``action_space``), else :class:`~sb3_decil.errors.EnvError` naming ``what`` gave it."""
     needed = ("reset", "step", "observation_space", "action_space")
     if not all(hasattr(env, name) for name in needed):
         raise EnvError(
@@ -180,7 +180,7 @@ def seeded_env_factory(make_env: EnvFactory) -> Callable[[int], gym.Env]:
     """``make_env`` as a ``make_env(seed) -> env``: a Gymnasium id is made with ``gym.make``
     and a function without arguments is called as it is (the seed unused; each env is reset
     with it); TypeError for anything else (an env, a function of two arguments), and
-    :class:`EnvError` when a call returns something that is not an env."""
+    :class:`~sb3_decil.errors.EnvError` when a call returns something that is not an env."""
     if isinstance(make_env, str):
         env_id = make_env
         return lambda seed: gym.make(env_id)

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from sb3_decil.policies.base import ImitationPolicy
 
 OPSET = 17
+"""The ONNX opset the graph is exported with."""
 TRACE_BATCH = 2
 """Rows of the example inputs the graph is traced with (the batch axis stays dynamic)."""
 
@@ -89,9 +90,10 @@ def _onnx() -> Any:
 
 def export_onnx(policy: ImitationPolicy, path: str | os.PathLike) -> None:
     """Write ``policy``'s deterministic inference graph and its metadata to ``path`` (one
-    atomic write; a previous file stays intact on failure). :class:`ExportError` when the
-    policy's inference does not trace or ``path`` is named ``.safetensors`` or holds a
-    checkpoint; ImportError naming the ``[export]`` extra without onnx."""
+    atomic write; a previous file stays intact on failure).
+    :class:`~sb3_decil.errors.ExportError` when the policy's inference does not trace or
+    ``path`` is named ``.safetensors`` or holds a checkpoint; ImportError naming the
+    ``[export]`` extra without onnx."""
     path = as_path(path)
     if path.suffix.lower() == ".safetensors" or starts_like_safetensors(read_head(path)):
         raise ExportError(

@@ -136,9 +136,10 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> 
 
     A missing parent folder is created. A symlink is written through (its target is replaced,
     the link stays). A target that exists but is not a regular file (a folder, a FIFO, a
-    device such as ``/dev/null``, a socket) is never replaced: :class:`SaveError`. Temp files
-    left by killed earlier saves of the same target are removed. OS failures raise
-    :class:`SaveError` naming ``path``; the previous file is then intact.
+    device such as ``/dev/null``, a socket) is never replaced:
+    :class:`~sb3_decil.errors.SaveError`. Temp files left by killed earlier saves of the same
+    target are removed. OS failures raise :class:`~sb3_decil.errors.SaveError` naming ``path``;
+    the previous file is then intact.
     """
     path = as_path(path)
     try:

@@ -17,7 +17,7 @@ RewardFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 rewards, all in raw units."""
 
 LEARNED = "learned"
-"""The reward setting of a reward model fit to the demos: not a name a known reward may take."""
+"""The reward setting of a reward model fit to the demos (not a name a known reward may take)."""
 
 REWARD_FUNCTIONS: dict[str, RewardFunction] = {}
 """Every known reward function by name (filled by the env registrations)."""

@@ -51,9 +51,10 @@ def select_by_heldout_error(
 ) -> Selection:
     """Train ``candidates[name]()`` (an untrained policy) on ``demos`` (Demos or imitation
     data) less ``val_episodes`` held-out episodes and choose the one with the lowest
-    :func:`heldout_action_error` on those, scaled by each action dim's std over the training
-    episodes (1 where that std is 0; discrete actions: the share of wrong actions). A non-finite error never wins; a tie goes to the first
-    candidate. ``seed`` draws the held-out episodes (None: the last ones, :meth:`Demos.split`);
+    :func:`~sb3_decil.selection.heldout_action_error` on those, scaled by each action dim's std
+    over the training episodes (1 where that std is 0; discrete actions: the share of wrong
+    actions). A non-finite error never wins; a tie goes to the first candidate. ``seed`` draws
+    the held-out episodes (None: the last ones, :meth:`~sb3_decil.data.demos.Demos.split`);
     each candidate's own ``seed`` sets its training. With ``refit`` (default) a fresh build of
     the chosen one is trained on all of ``demos`` and returned as ``Selection.policy``.
     ``learn_kwargs`` go to every ``learn_from_demos`` (e.g. ``n_epochs``). Raises ValueError

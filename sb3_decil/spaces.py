@@ -41,9 +41,9 @@ SPACE_DTYPES = ("float32", "float64")
 
 
 def space_from_json(description: Any) -> spaces.Box | spaces.Discrete:
-    """Inverse of :func:`space_to_json`; :class:`CheckpointError` for anything that is not a
-    float Box of at most :data:`MAX_SPACE_SIZE` elements with numeric bounds low <= high, or a
-    Discrete space of 1 to :data:`MAX_SPACE_SIZE` actions."""
+    """Inverse of :func:`space_to_json`; :class:`~sb3_decil.errors.CheckpointError` for anything
+    that is not a float Box of at most :data:`MAX_SPACE_SIZE` elements with numeric bounds
+    low <= high, or a Discrete space of 1 to :data:`MAX_SPACE_SIZE` actions."""
     if not isinstance(description, dict):
         raise CheckpointError(f"a space must be a JSON object, got {short_repr(description)}")
     if description.get("type") == "Discrete":
@@ -185,7 +185,7 @@ def check_spaces_match(
     env_action_space: spaces.Space,
     what: str = "the environment",
 ) -> None:
-    """Raise :class:`SpaceMismatchError` naming the space that differs."""
+    """Raise :class:`~sb3_decil.errors.SpaceMismatchError` naming the space that differs."""
     for name, ours, theirs in (
         ("observation", observation_space, env_observation_space),
         ("action", action_space, env_action_space),

@@ -1,9 +1,10 @@
 """The one training loop shared by every sb3_decil method.
 
-Data lives on the model's device as one normalized :class:`TransitionBatch`, indexed by random
-mini-batches (no Dataset/DataLoader). Every randomness (batch order, noise) comes from one
-seeded ``torch.Generator``, so the same seed gives the same weights. What a method brings is a
-loss function and its optimizers; logging, validation, the progress bar, callbacks and Ctrl-C
+Data lives on the model's device as one normalized
+:class:`~sb3_decil.data.batch.TransitionBatch`, indexed by random mini-batches (no
+Dataset/DataLoader). Every randomness (batch order, noise) comes from one seeded
+``torch.Generator``, so the same seed gives the same weights. What a method brings is a loss
+function and its optimizers; logging, validation, the progress bar, callbacks and Ctrl-C
 handling live here once.
 """
 
@@ -165,7 +166,8 @@ def stop_on_interrupt(describe: Callable[[], str], stacklevel: int = 4) -> Itera
 
 
 DEFAULT_GRADIENT_STEPS = 6000
-"""Default budget: the paper's 1500 epochs x 4 batches of 1024 on 8 MetaWorld demos."""
+"""Default budget in gradient steps (the paper's 1500 epochs x 4 batches of 1024 on 8 MetaWorld
+demos)."""
 
 MAX_VALIDATIONS = 100
 """Validation runs on about this many epochs spread over training (and always the last)."""
@@ -177,7 +179,7 @@ MAX_BUDGET = 10**12
 
 def positive_int(name: str, value: Any, high: int | None = None) -> int:
     """``value`` as an int >= 1 (numpy ints accepted), and <= ``high`` when given, or
-    :class:`HyperparameterError` (a ``ValueError``) naming it."""
+    :class:`~sb3_decil.errors.HyperparameterError` (a ``ValueError``) naming it."""
     if not is_int(value) or value < 1 or (high is not None and value > high):
         bound = "" if high is None else f" and <= {high}"
         raise HyperparameterError(f"{name} must be an integer >= 1{bound}, got {short_repr(value)}")
@@ -268,8 +270,8 @@ def _batches(
 
 
 def check_loss_output(output: Any, what: str = "the loss function") -> None:
-    """:class:`MethodOutputError` unless ``output`` is (a 0-dim tensor, a dict of tensors with
-    ``"loss"``): what :data:`LossFunction` returns."""
+    """:class:`~sb3_decil.errors.MethodOutputError` unless ``output`` is (a 0-dim tensor, a dict
+    of tensors with ``"loss"``): what :data:`LossFunction` returns."""
     if not (isinstance(output, tuple) and len(output) == 2):
         raise MethodOutputError(
             f"{what} must return (loss, parts): a scalar tensor and a dict of named tensors "

@@ -7,6 +7,9 @@ text are not reStructuredText; :func:`plain_text_docstring` adapts them before n
   lines are added around it);
 - ``|x|`` is an absolute value, not a substitution (the pipes are escaped).
 
+A private base class of a documented class (``ObservationNoise``'s ``_NoiseWrapper``) is not
+documented, so the "Bases:" line names it as a literal rather than a link that cannot resolve.
+
 A class attribute that names a module-level class of the same name (``ImitationPolicy``'s
 ``Hyperparameters = Hyperparameters``) is not documented again inside the class: autodoc would
 repeat the whole class there (an attribute naming another class shows as "alias of").
@@ -127,6 +130,15 @@ def skip_repeated_class(
     return None
 
 
+def private_bases_as_literals(
+    app: Sphinx, name: str, obj: Any, options: Any, bases: list[Any]
+) -> None:
+    """``autodoc-process-bases`` hook: see the module docstring."""
+    for index, base in enumerate(bases):
+        if inspect.isclass(base) and base.__name__.startswith("_"):
+            bases[index] = f"``{base.__module__}.{base.__qualname__}``"
+
+
 def check_public_targets(app: Sphinx, env: Any) -> None:
     """Warn for each public name whose definition is documented nowhere in the site."""
     documented = env.domaindata["py"]["objects"]
@@ -147,4 +159,5 @@ def setup(app: Sphinx) -> dict[str, Any]:
     app.connect("env-check-consistency", check_public_targets)
     app.connect("autodoc-process-docstring", plain_text_docstring, priority=100)
     app.connect("autodoc-skip-member", skip_repeated_class)
+    app.connect("autodoc-process-bases", private_bases_as_literals)
     return {"parallel_read_safe": False, "parallel_write_safe": True}

@@ -430,8 +430,9 @@ class DART(ImitationPolicy):
     ) -> list[dict[str, float]]:
         """Add ``demos`` (expert episodes: Demos or imitation data) to the data, retrain the
         learner from scratch on all data, and set Sigma from the errors on ``demos`` (see
-        ``noise_estimate``). Arguments as in :meth:`ImitationPolicy.learn_from_demos`; returns
-        the learner's training log."""
+        ``noise_estimate``). Arguments as in
+        :meth:`~sb3_decil.policies.base.ImitationPolicy.learn_from_demos`; returns the learner's
+        training log."""
         demos = as_demos(demos)
         check_budget(n_epochs, gradient_steps, batch_size)
         return self.run.retrain(

@@ -533,12 +533,13 @@ class MOReL(ImitationPolicy):
         """Fit the models, the USAD threshold, the BC initialization and PPO (see the module
         docstring; :meth:`MOReLRun.learn`).
 
-        Arguments as in :meth:`ImitationPolicy.learn_from_demos`; ``n_epochs`` (or
-        ``gradient_steps``), ``batch_size``, ``val_demos`` and ``callback`` apply to the model
-        fit (the budget and ``batch_size`` to the BC initialization too). ``reward_fn``
-        overrides the reward in the pessimistic MDP (a :data:`RewardFunction`). Returns the
-        model fit's log. A second call continues from the current weights (normalizers kept)
-        and resets the threshold from the new demos.
+        Arguments as in :meth:`~sb3_decil.policies.base.ImitationPolicy.learn_from_demos`;
+        ``n_epochs`` (or ``gradient_steps``), ``batch_size``, ``val_demos`` and ``callback``
+        apply to the model fit (the budget and ``batch_size`` to the BC initialization too).
+        ``reward_fn`` overrides the reward in the pessimistic MDP (a
+        :data:`~sb3_decil.rewards.RewardFunction`). Returns the model fit's log. A second call
+        continues from the current weights (normalizers kept) and resets the threshold from the new
+        demos.
         """
         return self.run.learn(
             demos,

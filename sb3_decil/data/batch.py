@@ -93,9 +93,10 @@ class WindowedTransitionBatch(TransitionBatch):
 
 
 def window_rows(episode_index: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
-    """For transitions grouped by episode (``episode_index`` (N,), as :class:`Demos` holds
-    them): the (N, window) rows of each one's window, oldest first, clamped to its episode's
-    first row, and the (N,) number of clamped leading entries."""
+    """For transitions grouped by episode (``episode_index`` (N,), as
+    :class:`~sb3_decil.data.demos.Demos` holds them): the (N, window) rows of each one's window,
+    oldest first, clamped to its episode's first row, and the (N,) number of clamped leading
+    entries."""
     index = np.arange(len(episode_index))
     begins = np.r_[True, episode_index[1:] != episode_index[:-1]]
     first = np.maximum.accumulate(np.where(begins, index, 0))

@@ -380,8 +380,8 @@ class Demos:
           ``Transitions``.
 
         Per-step ``infos`` carrying :data:`EXECUTED_ACTION_KEY` set ``action_executed``;
-        rewards (``rews``) are kept. :class:`DemosError` for ``TransitionsMinimal`` (no
-        ``next_obs``), empty data and anything else.
+        rewards (``rews``) are kept. :class:`~sb3_decil.errors.DemosError` for
+        ``TransitionsMinimal`` (no ``next_obs``), empty data and anything else.
         """
         if _is_transitions(data):
             return cls._from_transitions(
@@ -647,8 +647,9 @@ class Demos:
         return self.select_episodes(ids[:-val_episodes]), self.select_episodes(ids[-val_episodes:])
 
     def check_spaces(self, observation_space: spaces.Space, action_space: spaces.Space) -> None:
-        """Raise :class:`SpaceMismatchError` if the dims do not match flat Box spaces, or the
-        actions are not those of a Discrete action space (integers in its range)."""
+        """Raise :class:`~sb3_decil.errors.SpaceMismatchError` if the dims do not match flat Box
+        spaces, or the actions are not those of a Discrete action space (integers in its
+        range)."""
         self._check_action_kind(action_space)
         checks = [("observation", self.obs_dim, observation_space)]
         if not self.discrete_actions:
@@ -713,7 +714,7 @@ class Demos:
         executed. The file is opened once, and only a regular file is opened (a FIFO, device
         or socket is refused first); before any array is allocated, every member's ``.npy``
         header is checked and the declared arrays must fit what the archive holds, within
-        :data:`MAX_EXPANSION` (:func:`_check_members`). Files without an ``env_id`` (written
+        :data:`MAX_EXPANSION` (``_check_members``). Files without an ``env_id`` (written
         before it was recorded) load with None; one in ``module:Id`` form, or not a string, is a
         DemosError, as is every other defect."""
         path = as_path(path)
@@ -791,10 +792,12 @@ MAX_EXPANSION = 20
 :data:`EXPANSION_MARGIN` (``Demos.save`` stores them uncompressed: 1 time; deflated float
 data rarely shrinks 3 times), so loading costs memory in proportion to the file."""
 EXPANSION_MARGIN = 64 * 2**20
+"""Bytes the arrays of a demos archive may declare beyond :data:`MAX_EXPANSION` times the file's
+size (64 MiB)."""
 MAX_MEMBERS = 64
 """Most members a demos archive may hold (``save`` writes at most 8)."""
 COMPRESSIONS = {zipfile.ZIP_STORED: "stored", zipfile.ZIP_DEFLATED: "deflated"}
-"""The member compressions read: what ``np.savez`` and ``np.savez_compressed`` write."""
+"""The member compressions read (what ``np.savez`` and ``np.savez_compressed`` write)."""
 MEMBER_DTYPE_KINDS = "biufU"
 """The ``.npy`` dtypes read: bools, integers, floats and (for ``env_id``) strings."""
 
@@ -896,7 +899,8 @@ def _is_trajectory(data: Any) -> bool:
 def as_demos(data: Any) -> Demos:
     """``data`` as :class:`Demos`: Demos checked again (:meth:`Demos.checked`); imitation's
     Trajectory sequences and Transitions through :meth:`Demos.from_imitation`;
-    :class:`DemosError` for an empty sequence or bad data, ``TypeError`` for anything else."""
+    :class:`~sb3_decil.errors.DemosError` for an empty sequence or bad data, ``TypeError`` for
+    anything else."""
     if isinstance(data, Demos):
         return data.checked()
     if isinstance(data, Sequence) and not isinstance(data, str) and len(data) == 0:

@@ -26,7 +26,7 @@ class SB3Predictor(Protocol):
 
 
 ExpertLike = Callable[[np.ndarray], np.ndarray] | SB3Predictor
-"""An expert: a callable obs -> action, or anything with SB3's ``predict`` (an SB3 algorithm
+"""An expert, a callable obs -> action or anything with SB3's ``predict`` (an SB3 algorithm
 such as a trained ``PPO`` or ``SAC``, an SB3 policy, an sb3_decil policy or scripted expert)."""
 
 

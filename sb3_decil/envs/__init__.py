@@ -33,8 +33,8 @@ from sb3_decil.rewards import KnownReward, register_reward
 INTERSECTION_ID = "sb3_decil/Intersection-v0"
 """The Intersection task ported from the Stable-BC paper (:mod:`sb3_decil.envs.intersection`)."""
 METAWORLD_ALIAS_PREFIX = "metaworld/"
-"""The short spelling of the MetaWorld ids: ``metaworld/<task>`` is
-``sb3_decil/MetaWorld-<task>`` (a gymnasium id in namespace ``metaworld``, registered too)."""
+"""The short spelling of the MetaWorld ids (``metaworld/<task>`` is
+``sb3_decil/MetaWorld-<task>``, a gymnasium id in namespace ``metaworld``, registered too)."""
 HIGHWAY_INTERSECTION_ID = "sb3_decil/HighwayIntersection-v0"
 """highway-env's intersection with its scripted expert (needs the ``[highway]`` extra)."""
 

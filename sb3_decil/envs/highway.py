@@ -76,7 +76,7 @@ FEATURES = ("presence", "x", "y", "vx", "vy", "cos_h", "sin_h")
 """Per-vehicle observation features (highway-env ``Kinematics`` names), in this order."""
 
 POSITION_BOUND = 150.0
-"""|x|, |y| bound of the observation [m]: the scene's lanes end 111 m from its centre."""
+"""|x|, |y| bound of the observation [m]; the scene's lanes end 111 m from its centre."""
 
 FEATURE_BOUNDS = {
     "presence": (0.0, 1.0),

@@ -213,7 +213,7 @@ def _check_make_seed(seed: Any) -> None:
 
 
 METAWORLD_RENDER_MODES = ("rgb_array", "depth_array")
-"""The render modes passed on to MetaWorld (MuJoCo's off-screen renderer: without a display it
+"""The render modes passed on to MetaWorld (MuJoCo's off-screen renderer; without a display it
 needs ``MUJOCO_GL=egl`` or ``osmesa`` and that library)."""
 
 
@@ -432,8 +432,8 @@ def collect_metaworld_demos(
     """Scripted-expert demos of ``task``: ``n_episodes`` full 500-step episodes.
 
     Attempt ``k`` rolls the expert out once in a fresh env whose make-seed is
-    ``derived_seed(seed, k)`` (:func:`sb3_decil.data.collect_demos`), so the same arguments
-    always give the same demos; with ``only_successful`` an attempt is kept only if
+    ``derived_seed(seed, k)`` (:func:`~sb3_decil.data.collect.collect_demos`), so the same
+    arguments always give the same demos; with ``only_successful`` an attempt is kept only if
     ``info["success"]`` was set at some step. With ``cache`` the demos are read from, or
     written to, :func:`demo_cache_path`.
 
@@ -444,7 +444,7 @@ def collect_metaworld_demos(
     Raises:
         ValueError: unknown task; DemosError (a ValueError): ``n_episodes`` not an int >= 1 or
             ``seed`` not an int >= 0.
-        DemoCollectionError (a RuntimeError): fewer successful episodes than asked within
+        DemoCollectionError: (a RuntimeError) fewer successful episodes than asked within
             ``max_attempts`` attempts (default ``3 * n_episodes``).
     """
     _check_task(task)

@@ -168,9 +168,10 @@ class ImitationTrainer(imitation_bc.BC):
     Args:
         observation_space, action_space: the env's spaces; the policy's must equal them.
         rng: numpy Generator; each ``train`` call draws its training seed from it.
-        policy: any sb3_decil :class:`ImitationPolicy` (default: ``DeCIL`` with default
-            settings); it is the trained ``.policy``.
-        demonstrations: optional: Demos, or anything :meth:`Demos.from_imitation` takes.
+        policy: any sb3_decil :class:`~sb3_decil.policies.base.ImitationPolicy` (default:
+            ``DeCIL`` with default settings); it is the trained ``.policy``.
+        demonstrations: optional: Demos, or anything
+            :meth:`~sb3_decil.data.demos.Demos.from_imitation` takes.
         batch_size: transitions per gradient step (default 32, imitation's; capped at the
             data size). ``minibatch_size`` must be None or equal to it (no accumulation).
         device: where the policy trains (``"auto"``: CUDA when available).
@@ -270,12 +271,14 @@ class ImitationTrainer(imitation_bc.BC):
 
     @property
     def demonstrations(self) -> Demos | None:
-        """The current demonstrations as :class:`Demos` (None before any were set)."""
+        """The current demonstrations as :class:`~sb3_decil.data.demos.Demos` (None before any
+        were set)."""
         return self._demos
 
     def set_demonstrations(self, demonstrations: Any) -> None:
         """Replace the training data with ``demonstrations`` (Demos, or any form imitation's
-        ``BC`` takes: :meth:`Demos.from_imitation`); dims are checked against the spaces here."""
+        ``BC`` takes: :meth:`~sb3_decil.data.demos.Demos.from_imitation`); dims are checked
+        against the spaces here."""
         demos = (
             demonstrations
             if isinstance(demonstrations, Demos)

@@ -35,7 +35,7 @@ def minari_episodes(dataset: Any) -> list[dict[str, Any]]:
         One dict per episode with ``observations`` (T+1), ``actions`` (T), ``rewards`` (T)
         and, when the episode's infos have ``success``, ``successes`` (T, the flag after each
         step). Observations and actions must be flat vectors (1-D Box spaces):
-        :class:`DemosError` otherwise.
+        :class:`~sb3_decil.errors.DemosError` otherwise.
     """
     minari = _import_minari()
     if isinstance(dataset, str):

@@ -1,8 +1,8 @@
 """Every supervised imitation method as an SB3 ``BasePolicy``, one module per method.
 
-Adding a method: one module with a subclass of :class:`ImitationPolicy` (and its
-``Hyperparameters``), plus its export line here; subclassing registers it for ``load_policy``
-and the CLI.
+Adding a method: one module with a subclass of
+:class:`~sb3_decil.policies.base.ImitationPolicy` (and its ``Hyperparameters``), plus its export
+line here; subclassing registers it for ``load_policy`` and the CLI.
 """
 
 from sb3_decil.policies.base import POLICY_CLASSES, ImitationPolicy, load_policy, policy_class

@@ -59,7 +59,7 @@ PolicyT = TypeVar("PolicyT", bound="ImitationPolicy")
 
 POLICY_CLASSES: dict[str, type[ImitationPolicy]] = {}
 """Every concrete policy class by its :attr:`ImitationPolicy.registry_name`, filled on
-subclassing; ``load_policy`` reads the class from a checkpoint through it."""
+subclassing; :func:`load_policy` reads the class from a checkpoint through it."""
 
 BUILTIN_PREFIX = "sb3_decil."
 
@@ -283,17 +283,20 @@ class ImitationPolicy(BasePolicy):
     """Base class of sb3_decil policies: a Stable-Baselines3 ``BasePolicy`` trained from demos.
 
     ``Policy(observation_space, action_space, *, device="auto", optimizer_kwargs=None,
-    **hyperparameters)``: the
-    observation space is a 1-D Box, the action space a 1-D Box or, for the classes with
-    :attr:`supports_discrete_actions` (BC, NoisyBC, DeCIL), a Discrete space; the keyword arguments are the fields of the class's
-    :attr:`Hyperparameters` (validated on construction, readable as read-only attributes and
-    as ``policy.hyperparameters``); ``device`` is ``"auto"`` (CUDA when available), ``"cpu"``...;
-    ``optimizer_kwargs`` (default None) go to the training's ``torch.optim.Adam`` (e.g.
-    ``{"fused": True}``), a setting of this object that checkpoints do not store.
+    **hyperparameters)``: the observation space is a 1-D Box, the action space a 1-D Box or,
+    for the classes with :attr:`supports_discrete_actions` (BC, NoisyBC, DeCIL), a Discrete
+    space; the keyword arguments are the fields of the class's ``Hyperparameters`` (a
+    :class:`~sb3_decil.policies.hyperparameters.Hyperparameters` subclass; validated on
+    construction, readable as read-only attributes and as ``policy.hyperparameters``);
+    ``device`` is ``"auto"`` (CUDA when available), ``"cpu"``...; ``optimizer_kwargs`` (default
+    None) go to the training's ``torch.optim.Adam`` (e.g. ``{"fused": True}``), a setting of
+    this object that checkpoints do not store.
     """
 
     Hyperparameters: ClassVar[type[Hyperparameters]] = Hyperparameters
     registry_name: ClassVar[str]
+    """The name checkpoints record the class by (set on subclassing), ``sb3_decil.<Class>`` for
+    the package's own classes and ``<module>.<qualname>`` for others."""
     supports_discrete_actions: ClassVar[bool] = False
     """Whether the class takes a Discrete action space (its loss calls
     ``TransitionBatch.action_loss`` on its action outputs and ``_act`` returns logits). Not
@@ -376,10 +379,10 @@ class ImitationPolicy(BasePolicy):
         self._sampling_generators: dict[torch.device, torch.Generator] = {}
         self._warned_untrained = False
         self.env_id: str | None = None
-        """Gymnasium id of the env the policy is for, when known: the first training takes it
-        from its demos (``Demos.env_id``, recorded where they were collected) and ``sb3-decil
-        train`` from the env it trains for; ``save`` records it and ``sb3-decil eval``
-        defaults to it."""
+        """Gymnasium id of the env the policy is for, when known (None otherwise). The first
+        training takes it from its demos (``Demos.env_id``, recorded where they were collected)
+        and ``sb3-decil train`` from the env it trains for; ``save`` records it and
+        ``sb3-decil eval`` defaults to it."""
         self.obs_normalizer = Normalizer(obs_dim, config.normalization, config.std_floor)
         self.action_normalizer = Normalizer(act_dim, config.normalization, config.std_floor)
         with torch.random.fork_rng(devices=[]):  # the caller's global generator is untouched
@@ -393,8 +396,8 @@ class ImitationPolicy(BasePolicy):
 
     @property
     def hyperparameters(self) -> _Hyperparameters:  # (the class attribute shadows the name)
-        """The validated settings (an instance of the class's :attr:`Hyperparameters`), fixed
-        when the policy is built; each is also a read-only attribute (``policy.hidden_dim``)."""
+        """The validated settings (an instance of the class's ``Hyperparameters``), fixed when
+        the policy is built; each is also a read-only attribute (``policy.hidden_dim``)."""
         return self._hyperparameters
 
     @hyperparameters.setter
@@ -444,9 +447,9 @@ class ImitationPolicy(BasePolicy):
         self, batch: Any, generator: torch.Generator
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Loss of a batch of normalized transitions (rows of what :meth:`to_batch` returns: a
-        :class:`TransitionBatch` unless the method has its own batch type). Returns the scalar
-        to minimize and named parts to log (``"loss"`` included); ``generator`` is the only
-        source of randomness."""
+        :class:`~sb3_decil.data.batch.TransitionBatch` unless the method has its own batch
+        type). Returns the scalar to minimize and named parts to log (``"loss"`` included);
+        ``generator`` is the only source of randomness."""
 
     @abstractmethod
     def _act(self, obs: torch.Tensor) -> torch.Tensor:
@@ -517,12 +520,13 @@ class ImitationPolicy(BasePolicy):
             callback: an SB3 ``BaseCallback`` (``EvalCallback``, ``CheckpointCallback``,
                 ``CallbackList``, ...; see :mod:`sb3_decil.callbacks`: ``num_timesteps`` counts
                 gradient steps) or a list of them, or a function called with each epoch's log
-                entry (returning False stops training), or :class:`TrainingHooks`.
+                entry (returning False stops training), or
+                :class:`~sb3_decil.training.TrainingHooks`.
             gradient_steps: the budget in gradient steps instead of ``n_epochs`` (not both).
 
         Returns:
-            One dict per epoch: ``epoch``, ``steps``, training losses, and ``val_*`` losses on
-            the epochs where validation ran.
+            A list of dicts, one per epoch, with ``epoch``, ``steps``, training losses, and
+            ``val_*`` losses on the epochs where validation ran.
         """
         return trainer.fit(
             self,
@@ -579,8 +583,8 @@ class ImitationPolicy(BasePolicy):
         }
 
     def check_action_output(self, output: Any, n_rows: int) -> None:
-        """:class:`MethodOutputError` unless ``output`` (what :meth:`_act` returned for
-        ``n_rows`` observations) is a tensor of shape (n_rows, act_dim)."""
+        """:class:`~sb3_decil.errors.MethodOutputError` unless ``output`` (what ``_act``
+        returned for ``n_rows`` observations) is a tensor of shape (n_rows, act_dim)."""
         shape = tuple(output.shape) if isinstance(output, torch.Tensor) else None
         if shape != (n_rows, self.act_dim):
             raise MethodOutputError(
@@ -780,7 +784,7 @@ class ImitationPolicy(BasePolicy):
         observations in, actions clipped to the bounds out (Discrete: argmax actions and the
         logits), normalizers and any recurrent state inside; run it without torch with
         :class:`sb3_decil.deploy.OnnxPolicy`. Needs the ``[export]`` extra (onnx); one atomic
-        write. :class:`ExportError` when the policy does not trace."""
+        write. :class:`~sb3_decil.errors.ExportError` when the policy does not trace."""
         export.export_onnx(self, path)
 
     def _export_layout(self) -> GraphLayout:
@@ -819,9 +823,9 @@ class ImitationPolicy(BasePolicy):
 
     def save(self, path: str | os.PathLike) -> None:
         """Write one atomic safetensors file (weights, normalizers, hyperparameters, spaces and
-        ``env_id`` when set). :class:`SaveError`, with the previous file kept, when a weight
-        is NaN or inf or ``env_id`` is no registered id (what :meth:`load` refuses), or when
-        ``path`` is named ``.onnx`` or holds an ONNX export."""
+        ``env_id`` when set). :class:`~sb3_decil.errors.SaveError`, with the previous file kept,
+        when a weight is NaN or inf or ``env_id`` is no registered id (what :meth:`load`
+        refuses), or when ``path`` is named ``.onnx`` or holds an ONNX export."""
         path = as_path(path)
         head = read_head(path)
         if path.suffix.lower() == ".onnx" or (
@@ -876,8 +880,8 @@ class ImitationPolicy(BasePolicy):
 
         The hyperparameters in the file are validated before any network is built. With
         ``env`` (a Gymnasium env or SB3 VecEnv), its spaces must match the policy's. Raises
-        :class:`CheckpointError` for files that are not ours, corrupt or of another format
-        version or class.
+        :class:`~sb3_decil.errors.CheckpointError` for files that are not ours, corrupt or of
+        another format version or class.
         """
         if env is not None and not all(
             hasattr(env, name) for name in ("observation_space", "action_space")

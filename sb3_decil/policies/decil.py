@@ -41,6 +41,7 @@ VARIANTS = ("state_only", "joint")
 UNITS = ("normalized", "raw")
 RESIDUALS = ("next_state", "state", "none")
 INFERENCE_MODES = ("one_step", "filter", "adaptive_filter")
+"""The run-time modes ``inference`` takes (see :class:`DeCILHyperparameters`)."""
 FILTER_MODES = ("filter", "adaptive_filter")
 ROBUST_SETTINGS: dict[str, Any] = {"inference": "adaptive_filter"}
 """The settings :meth:`DeCIL.robust` adds to the defaults (the sensor-noise guide says how they
@@ -141,9 +142,9 @@ def _bounded_square(difference: torch.Tensor) -> torch.Tensor:
 
 class DeCIL(ImitationPolicy):
     """DeCIL policy (a Stable-Baselines3 ``BasePolicy``); hyperparameters in
-    :class:`DeCILHyperparameters`. With ``inference="filter"`` or ``"adaptive_filter"`` it is
-    a recurrent policy in SB3's sense: pass ``predict``'s returned ``state`` back, with
-    ``episode_start``."""
+    :class:`~sb3_decil.policies.decil.DeCILHyperparameters`. With ``inference="filter"`` or
+    ``"adaptive_filter"`` it is a recurrent policy in SB3's sense: pass ``predict``'s returned
+    ``state`` back, with ``episode_start``."""
 
     Hyperparameters = DeCILHyperparameters
     supports_discrete_actions = True
@@ -214,8 +215,9 @@ class DeCIL(ImitationPolicy):
         self.state_spread.copy_(column_mean_std(train_data.obs)[1])
 
     def to_batch(self, demos: Demos) -> TransitionBatch:
-        """The base class's batch; with ``unroll`` set, a :class:`WindowedTransitionBatch`
-        that also holds each transition's window of ``unroll_window`` states."""
+        """The base class's batch; with ``unroll`` set, a
+        :class:`~sb3_decil.data.batch.WindowedTransitionBatch` that also holds each transition's
+        window of ``unroll_window`` states."""
         batch = cast(TransitionBatch, super().to_batch(demos))
         if self.unroll is None:
             return batch
@@ -262,7 +264,7 @@ class DeCIL(ImitationPolicy):
         return loss, {"loss": loss, **parts}
 
     def unrolled_loss(self, batch: TransitionBatch, generator: torch.Generator) -> torch.Tensor:
-        """The ``unroll`` loss of a :class:`WindowedTransitionBatch` (see
+        """The ``unroll`` loss of a :class:`~sb3_decil.data.batch.WindowedTransitionBatch` (see
         :class:`DeCILHyperparameters`), its sensor noise drawn from ``generator``. Positions
         that repeat an episode's first state restart the recursion and are left out of the
         state MSE."""

@@ -93,7 +93,8 @@ class DiffusionPolicyHyperparameters(Hyperparameters):
 
 class DiffusionPolicy(ImitationPolicy):
     """Diffusion policy with a DDPM noise-prediction loss and a DDIM sampler (module
-    docstring); hyperparameters in :class:`DiffusionPolicyHyperparameters`."""
+    docstring); hyperparameters in
+    :class:`~sb3_decil.policies.diffusion.DiffusionPolicyHyperparameters`."""
 
     Hyperparameters = DiffusionPolicyHyperparameters
     action_space: spaces.Box  # (no Discrete actions)
@@ -111,7 +112,7 @@ class DiffusionPolicy(ImitationPolicy):
 
     @property
     def sample_dim(self) -> int:
-        """Dim of the diffused vector: act_dim, plus obs_dim with ``diffuse_next_state``."""
+        """Dim of the diffused vector, act_dim plus obs_dim with ``diffuse_next_state``."""
         return self.act_dim + (self.obs_dim if self.diffuse_next_state else 0)
 
     def _build(self) -> None:

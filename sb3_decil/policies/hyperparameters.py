@@ -2,9 +2,9 @@
 
 A method declares its settings as fields made with :func:`hyperparameter` (default, allowed
 range or choices). Construction coerces numpy scalars to Python numbers, checks type,
-finiteness and range of every field, and raises :class:`HyperparameterError` naming the field.
-The same declaration is what ``save`` writes and what ``load`` validates before building any
-network.
+finiteness and range of every field, and raises :class:`~sb3_decil.errors.HyperparameterError`
+naming the field. The same declaration is what ``save`` writes and what ``load`` validates
+before building any network.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ NO_RULE: dict[str, Any] = {
 """The rule of a field declared without :func:`hyperparameter`: only its type is checked."""
 
 SETTING_TYPES = (int, float, bool, str, type(None))
-"""What a setting (or a tuple setting's elements) may be: what checkpoints store as JSON."""
+"""What a setting (or a tuple setting's elements) may be, i.e. what checkpoints store as JSON."""
 
 
 def _allowed_types(annotation: Any) -> tuple[tuple[type, ...], bool]:
@@ -205,7 +205,8 @@ class Hyperparameters:
         return Hyperparameters._hints[cls]
 
     def check(self) -> None:
-        """Checks across fields; subclasses extend it (raise :class:`HyperparameterError`)."""
+        """Checks across fields; subclasses extend it (raise
+        :class:`~sb3_decil.errors.HyperparameterError`)."""
 
     @classmethod
     def check_declaration(cls, owner: str, reserved: set[str]) -> None:
@@ -243,7 +244,8 @@ class Hyperparameters:
 
     @classmethod
     def from_dict(cls: type[HyperparametersT], values: dict[str, Any]) -> HyperparametersT:
-        """Build from keyword values; unknown names raise :class:`HyperparameterError`."""
+        """Build from keyword values; unknown names raise
+        :class:`~sb3_decil.errors.HyperparameterError`."""
         unknown = sorted(set(values) - set(cls.names()))
         if unknown:
             raise HyperparameterError(

@@ -50,7 +50,7 @@ def check_noise_range(settings: NoisyBCHyperparameters) -> None:
 class NoisyBC(BC):
     """BC trained on ``x + noise_std * N(0, I)``, in normalized units, noise redrawn every batch
     (with ``noise_std_max`` / ``clean_fraction``: a std drawn per row, see
-    :class:`NoisyBCHyperparameters`).
+    :class:`~sb3_decil.policies.noisy_bc.NoisyBCHyperparameters`).
 
     This is the intended version of the authors' NoisyBC: their code adds
     ``multiplier * raw_std`` to *normalized* states, which makes the noise about 100x weaker

@@ -81,7 +81,7 @@ class RecurrentBCHyperparameters(NoisyBCHyperparameters):
 
 class RecurrentBC(ImitationPolicy):
     """A GRU over the last ``window`` observations, then the paper's MLP head on [o_t, h_t];
-    hyperparameters in :class:`RecurrentBCHyperparameters`.
+    hyperparameters in :class:`~sb3_decil.policies.recurrent_bc.RecurrentBCHyperparameters`.
 
     Recurrent in SB3's sense: ``predict`` returns ``state = (history,)``, history (n_envs,
     window - 1, obs_dim) the previous observations in raw units, oldest first; pass it back
@@ -115,8 +115,8 @@ class RecurrentBC(ImitationPolicy):
 
     # ------------------------------------------------------------------ training
     def to_batch(self, demos: Demos) -> WindowBatch:
-        """One window per transition of ``demos`` (:func:`window_rows`), normalized, on the
-        policy's device."""
+        """One window per transition of ``demos`` (:func:`~sb3_decil.data.batch.window_rows`),
+        normalized, on the policy's device."""
         rows, pad = window_rows(demos.episode_index, self.window)
         device = self.device
         with torch.no_grad():

@@ -100,7 +100,7 @@ class StableBCHyperparameters(Hyperparameters):
 
 class StableBC(BC):
     """BC whose closed-loop Jacobian is pushed towards stability (module docstring);
-    hyperparameters in :class:`StableBCHyperparameters`."""
+    hyperparameters in :class:`~sb3_decil.policies.stable_bc.StableBCHyperparameters`."""
 
     Hyperparameters = StableBCHyperparameters
     # the settings' types, for the attributes that read them
