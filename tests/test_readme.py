@@ -143,3 +143,51 @@ def test_the_readme_counts_the_pairs_the_robustness_report_counts():
     assert counted, "the report has no DeCIL-adaptive verdict on the study tasks"
     section = README.read_text().split("## Under sensor noise", 1)[1]
     assert f"({counted.group(1)} of {counted.group(2)})" in section
+
+
+README_TABLE_ROWS = {
+    "BC": "BC",
+    "NoisyBC, noise matched to 1x": "NoisyBC-1.0",
+    "BC + moving average": "BC+EMA0.5",
+    "DeCIL, one step (the paper)": "DeCIL",
+    'DeCIL, `"adaptive_filter"`': "DeCIL-adaptive",
+    "RecurrentBC": "RecurrentBC",
+}
+"""The README's sensor-noise table: its row labels and the report's method names."""
+README_TABLE_TASKS = (
+    "intersection",
+    "drawer-close-v3",
+    "button-press-topdown-v3",
+    "coffee-pull-v3",
+    "door-open-v3",
+    "push-v3",
+)
+
+
+def test_the_readme_sensor_noise_table_is_the_reports():
+    """Each number of the README's table (clean / 1x / 2x, the seed mean) is the committed
+    report's CSV value, rounded as printed; every row it prints is a row of the report."""
+    import csv
+
+    results = README.parent / "benchmarks" / "results" / "robustness.csv"
+    means = {
+        (row["task"], row["method"], float(row["level"])): float(row["mean_return"])
+        for row in csv.DictReader(results.open())
+        if row["mode"] == "sensor"
+    }
+    section = README.read_text().split("## Under sensor noise", 1)[1].split("\n## ", 1)[0]
+    printed = [line for line in section.splitlines() if line.startswith("| ") and "---" not in line]
+    labels = [line.split(" | ")[0][2:] for line in printed[1:]]
+    assert set(labels) <= set(README_TABLE_ROWS), labels
+    assert {"BC", "DeCIL, one step (the paper)"} <= set(labels)
+    for line, label in zip(printed[1:], labels, strict=True):
+        cells = [cell.strip() for cell in line.strip(" |").split("|")[1:]]
+        assert len(cells) == len(README_TABLE_TASKS), line
+        for task, cell in zip(README_TABLE_TASKS, cells, strict=True):
+            for level, shown in zip((0.0, 1.0, 2.0), cell.split(" / "), strict=True):
+                key = (task, README_TABLE_ROWS[label], level)
+                if shown == "–":
+                    assert key not in means, f"{label}, {task} at {level}x has cells now"
+                    continue
+                digits = 1 if task == "intersection" else 0
+                assert shown == f"{means[key]:.{digits}f}", (label, task, level)
