@@ -487,6 +487,42 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str], block: str = "senso
     return [verdict, "", *lines]
 
 
+def top_counts(
+    table: dict[Key, Entry], tasks: list[str], block: str = "sensor"
+) -> dict[str, tuple[int, int]]:
+    """For every row (the expert and SELECTED left out), at how many (task, level) pairs of
+    ``block`` it is at the top, its mean within its own SEM of the best row's, of the pairs
+    where it has cells: ``{row: (pairs at the top, pairs with cells)}``, most at the top first."""
+    rows = [m for m in REPORTED if m not in (EXPERT, SELECTED)]
+    counts = dict.fromkeys(rows, (0, 0))
+    for task in tasks:
+        for level in BLOCKS[block]:
+            entries = {
+                m: e
+                for m in rows
+                if (e := table.get(Key(task, m, "standard", None, block, level))) is not None
+            }
+            if len(entries) < 2:
+                continue
+            best = max(e.mean_return for e in entries.values())
+            for m, e in entries.items():
+                top, seen = counts[m]
+                counts[m] = (top + (e.mean_return >= best - e.sem), seen + 1)
+    kept = {m: c for m, c in counts.items() if c[1]}
+    return dict(sorted(kept.items(), key=lambda item: -item[1][0]))
+
+
+def top_overview(table: dict[Key, Entry], tasks: list[str], block: str = "sensor") -> list[str]:
+    """:func:`top_counts` as report lines, one per row."""
+    counts = top_counts(table, tasks, block)
+    pairs = len(tasks) * len(BLOCKS[block])
+    return [
+        f"- {m}: at the top at {top} of its {seen} pairs"
+        + (f" (it has cells at {seen} of the {pairs})" if seen < pairs else "")
+        for m, (top, seen) in counts.items()
+    ]
+
+
 PAIRED = ("DeCIL-adaptive", "DeCIL")
 """The pair the report compares seed by seed: the adaptive filter and the one-step policy run
 on the same trained networks (one training, :func:`training_key`) and the same episodes."""
@@ -673,6 +709,17 @@ def write_report(out: Path) -> Path:
             overview = goal_overview(table, group, block)
             if overview:
                 lines += [f"## The goal ({block} block, {label})", "", *overview, ""]
+    lines += [
+        "## Which rows are at the top (sensor block)",
+        "",
+        "Every row, DeCIL's and the baselines' alike, at each (task, level) pair of the sensor",
+        "block (clean included): at the top when its mean return is within its own SEM of the",
+        "best row's. Counted over the pairs where the row has cells.",
+        "",
+    ]
+    for label, group in (("Every study task", study_tasks), ("The fresh tasks", fresh)):
+        if group:
+            lines += [f"{label}:", "", *top_overview(table, group), ""]
     seeds = {task: seeds_label(cells, task) for task in tasks}
     for block in GOAL_BLOCKS:
         if not any(key.mode == block for key in table):

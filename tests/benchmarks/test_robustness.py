@@ -146,6 +146,32 @@ def test_goal_overview_names_every_task_and_level_that_fails():
     )
 
 
+def test_top_counts_count_each_row_within_its_own_sem_of_the_best_on_its_pairs():
+    table = {}
+    levels = robustness.BLOCKS["sensor"]
+    for level in levels:
+        for method, value, sem in (
+            ("BC", 5.0, 0.1),
+            ("RecurrentBC", 9.0, 0.1),
+            ("DeCIL-adaptive", 8.95, 0.1),  # within its SEM of the best
+            ("NoisyBC", 8.8, 0.1),  # 0.2 below: not at the top
+            ("Expert", 100.0, 0.1),  # the expert is no row to beat
+        ):
+            table[Key("t", method, "standard", None, "sensor", level)] = _entry(value, sem)
+    table[Key("u", "BC", "standard", None, "sensor", 0.0)] = _entry(5.0, 0.1)
+    table[Key("u", "NoisyBC", "standard", None, "sensor", 0.0)] = _entry(6.0, 0.1)
+    n = len(levels)
+    assert robustness.top_counts(table, ["t", "u"]) == {
+        "RecurrentBC": (n, n),
+        "DeCIL-adaptive": (n, n),
+        "NoisyBC": (1, n + 1),
+        "BC": (0, n + 1),
+    }
+    assert robustness.top_overview(table, ["t", "u"])[0] == (
+        f"- RecurrentBC: at the top at {n} of its {n} pairs (it has cells at {n} of the {2 * n})"
+    )
+
+
 def test_paired_differences_pair_each_seed_with_its_own_baseline():
     def cell(method, seed, value, sem=0.5):
         rows = [{"level": 0.0, "mean_return": 10.0, "sem_return": sem}]
