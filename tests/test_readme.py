@@ -151,7 +151,7 @@ README_TABLE_ROWS = {
     "BC + moving average": "BC+EMA0.5",
     "DeCIL, one step (the paper)": "DeCIL",
     'DeCIL, `"adaptive_filter"`': "DeCIL-adaptive",
-    "RecurrentBC": "RecurrentBC",
+    "RecurrentBC, seed 0 only": "RecurrentBC",
 }
 """The README's sensor-noise table: its row labels and the report's method names."""
 README_TABLE_TASKS = (
