@@ -471,7 +471,11 @@ def goal_overview(table: dict[Key, Entry], tasks: list[str], block: str = "senso
         + (f" (it has cells at {checked} of the {pairs} pairs only)" if checked < pairs else "")
         + (f"; not met at {', '.join(failed)}" if failed else "")
         for mode, (met, checked, failed) in counts.items()
+        if checked
     ]
+    absent = [mode for mode, (_, checked, _) in counts.items() if not checked]
+    if absent:
+        lines.append(f"- without cells in this block: {', '.join(absent)}")
     best = best_fixed_configuration(counts)
     winners = [
         mode

@@ -144,6 +144,11 @@ def test_goal_overview_names_every_task_and_level_that_fails():
         "- **DeCIL-adaptive**: met at 2 of 2 (task, level) pairs (it has cells at 2 of the 4 "
         "pairs only)"
     )
+    # a configuration with cells in another block only is named once, not counted
+    table[Key("a", "DeCIL-unrolled", "standard", None, "sensor-ou", 1.0)] = _entry(10.0, 0.1)
+    overview = robustness.goal_overview(table, ["a", "b"])
+    assert overview[-1] == "- without cells in this block: DeCIL-unrolled"
+    assert not any("met at 0 of 0" in line for line in overview)
 
 
 def test_top_counts_count_each_row_within_its_own_sem_of_the_best_on_its_pairs():
