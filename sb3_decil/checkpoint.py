@@ -152,8 +152,9 @@ def looks_like_onnx(head: bytes) -> bool:
 def _unreadable(path: Path, reason: Any, head: bytes = b"") -> CheckpointError:
     if head.startswith(b"PK\x03\x04"):
         return CheckpointError(
-            f"{path} is not a readable sb3_decil checkpoint: it is a zip archive (demos from "
-            "Demos.save, or a torch.save file?), not the safetensors file a policy's save writes"
+            f"{path} is not a readable sb3_decil checkpoint: it is a zip archive (an SB3 model's "
+            "save, which SB3's PPO.load / SAC.load reads; demos from Demos.save; or a torch.save "
+            "file?), not the safetensors file a policy's save writes"
         )
     if looks_like_onnx(head):
         return CheckpointError(

@@ -8,6 +8,7 @@ import contextlib
 import importlib
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -29,9 +30,9 @@ from sb3_decil.envs import (
     make_expert,
     metaworld_env_id,
 )
-from sb3_decil.errors import SpaceMismatchError, UsageError, missing_extra
+from sb3_decil.errors import SaveError, SpaceMismatchError, UsageError, missing_extra
 from sb3_decil.evaluation import EvalResult, evaluate, evaluate_under_noise, format_table
-from sb3_decil.files import as_path
+from sb3_decil.files import as_path, check_save_target
 from sb3_decil.policies import BC, DeCIL, ImitationPolicy, load_policy, policy_class
 from sb3_decil.policies.base import builtin_policy_names
 from sb3_decil.policies.decil import INFERENCE_MODES
@@ -71,8 +72,10 @@ def _policy_class(name: str) -> type[ImitationPolicy]:
 
 
 def import_module(name: str) -> None:
-    """Import ``name`` (``--import``, or the module of an ``--env module:Id``); UsageError
-    naming it when that fails."""
+    """Import ``name`` (``--import``, or the module of an ``--env module:Id``) as ``python -m``
+    would, the working folder first on the path; UsageError naming it when that fails."""
+    if os.getcwd() not in sys.path and "" not in sys.path:  # the console script's path lacks it
+        sys.path.insert(0, os.getcwd())
     try:
         importlib.import_module(name)
     except ImportError as error:
@@ -192,14 +195,21 @@ def cmd_demo(args: argparse.Namespace) -> None:
     )
 
 
+def _expert_env_names() -> list[str]:
+    """The registered envs with a scripted expert, for messages (MetaWorld's as one)."""
+    names = sorted(e for e in ENVS if not e.startswith(metaworld_env_id("")))
+    return [*names, f"{METAWORLD_PREFIX}<task> (MetaWorld MT50 tasks)"]
+
+
 def cmd_collect(args: argparse.Namespace) -> None:
+    _check_out(args.out)  # before the episodes, not after them
     env_id = _env_id(args.env)
     env_kwargs = _parse_kwargs(args.env_kwargs)
     if env_id not in ENVS:
         raise UsageError(
             f"no scripted expert for {args.env!r}; collect supports "
-            f"{', '.join(sorted(e for e in ENVS if not e.startswith(metaworld_env_id(''))))} "
-            f"and {METAWORLD_PREFIX}<task> (MetaWorld MT50 tasks)"
+            f"{', '.join(_expert_env_names())}, and an env of yours whose register_env call "
+            "names an expert (sb3-decil --import your_module)"
         )
     if env_id == INTERSECTION_ID:  # one env, episode i reset with seed + i (as Demos.collect)
         env = gym.make(env_id, **env_kwargs)
@@ -228,7 +238,16 @@ def _naming_env(env: str, source: str = "") -> Iterator[None]:
         ) from error
 
 
+def _check_out(path: str) -> None:
+    """UsageError, before any work, for an output path that no save can write."""
+    try:
+        check_save_target(path)
+    except SaveError as error:
+        raise UsageError(str(error)) from None
+
+
 def cmd_train(args: argparse.Namespace) -> None:
+    _check_out(args.out)  # before the training, not after it
     demos = Demos.load(args.demos)
     env_name, source = args.env, ""
     if env_name is None:
@@ -265,8 +284,9 @@ def _run_dart(policy: DART, env_name: str, args: argparse.Namespace) -> None:
     env_id = _env_id(env_name)
     if env_id not in ENVS:
         raise UsageError(
-            f"DART queries an expert, and {env_name!r} ships none; use {INTERSECTION_ID} "
-            f"or {METAWORLD_PREFIX}<task>, or --dart-iterations 0 (the learner on the demos only)"
+            f"DART queries an expert, and {env_name!r} ships none; use an env with one "
+            f"({', '.join(_expert_env_names())}), or --dart-iterations 0 (the learner on the "
+            "demos only)"
         )
     history = policy.learn_from_expert(
         _env_factory(env_name, _parse_kwargs(args.env_kwargs)),
@@ -423,10 +443,12 @@ def cmd_eval(args: argparse.Namespace) -> None:
             act_std=None if act_mode is None else act_std,
             progress_bar=len(levels) > 1,
         )
-        print(
-            ("\n" if index else "") + f"{_describe(policy)} on {env_name} "
-            f"({args.noise_mode} noise{scale} on {NOISE_SIDES[noise_on]})"
+        noise = (
+            "clean"
+            if levels == [0.0]
+            else f"{args.noise_mode} noise{scale} on {NOISE_SIDES[noise_on]}"
         )
+        print(("\n" if index else "") + f"{_describe(policy)} on {env_name} ({noise})")
         print(format_table(rows))
 
 

@@ -131,6 +131,25 @@ def open_regular_file(path: str | os.PathLike) -> io.FileIO:
     return os.fdopen(descriptor, "rb", buffering=0)
 
 
+def check_save_target(path: str | os.PathLike) -> Path:
+    """The file a save to ``path`` writes (a symlink's target);
+    :class:`~sb3_decil.errors.SaveError` when it exists and is not a regular file (a folder, a
+    FIFO, a device, a socket), so that a long run can refuse its output path before it starts."""
+    path = as_path(path)
+    try:
+        path = Path(os.path.realpath(path)) if path.is_symlink() else path
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        return path
+    except OSError as error:
+        raise SaveError(f"cannot save to {path}: {_reason(error)}") from error
+    if not stat.S_ISREG(mode):
+        raise SaveError(
+            f"cannot save to {path}: it is {file_kind(mode)}, which a save never replaces"
+        )
+    return path
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> None:
     """Call ``write(handle)`` on a temp file in the target folder, fsync, then rename it.
 
@@ -141,18 +160,7 @@ def atomic_write(path: str | os.PathLike, write: Callable[[IO[bytes]], Any]) -> 
     target are removed. OS failures raise :class:`~sb3_decil.errors.SaveError` naming ``path``;
     the previous file is then intact.
     """
-    path = as_path(path)
-    try:
-        path = Path(os.path.realpath(path)) if path.is_symlink() else path
-        mode = os.stat(path).st_mode
-    except FileNotFoundError:
-        mode = None
-    except OSError as error:
-        raise SaveError(f"cannot save to {path}: {_reason(error)}") from error
-    if mode is not None and not stat.S_ISREG(mode):
-        raise SaveError(
-            f"cannot save to {path}: it is {file_kind(mode)}, which a save never replaces"
-        )
+    path = check_save_target(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_temp_files(path)

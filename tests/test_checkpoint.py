@@ -165,7 +165,9 @@ def test_truncated_checkpoint(tmp_path, saved_bc, reader):
 def test_demos_file_read_as_a_checkpoint_says_what_it_is(tmp_path):
     path = tmp_path / "demos.npz"
     small_demos().save(path)
-    with pytest.raises(CheckpointError, match="zip archive .demos from Demos.save"):
+    with pytest.raises(
+        CheckpointError, match="zip archive .an SB3 model.s save.*demos from Demos.save"
+    ):
         load_policy(path)
 
 

@@ -90,7 +90,7 @@ def test_collect_train_eval_round_trip(tmp_path, capsys):
     )
     printed = capsys.readouterr().out
     assert "trained BC" in printed and "val_loss" in printed
-    assert "BC on sb3_decil/Intersection-v0 (mix noise" in printed
+    assert "BC on sb3_decil/Intersection-v0 (clean)" in printed
     assert "| 0 | " in printed
     argv = ["train", str(demos), "--method", "BC", "--out", str(policy), "--no-progress"]
     assert main([*argv, "--gradient-steps", "5", "--batch-size", "32"]) == 0
@@ -236,7 +236,7 @@ def test_eval_defaults_to_the_env_train_recorded(tmp_path, capsys):
     assert load_policy(policy).env_id == "Pendulum-v1"
     capsys.readouterr()
     assert main(["eval", str(policy), "--episodes", "1"]) == 0
-    assert "BC on Pendulum-v1 (mix noise" in capsys.readouterr().out
+    assert "BC on Pendulum-v1 (clean)" in capsys.readouterr().out
     assert main(["eval", str(policy), "--episodes", "1", "--env", INTERSECTION_ID]) == 2
     assert f"--env {INTERSECTION_ID} does not fit" in capsys.readouterr().err
 
@@ -329,6 +329,42 @@ def forget_user_module(name: str, env_id: str) -> None:
     gym.registry.pop(env_id, None)
 
 
+def test_import_finds_a_module_in_the_working_folder_from_the_console_script(
+    tmp_path, monkeypatch, capsys
+):
+    # the sb3-decil script's sys.path starts with its own folder, not the working one
+    name, env_id = "cli_cwd_methods", "cli_cwd/Reach-v0"
+    (tmp_path / f"{name}.py").write_text(USER_MODULE.replace("{env_id}", env_id))
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "path", [p for p in sys.path if p not in ("", str(tmp_path))])
+    try:
+        collect = ["collect", "--env", env_id, "demos.npz", "--n-episodes", "2"]
+        assert main(["--import", name, *collect]) == 0, capsys.readouterr().err
+        assert Demos.load(tmp_path / "demos.npz").env_id == env_id
+    finally:
+        forget_user_module(name, env_id)
+
+
+def test_train_and_collect_refuse_a_folder_as_output_before_any_work(tmp_path, capsys):
+    folder = tmp_path / "out"
+    folder.mkdir()
+    demos = tmp_path / "demos.npz"
+    assert main(["collect", str(demos), "--n-episodes", "2"]) == 0
+    started = []
+    train = ["train", str(demos), "--method", "BC", "--out", str(folder), "--n-epochs", "1"]
+    import sb3_decil.trainer as trainer
+
+    original = trainer.fit
+    trainer.fit = lambda *a, **k: started.append(1) or original(*a, **k)
+    try:
+        assert main([*train, "--no-progress"]) == 2
+    finally:
+        trainer.fit = original
+    assert "it is a folder" in capsys.readouterr().err and not started
+    assert main(["collect", str(folder), "--n-episodes", "2"]) == 2
+    assert "it is a folder" in capsys.readouterr().err
+
+
 def test_import_brings_the_users_classes_and_envs_to_every_command(user_module, capsys):
     name, env_id = user_module
     assert main(["collect", "--env", env_id, "demos.npz", "--n-episodes", "2"]) == 2
@@ -405,6 +441,8 @@ def test_cartpole_goes_from_collect_to_eval_without_repeating_the_env(tmp_path, 
     assert loaded.env_id == "CartPole-v1" and loaded.discrete_actions
     capsys.readouterr()
     assert main(["eval", str(policy), "--episodes", "2"]) == 0
+    assert "BC on CartPole-v1 (clean)" in capsys.readouterr().out
+    assert main(["eval", str(policy), "--episodes", "1", "--noise-levels", "0", "0.1"]) == 0
     assert "BC on CartPole-v1 (mix noise on observations)" in capsys.readouterr().out
     assert main(["eval", str(policy), "--episodes", "1", "--noise-on", "actions"]) == 2
     assert "actions take no noise: use --noise-on observations" in capsys.readouterr().err

@@ -5,8 +5,8 @@ The table of invocations lives in ``benchmarks/hardening.py``, whose report coun
 
 from __future__ import annotations
 
-import os
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -32,7 +32,8 @@ def test_a_good_invocation_passes_the_same_check(files):
 
 
 def test_debug_shows_the_traceback(files):
-    argv = ["--debug", "train", files["demos"], "--out", os.devnull, "--method", "BC"]
+    out = str(Path(files["demos"]).with_name("debug.safetensors"))
+    argv = ["--debug", "train", files["demos"], "--out", out, "--method", "BC"]
     with pytest.raises(ValueError, match="unknown hyperparameter"):
         main([*argv, "--kwargs", "bogus=1"])
 
