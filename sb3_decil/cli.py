@@ -227,6 +227,20 @@ def cmd_collect(args: argparse.Namespace) -> None:
 
 
 @contextlib.contextmanager
+def _naming_env_kwargs(pairs: Sequence[str]) -> Iterator[None]:
+    """Re-raise a TypeError or ValueError from inside the env's episodes as a UsageError that
+    names ``--env-kwargs``, when any were given (a value of the wrong type fails only there)."""
+    try:
+        yield
+    except (TypeError, ValueError) as error:
+        if not pairs or isinstance(error, UsageError):
+            raise
+        raise UsageError(
+            f"{error} (the env ran with --env-kwargs {' '.join(pairs)}: check their values)"
+        ) from error
+
+
+@contextlib.contextmanager
 def _naming_env(env: str, source: str = "") -> Iterator[None]:
     """Re-raise a SpaceMismatchError naming the env it was checked against (and ``source``,
     where that env came from) first: the one-line error cuts long space reprs."""
@@ -431,18 +445,19 @@ def cmd_eval(args: argparse.Namespace) -> None:
         if mode is not None:
             assert isinstance(policy, DeCIL)  # modes come from --inference: checked above
             policy.set_inference(mode)
-        rows = evaluate_under_noise(
-            policy,
-            make_env,
-            levels,
-            n_episodes=args.episodes,
-            seed=args.seed,
-            obs_mode=obs_mode,
-            act_mode=act_mode,
-            obs_std=None if obs_mode is None else obs_std,
-            act_std=None if act_mode is None else act_std,
-            progress_bar=len(levels) > 1,
-        )
+        with _naming_env_kwargs(args.env_kwargs):
+            rows = evaluate_under_noise(
+                policy,
+                make_env,
+                levels,
+                n_episodes=args.episodes,
+                seed=args.seed,
+                obs_mode=obs_mode,
+                act_mode=act_mode,
+                obs_std=None if obs_mode is None else obs_std,
+                act_std=None if act_mode is None else act_std,
+                progress_bar=len(levels) > 1 and not args.no_progress,
+            )
         noise = (
             "clean"
             if levels == [0.0]
@@ -612,6 +627,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed", type=int, default=EVAL_SEED, help=f"default: {EVAL_SEED} (not a demo seed)"
     )
     evaluate_cmd.add_argument("--device", type=_device, default="auto")
+    evaluate_cmd.add_argument("--no-progress", action="store_true")
     evaluate_cmd.add_argument(
         "--noise-levels",
         type=_noise_level,

@@ -237,6 +237,11 @@ def test_eval_defaults_to_the_env_train_recorded(tmp_path, capsys):
     capsys.readouterr()
     assert main(["eval", str(policy), "--episodes", "1"]) == 0
     assert "BC on Pendulum-v1 (clean)" in capsys.readouterr().out
+    assert main(["eval", str(policy), "--episodes", "1", "--env-kwargs", "g=abc"]) == 2
+    assert "(the env ran with --env-kwargs g=abc: check their values)" in capsys.readouterr().err
+    levels = ["--noise-levels", "0", "1", "--noise-mode", "gaussian", "--no-progress"]
+    assert main(["eval", str(policy), "--episodes", "1", *levels]) == 0
+    assert "noise levels" not in capsys.readouterr().err  # no progress bar
     assert main(["eval", str(policy), "--episodes", "1", "--env", INTERSECTION_ID]) == 2
     assert f"--env {INTERSECTION_ID} does not fit" in capsys.readouterr().err
 
