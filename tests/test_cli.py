@@ -350,21 +350,17 @@ def test_import_finds_a_module_in_the_working_folder_from_the_console_script(
         forget_user_module(name, env_id)
 
 
-def test_train_and_collect_refuse_a_folder_as_output_before_any_work(tmp_path, capsys):
+def test_train_and_collect_refuse_a_folder_as_output_before_any_work(tmp_path, capsys, monkeypatch):
+    import sb3_decil.trainer as trainer
+
     folder = tmp_path / "out"
     folder.mkdir()
     demos = tmp_path / "demos.npz"
     assert main(["collect", str(demos), "--n-episodes", "2"]) == 0
     started = []
+    monkeypatch.setattr(trainer, "fit", lambda *args, **kwargs: started.append(1))
     train = ["train", str(demos), "--method", "BC", "--out", str(folder), "--n-epochs", "1"]
-    import sb3_decil.trainer as trainer
-
-    original = trainer.fit
-    trainer.fit = lambda *a, **k: started.append(1) or original(*a, **k)
-    try:
-        assert main([*train, "--no-progress"]) == 2
-    finally:
-        trainer.fit = original
+    assert main([*train, "--no-progress"]) == 2
     assert "it is a folder" in capsys.readouterr().err and not started
     assert main(["collect", str(folder), "--n-episodes", "2"]) == 2
     assert "it is a folder" in capsys.readouterr().err
